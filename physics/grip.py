@@ -1,0 +1,55 @@
+"""The grip: plastic impact of a hand closing on a holder.
+
+When a palm closes on a holder, the palm's velocity drops to zero instantly (a perfectly
+plastic impact).  For a constraint Jacobian J (the rows of every grip active after the
+switch), the post-impact velocity is the projection
+
+    v+ = v - M^-1 J^T (J M^-1 J^T)^-1 J v
+
+which is the velocity closest to v in the kinetic-energy metric that satisfies J v+ = 0.  It
+conserves the angular momentum about the new pivot (the impulse acts through it) and loses
+kinetic energy 1/2 (v - v+)^T M (v - v+).  See ../shared/notes/mujoco-backend.md.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Tuple
+
+import mujoco
+import numpy as np
+
+PLANE_ROWS = (0, 2)  # x and z rows of a 3-D site Jacobian
+
+
+def mass_matrix(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """Dense joint-space inertia matrix M(q) (``mj_forward`` must have run)."""
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, M)
+    return M
+
+
+def site_jacobian_xz(model: mujoco.MjModel, data: mujoco.MjData, site_id: int) -> np.ndarray:
+    """2 x nv Jacobian of a site's (x, z) position."""
+    jacp = np.zeros((3, model.nv))
+    mujoco.mj_jacSite(model, data, jacp, None, site_id)
+    return jacp[list(PLANE_ROWS)]
+
+
+def kinetic_energy(M: np.ndarray, v: np.ndarray) -> float:
+    return 0.5 * float(v @ M @ v)
+
+
+def plastic_impact(model: mujoco.MjModel, data: mujoco.MjData,
+                   site_ids: Iterable[int]) -> Tuple[np.ndarray, float, float]:
+    """Velocity after a plastic impact that pins every site in ``site_ids``.
+
+    Returns ``(qvel_after, kinetic_energy_before_j, kinetic_energy_after_j)``.  ``data`` is left
+    with its kinematics computed at the current state; its ``qvel`` is not changed.
+    """
+    mujoco.mj_forward(model, data)
+    M = mass_matrix(model, data)
+    J = np.vstack([site_jacobian_xz(model, data, s) for s in site_ids])
+    v = data.qvel.copy()
+    minv_jt = np.linalg.solve(M, J.T)
+    impulse = np.linalg.solve(J @ minv_jt, J @ v)
+    v_after = v - minv_jt @ impulse
+    return v_after, kinetic_energy(M, v), kinetic_energy(M, v_after)

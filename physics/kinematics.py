@@ -1,0 +1,91 @@
+"""Planar kinematics of the three-link primate, vectorised over samples.
+
+All functions take generalised coordinates ``qpos`` of shape (..., 5):
+``[shoulder_x_m, shoulder_z_m, trunk_angle_rad, shoulder_L_rad, shoulder_R_rad]`` and follow
+the angle conventions of :mod:`physics.params`.  They are the independent, analytic side of the
+simulator's outputs (MuJoCo computes the same quantities internally).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .params import HANDS, PrimateParams
+
+HAND_INDEX = {"L": 0, "R": 1}
+QPOS_X, QPOS_Z, QPOS_TRUNK, QPOS_L, QPOS_R = range(5)
+SHOULDER_QPOS = {"L": QPOS_L, "R": QPOS_R}
+
+
+def direction(angle_rad):
+    """Unit vector (x, z) of a link at absolute ``angle_rad`` from the downward vertical."""
+    angle_rad = np.asarray(angle_rad, dtype=float)
+    return np.stack([np.sin(angle_rad), -np.cos(angle_rad)], axis=-1)
+
+
+def wrap_angle(angle_rad):
+    """Wrap to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=float), 2.0 * np.pi)
+
+
+def vector_angle(vec):
+    """Absolute angle (from the downward vertical, toward +x) of vectors (..., 2)."""
+    vec = np.asarray(vec, dtype=float)
+    return np.arctan2(vec[..., 0], -vec[..., 1])
+
+
+def arm_angle(qpos, hand: str):
+    """Absolute angle of a hand's arm (shoulder -> palm)."""
+    qpos = np.asarray(qpos, dtype=float)
+    return qpos[..., QPOS_TRUNK] + qpos[..., SHOULDER_QPOS[hand]]
+
+
+def shoulder_pos(qpos):
+    qpos = np.asarray(qpos, dtype=float)
+    return qpos[..., QPOS_X:QPOS_Z + 1]
+
+
+def palm_pos(qpos, params: PrimateParams, hand: str):
+    """Palm position (x, z) of ``hand``."""
+    return shoulder_pos(qpos) + params.arm_length_m * direction(arm_angle(qpos, hand))
+
+
+def palm_vel(qpos, qvel, params: PrimateParams, hand: str):
+    """Palm velocity (x, z) of ``hand``."""
+    qpos = np.asarray(qpos, dtype=float)
+    qvel = np.asarray(qvel, dtype=float)
+    a = arm_angle(qpos, hand)
+    a_dot = qvel[..., QPOS_TRUNK] + qvel[..., SHOULDER_QPOS[hand]]
+    d_dir = np.stack([np.cos(a), np.sin(a)], axis=-1)  # d/da of direction(a)
+    return qvel[..., QPOS_X:QPOS_Z + 1] + params.arm_length_m * a_dot[..., None] * d_dir
+
+
+def hip_pos(qpos, params: PrimateParams):
+    qpos = np.asarray(qpos, dtype=float)
+    return shoulder_pos(qpos) + params.trunk_length_m * direction(qpos[..., QPOS_TRUNK])
+
+
+def com_pos(qpos, params: PrimateParams):
+    """Whole-body centre of mass (x, z)."""
+    qpos = np.asarray(qpos, dtype=float)
+    trunk, arm = params.trunk, params.arm
+    s = shoulder_pos(qpos)
+    acc = trunk.mass_kg * trunk.com_m * direction(qpos[..., QPOS_TRUNK])
+    for hand in HANDS:
+        acc = acc + arm.mass_kg * arm.com_m * direction(arm_angle(qpos, hand))
+    return s + acc / params.total_mass_kg
+
+
+def theta_h(qpos, hand: str):
+    """Angle of the holding arm (hand -> shoulder) to the vertical; + when the shoulder is ahead."""
+    return wrap_angle(arm_angle(qpos, hand) + np.pi)
+
+
+def alpha(qpos, params: PrimateParams, grasp_hand: str, target_xz):
+    """Signed angle GST at the shoulder S, from the grasping arm SG to the target ST (paper Fig. 3)."""
+    target_xz = np.asarray(target_xz, dtype=float)
+    st = target_xz - shoulder_pos(qpos)
+    return wrap_angle(vector_angle(st) - arm_angle(qpos, grasp_hand))
+
+
+def other_hand(hand: str) -> str:
+    return "R" if hand == "L" else "L"

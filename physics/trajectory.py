@@ -1,0 +1,176 @@
+"""What a simulation run records: per-sample state outputs, events and a summary.
+
+The state outputs are the paper's (section 4.1: angles, velocities, accelerations; section 6:
+E_k, E_p, D_gt) plus the grasp-control quantities theta_h, alpha and gamma (section 4.2.2).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from . import kinematics as kin
+from .params import GRAVITY_M_S2, HolderLayout, PrimateParams
+
+
+@dataclass(frozen=True)
+class Event:
+    """A grasp, release or miss.  ``holder`` indexes HolderLayout.positions_m."""
+
+    time_s: float
+    type: str  # "grasp" | "release" | "miss"
+    hand: str
+    holder: int
+    palm_speed_m_s: float = 0.0
+    kinetic_energy_lost_j: float = 0.0
+
+    def as_dict(self) -> Dict[str, object]:
+        return {"time_s": self.time_s, "type": self.type, "hand": self.hand, "holder": self.holder,
+                "palm_speed_m_s": self.palm_speed_m_s,
+                "kinetic_energy_lost_j": self.kinetic_energy_lost_j}
+
+
+@dataclass
+class Trajectory:
+    """Per-sample arrays (length n) of one run.  Angles in radians, SI units throughout.
+
+    ``qpos``/``qvel``/``qacc`` are (n, 5): shoulder x, z, trunk angle, shoulder L, shoulder R.
+    ``holding_hand`` is "L", "R" or "" (no hand holds); quantities "relative to the held holder"
+    use the last held one while nothing is held.  ``d_gt_m`` and ``alpha_rad`` are NaN once no
+    target remains.
+    """
+
+    params: PrimateParams
+    holders: HolderLayout
+    timestep_s: float
+    time_s: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    qacc: np.ndarray
+    torque_nm: np.ndarray
+    total_energy_j: np.ndarray
+    kinetic_energy_j: np.ndarray
+    holding_hand: List[str]
+    reference_hand: List[str]
+    holding_holder: np.ndarray
+    reference_holder: np.ndarray
+    target_holder: np.ndarray
+    state: List[str]
+    actuator_work_j: np.ndarray
+    damping_work_j: np.ndarray
+    impact_loss_j: np.ndarray
+    events: List[Event] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.time_s.size)
+
+    # -- derived outputs ----------------------------------------------------------------------
+    @property
+    def holder_xz(self) -> np.ndarray:
+        return np.asarray(self.holders.positions_m, dtype=float)
+
+    @property
+    def shoulder_angles_rad(self) -> np.ndarray:
+        return self.qpos[:, 3:5]
+
+    @property
+    def shoulder_rates_rad_s(self) -> np.ndarray:
+        return self.qvel[:, 3:5]
+
+    @property
+    def shoulder_accels_rad_s2(self) -> np.ndarray:
+        return self.qacc[:, 3:5]
+
+    @property
+    def gamma_rad(self) -> np.ndarray:
+        """Trunk to vertical (paper Fig. 3)."""
+        return kin.wrap_angle(self.qpos[:, 2])
+
+    @property
+    def palm_pos_m(self) -> np.ndarray:
+        """(n, 2, 2): [sample, hand L/R, x/z]."""
+        return np.stack([kin.palm_pos(self.qpos, self.params, h) for h in ("L", "R")], axis=1)
+
+    @property
+    def palm_vel_m_s(self) -> np.ndarray:
+        return np.stack([kin.palm_vel(self.qpos, self.qvel, self.params, h) for h in ("L", "R")], axis=1)
+
+    @property
+    def com_pos_m(self) -> np.ndarray:
+        return kin.com_pos(self.qpos, self.params)
+
+    @property
+    def com_height_m(self) -> np.ndarray:
+        """Centre-of-mass height relative to the held (or last held) holder."""
+        z_ref = self.holder_xz[self.reference_holder, 1]
+        return self.com_pos_m[:, 1] - z_ref
+
+    @property
+    def potential_energy_j(self) -> np.ndarray:
+        """E_P = m g (z_com - z_holder), relative to the held (or last held) holder."""
+        return self.params.total_mass_kg * GRAVITY_M_S2 * self.com_height_m
+
+    @property
+    def theta_h_rad(self) -> np.ndarray:
+        out = np.empty(len(self))
+        for hand, code in (("L", 0), ("R", 1)):
+            mask = np.array([h == hand for h in self.reference_hand])
+            out[mask] = kin.theta_h(self.qpos[mask], hand)
+        return out
+
+    def _grasp_hand_mask(self, hand: str) -> np.ndarray:
+        return np.array([h != hand for h in self.reference_hand])
+
+    @property
+    def d_gt_m(self) -> np.ndarray:
+        """Distance from the grasping palm to the target holder (NaN when there is no target)."""
+        out = np.full(len(self), np.nan)
+        has_target = self.target_holder >= 0
+        target = self.holder_xz[np.where(has_target, self.target_holder, 0)]
+        for hand in ("L", "R"):
+            mask = self._grasp_hand_mask(hand) & has_target
+            if mask.any():
+                out[mask] = np.linalg.norm(kin.palm_pos(self.qpos[mask], self.params, hand) - target[mask], axis=-1)
+        return out
+
+    @property
+    def alpha_rad(self) -> np.ndarray:
+        """Signed angle GST at the shoulder, grasping arm to target (NaN without a target)."""
+        out = np.full(len(self), np.nan)
+        has_target = self.target_holder >= 0
+        target = self.holder_xz[np.where(has_target, self.target_holder, 0)]
+        for hand in ("L", "R"):
+            mask = self._grasp_hand_mask(hand) & has_target
+            if mask.any():
+                out[mask] = kin.alpha(self.qpos[mask], self.params, hand, target[mask])
+        return out
+
+    # -- summary ------------------------------------------------------------------------------
+    def grasp_events(self) -> List[Event]:
+        return [e for e in self.events if e.type == "grasp"]
+
+    def holders_reached(self) -> List[int]:
+        return [e.holder for e in self.grasp_events()]
+
+    def summary(self) -> Dict[str, object]:
+        d_gt = self.d_gt_m
+        finite = d_gt[np.isfinite(d_gt)]
+        last = self.holders.count - 1
+        final_target = self.holders.target_holder if self.holders.target_holder is not None else last
+        reached = self.holders_reached()
+        return {
+            "grasp_success": bool(reached) and (final_target in reached or last in reached),
+            "holders_reached": reached,
+            "grasps": len(reached),
+            "misses": sum(1 for e in self.events if e.type == "miss"),
+            "min_d_gt_m": float(finite.min()) if finite.size else None,
+            "max_kinetic_energy_j": float(self.kinetic_energy_j.max()),
+            "max_potential_energy_j": float(self.potential_energy_j.max()),
+            "max_com_height_m": float(self.com_height_m.max()),
+            "max_joint_speed_rad_s": float(np.abs(self.shoulder_rates_rad_s).max()),
+            "max_abs_torque_nm": float(np.abs(self.torque_nm).max()),
+            "actuator_work_j": float(self.actuator_work_j[-1]),
+            "impact_loss_j": float(self.impact_loss_j[-1]),
+            "duration_s": float(self.time_s[-1] - self.time_s[0]),
+        }
