@@ -242,51 +242,56 @@ class Simulator:
         :class:`SampledTorque`, or an array (nsteps, 2) in N m.  Torques are clipped to the limit.
         ``sample_dt_s``: output sample spacing (default every step); samples fall on the nearest
         step.  ``stop(sim)`` is checked at each sample and ends the run early when true.
+
+        Open-loop sources (None, SampledTorque, arrays) without ``stop`` run through MuJoCo's
+        native ``rollout`` in chunks, with the grasp test vectorised over each chunk; callables
+        run a per-step loop, since their torque depends on the state.
         """
         if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s > 0):
             raise ValueError(f"duration_s must be a positive number, got {duration_s!r}")
-        m, d = self.model, self.data
         dt = self.settings.timestep_s
         nsteps = int(round(duration_s / dt))
         t0 = self.time_s
         plan = self._torque_plan(torque, nsteps, t0)
-        fn = torque if plan is None else None
-        controller = torque if fn is not None else None
-        lim = self.params.torque_limit_nm
         if sample_dt_s is None:
             sample_steps = np.arange(nsteps + 1)
         else:
-            if not (sample_dt_s > 0 and math.isfinite(sample_dt_s)):
-                raise ValueError(f"sample_dt_s must be positive, got {sample_dt_s!r}")
+            if not (isinstance(sample_dt_s, (int, float)) and math.isfinite(sample_dt_s) and sample_dt_s > 0):
+                raise ValueError(f"sample_dt_s must be a positive number, got {sample_dt_s!r}")
             n_samples = int(math.floor(duration_s / sample_dt_s + 1e-9)) + 1
-            sample_steps = np.unique(np.minimum(np.round(np.arange(n_samples) * sample_dt_s / dt).astype(int), nsteps))
-        is_sample = np.zeros(nsteps + 1, dtype=bool)
-        is_sample[sample_steps] = True
-        ns = sample_steps.size
-        rec_qpos = np.empty((ns, 5)); rec_qvel = np.empty((ns, 5)); rec_qacc = np.empty((ns, 5))
-        rec_u = np.empty((ns, 2)); rec_energy = np.empty((ns, 2))
-        rec_hold: List[str] = []; rec_ref_hand: List[str] = []; rec_state: List[str] = []
-        rec_holder = np.empty(ns, dtype=int); rec_ref_holder = np.empty(ns, dtype=int)
-        rec_target = np.empty(ns, dtype=int); rec_impact = np.empty(ns)
-        rec_step = np.empty(ns, dtype=int)
-        step_q = np.empty((nsteps + 1, 2))
-        step_u = np.empty((nsteps + 1, 2))
-        ctrl = d.ctrl
-        qpos = d.qpos
+            sample_steps = np.unique(np.minimum(
+                np.round(np.arange(n_samples) * sample_dt_s / dt).astype(int), nsteps))
+        rec = _Recorder(self, sample_steps, nsteps)
+        if plan is not None:
+            plan = np.clip(plan, -self.params.torque_limit_nm, self.params.torque_limit_nm)
+        if plan is not None and stop is None:
+            k_end = self._run_rollout(plan, nsteps, t0, rec)
+        else:
+            k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop)
+        self._check_finite()
+        return rec.trajectory(t0, k_end, self.events)
+
+    def _run_loop(self, fn, plan, nsteps, t0, rec, stop) -> int:
+        """Per-step loop (closed-loop controllers).  Returns the last step index simulated."""
+        m, d = self.model, self.data
+        dt = self.settings.timestep_s
+        lim = self.params.torque_limit_nm
+        controller = fn
+        ctrl, qpos = d.ctrl, d.qpos
+        is_sample = rec.is_sample
+        step_q, step_u = rec.step_q, rec.step_u
         check_grasp = self._check_grasp
         mj_step = mujoco.mj_step
-        i = 0
-        k_end = nsteps
         for k in range(nsteps + 1):
             self.time_s = t0 + k * dt
             if fn is None:
-                u = plan[k]
+                uL, uR = plan[k]
             else:
                 u = fn(self.time_s, self)
-            uL = min(max(float(u[0]), -lim), lim)
-            uR = min(max(float(u[1]), -lim), lim)
-            if uL != uL or uR != uR:
-                raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
+                uL = min(max(float(u[0]), -lim), lim)
+                uR = min(max(float(u[1]), -lim), lim)
+                if uL != uL or uR != uR:
+                    raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
             ctrl[0] = uL
             ctrl[1] = uR
             step_q[k] = qpos[3:5]
@@ -295,41 +300,196 @@ class Simulator:
             if is_sample[k]:
                 mujoco.mj_forward(m, d)
                 self._check_finite()
-                rec_qpos[i] = qpos; rec_qvel[i] = d.qvel; rec_qacc[i] = d.qacc
-                rec_u[i] = ctrl; rec_energy[i] = d.energy
-                hh = self.holding_hand
-                rec_hold.append(hh)
-                rec_ref_hand.append(hh or self.primary_hand)
-                rec_holder[i] = self.holding[hh] if hh else -1
-                rec_ref_holder[i] = self.last_holder
-                rec_target[i] = -1 if self.target is None else self.target
-                rec_impact[i] = self.impact_loss_j
-                rec_state.append(str(getattr(controller, "state", "")))
-                rec_step[i] = k
-                i += 1
+                rec.record(k, d, str(getattr(controller, "state", "")))
                 if stop is not None and stop(self):
-                    k_end = k
-                    break
+                    return k
             if k == nsteps:
                 break
             mj_step(m, d)
             self.time_s = t0 + (k + 1) * dt
             check_grasp(controller)
+        return nsteps
+
+    def _run_rollout(self, plan, nsteps, t0, rec) -> int:
+        """Open-loop run through ``mujoco.rollout`` in chunks; grasp test vectorised per chunk."""
+        from mujoco import rollout as mj_rollout
+        m, d = self.model, self.data
+        dt = self.settings.timestep_s
+        S = mujoco.mjtState
+        state_spec = int(S.mjSTATE_FULLPHYSICS)
+        control_spec = int(S.mjSTATE_CTRL) | int(S.mjSTATE_EQ_ACTIVE) | int(S.mjSTATE_MOCAP_POS)
+        nstate = mujoco.mj_stateSize(m, state_spec)
+        ncontrol = mujoco.mj_stateSize(m, control_spec)
+        qadr = 1  # FULLPHYSICS layout: time, qpos (5), qvel (5), ...
+        vadr = 1 + m.nq
+        scratch = mujoco.MjData(m)
+        x0 = np.empty((1, nstate))
+        ctl_now = np.empty(ncontrol)
+        rec.step_u[:] = plan
+        rec.step_q[0] = d.qpos[3:5]
+        d.ctrl[:] = plan[0]
+        mujoco.mj_forward(m, d)
         self._check_finite()
-        ns = i
+        rec.record(0, d, "")
+        chunk = _ROLLOUT_CHUNK
+        out = np.empty((1, chunk, nstate))
+        sens = np.empty((1, chunk, 0))
+        control = np.empty((1, chunk, ncontrol))
+        sample_steps = rec.sample_steps
+        k = 0
+        with mj_rollout.Rollout(nthread=0) as roller:
+            while k < nsteps:
+                n = min(chunk, nsteps - k)
+                mujoco.mj_getState(m, d, x0[0], state_spec)
+                mujoco.mj_getState(m, d, ctl_now, control_spec)
+                control[0, :n] = ctl_now
+                control[0, :n, :2] = plan[k:k + n]
+                if n < chunk:
+                    out = np.empty((1, n, nstate)); sens = np.empty((1, n, 0))
+                    control = np.ascontiguousarray(control[:, :n])
+                roller.rollout([m], [d], x0, control, control_spec=control_spec, skip_checks=True,
+                               nstep=n, initial_warmstart=None, state=out, sensordata=sens,
+                               chunk_size=None)
+                states = out[0, :n]
+                qpos_c = states[:, qadr:qadr + m.nq]
+                qvel_c = states[:, vadr:vadr + m.nv]
+                bad = ~(np.isfinite(qpos_c).all(axis=1) & np.isfinite(qvel_c).all(axis=1)
+                        & (np.abs(qvel_c[:, 2:]).max(axis=1) <= self.settings.max_speed_rad_s))
+                n_acc, hit = self._scan_chunk(qpos_c, qvel_c, k, t0)
+                if bad[:n_acc].any():
+                    j = int(np.argmax(bad))
+                    self.time_s = t0 + (k + j + 1) * dt
+                    mujoco.mj_setState(m, d, states[j], state_spec)
+                    self._check_finite()
+                    raise SimulationDiverged(self.time_s, "non-finite or runaway state")
+                rec.step_q[k + 1:k + 1 + n_acc] = qpos_c[:n_acc, 3:5]
+                mujoco.mj_setState(m, d, states[n_acc - 1], state_spec)
+                if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+                    raise SimulationDiverged(t0 + (k + n_acc) * dt, "MuJoCo reported non-finite accelerations")
+                k_new = k + n_acc
+                self.time_s = t0 + k_new * dt
+                # Samples strictly inside the accepted part come from the chunk's states.
+                lo = np.searchsorted(sample_steps, k, side="right")
+                hi = np.searchsorted(sample_steps, k_new, side="left")
+                for s in sample_steps[lo:hi]:
+                    mujoco.mj_setState(m, scratch, states[s - k - 1], state_spec)
+                    mujoco.mj_setState(m, scratch, ctl_now, control_spec)
+                    scratch.ctrl[:] = plan[s]
+                    mujoco.mj_forward(m, scratch)
+                    rec.record(int(s), scratch, "")
+                if hit is not None:
+                    self.grasp(hit, self.target)
+                d.ctrl[:] = plan[k_new]
+                if rec.is_sample[k_new]:
+                    mujoco.mj_forward(m, d)
+                    rec.record(k_new, d, "")
+                k = k_new
+        return nsteps
+
+    def _scan_chunk(self, qpos_c, qvel_c, k, t0):
+        """Vectorised grasp/miss test over a chunk of states (after steps k+1 .. k+n).
+
+        Same rule as :meth:`_check_grasp`.  Emits the misses before the first grasp; returns
+        (number of steps accepted, the hand that grasps after the last accepted step, or None).
+        """
+        n = qpos_c.shape[0]
+        target = self.target
+        if target is None:
+            return n, None
+        tx, tz = self.holder_xz[target]
+        tol = self.settings.grasp_tolerance_m
+        vmax = self.settings.grasp_max_speed_m_s
+        dt = self.settings.timestep_s
+        scans = {}
+        cut, grasp_hand = n, None
+        for hand in HANDS:
+            if self.holding[hand] is not None:
+                continue
+            p = kin.palm_pos(qpos_c, self.params, hand)
+            dist = np.hypot(p[:, 0] - tx, p[:, 1] - tz)
+            inside = np.flatnonzero(dist <= tol)
+            speed = np.linalg.norm(kin.palm_vel(qpos_c[inside], qvel_c[inside], self.params, hand), axis=1)
+            slow = np.flatnonzero(speed <= vmax)
+            if slow.size and inside[slow[0]] < cut:
+                cut, grasp_hand = int(inside[slow[0]]), hand
+            scans[hand] = (dist, inside, speed)
+        n_acc = cut + 1 if grasp_hand is not None else n
+        for hand, (dist, inside, speed) in scans.items():
+            far_cum = np.cumsum(dist > 2.0 * tol)
+            prev_far = 0
+            for j, v in zip(inside, speed):
+                if j >= n_acc or (hand == grasp_hand and j == cut):
+                    break
+                if far_cum[j] > prev_far:  # the palm left the zone since the last miss
+                    self._miss_latched[hand] = False
+                prev_far = far_cum[j]
+                if not self._miss_latched[hand]:
+                    self._miss_latched[hand] = True
+                    self.events.append(Event(t0 + (k + j + 1) * dt, "miss", hand, target, float(v), 0.0))
+            if far_cum[n_acc - 1] > prev_far:
+                self._miss_latched[hand] = False
+        return n_acc, grasp_hand
+
+
+_ROLLOUT_CHUNK = 250
+
+
+class _Recorder:
+    """Per-sample buffers of one run, and per-step shoulder angles and torques for the work."""
+
+    def __init__(self, sim: "Simulator", sample_steps: np.ndarray, nsteps: int):
+        self.sim = sim
+        self.sample_steps = sample_steps
+        self.is_sample = np.zeros(nsteps + 1, dtype=bool)
+        self.is_sample[sample_steps] = True
+        ns = sample_steps.size
+        self.qpos = np.empty((ns, 5)); self.qvel = np.empty((ns, 5)); self.qacc = np.empty((ns, 5))
+        self.u = np.empty((ns, 2)); self.energy = np.empty((ns, 2))
+        self.hold: List[str] = []; self.ref_hand: List[str] = []; self.state: List[str] = []
+        self.holder = np.empty(ns, dtype=int); self.ref_holder = np.empty(ns, dtype=int)
+        self.target = np.empty(ns, dtype=int); self.impact = np.empty(ns)
+        self.step = np.empty(ns, dtype=int)
+        self.step_q = np.empty((nsteps + 1, 2))
+        self.step_u = np.empty((nsteps + 1, 2))
+        self.i = 0
+
+    def record(self, k: int, data: mujoco.MjData, state: str) -> None:
+        """Record sample at step ``k`` from ``data`` (mj_forward done) and the simulator's grip state."""
+        sim, i = self.sim, self.i
+        self.qpos[i] = data.qpos; self.qvel[i] = data.qvel; self.qacc[i] = data.qacc
+        self.u[i] = data.ctrl; self.energy[i] = data.energy
+        hh = sim.holding_hand
+        self.hold.append(hh)
+        self.ref_hand.append(hh or sim.primary_hand)
+        self.holder[i] = sim.holding[hh] if hh else -1
+        self.ref_holder[i] = sim.last_holder
+        self.target[i] = -1 if sim.target is None else sim.target
+        self.impact[i] = sim.impact_loss_j
+        self.state.append(state)
+        self.step[i] = k
+        self.i += 1
+
+    def trajectory(self, t0: float, k_end: int, events: List[Event]) -> Trajectory:
+        sim, ns = self.sim, self.i
+        dt = sim.settings.timestep_s
         # Actuator work: torque is held over each step, so W = sum tau_k . (q_{k+1} - q_k).
-        dq = np.diff(step_q[:k_end + 1], axis=0)
-        step_work = np.concatenate([[0.0], np.cumsum(np.sum(step_u[:k_end] * dq, axis=1))])
-        b = self.params.joint_damping_nms
+        dq = np.diff(self.step_q[:k_end + 1], axis=0)
+        step_work = np.concatenate([[0.0], np.cumsum(np.sum(self.step_u[:k_end] * dq, axis=1))])
+        b = sim.params.joint_damping_nms
         step_damp = np.concatenate([[0.0], np.cumsum(-b * np.sum(dq * dq, axis=1) / dt)])
-        steps = rec_step[:ns]
+        steps = self.step[:ns]
+        order = np.argsort(steps, kind="stable")
+        pick = lambda a: a[:ns][order]
+        pick_list = lambda a: [a[j] for j in order]
+        steps = steps[order]
         return Trajectory(
-            params=self.params, holders=self.holders, timestep_s=dt,
-            time_s=t0 + steps * dt, qpos=rec_qpos[:ns], qvel=rec_qvel[:ns], qacc=rec_qacc[:ns],
-            torque_nm=rec_u[:ns], total_energy_j=rec_energy[:ns].sum(axis=1),
-            kinetic_energy_j=rec_energy[:ns, 1].copy(),
-            holding_hand=rec_hold, reference_hand=rec_ref_hand, holding_holder=rec_holder[:ns],
-            reference_holder=rec_ref_holder[:ns], target_holder=rec_target[:ns], state=rec_state,
-            actuator_work_j=step_work[steps], damping_work_j=step_damp[steps], impact_loss_j=rec_impact[:ns],
-            events=[e for e in self.events if t0 - 1e-12 <= e.time_s <= t0 + k_end * dt + 1e-12],
+            params=sim.params, holders=sim.holders, timestep_s=dt,
+            time_s=t0 + steps * dt, qpos=pick(self.qpos), qvel=pick(self.qvel), qacc=pick(self.qacc),
+            torque_nm=pick(self.u), total_energy_j=pick(self.energy).sum(axis=1),
+            kinetic_energy_j=pick(self.energy)[:, 1].copy(),
+            holding_hand=pick_list(self.hold), reference_hand=pick_list(self.ref_hand),
+            holding_holder=pick(self.holder), reference_holder=pick(self.ref_holder),
+            target_holder=pick(self.target), state=pick_list(self.state),
+            actuator_work_j=step_work[steps], damping_work_j=step_damp[steps], impact_loss_j=pick(self.impact),
+            events=[e for e in events if t0 - 1e-12 <= e.time_s <= t0 + k_end * dt + 1e-12],
         )
