@@ -73,6 +73,7 @@ class Simulator:
         self.index = self.bm.index
         self.data = mujoco.MjData(self.model)
         self.holder_xz = np.asarray(holders.positions_m, dtype=float)
+        self._holder_list = [tuple(p) for p in holders.positions_m]
         self.reset(start)
 
     # -- state --------------------------------------------------------------------------------
@@ -179,19 +180,19 @@ class Simulator:
         target = self.target
         if target is None:
             return
-        qpos = self.data.qpos
-        tx, tz = self.holder_xz[target]
+        qpos = self.data.qpos.tolist()
+        tx, tz = self._holder_list[target]
         la = self.params.arm_length_m
-        tol = self.settings.grasp_tolerance_m
-        for hand in HANDS:
+        tol2 = self.settings.grasp_tolerance_m ** 2
+        for hand, qi in (("L", 3), ("R", 4)):
             if self.holding[hand] is not None:
                 continue
-            a = qpos[2] + qpos[kin.SHOULDER_QPOS[hand]]
+            a = qpos[2] + qpos[qi]
             dx = qpos[0] + la * math.sin(a) - tx
             dz = qpos[1] - la * math.cos(a) - tz
             dist2 = dx * dx + dz * dz
-            if dist2 > tol * tol:
-                if self._miss_latched[hand] and dist2 > (2.0 * tol) ** 2:
+            if dist2 > tol2:
+                if dist2 > 4.0 * tol2:
                     self._miss_latched[hand] = False
                 continue
             speed = float(np.linalg.norm(self.palm_vel_xz(hand)))
