@@ -1,0 +1,300 @@
+"""Simulate and Bake: run the physics over the frame range, then key the result on the rig.
+
+What a bake writes, all on the rig object's action (and nothing else):
+
+1. the motion, keyed per frame with bulk writes: ``location[0]``, ``location[2]`` (the shoulder
+   x, z) and ``rotation_euler[1]`` (the trunk angle) of the rig object, and the hinge rotation
+   of ``pose.bones["arm.L"]`` / ``["arm.R"]`` (the shoulder angles).  The shoulder is the rig's
+   root, so the motion stays continuous as the grip passes from holder to holder;
+2. the state outputs as F-curves ``brachiation.out.<channel>`` (properties.OUTPUT_CHANNELS:
+   E_K, E_P, D_gt, theta_h, alpha, gamma, joint angles, velocities, accelerations, torques);
+3. timeline markers ``"grasp R->2"``, ``"release L->1"``, ``"miss R->2"`` at the event frames.
+
+Bookkeeping, so that a re-bake replaces ONLY what the previous bake wrote:
+the action's custom property ``"brachiation_baked_channels"`` (JSON) lists the (data_path,
+index) pairs the bake wrote into it (so the list travels with a stashed action), and
+``rig.brachiation.baked_markers`` the (name, frame) markers of the last bake.  The torque
+F-curves (``torque.TORQUE_GROUP``) are never written by a bake.
+
+A way back: before writing, the rig's current action is copied to ``<action>.before_bake``
+(fake user, referenced by ``rig.brachiation.previous_action``; one copy, the latest).
+:func:`restore_previous_bake` swaps it back in.  Operators add the undo step (one per bake).
+
+Controllers are looked up in :data:`CONTROLLERS` (one place): name -> factory returning a
+physics torque source for the run.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Tuple
+
+import bpy
+import numpy as np
+
+from ..physics.simulator import SimulationDiverged, Simulator
+from ..physics.trajectory import Event, Trajectory
+from . import compat
+from .errors import BrachiationError
+from .fcurve_io import write_keys
+from .problem import Problem, read_problem
+from .properties import OUTPUT_CHANNELS
+from .rig import BONE_ARM, hinge_axis
+from .torque import TORQUE_GROUP, sample_torque
+
+MOTION_GROUP = "Brachiation Motion"
+OUTPUT_GROUP = "Brachiation Outputs"
+OUT_PATH = "brachiation.out."
+
+
+# -- controllers -------------------------------------------------------------------------------
+def _free_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
+    """Zero torque (paper Table 2, FS)."""
+    return None
+
+
+def _low_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
+    """The animator's torque F-curves, evaluated at the physics step times (paper 4.1)."""
+    return sample_torque(rig, step_times_s, problem.frame_start, problem.fps)
+
+
+#: Controller name -> factory(scene, rig, problem, step_times_s) -> physics torque source
+#: (None, SampledTorque, or a callable controller object).  Later issues add "mid", "high", ...
+CONTROLLERS: Dict[str, Callable] = {
+    "free": _free_controller,
+    "low": _low_controller,
+}
+
+
+@dataclass
+class BakeResult:
+    """What :func:`simulate_and_bake` produced.
+
+    ``frames`` (n,) holds the frame of each trajectory sample; ``summary`` is
+    ``Trajectory.summary()`` plus ``controller`` and ``frame_start``/``frame_end``/``fps``;
+    ``timings_s`` splits the time into ``physics`` and ``write``.
+    """
+
+    trajectory: Trajectory
+    summary: Dict[str, object]
+    frames: np.ndarray
+    problem: Problem
+    controller: str
+    timings_s: Dict[str, float] = field(default_factory=dict)
+    markers: List[Tuple[str, int]] = field(default_factory=list)
+
+
+def event_frame(event: Event, frame_start: int, fps: float) -> int:
+    """The (nearest) frame of a physics event."""
+    return int(frame_start + round(event.time_s * fps))
+
+
+def event_marker_name(event: Event) -> str:
+    return f"{event.type} {event.hand}->{event.holder}"
+
+
+# -- running -----------------------------------------------------------------------------------
+def simulate(scene, rig, controller: str = "low") -> Tuple[Trajectory, Problem, np.ndarray]:
+    """Run the physics for ``rig`` over its frame range; return (trajectory, problem, frames)."""
+    factory = CONTROLLERS.get(controller)
+    if factory is None:
+        raise BrachiationError(
+            f"unknown controller {controller!r}; available: {', '.join(CONTROLLERS)}")
+    problem = read_problem(scene, rig)
+    duration_s = (problem.frame_end - problem.frame_start) / problem.fps
+    dt = problem.settings.timestep_s
+    nsteps = int(round(duration_s / dt))
+    step_times_s = np.arange(nsteps + 1) * dt
+    torque = factory(scene, rig, problem, step_times_s)
+    try:
+        sim = Simulator(problem.params, problem.holders, problem.settings, problem.start)
+        traj = sim.run(torque, duration_s, sample_dt_s=1.0 / problem.fps)
+    except SimulationDiverged as err:
+        frame = problem.frame_start + err.time_s * problem.fps
+        raise BrachiationError(f"{err} (frame {frame:.1f}); try a smaller timestep or "
+                               "gentler torques") from None
+    except ValueError as err:
+        raise BrachiationError(str(err)) from None
+    frames = problem.frame_start + np.rint(traj.time_s * problem.fps)
+    return traj, problem, frames
+
+
+def simulate_and_bake(scene, rig, controller: str = "low") -> BakeResult:
+    """Simulate ``rig`` in ``scene`` with ``controller`` ("free" or "low") and bake the result.
+
+    Raises BrachiationError (naming the problem) for bad input; then nothing is written.
+    """
+    t0 = time.perf_counter()
+    traj, problem, frames = simulate(scene, rig, controller)
+    t1 = time.perf_counter()
+    markers = bake_trajectory(scene, rig, traj, frames, problem)
+    t2 = time.perf_counter()
+    summary = dict(traj.summary())
+    summary.update(controller=controller, frame_start=problem.frame_start,
+                   frame_end=problem.frame_end, fps=problem.fps)
+    _store_results(rig, summary, len(traj.events))
+    return BakeResult(trajectory=traj, summary=summary, frames=frames, problem=problem,
+                      controller=controller, markers=markers,
+                      timings_s={"physics": t1 - t0, "write": t2 - t1})
+
+
+# -- writing -----------------------------------------------------------------------------------
+def motion_channels(rig, traj: Trajectory) -> List[Tuple[str, int, str, np.ndarray]]:
+    """(data_path, index, group, values per sample) for the rig's motion."""
+    q = traj.qpos
+    out = [("location", 0, MOTION_GROUP, q[:, 0]),
+           ("location", 2, MOTION_GROUP, q[:, 1]),
+           ("rotation_euler", 1, MOTION_GROUP, -q[:, 2])]
+    for col, hand in ((3, "L"), (4, "R")):
+        bone = BONE_ARM[hand]
+        k, sign = hinge_axis(rig, bone)
+        out.append((f'pose.bones["{bone}"].rotation_euler', k, bone, -sign * q[:, col]))
+    return out
+
+
+def output_values(traj: Trajectory) -> Dict[str, np.ndarray]:
+    """Per-sample values of every OUTPUT_CHANNELS entry (degrees for angles)."""
+    deg = np.degrees
+    values = {
+        "kinetic_energy_j": traj.kinetic_energy_j,
+        "potential_energy_j": traj.potential_energy_j,
+        "total_energy_j": traj.total_energy_j,
+        "com_height_m": traj.com_height_m,
+        "d_gt_m": traj.d_gt_m,
+        "theta_h_deg": deg(traj.theta_h_rad),
+        "alpha_deg": deg(traj.alpha_rad),
+        "gamma_deg": deg(traj.gamma_rad),
+        "shoulder_L_deg": deg(traj.qpos[:, 3]),
+        "shoulder_R_deg": deg(traj.qpos[:, 4]),
+        "trunk_rate_deg_s": deg(traj.qvel[:, 2]),
+        "shoulder_L_rate_deg_s": deg(traj.qvel[:, 3]),
+        "shoulder_R_rate_deg_s": deg(traj.qvel[:, 4]),
+        "trunk_acc_deg_s2": deg(traj.qacc[:, 2]),
+        "shoulder_L_acc_deg_s2": deg(traj.qacc[:, 3]),
+        "shoulder_R_acc_deg_s2": deg(traj.qacc[:, 4]),
+        "torque_L_nm": traj.torque_nm[:, 0],
+        "torque_R_nm": traj.torque_nm[:, 1],
+        "actuator_work_j": traj.actuator_work_j,
+        "holding_holder": np.asarray(traj.holding_holder, dtype=float),
+    }
+    assert set(values) == {name for name, _ in OUTPUT_CHANNELS}
+    return values
+
+
+def _stash_action(rig) -> None:
+    action = compat.action_of(rig)
+    s = rig.brachiation
+    old = s.previous_action
+    if action is None:
+        return
+    copy = action.copy()
+    copy.name = f"{action.name}.before_bake"
+    copy.use_fake_user = True
+    s.previous_action = copy
+    if old is not None and old != action:
+        # Drop the older stash unless something else still uses it.
+        if old.users <= 1 + int(old.use_fake_user):
+            bpy.data.actions.remove(old)
+
+
+BAKED_CHANNELS_KEY = "brachiation_baked_channels"
+
+
+def baked_channels(rig) -> List[Tuple[str, int]]:
+    """The (data_path, index) pairs the last bake wrote into the rig's current action."""
+    action = compat.action_of(rig)
+    if action is None:
+        return []
+    return [(p, int(i)) for p, i in json.loads(action.get(BAKED_CHANNELS_KEY, "[]"))]
+
+
+def _remove_previous_bake(scene, rig) -> None:
+    s = rig.brachiation
+    torque_paths = {f'pose.bones["{b}"].brachiation.torque_nm' for b in BONE_ARM.values()}
+    for path, index in baked_channels(rig):
+        if path in torque_paths:
+            continue  # never, whatever the bookkeeping says
+        fc = compat.find_fcurve(rig, path, index)
+        if fc is not None:
+            compat.remove_fcurve(rig, fc)
+    previous = {(name, int(frame)) for name, frame in json.loads(s.baked_markers or "[]")}
+    markers = scene.timeline_markers
+    for m in [m for m in markers if (m.name, m.frame) in previous]:
+        markers.remove(m)
+    s.baked_markers = "[]"
+
+
+def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem):
+    """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers; return the markers."""
+    _stash_action(rig)
+    _remove_previous_bake(scene, rig)
+    rig.rotation_mode = 'XYZ'
+    for bone in BONE_ARM.values():
+        rig.pose.bones[bone].rotation_mode = 'XYZ'
+
+    written: List[Tuple[str, int]] = []
+    for path, index, group, values in motion_channels(rig, traj):
+        fc = compat.ensure_fcurve(rig, path, index, group)
+        write_keys(fc, frames, values, interpolation='LINEAR')
+        written.append((path, index))
+    for name, values in output_values(traj).items():
+        values = np.asarray(values, dtype=float)
+        ok = np.isfinite(values)
+        if not ok.any():
+            continue
+        fc = compat.ensure_fcurve(rig, OUT_PATH + name, 0, OUTPUT_GROUP)
+        write_keys(fc, frames[ok], values[ok],
+                   interpolation='CONSTANT' if name == "holding_holder" else 'LINEAR')
+        written.append((OUT_PATH + name, 0))
+
+    markers = []
+    for event in traj.events:
+        name = event_marker_name(event)
+        frame = event_frame(event, problem.frame_start, problem.fps)
+        scene.timeline_markers.new(name, frame=frame)
+        markers.append((name, frame))
+    compat.action_of(rig)[BAKED_CHANNELS_KEY] = json.dumps(written)
+    rig.brachiation.baked_markers = json.dumps(markers)
+    rig.update_tag()
+    return markers
+
+
+def _store_results(rig, summary: Dict[str, object], event_count: int) -> None:
+    r = rig.brachiation.results
+    r.has_results = True
+    r.controller = str(summary.get("controller", ""))
+    r.grasp_success = bool(summary["grasp_success"])
+    r.holders_reached = len(summary["holders_reached"])
+    d = summary.get("min_d_gt_m")
+    r.min_d_gt_m = float(d) if d is not None and math.isfinite(d) else -1.0
+    r.max_kinetic_energy_j = float(summary["max_kinetic_energy_j"])
+    r.max_potential_energy_j = float(summary["max_potential_energy_j"])
+    r.event_count = event_count
+    reached = ", ".join(str(h) for h in summary["holders_reached"]) or "none"
+    r.message = f"{'grasped' if r.grasp_success else 'no grasp'}; holders reached: {reached}"
+
+
+def is_baked_channel(rig, data_path: str, index: int) -> bool:
+    """True when the last bake wrote ``data_path[index]``."""
+    return (data_path, index) in baked_channels(rig)
+
+
+def restore_previous_bake(rig) -> None:
+    """Swap the stashed pre-bake action (``previous_action``) back in; stash the current one.
+
+    Raises BrachiationError when there is nothing to restore.
+    """
+    s = rig.brachiation
+    old = s.previous_action
+    if old is None:
+        raise BrachiationError(f"rig '{rig.name}' has no action stashed before a bake")
+    current = compat.action_of(rig)
+    compat.assign_action(rig, None)
+    compat.assign_action(rig, old)
+    old.use_fake_user = False
+    s.previous_action = current
+    if current is not None:
+        current.use_fake_user = True
+    # The restored action carries its own channel bookkeeping; markers stay as they are.

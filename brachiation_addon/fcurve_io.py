@@ -1,0 +1,82 @@
+"""Bulk F-curve writing and reading (``foreach_set`` / ``foreach_get``, never per-key inserts).
+
+Writing N keys with ``keyframe_points.add(N)`` plus ``foreach_set`` is one to two orders of
+magnitude faster than ``keyframe_insert`` per key (see ../shared/notes/blender-extension.md).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import bpy
+import numpy as np
+
+_INTERPOLATION_ENUM = {
+    item.identifier: item.value
+    for item in bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items
+}
+
+
+def write_keys(fc, frames: Sequence[float], values: Sequence[float],
+               interpolation: str = 'LINEAR', replace: bool = True) -> None:
+    """Write keys ``(frames[i], values[i])`` into F-curve ``fc`` in one bulk operation.
+
+    ``replace`` clears the existing keys first.  ``interpolation`` is a Keyframe interpolation
+    identifier ('CONSTANT', 'LINEAR', 'BEZIER').  Values must be finite: a NaN key would poison
+    every evaluation of the curve.
+    """
+    frames = np.asarray(frames, dtype=np.float64).ravel()
+    values = np.asarray(values, dtype=np.float64).ravel()
+    if frames.shape != values.shape:
+        raise ValueError(f"write_keys: {frames.size} frames but {values.size} values")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"write_keys: non-finite value for {fc.data_path}[{fc.array_index}]")
+    kp = fc.keyframe_points
+    if replace and len(kp):
+        kp.clear()
+    start = len(kp)
+    n = frames.size
+    if n == 0:
+        return
+    kp.add(n)
+    co = np.empty(2 * (start + n), dtype=np.float32)
+    if start:
+        kp.foreach_get("co", co)
+    co[2 * start::2] = frames
+    co[2 * start + 1::2] = values
+    kp.foreach_set("co", co)
+    interp = np.empty(start + n, dtype=np.int32)
+    if start:
+        kp.foreach_get("interpolation", interp)
+    interp[start:] = _INTERPOLATION_ENUM[interpolation]
+    kp.foreach_set("interpolation", interp)
+    fc.update()
+
+
+def read_keys(fc):
+    """The raw keys of ``fc`` as two float arrays ``(frames, values)``."""
+    kp = fc.keyframe_points
+    co = np.empty(2 * len(kp), dtype=np.float32)
+    kp.foreach_get("co", co)
+    return co[0::2].astype(np.float64), co[1::2].astype(np.float64)
+
+
+def sample_fcurve(fc, frames: Sequence[float]) -> np.ndarray:
+    """``fc`` evaluated at (sub-)frames: honours handles, interpolation and modifiers."""
+    evaluate = fc.evaluate
+    return np.fromiter((evaluate(float(f)) for f in frames), dtype=np.float64,
+                       count=len(frames))
+
+
+def keys_snapshot(fc) -> np.ndarray:
+    """Everything about ``fc``'s keys that an animator edits, as one array (for comparisons)."""
+    kp = fc.keyframe_points
+    n = len(kp)
+    out = []
+    for prop, width in (("co", 2), ("handle_left", 2), ("handle_right", 2)):
+        buf = np.empty(width * n, dtype=np.float32)
+        kp.foreach_get(prop, buf)
+        out.append(buf)
+    buf = np.empty(n, dtype=np.int32)
+    kp.foreach_get("interpolation", buf)
+    out.append(buf.astype(np.float32))
+    return np.concatenate(out) if out else np.empty(0, dtype=np.float32)

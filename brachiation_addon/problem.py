@@ -1,0 +1,123 @@
+"""Read the simulation problem from the scene: rig settings + holder objects -> physics inputs.
+
+:func:`read_problem` is the only place that turns Blender data into ``physics`` dataclasses; it
+raises :class:`BrachiationError` naming what is wrong (no rig, a deleted or missing holder, a
+zero or negative size, an empty frame range, ...).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from ..physics.params import HolderLayout, PrimateParams, SimSettings, StartState
+from .errors import BrachiationError
+from .holders import find_holders, holder_position_m
+from .rig import check_rig, is_rig
+
+
+class Problem(NamedTuple):
+    params: PrimateParams
+    holders: HolderLayout
+    settings: SimSettings
+    start: StartState
+    frame_start: int
+    frame_end: int
+    fps: float
+
+
+def scene_fps(scene) -> float:
+    return scene.render.fps / scene.render.fps_base
+
+
+def frame_range(scene, rig):
+    s = rig.brachiation
+    if s.use_scene_range:
+        return scene.frame_start, scene.frame_end
+    return s.frame_start, s.frame_end
+
+
+def read_params(rig) -> PrimateParams:
+    p = rig.brachiation.primate
+    kw = {name: getattr(p, name) for name in (
+        "trunk_mass_kg", "trunk_length_m", "arm_mass_kg", "arm_length_m", "torque_limit_nm",
+        "shoulder_min_deg", "shoulder_max_deg", "joint_damping_nms", "max_joint_speed_rad_s")}
+    if not p.derive_com_inertia:
+        kw.update(trunk_com_m=p.trunk_com_m, trunk_inertia_kgm2=p.trunk_inertia_kgm2,
+                  arm_com_m=p.arm_com_m, arm_inertia_kgm2=p.arm_inertia_kgm2)
+    try:
+        return PrimateParams(**kw)
+    except ValueError as err:
+        raise BrachiationError(f"rig '{rig.name}' primate settings: {err}") from None
+
+
+def read_problem(scene, rig) -> Problem:
+    """(params, holders, settings, start, frame_start, frame_end, fps) for ``rig`` in ``scene``.
+
+    The start holder is ``rig.brachiation.start.holder``; the target is the next holder along +x.
+    """
+    if rig is None or not is_rig(rig):
+        raise BrachiationError("no brachiation rig given: add one with Add > Brachiation Primate")
+    if scene.objects.get(rig.name) != rig:
+        raise BrachiationError(f"rig '{rig.name}' is not in scene '{scene.name}'")
+    check_rig(rig)
+    s = rig.brachiation
+    params = read_params(rig)
+
+    holder_objs = find_holders(scene)
+    start_obj = s.start.holder
+    if start_obj is None:
+        raise BrachiationError(
+            f"rig '{rig.name}' has no start holder (it was deleted or never set): add holders "
+            "or pick one under Brachiation > Start")
+    if start_obj not in holder_objs:
+        raise BrachiationError(
+            f"start holder '{start_obj.name}' of rig '{rig.name}' is not a holder in scene "
+            f"'{scene.name}' (deleted or unmarked?)")
+    if len(holder_objs) < 2:
+        raise BrachiationError(
+            f"scene '{scene.name}' has {len(holder_objs)} holder(s); at least two (start and "
+            "target) are needed: add holders with Add > Brachiation Holders")
+    start_index = holder_objs.index(start_obj)
+    if start_index == len(holder_objs) - 1:
+        raise BrachiationError(
+            f"start holder '{start_obj.name}' is the last one along +x: there is nothing to grasp")
+    for obj in holder_objs:
+        r = obj.brachiation_holder.radius_m
+        if not r > 0.0:
+            raise BrachiationError(f"holder '{obj.name}' has radius {r!r} m; it must be positive")
+    radius_m = max(o.brachiation_holder.radius_m for o in holder_objs)
+    try:
+        layout = HolderLayout(positions_m=tuple(holder_position_m(o) for o in holder_objs),
+                              radius_m=radius_m, start_holder=start_index,
+                              start_hand=s.start.holding_hand)
+    except ValueError as err:
+        raise BrachiationError(f"holders: {err}") from None
+
+    sim = s.sim
+    try:
+        settings = SimSettings(timestep_s=sim.timestep_s, integrator=sim.integrator,
+                               grasp_tolerance_m=sim.grasp_tolerance_m,
+                               grasp_max_speed_m_s=sim.grasp_max_speed_m_s)
+    except ValueError as err:
+        raise BrachiationError(f"rig '{rig.name}' simulation settings: {err}") from None
+    st = s.start
+    try:
+        start = StartState(theta_h_deg=st.theta_h_deg,
+                           shoulder_deg=(st.shoulder_L_deg, st.shoulder_R_deg),
+                           theta_h_rate_deg_s=st.theta_h_rate_deg_s,
+                           shoulder_rate_deg_s=(st.shoulder_L_rate_deg_s, st.shoulder_R_rate_deg_s))
+    except ValueError as err:
+        raise BrachiationError(f"rig '{rig.name}' start state: {err}") from None
+    for hand, q in (("L", st.shoulder_L_deg), ("R", st.shoulder_R_deg)):
+        if not params.shoulder_min_deg <= q <= params.shoulder_max_deg:
+            raise BrachiationError(
+                f"start shoulder angle {hand} = {q:.1f} deg is outside the shoulder range "
+                f"{params.shoulder_min_deg:.0f}..{params.shoulder_max_deg:.0f} deg")
+
+    frame_start, frame_end = frame_range(scene, rig)
+    if frame_end <= frame_start:
+        raise BrachiationError(
+            f"frame range {frame_start}..{frame_end} is empty: the end frame must be after the start")
+    fps = scene_fps(scene)
+    if not fps > 0:
+        raise BrachiationError(f"scene '{scene.name}' frame rate {fps!r} must be positive")
+    return Problem(params, layout, settings, start, int(frame_start), int(frame_end), float(fps))

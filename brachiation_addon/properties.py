@@ -1,0 +1,221 @@
+"""Settings and outputs stored in the .blend (PropertyGroups: saved with the file, undo-able).
+
+* ``Object.brachiation`` (:class:`BrachiationRigSettings`) on the rig: the primate parameters,
+  the simulation settings, the start state, the controller, the frame range, the last results
+  and the bake bookkeeping.  ``is_rig`` marks the rig (found by this, never by name).
+* ``Object.brachiation.out`` (:class:`BrachiationOutputs`): the state outputs a bake keys as
+  F-curves (``brachiation.out.kinetic_energy_j`` ...) so that they show in the Graph Editor.
+* ``Object.brachiation_holder`` (:class:`BrachiationHolderSettings`): ``is_holder`` marks a holder.
+* ``PoseBone.brachiation`` (:class:`BrachiationBoneSettings`): the animatable shoulder torque
+  ``pose.bones["arm.L"].brachiation.torque_nm`` that the animator edits as an F-curve.
+"""
+from __future__ import annotations
+
+from dataclasses import fields
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from ..physics.params import PrimateParams, SimSettings, StartState
+
+_PRIMATE_DEFAULTS = {f.name: f.default for f in fields(PrimateParams)}
+_SIM_DEFAULTS = {f.name: f.default for f in fields(SimSettings)}
+_START_DEFAULTS = {f.name: f.default for f in fields(StartState)}
+
+#: Controller choices.  "mid", "high", "mid-low", "high-low" are added by later issues; the
+#: dispatch lives in ``bake.CONTROLLERS``.
+CONTROLLER_ITEMS = [
+    ('free', "Free swing", "Zero shoulder torque: the primate just swings (paper Table 2, FS)"),
+    ('low', "Low level", "Shoulder torques from the animator's torque F-curves (paper section 4.1)"),
+]
+
+
+def _d(name, table=_PRIMATE_DEFAULTS):
+    return float(table[name])
+
+
+def _is_holder_poll(_self, obj):
+    return obj.brachiation_holder.is_holder
+
+
+class BrachiationBoneSettings(bpy.types.PropertyGroup):
+    torque_nm: FloatProperty(
+        name="Shoulder Torque (N m)", description="Torque at this shoulder, positive flexes the "
+        "arm toward +x; animate it and edit its F-curve in the Graph Editor",
+        default=0.0, soft_min=-40.0, soft_max=40.0, options={'ANIMATABLE'})
+
+
+class BrachiationHolderSettings(bpy.types.PropertyGroup):
+    is_holder: BoolProperty(name="Is Holder", description="This object is a holder (bar or branch)",
+                            default=False)
+    radius_m: FloatProperty(name="Radius (m)", description="Holder radius", default=0.02,
+                            min=0.0, soft_min=0.005, soft_max=0.1, precision=3)
+
+
+class BrachiationPrimateSettings(bpy.types.PropertyGroup):
+    """Mirrors physics.PrimateParams (same names, same units)."""
+
+    trunk_mass_kg: FloatProperty(name="Trunk Mass (kg)", default=_d("trunk_mass_kg"), min=0.0,
+                                 soft_min=0.1, soft_max=50.0)
+    trunk_length_m: FloatProperty(name="Trunk Length (m)", default=_d("trunk_length_m"), min=0.0,
+                                  soft_min=0.05, soft_max=2.0, precision=3)
+    arm_mass_kg: FloatProperty(name="Arm Mass (kg)", default=_d("arm_mass_kg"), min=0.0,
+                               soft_min=0.05, soft_max=10.0)
+    arm_length_m: FloatProperty(name="Arm Length (m)", default=_d("arm_length_m"), min=0.0,
+                                soft_min=0.05, soft_max=2.0, precision=3)
+    derive_com_inertia: BoolProperty(
+        name="Derive COM and Inertia", default=True,
+        description="Centre of mass at the link middle and slender-rod inertia m L^2 / 12")
+    trunk_com_m: FloatProperty(name="Trunk COM (m)", description="Distance of the trunk's centre "
+                               "of mass from the shoulder", default=_d("trunk_length_m") / 2, min=0.0,
+                               precision=3)
+    trunk_inertia_kgm2: FloatProperty(name="Trunk Inertia (kg m^2)", default=0.0743, min=0.0,
+                                      precision=4)
+    arm_com_m: FloatProperty(name="Arm COM (m)", description="Distance of the arm's centre of mass "
+                             "from the shoulder", default=_d("arm_length_m") / 2, min=0.0, precision=3)
+    arm_inertia_kgm2: FloatProperty(name="Arm Inertia (kg m^2)", default=0.024, min=0.0, precision=4)
+    torque_limit_nm: FloatProperty(name="Torque Limit (N m)", default=_d("torque_limit_nm"), min=0.0,
+                                   soft_max=200.0)
+    shoulder_min_deg: FloatProperty(name="Shoulder Min (deg)", default=_d("shoulder_min_deg"),
+                                    soft_min=-180.0, soft_max=180.0)
+    shoulder_max_deg: FloatProperty(name="Shoulder Max (deg)", default=_d("shoulder_max_deg"),
+                                    soft_min=0.0, soft_max=360.0)
+    joint_damping_nms: FloatProperty(name="Joint Damping (N m s)", default=_d("joint_damping_nms"),
+                                     min=0.0, soft_max=5.0)
+    max_joint_speed_rad_s: FloatProperty(name="Max Joint Speed (rad/s)",
+                                         default=_d("max_joint_speed_rad_s"), min=0.0, soft_max=50.0)
+
+
+class BrachiationSimSettings(bpy.types.PropertyGroup):
+    """Mirrors physics.SimSettings."""
+
+    timestep_s: FloatProperty(name="Timestep (s)", default=_d("timestep_s", _SIM_DEFAULTS),
+                              min=0.0, soft_min=0.0005, max=0.02, precision=4, step=0.01)
+    integrator: EnumProperty(name="Integrator", default=_SIM_DEFAULTS["integrator"], items=[
+        (name, name, f"MuJoCo {name} integrator") for name in SimSettings.INTEGRATORS])
+    grasp_tolerance_m: FloatProperty(
+        name="Grasp Tolerance (m)", description="Largest palm-to-holder distance D_gt for a grasp",
+        default=_d("grasp_tolerance_m", _SIM_DEFAULTS), min=0.0, max=0.03, precision=3)
+    grasp_max_speed_m_s: FloatProperty(
+        name="Grasp Max Speed (m/s)", description="Fastest palm speed at which a grasp still holds",
+        default=_d("grasp_max_speed_m_s", _SIM_DEFAULTS), min=0.0, soft_max=10.0)
+
+
+class BrachiationStartSettings(bpy.types.PropertyGroup):
+    """The start state (physics.StartState) plus which hand holds which holder."""
+
+    holding_hand: EnumProperty(name="Holding Hand", default='L', items=[
+        ('L', "Left", "The left hand holds the start holder"),
+        ('R', "Right", "The right hand holds the start holder")])
+    holder: PointerProperty(name="Start Holder", type=bpy.types.Object, poll=_is_holder_poll,
+                            description="The holder held at the start; the target is the next "
+                            "holder along +x")
+    theta_h_deg: FloatProperty(name="Holding Arm Angle (deg)", default=_d("theta_h_deg", _START_DEFAULTS),
+                               description="theta_h: holding arm (hand to shoulder) from the "
+                               "downward vertical, positive with the shoulder ahead (+x)",
+                               soft_min=-180.0, soft_max=180.0)
+    theta_h_rate_deg_s: FloatProperty(name="Holding Arm Rate (deg/s)",
+                                      default=_d("theta_h_rate_deg_s", _START_DEFAULTS))
+    shoulder_L_deg: FloatProperty(name="Left Shoulder (deg)", default=180.0,
+                                  description="Left arm relative to the trunk: 0 along the trunk, "
+                                  "180 overhead")
+    shoulder_R_deg: FloatProperty(name="Right Shoulder (deg)", default=0.0,
+                                  description="Right arm relative to the trunk: 0 along the trunk, "
+                                  "180 overhead")
+    shoulder_L_rate_deg_s: FloatProperty(name="Left Shoulder Rate (deg/s)", default=0.0)
+    shoulder_R_rate_deg_s: FloatProperty(name="Right Shoulder Rate (deg/s)", default=0.0)
+
+
+class BrachiationResults(bpy.types.PropertyGroup):
+    has_results: BoolProperty(name="Has Results", default=False)
+    controller: StringProperty(name="Controller", default="")
+    grasp_success: BoolProperty(name="Grasp Success", default=False)
+    holders_reached: IntProperty(name="Holders Reached", default=0)
+    min_d_gt_m: FloatProperty(name="Smallest D_gt (m)", default=0.0, precision=3)
+    max_kinetic_energy_j: FloatProperty(name="Largest E_K (J)", default=0.0, precision=2)
+    max_potential_energy_j: FloatProperty(name="Largest E_P (J)", default=0.0, precision=2)
+    event_count: IntProperty(name="Events", default=0)
+    message: StringProperty(name="Message", default="")
+
+
+#: The output channels a bake keys: (property name, label).  Angles in degrees.
+OUTPUT_CHANNELS = [
+    ("kinetic_energy_j", "E_K (J)"),
+    ("potential_energy_j", "E_P (J, relative to the held holder)"),
+    ("total_energy_j", "Total Energy (J)"),
+    ("com_height_m", "COM Height (m, relative to the held holder)"),
+    ("d_gt_m", "D_gt (m)"),
+    ("theta_h_deg", "theta_h (deg)"),
+    ("alpha_deg", "alpha (deg)"),
+    ("gamma_deg", "gamma (deg)"),
+    ("shoulder_L_deg", "Left Shoulder (deg)"),
+    ("shoulder_R_deg", "Right Shoulder (deg)"),
+    ("trunk_rate_deg_s", "Trunk Angular Velocity (deg/s)"),
+    ("shoulder_L_rate_deg_s", "Left Shoulder Velocity (deg/s)"),
+    ("shoulder_R_rate_deg_s", "Right Shoulder Velocity (deg/s)"),
+    ("trunk_acc_deg_s2", "Trunk Angular Acceleration (deg/s^2)"),
+    ("shoulder_L_acc_deg_s2", "Left Shoulder Acceleration (deg/s^2)"),
+    ("shoulder_R_acc_deg_s2", "Right Shoulder Acceleration (deg/s^2)"),
+    ("torque_L_nm", "Applied Left Torque (N m)"),
+    ("torque_R_nm", "Applied Right Torque (N m)"),
+    ("actuator_work_j", "Actuator Work (J, cumulative)"),
+    ("holding_holder", "Held Holder (index, -1 none)"),
+]
+
+BrachiationOutputs = type("BrachiationOutputs", (bpy.types.PropertyGroup,), {
+    "__doc__": "Baked state outputs, one animatable float per channel (see OUTPUT_CHANNELS).",
+    "__annotations__": {
+        name: FloatProperty(name=label, default=0.0, options={'ANIMATABLE'})
+        for name, label in OUTPUT_CHANNELS
+    },
+})
+
+
+class BrachiationRigSettings(bpy.types.PropertyGroup):
+    is_rig: BoolProperty(name="Is Brachiation Rig", default=False,
+                         description="This armature is a brachiation primate")
+    primate: PointerProperty(type=BrachiationPrimateSettings)
+    sim: PointerProperty(type=BrachiationSimSettings)
+    start: PointerProperty(type=BrachiationStartSettings)
+    controller: EnumProperty(name="Controller", items=CONTROLLER_ITEMS, default='low')
+    use_scene_range: BoolProperty(name="Use Scene Frame Range", default=True)
+    frame_start: IntProperty(name="Start Frame", default=1, min=0)
+    frame_end: IntProperty(name="End Frame", default=96, min=0)
+    results: PointerProperty(type=BrachiationResults)
+    out: PointerProperty(type=BrachiationOutputs)
+    # Bake bookkeeping (see bake.py): markers the last bake wrote, and the stash of what was there
+    # (the written channels are listed on the action itself).
+    baked_markers: StringProperty(name="Baked Markers", default="[]",
+                                  description="JSON list of [name, frame] markers written by the last bake")
+    previous_action: PointerProperty(
+        name="Before Last Bake", type=bpy.types.Action,
+        description="A copy of the rig's action taken just before the last bake overwrote it")
+
+
+CLASSES = (
+    BrachiationBoneSettings,
+    BrachiationHolderSettings,
+    BrachiationPrimateSettings,
+    BrachiationSimSettings,
+    BrachiationStartSettings,
+    BrachiationResults,
+    BrachiationOutputs,
+    BrachiationRigSettings,
+)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.brachiation = PointerProperty(type=BrachiationRigSettings)
+    bpy.types.Object.brachiation_holder = PointerProperty(type=BrachiationHolderSettings)
+    bpy.types.PoseBone.brachiation = PointerProperty(type=BrachiationBoneSettings)
+
+
+def unregister() -> None:
+    del bpy.types.PoseBone.brachiation
+    del bpy.types.Object.brachiation_holder
+    del bpy.types.Object.brachiation
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

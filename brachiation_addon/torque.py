@@ -1,0 +1,110 @@
+"""The animator's shoulder-torque F-curves (low-level control, paper section 4.1).
+
+Each shoulder has one animatable torque, ``pose.bones["arm.L"].brachiation.torque_nm`` (and
+``arm.R``), keyed on the rig object's action in the "Brachiation Torque" group.  The physics
+runs at its own timestep; :func:`sample_torque` evaluates the curves at those sub-frame times
+(``fc.evaluate`` honours Bezier handles and modifiers).  Nothing here ever changes torque keys
+except :func:`add_default_torque_curve`, which the animator asks for explicitly.
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from ..physics.torque import SampledTorque
+from . import compat
+from .errors import BrachiationError
+from .fcurve_io import read_keys, sample_fcurve, write_keys
+from .rig import BONE_ARM, torque_data_path
+
+TORQUE_GROUP = "Brachiation Torque"
+
+#: The default torque curve as (time_s, torque_nm) keys per role.  A starting point to edit:
+#: the holding shoulder pumps the swing, the grasping shoulder lifts the free arm forward.
+DEFAULT_KEYS = {
+    "holding": [(0.0, 0.0), (0.4, -8.0), (0.8, 6.0), (1.2, 0.0)],
+    "grasping": [(0.0, 0.0), (0.3, 12.0), (0.7, 6.0), (1.2, 0.0)],
+}
+
+
+def torque_fcurve(rig, hand: str):
+    """The torque F-curve of the ``hand`` shoulder, or None when it is not animated."""
+    return compat.find_fcurve(rig, torque_data_path(hand), 0)
+
+
+def torque_fcurves(rig) -> Dict[str, object]:
+    return {hand: torque_fcurve(rig, hand) for hand in ("L", "R")}
+
+
+def add_default_torque_curve(rig, frame_start: int, fps: float, replace: bool = False,
+                             keys: Optional[Dict[str, Sequence]] = None) -> List[object]:
+    """Key a few Bezier torque keys per shoulder, starting at ``frame_start``; return the curves.
+
+    The roles follow the rig's start holding hand.  An existing torque curve is kept unless
+    ``replace`` is true (then its keys are replaced).  ``keys`` overrides :data:`DEFAULT_KEYS`.
+    """
+    keys = keys or DEFAULT_KEYS
+    holding = rig.brachiation.start.holding_hand
+    out = []
+    for hand in ("L", "R"):
+        role = "holding" if hand == holding else "grasping"
+        fc = torque_fcurve(rig, hand)
+        if fc is not None and len(fc.keyframe_points) and not replace:
+            out.append(fc)
+            continue
+        fc = compat.ensure_fcurve(rig, torque_data_path(hand), 0, TORQUE_GROUP)
+        t = np.array([k[0] for k in keys[role]], dtype=float)
+        v = np.array([k[1] for k in keys[role]], dtype=float)
+        write_keys(fc, frame_start + t * fps, v, interpolation='BEZIER')
+        out.append(fc)
+    return out
+
+
+def write_torque_keys(rig, hand: str, frames: Sequence[float], torques_nm: Sequence[float],
+                      interpolation: str = 'BEZIER'):
+    """Replace the ``hand`` shoulder's torque keys (for scripts and the headless command)."""
+    fc = compat.ensure_fcurve(rig, torque_data_path(hand), 0, TORQUE_GROUP)
+    write_keys(fc, frames, torques_nm, interpolation=interpolation)
+    return fc
+
+
+def check_torque_keys(rig) -> None:
+    """Raise BrachiationError naming the channel and frame of any NaN/infinite torque key."""
+    for hand, fc in torque_fcurves(rig).items():
+        if fc is None:
+            continue
+        frames, values = read_keys(fc)
+        bad = ~np.isfinite(values) | ~np.isfinite(frames)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise BrachiationError(
+                f"torque channel {fc.data_path} ({BONE_ARM[hand]}) has a non-finite key "
+                f"{values[i]!r} at frame {frames[i]:g}: fix or delete that key")
+
+
+def sample_torque(rig, times_s: np.ndarray, frame_start: int, fps: float) -> SampledTorque:
+    """The rig's torque curves evaluated at ``times_s`` (s after ``frame_start``), as SampledTorque.
+
+    A shoulder without a torque curve uses its (unanimated) property value.  Non-finite keys or
+    evaluations raise BrachiationError naming the channel and the frame.
+    """
+    check_torque_keys(rig)
+    times_s = np.asarray(times_s, dtype=float)
+    frames = frame_start + times_s * fps
+    cols = []
+    for hand in ("L", "R"):
+        fc = torque_fcurve(rig, hand)
+        if fc is None or fc.mute:
+            value = rig.pose.bones[BONE_ARM[hand]].brachiation.torque_nm
+            cols.append(np.full(times_s.size, float(value)))
+            continue
+        u = sample_fcurve(fc, frames)
+        bad = ~np.isfinite(u)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise BrachiationError(
+                f"torque channel {fc.data_path} evaluates to {u[i]!r} at frame {frames[i]:.3f}")
+        cols.append(u)
+    return SampledTorque(times_s=times_s, torques_nm=np.stack(cols, axis=1))

@@ -1,0 +1,15 @@
+"""Operators: thin wrappers over ``brachiation_addon`` (build, torque tools, simulate and bake)."""
+
+
+def register() -> None:
+    from . import build, torque, bake
+    build.register()
+    torque.register()
+    bake.register()
+
+
+def unregister() -> None:
+    from . import build, torque, bake
+    bake.unregister()
+    torque.unregister()
+    build.unregister()

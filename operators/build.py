@@ -1,0 +1,103 @@
+"""Scene building: Add Brachiation Primate, Add Holders (sidebar and Add menu)."""
+from __future__ import annotations
+
+from typing import Set
+
+import bpy
+from bpy.props import FloatProperty, IntProperty
+from bpy.types import Context, Operator
+
+from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.holders import add_holder_row
+from ..brachiation_addon.rig import build_primate
+from ..physics.params import PrimateParams
+
+_D = PrimateParams()
+
+
+class BRACHIATION_OT_add_primate(Operator):
+    bl_idname = "brachiation.add_primate"
+    bl_label = "Add Brachiation Primate"
+    bl_description = "Add a three-link primate rig (trunk, arm.L, arm.R) with its physics settings"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    trunk_length_m: FloatProperty(name="Trunk Length (m)", default=_D.trunk_length_m, min=0.05, max=5.0)
+    arm_length_m: FloatProperty(name="Arm Length (m)", default=_D.arm_length_m, min=0.05, max=5.0)
+    trunk_mass_kg: FloatProperty(name="Trunk Mass (kg)", default=_D.trunk_mass_kg, min=0.01, max=500.0)
+    arm_mass_kg: FloatProperty(name="Arm Mass (kg)", default=_D.arm_mass_kg, min=0.01, max=100.0)
+
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        if context.scene is None:
+            cls.poll_message_set("No scene")
+            return False
+        if context.mode != 'OBJECT':
+            cls.poll_message_set("Switch to Object Mode first")
+            return False
+        return True
+
+    def execute(self, context: Context) -> Set[str]:
+        params = PrimateParams(trunk_length_m=self.trunk_length_m, arm_length_m=self.arm_length_m,
+                               trunk_mass_kg=self.trunk_mass_kg, arm_mass_kg=self.arm_mass_kg)
+        cursor = context.scene.cursor.location
+        rig = build_primate(context.scene, params, location_m=(cursor.x, cursor.z))
+        for obj in context.view_layer.objects:
+            obj.select_set(False)
+        context.view_layer.objects.active = rig
+        rig.select_set(True)
+        self.report({'INFO'}, f"Added brachiation primate '{rig.name}'")
+        return {'FINISHED'}
+
+
+class BRACHIATION_OT_add_holders(Operator):
+    bl_idname = "brachiation.add_holders"
+    bl_label = "Add Brachiation Holders"
+    bl_description = "Add a row of holders (bars) along +X for the primate to swing between"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    count: IntProperty(name="Count", default=4, min=1, max=100)
+    spacing_m: FloatProperty(name="Spacing (m)", default=0.9, min=0.05, max=10.0)
+    height_m: FloatProperty(name="Height (m)", default=0.0, soft_min=-10.0, soft_max=10.0)
+    height_variation_m: FloatProperty(name="Height Variation (m)", default=0.0, min=0.0, max=5.0)
+    radius_m: FloatProperty(name="Radius (m)", default=0.02, min=0.002, max=0.5, precision=3)
+    seed: IntProperty(name="Seed", default=0, min=0)
+
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        if context.mode != 'OBJECT':
+            cls.poll_message_set("Switch to Object Mode first")
+            return False
+        return context.scene is not None
+
+    def execute(self, context: Context) -> Set[str]:
+        try:
+            objs = add_holder_row(context.scene, self.count, self.spacing_m, self.height_m,
+                                  self.height_variation_m, self.radius_m, self.seed,
+                                  start_x_m=context.scene.cursor.location.x)
+        except BrachiationError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Added {len(objs)} holders")
+        return {'FINISHED'}
+
+
+def menu_add(self, context: Context) -> None:
+    layout = self.layout
+    layout.separator()
+    layout.operator(BRACHIATION_OT_add_primate.bl_idname, icon='ARMATURE_DATA')
+    layout.operator(BRACHIATION_OT_add_holders.bl_idname, icon='MESH_CYLINDER')
+
+
+CLASSES = (BRACHIATION_OT_add_primate, BRACHIATION_OT_add_holders)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.VIEW3D_MT_add.append(menu_add)
+
+
+def unregister() -> None:
+    bpy.types.VIEW3D_MT_add.remove(menu_add)
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

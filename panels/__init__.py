@@ -1,0 +1,11 @@
+"""Panels: View3D > Sidebar > Brachiation."""
+
+
+def register() -> None:
+    from . import sidebar
+    sidebar.register()
+
+
+def unregister() -> None:
+    from . import sidebar
+    sidebar.unregister()

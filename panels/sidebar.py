@@ -1,0 +1,152 @@
+"""View3D > Sidebar > Brachiation: build, parameters, torque tools, simulate and bake, results."""
+from __future__ import annotations
+
+import bpy
+from bpy.types import Context, Panel
+
+from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.rig import find_rig
+from ..brachiation_addon.torque import torque_fcurve
+
+
+def _rig(context: Context):
+    try:
+        return find_rig(context.scene, prefer=context.active_object)
+    except BrachiationError:
+        return None
+
+
+class _Base:
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Brachiation"
+
+
+class _RigPanel(_Base):
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        return _rig(context) is not None
+
+
+class BRACHIATION_PT_main(_Base, Panel):
+    bl_label = "Brachiation"
+    bl_idname = "BRACHIATION_PT_main"
+
+    def draw(self, context: Context) -> None:
+        layout = self.layout
+        col = layout.column(align=True)
+        col.operator("brachiation.add_primate", icon='ARMATURE_DATA')
+        col.operator("brachiation.add_holders", icon='MESH_CYLINDER')
+        try:
+            rig = find_rig(context.scene, prefer=context.active_object)
+        except BrachiationError as err:
+            layout.label(text=str(err), icon='INFO')
+            return
+        layout.label(text=f"Rig: {rig.name}", icon='OUTLINER_OB_ARMATURE')
+
+
+class BRACHIATION_PT_parameters(_RigPanel, Panel):
+    bl_label = "Parameters"
+    bl_parent_id = "BRACHIATION_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context: Context) -> None:
+        s = _rig(context).brachiation
+        layout = self.layout
+        layout.use_property_split = True
+        p = s.primate
+        col = layout.column(heading="Primate")
+        for name in ("trunk_mass_kg", "trunk_length_m", "arm_mass_kg", "arm_length_m",
+                     "derive_com_inertia"):
+            col.prop(p, name)
+        sub = col.column()
+        sub.enabled = not p.derive_com_inertia
+        for name in ("trunk_com_m", "trunk_inertia_kgm2", "arm_com_m", "arm_inertia_kgm2"):
+            sub.prop(p, name)
+        for name in ("torque_limit_nm", "shoulder_min_deg", "shoulder_max_deg",
+                     "joint_damping_nms", "max_joint_speed_rad_s"):
+            col.prop(p, name)
+        col = layout.column(heading="Simulation")
+        for name in ("timestep_s", "integrator", "grasp_tolerance_m", "grasp_max_speed_m_s"):
+            col.prop(s.sim, name)
+        col = layout.column(heading="Start")
+        for name in ("holding_hand", "holder", "theta_h_deg", "theta_h_rate_deg_s",
+                     "shoulder_L_deg", "shoulder_R_deg", "shoulder_L_rate_deg_s",
+                     "shoulder_R_rate_deg_s"):
+            col.prop(s.start, name)
+
+
+class BRACHIATION_PT_torque(_RigPanel, Panel):
+    bl_label = "Torque Curves"
+    bl_parent_id = "BRACHIATION_PT_main"
+
+    def draw(self, context: Context) -> None:
+        rig = _rig(context)
+        layout = self.layout
+        layout.operator("brachiation.add_default_torque", icon='GRAPH')
+        for hand, bone in (("L", "arm.L"), ("R", "arm.R")):
+            row = layout.row()
+            row.prop(rig.pose.bones[bone].brachiation, "torque_nm", text=f"{bone} Torque (N m)")
+            fc = torque_fcurve(rig, hand)
+            row.label(text=f"{len(fc.keyframe_points)} keys" if fc else "not animated")
+        layout.label(text="Edit the curves in the Graph Editor", icon='INFO')
+
+
+class BRACHIATION_PT_bake(_RigPanel, Panel):
+    bl_label = "Simulate and Bake"
+    bl_parent_id = "BRACHIATION_PT_main"
+
+    def draw(self, context: Context) -> None:
+        s = _rig(context).brachiation
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(s, "controller")
+        layout.prop(s, "use_scene_range")
+        col = layout.column(align=True)
+        col.enabled = not s.use_scene_range
+        col.prop(s, "frame_start")
+        col.prop(s, "frame_end")
+        layout.operator("brachiation.simulate_bake", icon='PHYSICS')
+        layout.operator("brachiation.restore_bake", icon='LOOP_BACK')
+
+
+class BRACHIATION_PT_results(_RigPanel, Panel):
+    bl_label = "Results"
+    bl_parent_id = "BRACHIATION_PT_main"
+
+    def draw(self, context: Context) -> None:
+        rig = _rig(context)
+        r = rig.brachiation.results
+        layout = self.layout
+        if not r.has_results:
+            layout.label(text="Not baked yet")
+            return
+        col = layout.column(align=True)
+        col.label(text=f"Controller: {r.controller}")
+        col.label(text=f"Grasp success: {'yes' if r.grasp_success else 'no'}",
+                  icon='CHECKMARK' if r.grasp_success else 'X')
+        col.label(text=f"Holders reached: {r.holders_reached}")
+        col.label(text=f"Smallest D_gt: {r.min_d_gt_m:.3f} m")
+        col.label(text=f"Largest E_K: {r.max_kinetic_energy_j:.2f} J")
+        col.label(text=f"Largest E_P: {r.max_potential_energy_j:.2f} J")
+        col.label(text=f"Events: {r.event_count} (timeline markers)")
+        box = layout.box()
+        box.label(text="At the current frame")
+        out = rig.brachiation.out
+        for name in ("kinetic_energy_j", "potential_energy_j", "d_gt_m", "theta_h_deg",
+                     "alpha_deg", "gamma_deg"):
+            box.prop(out, name)
+
+
+CLASSES = (BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_torque,
+           BRACHIATION_PT_bake, BRACHIATION_PT_results)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
