@@ -1,0 +1,200 @@
+"""Parallel evaluation of many open-loop torque candidates from one state (paper section 4.3).
+
+The high-level controller (:mod:`physics.optimise`) scores dozens of torque curves per
+generation.  They all start from the same simulator state and hold the same grip, so they run
+as one call of MuJoCo's native multi-threaded ``mujoco.rollout`` (one ``MjData`` per thread,
+a persistent thread pool), and everything the objectives need is computed afterwards from the
+returned states with vectorised numpy over (candidate, step): palm positions and velocities,
+kinetic and potential energy, angular momentum about the holding hand.  No per-step Python.
+
+Grip pitfall (../shared/notes/mujoco-backend.md): ``rollout`` resets ``eq_active`` to the
+model's ``eq_active0`` and the mocap bodies to their model positions unless they are part of
+the control, so the control spec is ``mjSTATE_CTRL | mjSTATE_EQ_ACTIVE | mjSTATE_MOCAP_POS``
+with the grip columns held at the snapshot's values on every step.
+
+Shapes: K candidates, n steps.  ``torques_nm`` (K, n, 2) is the torque applied over step k
+(from t0 + k dt to t0 + (k+1) dt), exactly as :meth:`physics.Simulator.run` applies a
+:class:`physics.SampledTorque`; the returned ``qpos``/``qvel`` (K, n, 5) are the states after
+steps 1 .. n (time t0 + (k+1) dt for index k).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from . import kinematics as kin
+from .params import GRAVITY_M_S2, HANDS, PrimateParams
+
+STATE_SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+CONTROL_SPEC = (int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
+                | int(mujoco.mjtState.mjSTATE_MOCAP_POS))
+QPOS_ADR = 1  # FULLPHYSICS layout: time, qpos (nq), qvel (nv), ...
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """A simulator state to start candidates from.
+
+    ``state`` (FULLPHYSICS vector), ``control`` (CTRL | EQ_ACTIVE | MOCAP_POS vector, the ctrl
+    part is overwritten per step), ``time_s``, the holding hand and holder, the target holder
+    (-1 none) and the grip anchor ``pivot_xz`` (where the holding palm is pinned).
+    """
+
+    state: np.ndarray
+    control: np.ndarray
+    time_s: float
+    holding_hand: str
+    holding_holder: int
+    target_holder: int
+    pivot_xz: np.ndarray
+
+    @property
+    def qpos(self) -> np.ndarray:
+        return self.state[QPOS_ADR:QPOS_ADR + 5]
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self.state[QPOS_ADR + 5:QPOS_ADR + 10]
+
+    @property
+    def free_hand(self) -> str:
+        return kin.other_hand(self.holding_hand)
+
+    def with_state(self, state: np.ndarray, time_s: float) -> "Snapshot":
+        """The same grip with another physics state (e.g. a rollout's state at some step)."""
+        return Snapshot(np.array(state, dtype=float), self.control, float(time_s), self.holding_hand,
+                        self.holding_holder, self.target_holder, self.pivot_xz)
+
+
+def snapshot(sim) -> Snapshot:
+    """Snapshot of a :class:`physics.Simulator` holding with exactly one hand."""
+    m, d = sim.model, sim.data
+    hands = sim.holding_hands()
+    if len(hands) != 1:
+        raise ValueError(f"the optimiser starts from a state holding with one hand, got {hands!r}")
+    hand = hands[0]
+    state = np.empty(mujoco.mj_stateSize(m, STATE_SPEC))
+    control = np.empty(mujoco.mj_stateSize(m, CONTROL_SPEC))
+    mujoco.mj_getState(m, d, state, STATE_SPEC)
+    mujoco.mj_getState(m, d, control, CONTROL_SPEC)
+    pivot = np.array(d.mocap_pos[sim.index.grip_mocap[hand]][[0, 2]], dtype=float)
+    return Snapshot(state, control, float(sim.time_s), hand, int(sim.holding[hand]),
+                    -1 if sim.target is None else int(sim.target), pivot)
+
+
+class BatchEvaluator:
+    """Runs K open-loop torque candidates from one :class:`Snapshot` on ``nthread`` threads.
+
+    ``nthread`` 1 runs on the calling thread (no pool); more uses ``mujoco.rollout.Rollout`` with
+    one MjData per thread.  Results do not depend on the thread count (each rollout starts from
+    the full physics state with a cold solver warm start).  Use as a context manager or call
+    :meth:`close`.
+    """
+
+    def __init__(self, model: mujoco.MjModel, nthread: int = 2):
+        if not (isinstance(nthread, int) and nthread >= 1):
+            raise ValueError(f"nthread must be a positive integer, got {nthread!r}")
+        self.model = model
+        self.nthread = nthread
+        self._datas = [mujoco.MjData(model) for _ in range(nthread)]
+        self._roller = mj_rollout.Rollout(nthread=0 if nthread == 1 else nthread)
+        self.nstate = mujoco.mj_stateSize(model, STATE_SPEC)
+        self.ncontrol = mujoco.mj_stateSize(model, CONTROL_SPEC)
+        self.steps_run = 0
+        self.candidates_run = 0
+
+    def __enter__(self) -> "BatchEvaluator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._roller is not None:
+            self._roller.close()
+            self._roller = None
+
+    def run(self, snap: Snapshot, torques_nm: np.ndarray):
+        """Roll out ``torques_nm`` (K, n, 2) from ``snap``.
+
+        Returns ``(qpos, qvel, states)``: (K, n, 5), (K, n, 5) and the full physics states
+        (K, n, nstate) after each step.
+        """
+        u = np.asarray(torques_nm, dtype=float)
+        if u.ndim != 3 or u.shape[2] != 2:
+            raise ValueError(f"torques_nm must have shape (K, n, 2), got {u.shape}")
+        K, n = u.shape[:2]
+        control = np.empty((K, n, self.ncontrol))
+        control[:] = snap.control
+        control[:, :, :2] = u
+        x0 = np.broadcast_to(snap.state, (K, self.nstate)).copy()
+        states = np.empty((K, n, self.nstate))
+        sens = np.empty((K, n, 0))
+        chunk = max(1, -(-K // (4 * self.nthread))) if self.nthread > 1 else None
+        self._roller.rollout([self.model] * K, self._datas, x0, control, control_spec=CONTROL_SPEC,
+                             skip_checks=True, nstep=n, initial_warmstart=None, state=states,
+                             sensordata=sens, chunk_size=chunk)
+        self.steps_run += K * n
+        self.candidates_run += K
+        qpos = states[:, :, QPOS_ADR:QPOS_ADR + 5]
+        qvel = states[:, :, QPOS_ADR + 5:QPOS_ADR + 10]
+        return qpos, qvel, states
+
+
+# -- vectorised whole-body quantities (any leading shape) ---------------------------------------
+def _links(qpos, qvel, params: PrimateParams):
+    s, s_dot = qpos[..., 0:2], qvel[..., 0:2]
+    phi, phi_dot = qpos[..., 2], qvel[..., 2]
+    trunk, arm = params.trunk, params.arm
+    for angle, rate, link in ((phi, phi_dot, trunk),
+                              (phi + qpos[..., 3], phi_dot + qvel[..., 3], arm),
+                              (phi + qpos[..., 4], phi_dot + qvel[..., 4], arm)):
+        sin, cos = np.sin(angle), np.cos(angle)
+        r = np.stack([s[..., 0] + link.com_m * sin, s[..., 1] - link.com_m * cos], axis=-1)
+        v = np.stack([s_dot[..., 0] + link.com_m * rate * cos, s_dot[..., 1] + link.com_m * rate * sin], axis=-1)
+        yield link, r, v, rate
+
+
+def kinetic_energy_j(qpos, qvel, params: PrimateParams):
+    """E_K = sum over links of 1/2 m |v_com|^2 + 1/2 I w^2 (J)."""
+    total = 0.0
+    for link, _r, v, rate in _links(qpos, qvel, params):
+        total = total + 0.5 * link.mass_kg * np.sum(v * v, axis=-1) + 0.5 * link.inertia_kgm2 * rate * rate
+    return total
+
+
+def potential_energy_j(qpos, params: PrimateParams, ref_z_m: float):
+    """E_P = M g (z_com - ref_z_m) (J), relative to the held holder's height."""
+    return params.total_mass_kg * GRAVITY_M_S2 * (kin.com_pos(qpos, params)[..., 1] - ref_z_m)
+
+
+def angular_momentum(qpos, qvel, params: PrimateParams, pivot_xz):
+    """Whole-body angular momentum about ``pivot_xz`` (kg m^2/s), + rotating toward +x."""
+    pivot = np.asarray(pivot_xz, dtype=float)
+    total = 0.0
+    for link, r, v, rate in _links(qpos, qvel, params):
+        rel = r - pivot
+        total = total + link.mass_kg * (rel[..., 0] * v[..., 1] - rel[..., 1] * v[..., 0]) + link.inertia_kgm2 * rate
+    return total
+
+
+def grasp_scan(qpos, qvel, params: PrimateParams, hand: str, target_xz, tol_m: float, vmax_m_s: float):
+    """The simulator's grasp rule over (K, n) states: first step with the ``hand`` palm within
+    ``tol_m`` of ``target_xz`` and slower than ``vmax_m_s``.
+
+    Returns ``(d_gt (K, n), palm_speed (K, n), first_index (K,) or -1)``.
+    """
+    p = kin.palm_pos(qpos, params, hand)
+    d = np.hypot(p[..., 0] - target_xz[0], p[..., 1] - target_xz[1])
+    speed = np.linalg.norm(kin.palm_vel(qpos, qvel, params, hand), axis=-1)
+    ok = (d <= tol_m) & (speed <= vmax_m_s)
+    first = np.where(ok.any(axis=-1), np.argmax(ok, axis=-1), -1)
+    return d, speed, first
+
+
+__all__ = ["Snapshot", "snapshot", "BatchEvaluator", "kinetic_energy_j", "potential_energy_j",
+           "angular_momentum", "grasp_scan", "STATE_SPEC", "CONTROL_SPEC", "HANDS"]
