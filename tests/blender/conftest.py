@@ -58,3 +58,51 @@ def empty_scene():
 @pytest.fixture
 def tmp_blend(tmp_path):
     return str(tmp_path / "scene.blend")
+
+
+class _Modules:
+    """The extension's modules, imported under their real ``bl_ext`` package name."""
+
+    def __getattr__(self, name):
+        import importlib
+        sub = {"physics": "physics", "operators": "operators"}.get(name, f"brachiation_addon.{name}")
+        return importlib.import_module(f"{MODULE}.{sub}")
+
+
+@pytest.fixture
+def mods(ext):
+    """``mods.rig``, ``mods.holders``, ``mods.bake``, ... ``mods.physics``."""
+    return _Modules()
+
+
+#: A free swing (zero torque) from theta_h = -40 deg with the left hand on holder 0 at (0, 0):
+#: the right palm comes almost to rest at about t = 1.0 s (frame 25 at 24 fps, start frame 1)
+#: near (0.861, -0.794).  ``grasp_scene`` puts holder 1 there, so the right hand grasps it.
+GRASP_START_THETA_H_DEG = -40.0
+
+
+@pytest.fixture
+def grasp_scene(mods, empty_scene):
+    """Scene with holders 0, 1 (where the free swing's right palm stops), 2 and a rig.
+
+    Returns (scene, rig, holder objects).  Frame range 1..49 at 24 fps (2 s).
+    """
+    ph = mods.physics
+    params = ph.PrimateParams()
+    start = ph.StartState(theta_h_deg=GRASP_START_THETA_H_DEG)
+    probe = ph.Simulator(params, ph.HolderLayout(((0.0, 0.0), (5.0, 0.0))), ph.SimSettings(),
+                         start).run(None, 2.0, sample_dt_s=1 / 24)
+    import numpy as np
+    speed = np.linalg.norm(probe.palm_vel_m_s[:, 1], axis=1)
+    i = int(np.argmin(np.where((probe.time_s > 0.5) & (probe.time_s < 1.5), speed, np.inf)))
+    x1, z1 = probe.palm_pos_m[i, 1]
+    scene = empty_scene
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    scene.frame_start, scene.frame_end = 1, 49
+    hs = [mods.holders.add_holder(scene, 0.0, 0.0, 0.02),
+          mods.holders.add_holder(scene, float(x1), float(z1), 0.02),
+          mods.holders.add_holder(scene, float(x1) + 0.9, float(z1), 0.02)]
+    rig = mods.rig.build_primate(scene, params)
+    rig.brachiation.start.theta_h_deg = GRASP_START_THETA_H_DEG
+    rig.brachiation.controller = 'free'
+    return scene, rig, hs

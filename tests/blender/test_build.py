@@ -1,0 +1,85 @@
+"""Building the rig and holders (issue 3, item 2)."""
+import math
+
+import bpy
+import pytest
+
+
+def test_rig_bones_meshes_and_settings(mods, empty_scene):
+    params = mods.physics.PrimateParams(trunk_length_m=0.5, arm_length_m=0.7, arm_mass_kg=0.9)
+    rig = mods.rig.build_primate(empty_scene, params, location_m=(1.0, 2.0))
+    assert rig.type == 'ARMATURE' and rig.brachiation.is_rig
+    assert {b.name for b in rig.data.bones} == {"trunk", "arm.L", "arm.R"}
+    assert rig.data.bones["trunk"].length == pytest.approx(0.5, abs=1e-6)
+    assert rig.data.bones["arm.L"].length == pytest.approx(0.7, abs=1e-6)
+    assert rig.data.bones["arm.R"].length == pytest.approx(0.7, abs=1e-6)
+    assert tuple(rig.location) == pytest.approx((1.0, 0.0, 2.0))
+    parts = {o["brachiation_part"]: o for o in empty_scene.objects if "brachiation_part" in o}
+    assert set(parts) == {"trunk", "arm.L", "arm.R"}
+    for bone, part in parts.items():
+        assert part.parent == rig and part.parent_type == 'BONE' and part.parent_bone == bone
+        assert part.type == 'MESH' and len(part.data.vertices) > 0
+    p = rig.brachiation.primate
+    assert p.trunk_length_m == pytest.approx(0.5) and p.arm_length_m == pytest.approx(0.7)
+    assert p.arm_mass_kg == pytest.approx(0.9)
+    read = mods.problem.read_params(rig).as_dict()
+    for name, value in params.as_dict().items():  # Blender stores 32-bit floats
+        assert read[name] == (None if value is None else pytest.approx(value, rel=1e-6)), name
+
+
+def test_meshes_follow_the_bones(mods, empty_scene):
+    """A mesh's far end sits at its bone's tail, in the rest pose and when the arm is posed."""
+    rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
+    arm = next(o for o in empty_scene.objects if o.get("brachiation_part") == "arm.R")
+    k, sign = mods.rig.hinge_axis(rig, "arm.R")
+    rig.pose.bones["arm.R"].rotation_euler[k] = -sign * math.radians(90.0)  # q_R = 90 deg: forward
+    bpy.context.view_layer.update()
+    tail = rig.matrix_world @ rig.pose.bones["arm.R"].tail
+    assert (tail.x, tail.z) == pytest.approx((0.6, 0.0), abs=1e-5)
+    far_end = max((arm.matrix_world @ v.co for v in arm.data.vertices), key=lambda v: v.x)
+    assert far_end.x == pytest.approx(0.6, abs=1e-5)
+
+
+def test_holder_row(mods, empty_scene):
+    hs = mods.holders.add_holder_row(empty_scene, 4, 0.8, 1.5, height_variation_m=0.1, seed=3)
+    assert len(hs) == 4
+    coll = bpy.data.collections["Brachiation Holders"]
+    assert all(h.name in coll.objects for h in hs)
+    xs = [h.location.x for h in hs]
+    assert xs == pytest.approx([0.0, 0.8, 1.6, 2.4])
+    assert hs[0].location.z == pytest.approx(1.5)
+    assert all(abs(h.location.z - 1.5) <= 0.1 + 1e-9 for h in hs)
+    assert len({round(h.location.z, 6) for h in hs}) > 1
+    again = mods.holders.add_holder_row(bpy.data.scenes.new("other"), 4, 0.8, 1.5, 0.1, seed=3)
+    assert [h.location.z for h in again] == pytest.approx([h.location.z for h in hs])
+
+
+def test_holders_found_by_marker_not_name(mods, empty_scene):
+    hs = mods.holders.add_holder_row(empty_scene, 3, 1.0, 0.0)
+    hs[0].name = "Branch"                       # renamed: still a holder
+    hs[2].location.x = -1.0                     # moved: the order follows +x
+    impostor = bpy.data.objects.new("Holder.999", None)  # named like one: not a holder
+    empty_scene.collection.objects.link(impostor)
+    found = mods.holders.find_holders(empty_scene)
+    assert found == [hs[2], hs[0], hs[1]]
+
+
+def test_rig_gets_start_holder_and_is_found_by_marker(mods, empty_scene):
+    hs = mods.holders.add_holder_row(empty_scene, 3, 1.0, 0.0)
+    rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
+    assert rig.brachiation.start.holder == hs[0]
+    rig.name = "Gibbon"
+    assert mods.rig.find_rig(empty_scene) == rig
+
+
+def test_add_operators(mods, empty_scene):
+    assert bpy.ops.brachiation.add_holders(count=3, spacing_m=0.9) == {'FINISHED'}
+    assert bpy.ops.brachiation.add_primate() == {'FINISHED'}
+    rig = mods.rig.find_rig(empty_scene)
+    assert len(mods.holders.find_holders(empty_scene)) == 3
+    assert bpy.context.view_layer.objects.active == rig
+    assert bpy.ops.brachiation.add_default_torque() == {'FINISHED'}
+    for hand in "LR":
+        fc = mods.torque.torque_fcurve(rig, hand)
+        assert fc is not None and 2 <= len(fc.keyframe_points) <= 8
+        assert all(kp.interpolation == 'BEZIER' for kp in fc.keyframe_points)
