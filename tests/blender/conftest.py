@@ -106,3 +106,11 @@ def grasp_scene(mods, empty_scene):
     rig.brachiation.start.theta_h_deg = GRASP_START_THETA_H_DEG
     rig.brachiation.controller = 'free'
     return scene, rig, hs
+
+
+@pytest.fixture
+def toggle():
+    """(enable, disable, module name) for registration tests; re-enables afterwards."""
+    yield enable, disable, MODULE
+    if not hasattr(bpy.types.Object, "brachiation"):
+        enable()
