@@ -186,17 +186,18 @@ def output_values(traj: Trajectory) -> Dict[str, np.ndarray]:
 def _stash_action(rig) -> None:
     action = compat.action_of(rig)
     s = rig.brachiation
-    old = s.previous_action
     if action is None:
         return
+    old = s.previous_action
+    if old is not None and old != action:
+        # Keep one stash: drop the older one unless something else still uses it.
+        s.previous_action = None
+        if old.users <= int(old.use_fake_user):
+            bpy.data.actions.remove(old)
     copy = action.copy()
     copy.name = f"{action.name}.before_bake"
     copy.use_fake_user = True
     s.previous_action = copy
-    if old is not None and old != action:
-        # Drop the older stash unless something else still uses it.
-        if old.users <= 1 + int(old.use_fake_user):
-            bpy.data.actions.remove(old)
 
 
 BAKED_CHANNELS_KEY = "brachiation_baked_channels"
