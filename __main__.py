@@ -1,0 +1,59 @@
+"""``python -m brachiation <command> ...``: the extension's command line, from the bpy module.
+
+In Blender the command runs as ``blender --background [file.blend] --command brachiation ...``
+(registered with ``bpy.utils.register_cli_command`` in brachiation_addon/cli.py).  The bpy
+module never parses argv, so this entry point does what Blender would: it isolates the user
+resources in a temporary directory (before bpy is imported), registers a development extension
+repository whose folder holds this source tree as ``brachiation``, enables the extension as
+``bl_ext.dev.brachiation`` exactly as Blender does, and calls the SAME handler that the
+extension registered, with the same arguments.  ``make setup`` (tools/dev_link.py) provides the
+``brachiation`` link in the venv.
+"""
+import os
+import sys
+import tempfile
+
+REPO_MODULE = "dev"
+EXTENSION_ID = "brachiation"
+
+
+def _fail(message: str) -> "NoReturn":
+    print(f"{EXTENSION_ID}: error: {' '.join(message.split())}", file=sys.stderr)
+    sys.exit(1)
+
+
+def _extension_parent(source_dir: str) -> str:
+    """A folder that holds the source tree under the extension id (a link if need be)."""
+    if os.path.basename(source_dir) == EXTENSION_ID:
+        return os.path.dirname(source_dir)
+    parent = tempfile.mkdtemp(prefix="brachiation_repo_")
+    os.symlink(source_dir, os.path.join(parent, EXTENSION_ID), target_is_directory=True)
+    return parent
+
+
+def main(argv) -> int:
+    if "bpy" in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
+        # Too late to isolate this process: start a clean one.
+        env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="brachiation_user_"))
+        os.execve(sys.executable, [sys.executable, "-m", EXTENSION_ID, *argv], env)
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="brachiation_user_"))
+
+    import bpy
+    import addon_utils
+
+    source_dir = os.path.dirname(os.path.abspath(__file__))
+    bpy.context.preferences.extensions.repos.new(
+        name=REPO_MODULE, module=REPO_MODULE, custom_directory=_extension_parent(source_dir),
+        source='USER')
+    module = f"bl_ext.{REPO_MODULE}.{EXTENSION_ID}"
+    errors = []
+    if addon_utils.enable(module, default_set=True, handle_error=errors.append) is None:
+        reason = f"{type(errors[0]).__name__}: {errors[0]}" if errors else "unknown reason"
+        _fail(f"could not enable the extension {module}: {reason}")
+    import importlib
+    cli = importlib.import_module(f"{module}.brachiation_addon.cli")
+    return cli.handle(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

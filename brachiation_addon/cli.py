@@ -1,0 +1,272 @@
+"""The headless command: ``blender --background [file.blend] --command brachiation bake ...``.
+
+:func:`register` registers :func:`handle` with ``bpy.utils.register_cli_command``; the bpy
+module (which never parses argv) reaches the same handler through the repository's root
+``__main__.py`` (``python -m brachiation bake ...``).  Usage::
+
+    brachiation bake [--spec SPEC.json] [--blend FILE.blend | FILE.blend]
+                     [--controller free|low] --out OUT.blend --report REPORT.json
+                     [--render PREVIEW.png]
+
+With ``--spec`` the scene is built from SPEC.json (spec.py) in an empty file; with a .blend
+alone, that file's rig, holders and torque F-curves are baked as they are.  Then the scene is
+simulated and baked with the same ``bake.simulate_and_bake`` the sidebar operator uses, the
+report (report.py) and, with ``--render``, a stroboscopic preview (preview.py) are written.
+
+Exit status 0 on success.  On any failure: a single line ``brachiation: error: <reason>`` on
+stderr, a non-zero status (2 for bad arguments or input, 1 for an internal error), and no
+output file is left half-written: every output goes to a temporary file in its folder first and
+is moved into place (``os.replace``) only after all of them succeeded.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from typing import Dict, List, Optional, Sequence
+
+import bpy
+
+from .errors import BrachiationError
+
+COMMAND = "brachiation"
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_BAD_INPUT = 2
+
+_cli_handle = None
+
+
+class UsageError(BrachiationError):
+    """Bad command-line arguments."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises (one line) instead of printing usage and calling sys.exit."""
+
+    def error(self, message: str) -> None:  # noqa: D401 (argparse API)
+        raise UsageError(f"{message} (see: {self.prog} --help)")
+
+
+def controller_names() -> List[str]:
+    """Controllers the bake knows (``bake.CONTROLLERS``, the one registry)."""
+    from .bake import CONTROLLERS
+    return list(CONTROLLERS)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=COMMAND, description="Brachiation for Blender, headless.")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
+    sub.required = True
+    bake = sub.add_parser(
+        "bake", help="build (from SPEC.json) or open a scene, simulate, bake, report",
+        description="Simulate and bake a brachiation scene headless and write a JSON report.")
+    bake.add_argument("blend_positional", nargs="?", metavar="FILE.blend",
+                      help="a .blend to bake (same as --blend)")
+    bake.add_argument("--blend", help="a .blend whose rig, holders and torque curves are baked")
+    bake.add_argument("--spec", help="SPEC.json scene description (see README)")
+    bake.add_argument("--controller", choices=controller_names(), default=None,
+                      help="controller (default: the spec's controller.type, or the rig's setting)")
+    bake.add_argument("--out", required=True, help="the baked .blend to write")
+    bake.add_argument("--report", required=True, help="REPORT.json to write")
+    bake.add_argument("--render", help="PREVIEW.png: a stroboscopic Workbench preview")
+    bake.add_argument("--preview-samples", type=int, default=None, metavar="N",
+                      help="poses drawn in the preview (default: about one per 0.25 s, at most 16)")
+    return parser
+
+
+# -- the bake action -----------------------------------------------------------------------------
+def _abs(path: Optional[str]) -> Optional[str]:
+    return None if path is None else os.path.abspath(os.path.expanduser(path))
+
+
+def _check_output(option: str, path: str, suffix: str) -> None:
+    if not path.lower().endswith(suffix):
+        raise UsageError(f"{option} {path}: expected a {suffix} file name")
+    if os.path.isdir(path):
+        raise UsageError(f"{option} {path}: is a directory")
+
+
+def _temp_path(path: str, suffix: str) -> str:
+    folder = os.path.dirname(path)
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=suffix, dir=folder)
+    os.close(fd)
+    os.unlink(tmp)  # Blender writes it itself
+    return tmp
+
+
+def _open_blend(path: str) -> None:
+    if not os.path.isfile(path):
+        raise UsageError(f"{path}: no such .blend file")
+    if bpy.data.filepath and os.path.samefile(bpy.data.filepath, path):
+        return  # Blender already loaded it (blender --background FILE.blend --command ...)
+    try:
+        bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+    except RuntimeError as err:
+        raise BrachiationError(f"{path}: cannot open: {str(err).strip().splitlines()[-1]}") from None
+
+
+def _save_blend(path: str) -> None:
+    result = bpy.ops.wm.save_as_mainfile(filepath=path, copy=True, check_existing=False)
+    if 'FINISHED' not in result or not os.path.isfile(path):
+        raise BrachiationError(f"could not write {path}")
+
+
+def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
+    """Run ``bake`` for parsed ``args``; return the report dict.  Raises BrachiationError."""
+    from .bake import simulate_and_bake
+    from .preview import render_preview
+    from .report import build_report, write_json_atomic
+    from .rig import find_rig, is_rig
+    from .spec import build_scene, load_spec
+
+    t_start = time.perf_counter()
+    if args.blend and args.blend_positional and _abs(args.blend) != _abs(args.blend_positional):
+        raise UsageError(f"two .blend files given ({args.blend_positional}, {args.blend})")
+    blend = _abs(args.blend or args.blend_positional)
+    spec_path = _abs(args.spec)
+    out_path, report_path, render_path = _abs(args.out), _abs(args.report), _abs(args.render)
+    if blend is None and spec_path is None:
+        raise UsageError("nothing to bake: give --spec SPEC.json or a .blend")
+    if blend is not None and not blend.lower().endswith(".blend"):
+        raise UsageError(f"{blend}: expected a .blend file")
+    _check_output("--out", out_path, ".blend")
+    _check_output("--report", report_path, ".json")
+    if render_path is not None:
+        _check_output("--render", render_path, ".png")
+    if blend is not None and out_path == blend:
+        raise UsageError(f"--out {out_path}: would overwrite the input .blend")
+    if len({out_path, report_path, render_path} - {None}) != 3 - (render_path is None):
+        raise UsageError("--out, --report and --render must be different files")
+    if args.preview_samples is not None and not 2 <= args.preview_samples <= 64:
+        raise UsageError(f"--preview-samples: expected 2..64, got {args.preview_samples}")
+
+    # Validate the spec before touching the Blender file.
+    spec = load_spec(spec_path, args.controller, controller_names()) if spec_path else None
+
+    if blend is not None:
+        _open_blend(blend)
+    else:
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    scene = bpy.context.scene
+
+    if spec is not None:
+        existing = [o.name for o in scene.objects if is_rig(o)]
+        if existing:
+            raise UsageError(f"{blend} already has a brachiation rig ({', '.join(existing)}): "
+                             "give either --spec or the .blend, not both")
+        rig = build_scene(scene, spec)
+        controller = spec.controller
+    else:
+        rig = find_rig(scene, prefer=bpy.context.view_layer.objects.active)
+        controller = args.controller or rig.brachiation.controller
+    t_built = time.perf_counter()
+
+    result = simulate_and_bake(scene, rig, controller=controller)
+    t_baked = time.perf_counter()
+
+    temps: List[str] = []
+    try:
+        # The .blend first: the preview render changes the scene temporarily.
+        tmp_blend = _temp_path(out_path, ".blend")
+        temps.append(tmp_blend)
+        t0 = time.perf_counter()
+        _save_blend(tmp_blend)
+        save_s = time.perf_counter() - t0
+        render_s = 0.0
+        if render_path is not None:
+            tmp_png = _temp_path(render_path, ".png")
+            temps.append(tmp_png)
+            t0 = time.perf_counter()
+            render_preview(scene, rig, result.trajectory, tmp_png,
+                           frame_start=result.problem.frame_start, fps=result.problem.fps,
+                           samples=args.preview_samples)
+            render_s = time.perf_counter() - t0
+
+        p = result.problem
+        timings = {
+            "setup": t_built - t_start,
+            "physics": result.timings_s.get("physics", 0.0),
+            "bake": result.timings_s.get("write", 0.0),
+            "render": render_s,
+            "save": save_s,
+        }
+        timings["total"] = time.perf_counter() - t_start
+        report = build_report(
+            result.trajectory, p.params, p.holders, p.settings, fps=p.fps,
+            frame_start=p.frame_start, frame_end=p.frame_end, controller=controller,
+            timings_s=timings,
+            inputs={"spec": spec_path, "blend": blend, "out": out_path, "render": render_path,
+                    "rig": rig.name, "blender_version": bpy.app.version_string})
+        tmp_report = _temp_path(report_path, ".json")
+        temps.append(tmp_report)
+        write_json_atomic(tmp_report, report)
+        # Everything is written: move the files into place, the .blend last.
+        os.replace(tmp_report, report_path)
+        if render_path is not None:
+            os.replace(tmp_png, render_path)
+        os.replace(tmp_blend, out_path)
+    finally:
+        for tmp in temps:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            backup = tmp + "1"  # Blender's .blend1 backup, should it have made one
+            if os.path.exists(backup):
+                os.unlink(backup)
+
+    s = report["summary"]
+    d = s.get("min_d_gt_m")
+    log(f"brachiation: baked frames {p.frame_start}-{p.frame_end} with the {controller} "
+        f"controller: {'grasp' if s['grasp_success'] else 'no grasp'}, holders reached "
+        f"{s['holders_reached'] or 'none'}, smallest D_gt "
+        f"{'n/a' if d is None else f'{d:.3f} m'}, max E_K {s['max_kinetic_energy_j']:.2f} J")
+    log(f"brachiation: wrote {out_path}, {report_path}" + (f", {render_path}" if render_path else "")
+        + f" in {report['timings_s']['total']:.1f} s")
+    return report
+
+
+# -- the handler ---------------------------------------------------------------------------------
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split()) or "unknown error"
+
+
+def handle(argv: Sequence[str]) -> int:
+    """The command handler: ``argv`` is the list of arguments after ``--command brachiation``.
+
+    Returns the exit status; prints one line on stderr on failure.
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(list(argv))
+    except UsageError as err:
+        print(f"{COMMAND}: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except SystemExit as exit_:  # --help
+        return int(exit_.code or 0)
+    try:
+        if args.action == "bake":
+            bake(args)
+        return EXIT_OK
+    except BrachiationError as err:
+        print(f"{COMMAND}: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as err:  # a bug: still one line, and no output written
+        print(f"{COMMAND}: error: internal error: {type(err).__name__}: {_one_line(err)}",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def register() -> None:
+    global _cli_handle
+    if _cli_handle is None:
+        _cli_handle = bpy.utils.register_cli_command(COMMAND, handle)
+
+
+def unregister() -> None:
+    global _cli_handle
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None

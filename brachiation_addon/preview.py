@@ -1,0 +1,257 @@
+"""A stroboscopic (onion-skin) preview of a baked swing, rendered headless with Workbench.
+
+:func:`render_preview` poses the baked rig at a few sample frames, copies its evaluated meshes
+at each (older poses paler, newest in full colour and nearest the camera), draws the centre of
+mass path and the palm paths as thin curves, frames holders and paths with an orthographic
+camera looking along +Y at the x-z plane (x to the right, z up), renders one Workbench image and
+removes everything it added.  It needs no editor area, only scene data.
+
+It changes the scene while it runs (render settings, hidden parts, temporary objects) and puts
+back what it changed in a ``finally``; the headless command saves OUT.blend before calling it.
+"""
+from __future__ import annotations
+
+import math
+from typing import List, Optional, Sequence, Tuple
+
+import bpy
+import numpy as np
+
+from ..physics import kinematics as kin
+from .errors import BrachiationError
+
+PREVIEW_COLLECTION = "Brachiation Preview (temporary)"
+BACKGROUND_RGB = (0.96, 0.96, 0.94)
+COM_PATH_RGB = (0.15, 0.15, 0.18)
+HOLDER_RGB = (0.10, 0.35, 0.12)
+#: Pose colours per rig part (``brachiation_part``): trunk dark, left arm orange, right arm blue;
+#: the palm paths use the arm colours.
+PART_RGB = {"trunk": (0.30, 0.27, 0.25), "arm.L": (0.90, 0.45, 0.10), "arm.R": (0.10, 0.40, 0.90)}
+PALM_PATH_RGB = {"L": PART_RGB["arm.L"], "R": PART_RGB["arm.R"]}
+PALE_FRACTION = 0.18   # colour share of the oldest pose (1.0 = full colour)
+DEPTH_STEP_M = 0.35    # each newer pose sits this much nearer the camera (-Y)
+RESOLUTION_X = 1280
+MARGIN_M = 0.25
+
+
+def sample_frames(frame_start: int, frame_end: int, fps: float, samples: Optional[int] = None,
+                  event_frames: Sequence[int] = ()) -> List[int]:
+    """Frames to draw: evenly spaced over the clip (about one per 0.4 s, 6..12 of them), plus the
+    event frames (grasps), without duplicates, sorted."""
+    span = frame_end - frame_start
+    if samples is None:
+        samples = int(np.clip(round(span / fps / 0.4) + 1, 6, 12))
+    frames = {int(round(f)) for f in np.linspace(frame_start, frame_end, samples)}
+    frames.update(int(f) for f in event_frames if frame_start <= f <= frame_end)
+    return sorted(frames)
+
+
+def _mix(rgb, amount: float) -> Tuple[float, float, float, float]:
+    r = [BACKGROUND_RGB[i] + (rgb[i] - BACKGROUND_RGB[i]) * amount for i in range(3)]
+    return (r[0], r[1], r[2], 1.0)
+
+
+def _rig_parts(rig) -> List["bpy.types.Object"]:
+    return [o for o in rig.children_recursive if o.type == 'MESH']
+
+
+def _path_object(name: str, points_xz: np.ndarray, y_m: float, radius_m: float, rgb,
+                 collection) -> "bpy.types.Object":
+    curve = bpy.data.curves.new(name, type='CURVE')
+    curve.dimensions = '3D'
+    curve.bevel_depth = radius_m
+    curve.bevel_resolution = 2
+    spline = curve.splines.new('POLY')
+    spline.points.add(len(points_xz) - 1)
+    co = np.zeros((len(points_xz), 4), dtype=np.float32)
+    co[:, 0] = points_xz[:, 0]
+    co[:, 1] = y_m
+    co[:, 2] = points_xz[:, 1]
+    co[:, 3] = 1.0
+    spline.points.foreach_set("co", co.ravel())
+    obj = bpy.data.objects.new(name, curve)
+    obj.color = (*rgb, 1.0)
+    collection.objects.link(obj)
+    return obj
+
+
+def _disc_object(name: str, x_m: float, z_m: float, y_m: float, radius_m: float, rgb,
+                 collection, segments: int = 24) -> "bpy.types.Object":
+    angles = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
+    verts = [(radius_m * math.cos(a), 0.0, radius_m * math.sin(a)) for a in angles]
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(verts, [], [list(range(segments))])
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    obj.location = (x_m, y_m, z_m)
+    obj.color = (*rgb, 1.0)
+    collection.objects.link(obj)
+    return obj
+
+
+def _label_object(name: str, text: str, x_m: float, z_m: float, y_m: float, size_m: float, rgb,
+                  collection) -> "bpy.types.Object":
+    curve = bpy.data.curves.new(name, type='FONT')
+    curve.body = text
+    curve.size = size_m
+    curve.align_x = 'CENTER'
+    obj = bpy.data.objects.new(name, curve)
+    obj.location = (x_m, y_m, z_m)
+    obj.rotation_euler = (math.pi / 2.0, 0.0, 0.0)  # text plane -> x-z plane, facing -Y
+    obj.color = (*rgb, 1.0)
+    collection.objects.link(obj)
+    return obj
+
+
+def _bounds_xz(traj, holders_xz: np.ndarray) -> Tuple[float, float, float, float]:
+    q = np.asarray(traj.qpos, dtype=float)
+    pts = [q[:, :2], kin.hip_pos(q, traj.params),
+           kin.palm_pos(q, traj.params, "L"), kin.palm_pos(q, traj.params, "R"), holders_xz]
+    allp = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in pts])
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    lo = allp.min(axis=0) - MARGIN_M
+    hi = allp.max(axis=0) + MARGIN_M
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
+
+
+def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: float,
+                   samples: Optional[int] = None) -> List[int]:
+    """Render the onion-skin preview of ``rig``'s baked motion to ``filepath`` (PNG).
+
+    ``traj`` is the baked trajectory (for the paths and the framing).  Returns the frames drawn.
+    Raises BrachiationError when the rig has no meshes or Workbench cannot render.
+    """
+    parts = _rig_parts(rig)
+    if not parts:
+        raise BrachiationError(f"rig '{rig.name}' has no mesh parts to draw in the preview")
+    frame_end = int(round(frame_start + (traj.time_s[-1] - traj.time_s[0]) * fps))
+    grasp_frames = [int(round(frame_start + e.time_s * fps)) for e in traj.events
+                    if e.type == "grasp"]
+    frames = sample_frames(frame_start, frame_end, fps, samples, grasp_frames)
+
+    render = scene.render
+    saved = {
+        "engine": render.engine, "filepath": render.filepath, "res_x": render.resolution_x,
+        "res_y": render.resolution_y, "res_pct": render.resolution_percentage,
+        "file_format": render.image_settings.file_format,
+        "film_transparent": render.film_transparent, "camera": scene.camera,
+        "frame": scene.frame_current, "world": scene.world,
+        "view_transform": scene.view_settings.view_transform, "look": scene.view_settings.look,
+    }
+    hidden = {o.name: o.hide_render for o in parts}
+    created_ids = []  # (collection of bpy.data, datablock)
+    coll = bpy.data.collections.new(PREVIEW_COLLECTION)
+    scene.collection.children.link(coll)
+    try:
+        # Ghost copies of the evaluated rig meshes at each sample frame.
+        n = len(frames)
+        for i, frame in enumerate(frames):
+            scene.frame_set(frame)
+            depsgraph = bpy.context.evaluated_depsgraph_get()
+            age = 1.0 if n == 1 else i / (n - 1)
+            amount = PALE_FRACTION + (1.0 - PALE_FRACTION) * age ** 1.5
+            for part in parts:
+                evaluated = part.evaluated_get(depsgraph)
+                mesh = bpy.data.meshes.new_from_object(evaluated)
+                created_ids.append((bpy.data.meshes, mesh))
+                ghost = bpy.data.objects.new(f"{part.name}@{frame}", mesh)
+                created_ids.append((bpy.data.objects, ghost))
+                m = evaluated.matrix_world.copy()
+                m.translation.y -= DEPTH_STEP_M * (i + 1)
+                ghost.matrix_world = m
+                rgb = PART_RGB.get(part.get("brachiation_part", ""), part.color[:3])
+                ghost.color = _mix(rgb, amount)
+                coll.objects.link(ghost)
+        for part in parts:
+            part.hide_render = True
+
+        # Paths behind the ghosts: centre of mass and both palms.
+        q = np.asarray(traj.qpos, dtype=float)
+        y_back = 0.5
+        com = kin.com_pos(q, traj.params)
+        obj = _path_object("COM path", com, y_back, 0.006, COM_PATH_RGB, coll)
+        created_ids += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
+        for hand, rgb in PALM_PATH_RGB.items():
+            palm = kin.palm_pos(q, traj.params, hand)
+            obj = _path_object(f"palm {hand} path", palm, y_back, 0.004, rgb, coll)
+            created_ids += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
+
+        # Holders: a disc behind each bar (bars are seen end-on) and its index above it.
+        for index, (x_m, z_m) in enumerate(traj.holders.positions_m):
+            disc = _disc_object(f"holder {index} marker", x_m, z_m, 0.3,
+                                max(0.035, 1.8 * traj.holders.radius_m), HOLDER_RGB, coll)
+            label = _label_object(f"holder {index} label", str(index), x_m, z_m + 0.07, 0.3,
+                                  0.09, HOLDER_RGB, coll)
+            created_ids += [(bpy.data.meshes, disc.data), (bpy.data.objects, disc),
+                            (bpy.data.curves, label.data), (bpy.data.objects, label)]
+
+        # Orthographic camera along +Y, framing holders, paths and poses.
+        holders_xz = np.asarray(traj.holders.positions_m, dtype=float)
+        x0, x1, z0, z1 = _bounds_xz(traj, holders_xz)
+        width, height = x1 - x0, z1 - z0
+        aspect = float(np.clip(width / height, 1.0, 2.4))
+        cam_data = bpy.data.cameras.new("Brachiation Preview Camera")
+        created_ids.append((bpy.data.cameras, cam_data))
+        cam_data.type = 'ORTHO'
+        cam_data.ortho_scale = max(width, height * aspect)
+        cam_data.clip_start = 0.1
+        cam_data.clip_end = 100.0
+        cam = bpy.data.objects.new("Brachiation Preview Camera", cam_data)
+        created_ids.append((bpy.data.objects, cam))
+        cam.location = ((x0 + x1) / 2.0, -20.0, (z0 + z1) / 2.0)
+        cam.rotation_euler = (math.pi / 2.0, 0.0, 0.0)
+        coll.objects.link(cam)
+        scene.camera = cam
+
+        world = bpy.data.worlds.new("Brachiation Preview World")
+        created_ids.append((bpy.data.worlds, world))
+        world.color = BACKGROUND_RGB
+        scene.world = world
+
+        render.engine = 'BLENDER_WORKBENCH'
+        scene.view_settings.view_transform = 'Standard'  # true colours, white background
+        scene.view_settings.look = 'None'
+        shading = scene.display.shading
+        saved_shading = (shading.light, shading.color_type, shading.show_shadows,
+                         shading.show_object_outline)
+        shading.light = 'STUDIO'
+        shading.color_type = 'OBJECT'
+        shading.show_shadows = False
+        shading.show_object_outline = True
+        render.resolution_x = RESOLUTION_X
+        render.resolution_y = int(round(RESOLUTION_X / aspect))
+        render.resolution_percentage = 100
+        render.film_transparent = False
+        render.image_settings.file_format = 'PNG'
+        render.filepath = filepath
+        try:
+            bpy.ops.render.render(write_still=True)
+        except RuntimeError as err:
+            raise BrachiationError(f"preview render failed: {str(err).strip()}") from None
+        finally:
+            (shading.light, shading.color_type, shading.show_shadows,
+             shading.show_object_outline) = saved_shading
+        return frames
+    finally:
+        for name, value in hidden.items():
+            obj = bpy.data.objects.get(name)
+            if obj is not None:
+                obj.hide_render = value
+        render.engine = saved["engine"]
+        render.filepath = saved["filepath"]
+        render.resolution_x = saved["res_x"]
+        render.resolution_y = saved["res_y"]
+        render.resolution_percentage = saved["res_pct"]
+        render.image_settings.file_format = saved["file_format"]
+        render.film_transparent = saved["film_transparent"]
+        scene.camera = saved["camera"]
+        scene.world = saved["world"]
+        scene.view_settings.view_transform = saved["view_transform"]
+        scene.view_settings.look = saved["look"]
+        for data, block in reversed(created_ids):
+            try:
+                data.remove(block)
+            except ReferenceError:
+                pass
+        bpy.data.collections.remove(coll)
+        scene.frame_set(saved["frame"])

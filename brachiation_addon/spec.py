@@ -1,0 +1,350 @@
+"""SPEC.json: the JSON scene description of the headless command (README, "Command line").
+
+``parse_spec(data)`` validates a decoded JSON object and returns a :class:`Spec`; every error is a
+:class:`SpecError` whose message starts with the offending field, for example
+``spec.holders[2][1]: expected a number, got "a"``.  ``build_scene(scene, spec)`` then builds the
+rig, the holders and the torque channels with the extension's own builders, so that the headless
+bake and the sidebar operators run the same code.
+
+Units: lengths in metres, angles in degrees, times in seconds, torques in newton metres.  Torque
+keys are ``[time_s, torque_nm]`` pairs, time measured from the first frame of the clip
+(``time_s = (frame - frame_start) / fps``).
+
+This module does not import bpy at module level; only :func:`build_scene` touches Blender data.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
+from .errors import BrachiationError
+
+
+class SpecError(BrachiationError):
+    """SPEC.json is malformed; the message names the offending field."""
+
+
+# Extra fields each controller accepts in ``spec.controller`` (besides "type").  The controller
+# names themselves come from ``bake.CONTROLLERS`` (passed in as ``controllers``); a later
+# controller (mid, mid-low, high, high-low) adds its fields here and a branch in
+# ``_parse_controller`` if it needs settings from the spec.
+CONTROLLER_FIELDS: Dict[str, Tuple[str, ...]] = {
+    "free": (),
+    "low": ("torque_keys", "interpolation"),
+}
+DEFAULT_CONTROLLERS = tuple(CONTROLLER_FIELDS)
+TORQUE_INTERPOLATIONS = ("BEZIER", "LINEAR", "CONSTANT")
+
+_TOP_FIELDS = ("description", "primate", "holders", "holder_radius_m", "start",
+               "controller", "sim", "fps", "frame_start", "frame_end")
+_START_FIELDS = ("holding_hand", "holding_arm_angle_deg", "holding_arm_rate_deg_s",
+                 "joint_angles_deg", "joint_velocities_deg_s")
+_SIM_FIELDS = ("timestep_s", "integrator", "grasp_tolerance_m", "grasp_max_speed_m_s")
+
+
+@dataclass(frozen=True)
+class TorqueKeys:
+    """Torque keys of the low-level controller, per anatomical shoulder.
+
+    ``keys_s_nm[hand]`` is a tuple of ``(time_s, torque_nm)`` sorted by time.
+    """
+
+    keys_s_nm: Dict[str, Tuple[Tuple[float, float], ...]]
+    interpolation: str = "BEZIER"
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated SPEC.json."""
+
+    primate: PrimateParams
+    holders: HolderLayout
+    start: StartState
+    settings: SimSettings
+    controller: str
+    torque: Optional[TorqueKeys]
+    fps: int
+    frame_start: int
+    frame_end: int
+    description: str = ""
+    raw: Dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.frame_end - self.frame_start) / self.fps
+
+
+# -- small typed readers -------------------------------------------------------------------------
+def _show(value: Any) -> str:
+    try:
+        return json.dumps(value)
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+def _number(path: str, value: Any, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{path}: expected a number, got {_show(value)}")
+    if not math.isfinite(value):
+        raise SpecError(f"{path}: expected a finite number, got {_show(value)}")
+    if positive and value <= 0:
+        raise SpecError(f"{path}: expected a positive number, got {_show(value)}")
+    return float(value)
+
+
+def _integer(path: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise SpecError(f"{path}: expected an integer, got {_show(value)}")
+    return value
+
+
+def _object(path: str, value: Any, known: Sequence[str]) -> Dict[str, Any]:
+    if not isinstance(value, dict):
+        raise SpecError(f"{path}: expected an object, got {_show(value)}")
+    for key in value:
+        if key not in known:
+            raise SpecError(f"{path}.{key}: unknown field; known fields: {', '.join(known)}")
+    return value
+
+
+def _list(path: str, value: Any, length: Optional[int] = None) -> List[Any]:
+    if not isinstance(value, list):
+        raise SpecError(f"{path}: expected a list, got {_show(value)}")
+    if length is not None and len(value) != length:
+        raise SpecError(f"{path}: expected {length} values, got {len(value)}")
+    return value
+
+
+def _pair(path: str, value: Any) -> Tuple[float, float]:
+    items = _list(path, value, 2)
+    return _number(f"{path}[0]", items[0]), _number(f"{path}[1]", items[1])
+
+
+def _wrap(path: str, error: ValueError) -> SpecError:
+    return SpecError(f"{path}: {error}")
+
+
+# -- sections ------------------------------------------------------------------------------------
+def _parse_primate(value: Any) -> PrimateParams:
+    names = tuple(PrimateParams.__dataclass_fields__)
+    overrides = _object("spec.primate", value, names)
+    clean: Dict[str, Any] = {}
+    for key, item in overrides.items():
+        clean[key] = None if item is None else _number(f"spec.primate.{key}", item)
+    try:
+        return PrimateParams(**clean)
+    except ValueError as error:
+        raise _wrap("spec.primate", error) from None
+
+
+def _parse_holders(data: Dict[str, Any], params: PrimateParams) -> HolderLayout:
+    if "holders" not in data:
+        raise SpecError("spec.holders: required field is missing (a list of [x_m, z_m])")
+    items = _list("spec.holders", data["holders"])
+    if len(items) < 2:
+        raise SpecError(f"spec.holders: expected at least 2 holders (holder 0 is held at the "
+                        f"start), got {len(items)}")
+    positions = [_pair(f"spec.holders[{i}]", item) for i, item in enumerate(items)]
+    radius_m = _number("spec.holder_radius_m", data.get("holder_radius_m", 0.02), positive=True)
+    reach_m = params.reach_m
+    for i in range(1, len(positions)):
+        (x0, z0), (x1, z1) = positions[i - 1], positions[i]
+        if not x1 > x0:
+            # The scene orders holders along +x and targets the next one along +x.
+            raise SpecError(f"spec.holders[{i}][0]: holders must be listed along +x, "
+                            f"x = {x1:g} m does not exceed holders[{i - 1}] x = {x0:g} m")
+        gap_m = math.hypot(x1 - x0, z1 - z0)
+        if gap_m > reach_m:
+            raise SpecError(f"spec.holders[{i}]: {gap_m:.3f} m from holders[{i - 1}], beyond the "
+                            f"primate's reach of {reach_m:.3f} m (2 x arm_length_m)")
+        if gap_m < 2 * radius_m:
+            raise SpecError(f"spec.holders[{i}]: overlaps holders[{i - 1}] ({gap_m:.3f} m apart)")
+    hand = _object("spec.start", data.get("start", {}), _START_FIELDS).get("holding_hand", "L")
+    try:
+        return HolderLayout(positions_m=tuple(positions), radius_m=radius_m, start_holder=0,
+                            start_hand=hand if hand in ("L", "R") else "L")
+    except ValueError as error:
+        raise _wrap("spec.holders", error) from None
+
+
+def _parse_start(value: Any) -> Tuple[str, StartState]:
+    start = _object("spec.start", value, _START_FIELDS)
+    hand = start.get("holding_hand", "L")
+    if hand not in ("L", "R"):
+        raise SpecError(f"spec.start.holding_hand: expected \"L\" or \"R\", got {_show(hand)}")
+    theta_h_deg = _number("spec.start.holding_arm_angle_deg", start.get("holding_arm_angle_deg", 0.0))
+    theta_rate = _number("spec.start.holding_arm_rate_deg_s", start.get("holding_arm_rate_deg_s", 0.0))
+    default_angles = [180.0, 0.0] if hand == "L" else [0.0, 180.0]
+    angles = _pair("spec.start.joint_angles_deg", start.get("joint_angles_deg", default_angles))
+    rates = _pair("spec.start.joint_velocities_deg_s", start.get("joint_velocities_deg_s", [0.0, 0.0]))
+    try:
+        state = StartState(theta_h_deg=theta_h_deg, shoulder_deg=angles,
+                           theta_h_rate_deg_s=theta_rate, shoulder_rate_deg_s=rates)
+    except ValueError as error:
+        raise _wrap("spec.start", error) from None
+    return hand, state
+
+
+def _parse_sim(value: Any) -> SimSettings:
+    sim = _object("spec.sim", value, _SIM_FIELDS)
+    clean: Dict[str, Any] = {}
+    for key, item in sim.items():
+        if key == "integrator":
+            if item not in SimSettings.INTEGRATORS:
+                raise SpecError(f"spec.sim.integrator: expected one of "
+                                f"{', '.join(SimSettings.INTEGRATORS)}, got {_show(item)}")
+            clean[key] = item
+        else:
+            clean[key] = _number(f"spec.sim.{key}", item, positive=True)
+    try:
+        return SimSettings(**clean)
+    except ValueError as error:
+        raise _wrap("spec.sim", error) from None
+
+
+def _parse_torque_keys(value: Any, duration_s: float, interpolation: str) -> TorqueKeys:
+    keys = _object("spec.controller.torque_keys", value, ("L", "R"))
+    out: Dict[str, Tuple[Tuple[float, float], ...]] = {}
+    for hand in ("L", "R"):
+        path = f"spec.controller.torque_keys.{hand}"
+        items = _list(path, keys.get(hand, []))
+        pairs = [_pair(f"{path}[{i}]", item) for i, item in enumerate(items)]
+        for i, (time_s, _torque) in enumerate(pairs):
+            if time_s < 0 or time_s > duration_s + 1e-9:
+                raise SpecError(f"{path}[{i}][0]: time {time_s:g} s lies outside the clip "
+                                f"0..{duration_s:g} s")
+            if i and time_s <= pairs[i - 1][0]:
+                raise SpecError(f"{path}[{i}][0]: times must increase, {time_s:g} s follows "
+                                f"{pairs[i - 1][0]:g} s")
+        out[hand] = tuple(pairs)
+    if not out["L"] and not out["R"]:
+        raise SpecError("spec.controller.torque_keys: the low controller needs keys for L or R")
+    return TorqueKeys(keys_s_nm=out, interpolation=interpolation)
+
+
+def _parse_controller(value: Any, override: Optional[str], duration_s: float,
+                      controllers: Sequence[str]) -> Tuple[str, Optional[TorqueKeys]]:
+    if not isinstance(value, dict):
+        raise SpecError(f"spec.controller: expected an object, got {_show(value)}")
+    kind = value.get("type", "low" if "torque_keys" in value else "free")
+    if kind not in controllers:
+        raise SpecError(f"spec.controller.type: expected one of {', '.join(controllers)}, "
+                        f"got {_show(kind)}")
+    if override is not None:
+        if override not in controllers:
+            raise SpecError(f"--controller: expected one of {', '.join(controllers)}, "
+                            f"got {_show(override)}")
+        kind = override
+    known = ("type",) + tuple(sorted({f for fs in CONTROLLER_FIELDS.values() for f in fs}))
+    _object("spec.controller", value, known)
+    if kind != "low":
+        return kind, None
+    interpolation = value.get("interpolation", "BEZIER")
+    if interpolation not in TORQUE_INTERPOLATIONS:
+        raise SpecError(f"spec.controller.interpolation: expected one of "
+                        f"{', '.join(TORQUE_INTERPOLATIONS)}, got {_show(interpolation)}")
+    if "torque_keys" not in value:
+        raise SpecError("spec.controller.torque_keys: required by the low controller "
+                        "({\"L\": [[time_s, torque_nm], ...], \"R\": [...]})")
+    return kind, _parse_torque_keys(value["torque_keys"], duration_s, interpolation)
+
+
+def parse_spec(data: Any, controller: Optional[str] = None,
+               controllers: Sequence[str] = DEFAULT_CONTROLLERS) -> Spec:
+    """Validate a decoded SPEC.json object.
+
+    ``controller`` (the ``--controller`` option) overrides ``spec.controller.type``;
+    ``controllers`` lists the controller names the bake knows (``bake.CONTROLLERS``).
+    """
+    top = _object("spec", data, _TOP_FIELDS)
+    description = top.get("description", "")
+    if not isinstance(description, str):
+        raise SpecError(f"spec.description: expected a string, got {_show(description)}")
+    fps = _integer("spec.fps", top.get("fps", 24))
+    if not 1 <= fps <= 1000:
+        raise SpecError(f"spec.fps: expected 1..1000, got {fps}")
+    frame_start = _integer("spec.frame_start", top.get("frame_start", 1))
+    frame_end = _integer("spec.frame_end", top.get("frame_end", frame_start + 10 * fps - 1))
+    if frame_end <= frame_start:
+        raise SpecError(f"spec.frame_end: must be after frame_start ({frame_start}), got {frame_end}")
+    params = _parse_primate(top.get("primate", {}))
+    hand, start = _parse_start(top.get("start", {}))
+    holders = _parse_holders(top, params)
+    settings = _parse_sim(top.get("sim", {}))
+    duration_s = (frame_end - frame_start) / fps
+    kind, torque = _parse_controller(top.get("controller", {}), controller, duration_s,
+                                     tuple(controllers))
+    return Spec(primate=params, holders=holders, start=start, settings=settings,
+                controller=kind, torque=torque, fps=fps, frame_start=frame_start,
+                frame_end=frame_end, description=description, raw=dict(top))
+
+
+def load_spec(path: str, controller: Optional[str] = None,
+              controllers: Sequence[str] = DEFAULT_CONTROLLERS) -> Spec:
+    """Read and validate SPEC.json at ``path``."""
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = json.load(handle)
+    except OSError as error:
+        raise SpecError(f"spec: cannot read {path}: {error.strerror or error}") from None
+    except json.JSONDecodeError as error:
+        raise SpecError(f"spec: {path} is not valid JSON: {error.msg} at line {error.lineno} "
+                        f"column {error.colno}") from None
+    return parse_spec(data, controller, controllers)
+
+
+def build_scene(scene, spec: Spec):
+    """Build ``spec`` into ``scene`` with the extension's builders; return the rig object.
+
+    Sets the frame rate and range, adds the holders (holder 0 becomes the start holder), the
+    primate (placed at its start pose's shoulder point), its start state, simulation settings and
+    controller, and, for the low controller, the torque F-curves from ``spec.torque`` (keys at
+    ``frame_start + time_s * fps``).
+    """
+    from ..physics.simulator import start_qpos_qvel
+    from .holders import add_holder
+    from .rig import build_primate
+    from .torque import write_torque_keys
+
+    scene.render.fps = spec.fps
+    scene.render.fps_base = 1.0
+    scene.frame_start = spec.frame_start
+    scene.frame_end = spec.frame_end
+    scene.frame_current = spec.frame_start
+
+    holder_objs = [add_holder(scene, x_m, z_m, spec.holders.radius_m)
+                   for x_m, z_m in spec.holders.positions_m]
+    hand = spec.holders.start_hand
+    qpos, _qvel = start_qpos_qvel(spec.primate, spec.holders.positions_m[0], hand, spec.start)
+    rig = build_primate(scene, spec.primate, location_m=(float(qpos[0]), float(qpos[1])))
+    s = rig.brachiation
+    st = s.start
+    st.holder = holder_objs[0]
+    st.holding_hand = hand
+    st.theta_h_deg = spec.start.theta_h_deg
+    st.theta_h_rate_deg_s = spec.start.theta_h_rate_deg_s
+    st.shoulder_L_deg, st.shoulder_R_deg = spec.start.shoulder_deg
+    st.shoulder_L_rate_deg_s, st.shoulder_R_rate_deg_s = spec.start.shoulder_rate_deg_s
+    sim = s.sim
+    sim.timestep_s = spec.settings.timestep_s
+    sim.integrator = spec.settings.integrator
+    sim.grasp_tolerance_m = spec.settings.grasp_tolerance_m
+    sim.grasp_max_speed_m_s = spec.settings.grasp_max_speed_m_s
+    s.use_scene_range = True
+    try:
+        s.controller = spec.controller
+    except TypeError:
+        pass  # a controller the panel does not list yet; the bake is told it explicitly
+    if spec.torque is not None:
+        for key_hand, keys in spec.torque.keys_s_nm.items():
+            if not keys:
+                continue
+            frames = [spec.frame_start + time_s * spec.fps for time_s, _ in keys]
+            write_torque_keys(rig, key_hand, frames, [torque for _, torque in keys],
+                              interpolation=spec.torque.interpolation)
+    return rig
