@@ -44,5 +44,29 @@ test-blender42: setup42
 bench: setup
 	$(PY) bench/run.py
 
+# Extension zips (one per platform) with the bundled wheels the manifest lists.
+BL_EXT_SCRIPTS := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts
+BL_EXT := $(PY) $(BL_EXT_SCRIPTS)/addons_core/bl_pkg/cli/blender_ext.py
+BL_EXT_TAGS := --valid-tags $(BL_EXT_SCRIPTS)/modules/_bpy_internal/extensions/tags.py
+WHEEL_PINS := mujoco-core==4.0.1 scipy==1.15.3
+WHEEL_PLATFORMS := \
+	"--platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64" \
+	"--platform win_amd64" \
+	"--platform macosx_11_0_arm64 --platform macosx_12_0_arm64"
+
+build: setup
+	mkdir -p wheels dist
+	for plat in $(WHEEL_PLATFORMS); do \
+	  $(PY) -m pip download -q --no-deps --only-binary=:all: --python-version=3.11 \
+	    --implementation=cp $$plat --dest wheels $(WHEEL_PINS) || exit 1; \
+	done
+	grep -o '"\./wheels/[^"]*"' blender_manifest.toml | tr -d '"' | while read -r w; do \
+	  test -f "$$w" || { echo "missing $$w (listed in blender_manifest.toml)"; exit 1; }; done
+	$(BL_EXT) validate $(BL_EXT_TAGS) .
+	rm -f dist/brachiation-*.zip
+	$(BL_EXT) build --source-dir . --output-dir dist --split-platforms
+	for z in dist/brachiation-*.zip; do $(BL_EXT) validate $(BL_EXT_TAGS) $$z || exit 1; done
+	ls -l dist
+
 clean:
 	rm -rf out dist wheels .pytest_cache
