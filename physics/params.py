@@ -39,6 +39,7 @@ Sources:
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -46,18 +47,28 @@ HANDS = ("L", "R")
 GRAVITY_M_S2 = 9.81
 
 
+def _is_number(value) -> bool:
+    """A real number (numpy scalars included), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _is_index(value) -> bool:
+    """An integer (numpy integers included), not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
 def _check_positive(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0.0:
+    if not _is_number(value) or not math.isfinite(value) or value <= 0.0:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
 
 def _check_non_negative(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0.0:
+    if not _is_number(value) or not math.isfinite(value) or value < 0.0:
         raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
 
 
 def _check_finite(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not _is_number(value) or not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
 
 
@@ -187,8 +198,14 @@ class HolderLayout:
     target_holder: Optional[int] = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "positions_m",
-                           tuple((float(p[0]), float(p[1])) for p in self.positions_m))
+        points = []
+        for i, p in enumerate(self.positions_m):
+            if not hasattr(p, "__len__") or len(p) != 2:
+                raise ValueError(f"holders[{i}] must be one (x, z) pair, got {p!r}")
+            for axis, v in zip("xz", p):
+                _check_finite(f"holders[{i}].{axis}_m", v)
+            points.append((float(p[0]), float(p[1])))
+        object.__setattr__(self, "positions_m", tuple(points))
         self.validate()
 
     def validate(self) -> None:
@@ -201,10 +218,10 @@ class HolderLayout:
         if self.start_hand not in HANDS:
             raise ValueError(f"start_hand must be 'L' or 'R', got {self.start_hand!r}")
         n = len(self.positions_m)
-        if not (isinstance(self.start_holder, int) and 0 <= self.start_holder < n):
+        if not (_is_index(self.start_holder) and 0 <= self.start_holder < n):
             raise ValueError(f"start_holder must index one of the {n} holders, got {self.start_holder!r}")
         t = self.target
-        if t is not None and not (0 <= t < n):
+        if t is not None and not (_is_index(t) and 0 <= t < n):
             raise ValueError(f"target_holder must index one of the {n} holders, got {t!r}")
         if t is not None and t == self.start_holder:
             raise ValueError(f"target_holder ({t}) is the start holder")
@@ -248,6 +265,9 @@ class SimSettings:
                 f"{self.grasp_tolerance_m!r}")
         _check_positive("grasp_max_speed_m_s", self.grasp_max_speed_m_s)
         _check_positive("max_speed_rad_s", self.max_speed_rad_s)
+        for name in ("release_on_grasp", "advance_target_on_grasp"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
     def as_dict(self) -> Dict[str, object]:
         return asdict(self)
@@ -271,7 +291,7 @@ class StartState:
         _check_finite("theta_h_rate_deg_s", self.theta_h_rate_deg_s)
         for name in ("shoulder_deg", "shoulder_rate_deg_s"):
             value = getattr(self, name)
-            if len(value) != 2:
+            if not hasattr(value, "__len__") or len(value) != 2:
                 raise ValueError(f"{name} must have two values (left, right), got {value!r}")
             for i, v in enumerate(value):
                 _check_finite(f"{name}[{i}]", v)

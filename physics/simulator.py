@@ -104,7 +104,7 @@ class Simulator:
         for h, qv in zip(HANDS, qpos[3:5]):
             if not lo - 1e-9 <= qv <= hi + 1e-9:
                 raise ValueError(
-                    f"start shoulder angle {h} = {math.degrees(qv):.1f} deg is outside the shoulder range "
+                    f"start shoulder angle (StartState.shoulder_deg) {h} = {math.degrees(qv):.1f} deg is outside the shoulder range "
                     f"{self.params.shoulder_min_deg:.0f}..{self.params.shoulder_max_deg:.0f} deg")
 
     def _close_grip(self, hand: str, holder: int, anchor_xz) -> None:
@@ -233,6 +233,9 @@ class Simulator:
                                      f"{self.settings.max_speed_rad_s:.3g} rad/s")
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
             raise SimulationDiverged(self.time_s, "MuJoCo reported non-finite accelerations")
+        if d.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number > 0:
+            # MuJoCo zeroes a ctrl above 1e10 (or NaN) and steps on: the torque was not applied
+            raise SimulationDiverged(self.time_s, "MuJoCo rejected a huge or non-finite torque")
 
     def run(self, torque: TorqueSource = None, duration_s: float = 1.0,
             sample_dt_s: Optional[float] = None,
@@ -367,6 +370,8 @@ class Simulator:
                 mujoco.mj_setState(m, d, states[n_acc - 1], state_spec)
                 if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
                     raise SimulationDiverged(t0 + (k + n_acc) * dt, "MuJoCo reported non-finite accelerations")
+                if d.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number > 0:
+                    raise SimulationDiverged(t0 + k * dt, "MuJoCo rejected a huge or non-finite torque")
                 k_new = k + n_acc
                 self.time_s = t0 + k_new * dt
                 # Samples strictly inside the accepted part come from the chunk's states.
