@@ -75,26 +75,22 @@ def _nanmin(values) -> Optional[float]:
     return float(finite.min()) if finite.size else None
 
 
-def frame_sample_indices(time_s: np.ndarray, frame_times_s: np.ndarray) -> np.ndarray:
-    """Index of the trajectory sample nearest to each frame time (samples are sorted)."""
-    idx = np.searchsorted(time_s, frame_times_s)
-    idx = np.clip(idx, 1, len(time_s) - 1) if len(time_s) > 1 else np.zeros_like(idx)
-    if len(time_s) > 1:
-        left = time_s[idx - 1]
-        right = time_s[idx]
-        idx = np.where(np.abs(frame_times_s - left) <= np.abs(right - frame_times_s), idx - 1, idx)
+def frame_sample_indices(time_s: np.ndarray, frames: np.ndarray, frame_start: int,
+                         fps: float) -> np.ndarray:
+    """Index of the trajectory sample that lands on each frame.
+
+    A sample at ``t`` lands on frame ``frame_start + rint(t * fps)``, the rule the bake keys with
+    (bake.simulate); frames no sample lands on take the sample nearest in time.
+    """
+    time_s = np.asarray(time_s, dtype=float)
+    sample_frame = frame_start + np.rint(time_s * fps)
+    idx = np.searchsorted(sample_frame, frames, side="left")
+    idx = np.clip(idx, 0, len(time_s) - 1)
+    missing = sample_frame[idx] != frames
+    if missing.any():
+        want_s = (frames[missing] - frame_start) / fps
+        idx[missing] = np.abs(time_s[None, :] - want_s[:, None]).argmin(axis=1)
     return idx
-
-
-def _per_frame(traj, idx: np.ndarray, frame_times_s: np.ndarray, attr: str) -> np.ndarray:
-    """A numeric series at the frame times: the sample itself when a sample sits on the frame,
-    linear interpolation otherwise."""
-    values = np.asarray(getattr(traj, attr), dtype=float)
-    t = np.asarray(traj.time_s, dtype=float)
-    on_sample = np.abs(t[idx] - frame_times_s) <= 1e-9 + 1e-6 * np.abs(frame_times_s)
-    if on_sample.all():
-        return values[idx]
-    return np.where(on_sample, values[idx], np.interp(frame_times_s, t, values))
 
 
 def summarize(traj, holders) -> Dict[str, Any]:
@@ -122,24 +118,26 @@ def events_section(traj, fps: float, frame_start: int) -> List[Dict[str, Any]]:
 
 
 def frames_section(traj, fps: float, frame_start: int, frame_end: int) -> Dict[str, Any]:
-    """Per-frame arrays (one value per frame ``frame_start..frame_end``)."""
+    """Per-frame arrays, one value per frame ``frame_start..frame_end``.
+
+    A frame's values are those of the physics sample the bake keys on that frame (the physics
+    samples on its own step grid, so within half a timestep of the frame's time); ``time_s`` is
+    that sample's time.
+    """
     frames = np.arange(frame_start, frame_end + 1)
-    frame_times_s = (frames - frame_start) / float(fps)
     t = np.asarray(traj.time_s, dtype=float)
-    frame_times_s = np.clip(frame_times_s, t[0], t[-1])
-    idx = frame_sample_indices(t, frame_times_s)
-    out: Dict[str, Any] = {"frame": frames, "time_s": frame_times_s}
+    idx = frame_sample_indices(t, frames, frame_start, fps)
+    out: Dict[str, Any] = {"frame": frames, "time_s": t[idx]}
     for name, attr, scale in _FRAME_SERIES:
-        if hasattr(traj, attr):
-            out[name] = _per_frame(traj, idx, frame_times_s, attr) * scale
-    qpos = np.asarray(traj.qpos, dtype=float)
-    qvel = np.asarray(traj.qvel, dtype=float)
+        out[name] = np.asarray(getattr(traj, attr), dtype=float)[idx] * scale
+    qpos = np.asarray(traj.qpos, dtype=float)[idx]
+    qvel = np.asarray(traj.qvel, dtype=float)[idx]
     for name, rate, col, scale in _JOINT_COLUMNS:
-        out[name] = np.interp(frame_times_s, t, qpos[:, col]) * scale
-        out[rate] = np.interp(frame_times_s, t, qvel[:, col]) * scale
-    torque = np.asarray(traj.torque_nm, dtype=float)
-    out["torque_L_nm"] = np.interp(frame_times_s, t, torque[:, 0])
-    out["torque_R_nm"] = np.interp(frame_times_s, t, torque[:, 1])
+        out[name] = qpos[:, col] * scale
+        out[rate] = qvel[:, col] * scale
+    torque = np.asarray(traj.torque_nm, dtype=float)[idx]
+    out["torque_L_nm"] = torque[:, 0]
+    out["torque_R_nm"] = torque[:, 1]
     out["holding_hand"] = [traj.holding_hand[i] for i in idx]
     out["holding_holder"] = [int(traj.holding_holder[i]) for i in idx]
     out["state"] = [str(traj.state[i]) for i in idx]

@@ -1,0 +1,294 @@
+"""The headless command (brachiation_addon/cli.py): the handler registered with
+``bpy.utils.register_cli_command``, called directly (the bpy module never parses argv), and once
+through ``python -m brachiation`` in a subprocess."""
+import copy
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
+DEMO_SPEC = REPO_ROOT / "demo" / "demo_spec.json"
+SHORT_FRAME_END = 41  # 1.67 s at 24 fps: past the demo's first grasp (about 1.03 s)
+
+
+@pytest.fixture
+def cli(mods):
+    return mods.cli
+
+
+@pytest.fixture
+def demo_spec():
+    with open(DEMO_SPEC, encoding="utf-8") as handle:
+        return json.load(handle)
+
+
+@pytest.fixture
+def short_spec(demo_spec):
+    spec = copy.deepcopy(demo_spec)
+    spec["frame_end"] = SHORT_FRAME_END
+    return spec
+
+
+def _write(tmp_path, name, data):
+    path = tmp_path / name
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+def _run(cli, capsys, *argv):
+    rc = cli.handle([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return rc, captured.out, captured.err
+
+
+def _single_error_line(err):
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, f"expected one stderr line, got {lines!r}"
+    assert lines[0].startswith("brachiation: error: ")
+    return lines[0]
+
+
+def test_handler_bakes_spec_and_writes_valid_report(cli, mods, capsys, tmp_path, short_spec):
+    spec = _write(tmp_path, "spec.json", short_spec)
+    out, report_path = tmp_path / "out" / "baked.blend", tmp_path / "out" / "report.json"
+    rc, stdout, err = _run(cli, capsys, "bake", "--spec", spec, "--controller", "low",
+                           "--out", out, "--report", report_path)
+    assert rc == 0, err
+    assert "grasp" in stdout and out.is_file() and report_path.is_file()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp files left
+
+    report = json.loads(report_path.read_text())
+    assert set(report) >= {"summary", "events", "frames", "model", "timings_s"}
+    s = report["summary"]
+    for key in ("grasp_success", "holders_reached", "min_d_gt_m", "max_kinetic_energy_j",
+                "max_potential_energy_j", "max_com_height_m", "max_joint_speed_rad_s"):
+        assert key in s, key
+    # The demo torques swing the right hand onto holder 1 at about t = 1.03 s.
+    assert s["holders_reached"] == [1]
+    grasp = [e for e in report["events"] if e["type"] == "grasp"][0]
+    assert grasp["hand"] == "R" and grasp["holder"] == 1
+    assert 0.9 < grasp["time_s"] < 1.2
+    assert grasp["frame"] == pytest.approx(1 + grasp["time_s"] * 24)
+    assert 0.0 < grasp["palm_speed_m_s"] <= 2.0 and grasp["kinetic_energy_lost_j"] >= 0.0
+    assert {e["type"] for e in report["events"]} <= {"grasp", "release", "miss"}
+
+    f = report["frames"]
+    n = SHORT_FRAME_END - 1 + 1
+    assert f["frame"] == list(range(1, SHORT_FRAME_END + 1))
+    for key in ("time_s", "d_gt_m", "theta_h_deg", "alpha_deg", "gamma_deg", "kinetic_energy_j",
+                "potential_energy_j", "com_height_m", "shoulder_L_deg", "shoulder_R_deg",
+                "trunk_angle_deg", "state"):
+        assert len(f[key]) == n, key
+    assert f["time_s"][24] == pytest.approx(1.0, abs=0.001)  # nearest 2 ms physics step
+    assert f["theta_h_deg"][0] == pytest.approx(-40.0, abs=1e-3)
+    assert f["kinetic_energy_j"][0] == pytest.approx(0.0, abs=1e-6)
+    assert max(f["kinetic_energy_j"]) == pytest.approx(s["max_kinetic_energy_j"], rel=0.2)
+    total_mass = report["model"]["total_mass_kg"]
+    for ep, h in zip(f["potential_energy_j"], f["com_height_m"]):
+        assert ep == pytest.approx(total_mass * 9.81 * h, rel=1e-6, abs=1e-9)
+    assert f["holding_hand"][0] == "L" and f["holding_hand"][-1] == "R"
+
+    links = report["model"]["links"]
+    assert links["trunk"]["mass_kg"] == pytest.approx(4.4, rel=1e-6)
+    assert links["arm.R"]["length_m"] == pytest.approx(0.6, rel=1e-6)
+    assert links["arm.L"]["inertia_kgm2"] == pytest.approx(0.8 * 0.6 ** 2 / 12, rel=1e-5)
+    assert report["model"]["holders"]["positions_m"][1] == pytest.approx([0.9, 2.0])
+    t = report["timings_s"]
+    assert t["physics"] > 0 and t["bake"] > 0 and t["total"] >= t["physics"] + t["bake"]
+
+    # The parameters the report says were simulated reproduce the run outside Blender.
+    ph = mods.physics
+    model = report["model"]
+    keys = short_spec["controller"]["torque_keys"]
+    torque = ph.SampledTorque(np.array([k[0] for k in keys["L"]]),
+                              np.array([[a[1], b[1]] for a, b in zip(keys["L"], keys["R"])]))
+    holders = model["holders"]
+    traj = ph.Simulator(
+        ph.PrimateParams(**model["primate"]),
+        ph.HolderLayout(tuple(map(tuple, holders["positions_m"])), radius_m=holders["radius_m"],
+                        start_holder=holders["start_holder"], start_hand=holders["start_hand"]),
+        ph.SimSettings(**model["sim"]),
+        mods.spec.parse_spec(short_spec).start,
+    ).run(torque, (SHORT_FRAME_END - 1) / 24, sample_dt_s=1 / 24)
+    np.testing.assert_allclose(f["shoulder_x_m"], traj.qpos[:n, 0], atol=1e-9)
+    np.testing.assert_allclose(f["time_s"], traj.time_s[:n], atol=1e-12)
+    assert len(traj.events) == len(report["events"])
+    for mine, theirs in zip(traj.events, report["events"]):  # torque keys are float32 in Blender
+        assert {k: v for k, v in theirs.items() if k != "frame"} == pytest.approx(mine.as_dict())
+
+    # OUT.blend holds the baked rig and its torque curves.
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rig = mods.rig.find_rig(bpy.context.scene)
+    assert len(mods.bake.baked_channels(rig)) > 5
+    loc_x = mods.compat.find_fcurve(rig, "location", 0)
+    assert len(loc_x.keyframe_points) == n
+    assert loc_x.evaluate(25) == pytest.approx(f["shoulder_x_m"][24], abs=1e-5)
+    torque_r = mods.torque.torque_fcurve(rig, "R")
+    assert len(torque_r.keyframe_points) == len(short_spec["controller"]["torque_keys"]["R"])
+    assert [h.name for h in mods.holders.find_holders(bpy.context.scene)]
+
+
+def test_blend_input_bakes_the_files_torque_curves(cli, capsys, tmp_path, short_spec):
+    spec = _write(tmp_path, "spec.json", short_spec)
+    first = tmp_path / "first.blend"
+    rc, _, err = _run(cli, capsys, "bake", "--spec", spec, "--out", first,
+                      "--report", tmp_path / "first.json")
+    assert rc == 0, err
+    # Blender passes the .blend positionally; --controller defaults to the rig's setting (low).
+    rc, _, err = _run(cli, capsys, "bake", first, "--out", tmp_path / "second.blend",
+                      "--report", tmp_path / "second.json")
+    assert rc == 0, err
+    a = json.loads((tmp_path / "first.json").read_text())
+    b = json.loads((tmp_path / "second.json").read_text())
+    assert b["controller"] == "low"
+    assert b["summary"]["holders_reached"] == a["summary"]["holders_reached"] == [1]
+    assert b["frames"]["shoulder_x_m"] == pytest.approx(a["frames"]["shoulder_x_m"], abs=1e-9)
+    # Free swing of the same file: no torque, so no grasp of holder 1.
+    rc, _, err = _run(cli, capsys, "bake", "--blend", first, "--controller", "free",
+                      "--out", tmp_path / "free.blend", "--report", tmp_path / "free.json")
+    assert rc == 0, err
+    c = json.loads((tmp_path / "free.json").read_text())
+    assert c["controller"] == "free" and c["summary"]["holders_reached"] == []
+    assert max(abs(u) for u in c["frames"]["torque_R_nm"]) == 0.0
+
+
+def _mutate(spec, path, value):
+    spec = copy.deepcopy(spec)
+    node = spec
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return spec
+
+
+BAD_SPECS = [
+    (("holders", 2, 1), "a", r'spec\.holders\[2\]\[1\]: expected a number, got "a"'),
+    (("fsp",), 24, r"spec\.fsp: unknown field"),
+    (("primate", "arm_mass_kg"), -1.0, r"spec\.primate: arm_mass_kg must be a positive"),
+    (("primate", "tail_length_m"), 0.3, r"spec\.primate\.tail_length_m: unknown field"),
+    (("start", "holding_hand"), "X", r"spec\.start\.holding_hand: expected \"L\" or \"R\""),
+    (("controller", "torque_keys", "R", 1, 1), float("nan"),
+     r"spec\.controller\.torque_keys\.R\[1\]\[1\]: expected a finite number"),
+    (("controller", "torque_keys", "L", 2, 0), 0.1,
+     r"spec\.controller\.torque_keys\.L\[2\]\[0\]: times must increase"),
+    (("controller", "type"), "banana", r"spec\.controller\.type: expected one of free, low"),
+    (("holders",), [[0.0, 2.0]], r"spec\.holders: expected at least 2 holders"),
+    (("holders",), [[0.0, 2.0], [1.5, 2.0]], r"spec\.holders\[1\]: 1\.500 m from holders\[0\], "
+                                             r"beyond the primate's reach of 1\.200 m"),
+    (("holders",), [[0.0, 2.0], [-0.9, 2.0]], r"spec\.holders\[1\]\[0\]: holders must be listed along \+x"),
+    (("frame_end",), 1, r"spec\.frame_end: must be after frame_start"),
+    (("sim", "integrator"), "Verlet", r"spec\.sim\.integrator: expected one of"),
+    (("sim", "grasp_tolerance_m"), 0.5, r"spec\.sim: grasp_tolerance_m must be at most"),
+]
+
+
+@pytest.mark.parametrize("path,value,message", BAD_SPECS, ids=[m[0][0] + str(i)
+                                                               for i, m in enumerate(BAD_SPECS)])
+def test_bad_spec_fails_with_one_line_naming_the_field(cli, capsys, tmp_path, short_spec,
+                                                        path, value, message):
+    spec = _write(tmp_path, "bad.json", _mutate(short_spec, path, value))
+    out = tmp_path / "out.blend"
+    rc, _, err = _run(cli, capsys, "bake", "--spec", spec, "--out", out,
+                      "--report", tmp_path / "r.json", "--render", tmp_path / "p.png")
+    assert rc != 0
+    import re
+    assert re.search(message, _single_error_line(err)), err
+    assert list(tmp_path.iterdir()) == [tmp_path / "bad.json"]  # no OUT.blend, nothing else
+
+
+def test_bad_arguments_and_files_fail_cleanly(cli, capsys, tmp_path, short_spec):
+    spec = _write(tmp_path, "spec.json", short_spec)
+    cases = [
+        (["bake", "--spec", spec, "--report", tmp_path / "r.json"], "required: --out"),
+        (["bake", "--spec", spec, "--out", tmp_path / "o.blend", "--report", tmp_path / "r.json",
+          "--controller", "mid"], "--controller: invalid choice"),
+        (["bake", "--spec", tmp_path / "missing.json", "--out", tmp_path / "o.blend",
+          "--report", tmp_path / "r.json"], "cannot read"),
+        (["bake", "--out", tmp_path / "o.blend", "--report", tmp_path / "r.json"], "nothing to bake"),
+        (["bake", "--spec", spec, "--out", tmp_path / "o.txt", "--report", tmp_path / "r.json"],
+         "expected a .blend"),
+        (["bake", tmp_path / "none.blend", "--out", tmp_path / "o.blend",
+          "--report", tmp_path / "r.json"], "no such .blend"),
+    ]
+    (tmp_path / "broken.json").write_text('{"holders": [[0, 2], [0.9, 2]],}')
+    cases.append((["bake", "--spec", tmp_path / "broken.json", "--out", tmp_path / "o.blend",
+                   "--report", tmp_path / "r.json"], "is not valid JSON"))
+    for argv, needle in cases:
+        rc, _, err = _run(cli, capsys, *argv)
+        assert rc == 2, (argv, err)
+        assert needle in _single_error_line(err), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.json", "spec.json"]
+
+
+def test_deleted_holder_in_blend_fails_cleanly(cli, mods, capsys, tmp_path, short_spec):
+    spec = _write(tmp_path, "spec.json", short_spec)
+    baked = tmp_path / "baked.blend"
+    rc, _, err = _run(cli, capsys, "bake", "--spec", spec, "--out", baked,
+                      "--report", tmp_path / "r.json")
+    assert rc == 0, err
+    bpy.ops.wm.open_mainfile(filepath=str(baked))
+    scene = bpy.context.scene
+    for holder in mods.holders.find_holders(scene)[1:]:
+        bpy.data.objects.remove(holder)
+    broken = tmp_path / "broken.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(broken))
+    out = tmp_path / "out.blend"
+    rc, _, err = _run(cli, capsys, "bake", broken, "--out", out, "--report", tmp_path / "r2.json")
+    assert rc == 2
+    assert "1 holder(s); at least two" in _single_error_line(err)
+    assert not out.exists() and not (tmp_path / "r2.json").exists()
+    # A spec on top of a file that already has a rig is refused too.
+    rc, _, err = _run(cli, capsys, "bake", baked, "--spec", spec, "--out", out,
+                      "--report", tmp_path / "r2.json")
+    assert rc == 2 and "already has a brachiation rig" in _single_error_line(err)
+    assert not out.exists()
+
+
+def test_demo_spec_is_valid(mods, demo_spec):
+    spec = mods.spec.parse_spec(demo_spec)
+    assert spec.controller == "low" and spec.holders.count >= 2
+    assert spec.fps == 24 and spec.frame_end > spec.frame_start
+
+
+def test_python_m_brachiation_subprocess(tmp_path, short_spec):
+    """``python -m brachiation`` (root __main__.py) enables the extension as Blender does and
+    runs the same handler: here with a render, and once failing."""
+    link_parent = tmp_path / "src"
+    link_parent.mkdir()
+    os.symlink(REPO_ROOT, link_parent / "brachiation", target_is_directory=True)
+    env = dict(os.environ, PYTHONPATH=str(link_parent))
+    env.pop("BLENDER_USER_RESOURCES", None)
+    spec = _write(tmp_path, "spec.json", short_spec)
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "brachiation", "bake", "--spec", spec, "--controller", "low",
+         "--out", out / "demo.blend", "--report", out / "demo.json", "--render", out / "demo.png",
+         "--preview-samples", "4"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((out / "demo.json").read_text())
+    assert report["summary"]["holders_reached"] == [1]
+    assert report["inputs"]["blender_version"] == bpy.app.version_string
+    png = (out / "demo.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert (out / "demo.blend").read_bytes()[:4] in (b"BLEN", b"\x28\xb5\x2f\xfd")  # plain, zstd
+
+    bad = _write(tmp_path, "bad.json", _mutate(short_spec, ("holders", 2, 1), "a"))
+    proc = subprocess.run(
+        [sys.executable, "-m", "brachiation", "bake", "--spec", bad, "--out", out / "bad.blend",
+         "--report", out / "bad.json"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert _single_error_line(proc.stderr) == \
+        'brachiation: error: spec.holders[2][1]: expected a number, got "a"'
+    assert not (out / "bad.blend").exists()
