@@ -41,7 +41,7 @@ from .errors import BrachiationError
 from .fcurve_io import write_keys
 from .problem import Problem, read_problem
 from .properties import OUTPUT_CHANNELS
-from .rig import BONE_ARM, hinge_axis
+from .rig import BONE_ARM, hinge_axis, sync_proportions
 from .torque import TORQUE_GROUP, sample_torque
 
 MOTION_GROUP = "Brachiation Motion"
@@ -229,6 +229,7 @@ def _remove_previous_bake(scene, rig) -> None:
 
 def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem):
     """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers; return the markers."""
+    sync_proportions(scene, rig, problem.params)
     _stash_action(rig)
     _remove_previous_bake(scene, rig)
     rig.rotation_mode = 'XYZ'

@@ -97,12 +97,8 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
     rig.show_in_front = True
 
     # Edit bones need edit mode; edit mode needs the object in the view layer and active.
-    view_layer = scene.view_layers[0]
-    prev_active = view_layer.objects.active
-    view_layer.objects.active = rig
-    with bpy.context.temp_override(scene=scene, view_layer=view_layer, active_object=rig,
-                                   object=rig, selected_objects=[rig]):
-        bpy.ops.object.mode_set(mode='EDIT')
+    leave = _edit_mode(scene, rig)
+    try:
         ebones = arm_data.edit_bones
         spec = {
             BONE_TRUNK: (0.0, params.trunk_length_m),
@@ -114,8 +110,8 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
             eb.head = (0.0, y, 0.0)
             eb.tail = (0.0, y, -length)
             eb.roll = 0.0
-        bpy.ops.object.mode_set(mode='OBJECT')
-    view_layer.objects.active = prev_active if prev_active is not None else rig
+    finally:
+        leave()
 
     for pb in rig.pose.bones:
         pb.rotation_mode = 'XYZ'
@@ -141,6 +137,55 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
     if holders:
         settings.start.holder = holders[0]
     return rig
+
+
+def _edit_mode(scene, rig):
+    """Context manager-free helper: enter edit mode on ``rig``; returns a function to leave it."""
+    view_layer = scene.view_layers[0]
+    prev_active = view_layer.objects.active
+    view_layer.objects.active = rig
+    override = bpy.context.temp_override(scene=scene, view_layer=view_layer, active_object=rig,
+                                         object=rig, selected_objects=[rig])
+    override.__enter__()
+    bpy.ops.object.mode_set(mode='EDIT')
+
+    def leave():
+        try:
+            bpy.ops.object.mode_set(mode='OBJECT')
+        finally:
+            override.__exit__(None, None, None)
+            view_layer.objects.active = prev_active if prev_active is not None else rig
+    return leave
+
+
+def sync_proportions(scene, rig, params: PrimateParams) -> bool:
+    """Make the bones and meshes match ``params``' link lengths; True when anything changed.
+
+    The bake calls this so that the keyed motion and the drawn rig agree after the animator
+    edited the lengths in the settings.
+    """
+    want = {BONE_TRUNK: params.trunk_length_m, BONE_ARM["L"]: params.arm_length_m,
+            BONE_ARM["R"]: params.arm_length_m}
+    bones = rig.data.bones
+    if all(abs(bones[b].length - length) < 1e-6 for b, length in want.items()):
+        return False
+    leave = _edit_mode(scene, rig)
+    try:
+        for name, length in want.items():
+            eb = rig.data.edit_bones[name]
+            eb.tail = (eb.head[0], eb.head[1], eb.head[2] - length)
+            eb.roll = 0.0
+    finally:
+        leave()
+    for part in scene.objects:
+        bone = part.get("brachiation_part")
+        if part.parent == rig and bone in want and part.type == 'MESH':
+            radius = TRUNK_RADIUS_M if bone == BONE_TRUNK else ARM_RADIUS_M
+            old = part.data
+            part.data = _capsule_mesh(old.name, want[bone], radius)
+            if old.users == 0:
+                bpy.data.meshes.remove(old)
+    return True
 
 
 def write_params(rig, params: PrimateParams) -> None:

@@ -121,3 +121,21 @@ def test_operator_bakes_and_reports(mods, grasp_scene):
     assert rig.brachiation.results.has_results
     assert rig.brachiation.results.controller == "free"
     assert 'UNDO' in bpy.types.BRACHIATION_OT_simulate_bake.bl_options
+
+
+def test_bake_follows_edited_proportions_and_own_frame_range(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    s = rig.brachiation
+    s.primate.arm_length_m = 0.55
+    s.use_scene_range = False
+    s.frame_start, s.frame_end = 11, 30
+    result = mods.bake.simulate_and_bake(scene, rig, controller="free")
+    assert result.frames[0] == 11 and result.frames[-1] == 30 and len(result.frames) == 20
+    assert rig.data.bones["arm.L"].length == pytest.approx(0.55, abs=1e-6)
+    arm = next(o for o in scene.objects if o.get("brachiation_part") == "arm.L")
+    ys = [v.co.y for v in arm.data.vertices]
+    assert max(ys) - min(ys) == pytest.approx(0.55, abs=1e-6)
+    scene.frame_set(20)
+    tail = rig.matrix_world @ rig.pose.bones["arm.R"].tail
+    i = 20 - 11
+    assert (tail.x, tail.z) == pytest.approx(tuple(result.trajectory.palm_pos_m[i, 1]), abs=2e-4)
