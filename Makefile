@@ -44,6 +44,11 @@ test-blender42: setup42
 bench: setup
 	$(PY) bench/run.py
 
+# Headless bake of the shipped demo spec (README, "Command line"); prints a short summary.
+demo: setup
+	$(PY) -m brachiation bake --spec demo/demo_spec.json --controller low \
+	  --out out/demo.blend --report out/demo_report.json --render out/demo.png
+
 # Extension zips (one per platform) with the bundled wheels the manifest lists.
 BL_EXT_SCRIPTS := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts
 BL_EXT := $(PY) $(BL_EXT_SCRIPTS)/addons_core/bl_pkg/cli/blender_ext.py

@@ -21,11 +21,12 @@ is moved into place (``os.replace``) only after all of them succeeded.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import tempfile
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Iterator, List, Optional, Sequence
 
 import bpy
 
@@ -96,6 +97,35 @@ def _temp_path(path: str, suffix: str) -> str:
     os.close(fd)
     os.unlink(tmp)  # Blender writes it itself
     return tmp
+
+
+@contextlib.contextmanager
+def _quiet_native_output() -> Iterator[List[str]]:
+    """Collect what Blender's C code prints on stdout/stderr (file saved, render saved, EGL
+    notices) instead of mixing it into the command's own output.  Yields a list that holds the
+    collected lines afterwards, for error messages."""
+    collected: List[str] = []
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        saved = [os.dup(1), os.dup(2)]
+    except OSError:  # no real file descriptors (embedded); leave output alone
+        yield collected
+        return
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield collected
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            sink.seek(0)
+            collected.extend(sink.read().decode("utf-8", "replace").splitlines())
 
 
 def _open_blend(path: str) -> None:
@@ -174,16 +204,18 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         tmp_blend = _temp_path(out_path, ".blend")
         temps.append(tmp_blend)
         t0 = time.perf_counter()
-        _save_blend(tmp_blend)
+        with _quiet_native_output():
+            _save_blend(tmp_blend)
         save_s = time.perf_counter() - t0
         render_s = 0.0
         if render_path is not None:
             tmp_png = _temp_path(render_path, ".png")
             temps.append(tmp_png)
             t0 = time.perf_counter()
-            render_preview(scene, rig, result.trajectory, tmp_png,
-                           frame_start=result.problem.frame_start, fps=result.problem.fps,
-                           samples=args.preview_samples)
+            with _quiet_native_output():
+                render_preview(scene, rig, result.trajectory, tmp_png,
+                               frame_start=result.problem.frame_start, fps=result.problem.fps,
+                               samples=args.preview_samples)
             render_s = time.perf_counter() - t0
 
         p = result.problem
@@ -223,8 +255,15 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         f"controller: {'grasp' if s['grasp_success'] else 'no grasp'}, holders reached "
         f"{s['holders_reached'] or 'none'}, smallest D_gt "
         f"{'n/a' if d is None else f'{d:.3f} m'}, max E_K {s['max_kinetic_energy_j']:.2f} J")
+    for e in report["events"]:
+        if e["type"] != "release":
+            log(f"brachiation:   frame {e['frame']:6.1f} ({e['time_s']:.3f} s): {e['type']} "
+                f"{e['hand']} -> holder {e['holder']}, palm {e['palm_speed_m_s']:.2f} m/s, "
+                f"E_K lost {e['kinetic_energy_lost_j']:.2f} J")
+    tm = report["timings_s"]
     log(f"brachiation: wrote {out_path}, {report_path}" + (f", {render_path}" if render_path else "")
-        + f" in {report['timings_s']['total']:.1f} s")
+        + f" in {tm['total']:.1f} s (physics {tm['physics']:.2f} s, bake {tm['bake']:.2f} s, "
+        f"render {tm['render']:.1f} s)")
     return report
 
 
@@ -233,10 +272,11 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split()) or "unknown error"
 
 
-def handle(argv: Sequence[str]) -> int:
+def handle(argv: Sequence[str], log=print) -> int:
     """The command handler: ``argv`` is the list of arguments after ``--command brachiation``.
 
-    Returns the exit status; prints one line on stderr on failure.
+    Returns the exit status; prints one line on stderr on failure.  ``log`` prints the success
+    summary (scripts may pass a no-op).
     """
     parser = build_parser()
     try:
@@ -248,7 +288,7 @@ def handle(argv: Sequence[str]) -> int:
         return int(exit_.code or 0)
     try:
         if args.action == "bake":
-            bake(args)
+            bake(args, log=log)
         return EXIT_OK
     except BrachiationError as err:
         print(f"{COMMAND}: error: {_one_line(err)}", file=sys.stderr)

@@ -1,0 +1,170 @@
+"""Blender-side figures (issue 3, item 10), through the bpy module with the extension enabled as
+Blender enables it (``bl_ext.dev.brachiation``):
+
+1. Bulk keyframe writing (``keyframe_points.add`` + ``foreach_set``, brachiation_addon/fcurve_io)
+   against per-key ``keyframe_insert`` for the same keys: 9 channels (location, rotation,
+   scale) x 241 frames (a 10 s clip at 24 fps) on one object.  Both end with the same keys (the
+   bench checks it).  The ratio is per-key time over bulk time; target at least 20x.  Medians of
+   interleaved repeats, process CPU time (the machine is shared).
+2. The total headless bake of a 10 s clip at 24 fps (frames 1..241): the demo spec
+   (demo/demo_spec.json) with a longer frame range, run through the command handler
+   (``brachiation bake``, no preview render), split into building the scene, physics, Blender
+   writing (keys, output channels, markers) and saving the .blend.
+
+Run: ``make bench`` (all benches) or ``.venv/bin/python bench/bench_bake.py``.
+"""
+from __future__ import annotations
+
+import copy
+import importlib
+import json
+import os
+import pathlib
+import statistics
+import sys
+import tempfile
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+REPO_ROOT = HERE.parent
+FRAMES = 241  # a 10 s clip at 24 fps, frames 1..241
+CHANNELS = [(path, i) for path in ("location", "rotation_euler", "scale") for i in range(3)]
+REPEATS = 5
+RATIO_TARGET = 20.0
+MODULE = "bl_ext.dev.brachiation"
+
+
+def _enable_extension():
+    """Enable the source tree as ``bl_ext.dev.brachiation`` (as __main__.py does)."""
+    if "bpy" not in sys.modules:
+        os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="brachiation_user_"))
+    import bpy
+    import addon_utils
+    if MODULE not in sys.modules:
+        parent = tempfile.mkdtemp(prefix="brachiation_repo_")
+        os.symlink(REPO_ROOT, os.path.join(parent, "brachiation"), target_is_directory=True)
+        bpy.context.preferences.extensions.repos.new(
+            name="dev", module="dev", custom_directory=parent, source='USER')
+        if addon_utils.enable(MODULE, default_set=True, handle_error=None) is None:
+            raise RuntimeError(f"could not enable {MODULE}")
+    return bpy
+
+
+def _values(n: int):
+    import numpy as np
+    t = np.arange(n) / 24.0
+    return {(p, i): np.sin(t * (1.0 + 0.3 * k) + i) for k, (p, i) in enumerate(CHANNELS)}
+
+
+def _bulk(bpy, compat, fcurve_io, values):
+    obj = bpy.data.objects.new("bulk", None)
+    bpy.context.scene.collection.objects.link(obj)
+    frames = list(range(1, FRAMES + 1))
+    t0 = time.process_time()
+    for (path, index), v in values.items():
+        fc = compat.ensure_fcurve(obj, path, index, "Bench")
+        fcurve_io.write_keys(fc, frames, v, interpolation='LINEAR')
+    return time.process_time() - t0, obj
+
+
+def _per_key(bpy, values):
+    obj = bpy.data.objects.new("per_key", None)
+    bpy.context.scene.collection.objects.link(obj)
+    t0 = time.process_time()
+    for (path, index), v in values.items():
+        prop = getattr(obj, path)
+        for k in range(FRAMES):
+            prop[index] = float(v[k])
+            obj.keyframe_insert(path, index=index, frame=k + 1, group="Bench")
+    for fc in _fcurves(obj):
+        for kp in fc.keyframe_points:
+            kp.interpolation = 'LINEAR'
+    return time.process_time() - t0, obj
+
+
+def _fcurves(obj):
+    compat = importlib.import_module(f"{MODULE}.brachiation_addon.compat")
+    return compat.fcurves_of(obj)
+
+
+def _same_keys(a, b) -> bool:
+    import numpy as np
+    fa = {(f.data_path, f.array_index): f for f in _fcurves(a)}
+    fb = {(f.data_path, f.array_index): f for f in _fcurves(b)}
+    if set(fa) != set(fb) or len(fa) != len(CHANNELS):
+        return False
+    for key in fa:
+        ca = np.empty(2 * FRAMES, dtype=np.float32)
+        cb = np.empty(2 * FRAMES, dtype=np.float32)
+        if len(fa[key].keyframe_points) != FRAMES or len(fb[key].keyframe_points) != FRAMES:
+            return False
+        fa[key].keyframe_points.foreach_get("co", ca)
+        fb[key].keyframe_points.foreach_get("co", cb)
+        if not np.allclose(ca, cb, atol=1e-6):
+            return False
+    return True
+
+
+def bench_keyframes(bpy) -> float:
+    compat = importlib.import_module(f"{MODULE}.brachiation_addon.compat")
+    fcurve_io = importlib.import_module(f"{MODULE}.brachiation_addon.fcurve_io")
+    values = _values(FRAMES)
+    bulk_s, per_key_s, ratios = [], [], []
+    for _ in range(REPEATS):
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+        tb, a = _bulk(bpy, compat, fcurve_io, values)
+        tp, b = _per_key(bpy, values)
+        if not _same_keys(a, b):
+            raise AssertionError("bulk and per-key writing produced different keys")
+        bulk_s.append(tb)
+        per_key_s.append(tp)
+        ratios.append(tp / tb)
+    n = len(CHANNELS) * FRAMES
+    ratio = statistics.median(ratios)
+    print(f"   keyframes: {n} keys ({len(CHANNELS)} channels x {FRAMES} frames), "
+          f"median of {REPEATS}: bulk foreach_set {statistics.median(bulk_s) * 1e3:.2f} ms, "
+          f"per-key keyframe_insert {statistics.median(per_key_s) * 1e3:.1f} ms")
+    print(f"   keyframes: per-key / bulk = {ratio:.0f}x (range {min(ratios):.0f}-{max(ratios):.0f}x; "
+          f"target >= {RATIO_TARGET:.0f}x: {'met' if ratio >= RATIO_TARGET else 'NOT met'})")
+    return ratio
+
+
+def bench_headless_bake(bpy) -> dict:
+    cli = importlib.import_module(f"{MODULE}.brachiation_addon.cli")
+    with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
+        spec = copy.deepcopy(json.load(handle))
+    spec["frame_start"], spec["frame_end"], spec["fps"] = 1, FRAMES, 24
+    with tempfile.TemporaryDirectory(prefix="brachiation_bench_") as tmp:
+        spec_path = os.path.join(tmp, "spec.json")
+        with open(spec_path, "w", encoding="utf-8") as handle:
+            json.dump(spec, handle)
+        runs = []
+        for i in range(3):
+            report_path = os.path.join(tmp, f"r{i}.json")
+            wall0 = time.perf_counter()
+            rc = cli.handle(["bake", "--spec", spec_path, "--controller", "low",
+                             "--out", os.path.join(tmp, f"o{i}.blend"), "--report", report_path],
+                            log=lambda *_: None)
+            wall = time.perf_counter() - wall0
+            if rc != 0:
+                raise RuntimeError(f"headless bake failed with status {rc}")
+            with open(report_path, encoding="utf-8") as handle:
+                timings = json.load(handle)["timings_s"]
+            timings["wall"] = wall
+            runs.append(timings)
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    print(f"   headless bake, 10 s clip at 24 fps ({FRAMES} frames, low controller, no render), "
+          f"median of {len(runs)}: total {med['total']:.2f} s = scene {med['setup']:.3f} s + "
+          f"physics {med['physics']:.3f} s + Blender writing {med['bake']:.3f} s + "
+          f"save {med['save']:.3f} s (+ report)")
+    return med
+
+
+def main() -> None:
+    bpy = _enable_extension()
+    bench_keyframes(bpy)
+    bench_headless_bake(bpy)
+
+
+if __name__ == "__main__":
+    main()
