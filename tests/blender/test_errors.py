@@ -79,3 +79,18 @@ def test_bad_sizes_and_ranges(mods, grasp_scene):
     with pytest.raises(err, match="spacing_m"):
         mods.holders.add_holder_row(scene, 3, 0.0, 0.0)
     assert mods.problem.read_problem(scene, rig).frame_end == 49
+
+
+def test_start_holder_deleted_with_the_delete_operator(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    with bpy.context.temp_override(selected_objects=[hs[0]], active_object=hs[0], object=hs[0]):
+        assert bpy.ops.object.delete() == {'FINISHED'}
+    with pytest.raises(mods.errors.BrachiationError, match="start holder"):
+        mods.bake.simulate_and_bake(scene, rig, "free")
+
+
+def test_other_holders_may_be_deleted(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    bpy.data.objects.remove(hs[2])
+    result = mods.bake.simulate_and_bake(scene, rig, "free")
+    assert result.problem.holders.count == 2
