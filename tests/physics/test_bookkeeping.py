@@ -95,3 +95,38 @@ def test_energy_bookkeeping_with_switches(damping):
     # the simulator's own terms tell the same story
     own = traj.actuator_work_j - traj.impact_loss_j + traj.damping_work_j
     assert np.abs(delta_e - own).max() < 5e-3 * scale
+
+
+@pytest.mark.parametrize("release_on_grasp", [True, False], ids=["release-at-grasp", "both-hands-hold"])
+def test_energy_bookkeeping_open_loop_natural_grasp(release_on_grasp):
+    """The open-loop (rollout) path, a grasp found by the simulator itself (target placed on the
+    palm's path under the same torques), with the old grip released at the grasp or kept (then
+    the body hangs from both hands: a closed chain, whose constraint forces must do no work)."""
+    params = physics.PrimateParams()
+    start = physics.StartState(theta_h_deg=-30.0, shoulder_deg=(200.0, -20.0), theta_h_rate_deg_s=80.0,
+                               shoulder_rate_deg_s=(40.0, 40.0))
+    t = np.linspace(0.0, 4.0, 81)
+    torque = physics.SampledTorque(t, np.stack([2.0 * np.sin(2.0 * t), 1.5 * np.cos(3.0 * t)], axis=1))
+    bar = (0.0, 2.0)
+    probe = physics.Simulator(params, physics.HolderLayout(positions_m=(bar, (9.0, 9.0))), start=start).run(torque, 1.0)
+    speed = np.linalg.norm(probe.palm_vel_m_s[:, 1], axis=1)
+    k = np.flatnonzero((probe.time_s > 0.3) & (speed > 0.5) & (speed < 1.5))[0]
+    holders = physics.HolderLayout(positions_m=(bar, tuple(probe.palm_pos_m[k, 1])))
+    settings = physics.SimSettings(release_on_grasp=release_on_grasp)
+    traj = physics.Simulator(params, holders, settings, start=start).run(torque, 0.75)
+    lo, hi = params.shoulder_range_rad
+    assert lo + 0.1 < traj.qpos[:, 3:5].min() and traj.qpos[:, 3:5].max() < hi - 0.1
+    grasps = traj.grasp_events()
+    assert len(grasps) == 1 and grasps[0].kinetic_energy_lost_j > 0.1
+    after = traj.time_s > grasps[0].time_s
+    if not release_on_grasp:
+        assert set(traj.holding_hand[i] for i in np.flatnonzero(after)) == {"R"}  # the last to grasp
+        assert np.ptp(traj.palm_pos_m[after], axis=0).max() < 1e-5  # both palms pinned
+    delta_e = traj.total_energy_j - traj.total_energy_j[0]
+    residual = delta_e - (traj.actuator_work_j - traj.impact_loss_j)
+    scale = max(np.abs(traj.actuator_work_j).max(), traj.impact_loss_j[-1])
+    err = float(np.abs(residual).max() / scale)
+    print(f"\nbookkeeping, open loop, natural grasp ({'release' if release_on_grasp else 'both hold'}): "
+          f"W = {traj.actuator_work_j[-1]:+.3f} J, impact -{traj.impact_loss_j[-1]:.3f} J, "
+          f"max |residual| {np.abs(residual).max():.2g} J = {100 * err:.2g} % of {scale:.2f} J")
+    assert err < 5e-3
