@@ -8,8 +8,10 @@ module (which never parses argv) reaches the same handler through the repository
                      [--controller free|low] --out OUT.blend --report REPORT.json
                      [--render PREVIEW.png]
 
-With ``--spec`` the scene is built from SPEC.json (spec.py) in an empty file; with a .blend
-alone, that file's rig, holders and torque F-curves are baked as they are.  Then the scene is
+With ``--spec`` the scene is built from SPEC.json (spec.py) in an empty file (or in the given
+.blend, which must then have no rig); with a .blend alone, that file's rig, holders and torque
+F-curves are baked as they are.  The .blend is ``--blend``, the positional argument, or the file
+Blender already loaded (``blender --background FILE.blend --command brachiation ...``).  Then the scene is
 simulated and baked with the same ``bake.simulate_and_bake`` the sidebar operator uses, the
 report (report.py) and, with ``--render``, a stroboscopic preview (preview.py) are written.
 
@@ -157,6 +159,9 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     if args.blend and args.blend_positional and _abs(args.blend) != _abs(args.blend_positional):
         raise UsageError(f"two .blend files given ({args.blend_positional}, {args.blend})")
     blend = _abs(args.blend or args.blend_positional)
+    if blend is None and bpy.data.filepath:
+        # ``blender --background FILE.blend --command brachiation ...``: Blender loaded it.
+        blend = bpy.data.filepath
     spec_path = _abs(args.spec)
     out_path, report_path, render_path = _abs(args.out), _abs(args.report), _abs(args.render)
     if blend is None and spec_path is None:

@@ -207,7 +207,8 @@ def _parse_sim(value: Any) -> SimSettings:
         raise _wrap("spec.sim", error) from None
 
 
-def _parse_torque_keys(value: Any, duration_s: float, interpolation: str) -> TorqueKeys:
+def _parse_torque_keys(value: Any, interpolation: str) -> TorqueKeys:
+    """Keys after the clip's end are kept (they shape the curve's last stretch) but unused."""
     keys = _object("spec.controller.torque_keys", value, ("L", "R"))
     out: Dict[str, Tuple[Tuple[float, float], ...]] = {}
     for hand in ("L", "R"):
@@ -215,9 +216,9 @@ def _parse_torque_keys(value: Any, duration_s: float, interpolation: str) -> Tor
         items = _list(path, keys.get(hand, []))
         pairs = [_pair(f"{path}[{i}]", item) for i, item in enumerate(items)]
         for i, (time_s, _torque) in enumerate(pairs):
-            if time_s < 0 or time_s > duration_s + 1e-9:
-                raise SpecError(f"{path}[{i}][0]: time {time_s:g} s lies outside the clip "
-                                f"0..{duration_s:g} s")
+            if time_s < 0:
+                raise SpecError(f"{path}[{i}][0]: time {time_s:g} s is before the clip's start "
+                                "(times count from frame_start)")
             if i and time_s <= pairs[i - 1][0]:
                 raise SpecError(f"{path}[{i}][0]: times must increase, {time_s:g} s follows "
                                 f"{pairs[i - 1][0]:g} s")
@@ -227,8 +228,7 @@ def _parse_torque_keys(value: Any, duration_s: float, interpolation: str) -> Tor
     return TorqueKeys(keys_s_nm=out, interpolation=interpolation)
 
 
-def _parse_controller(value: Any, override: Optional[str], duration_s: float,
-                      controllers: Sequence[str]) -> Tuple[str, Optional[TorqueKeys]]:
+def _parse_controller(value: Any, override: Optional[str], controllers: Sequence[str]) -> Tuple[str, Optional[TorqueKeys]]:
     if not isinstance(value, dict):
         raise SpecError(f"spec.controller: expected an object, got {_show(value)}")
     kind = value.get("type", "low" if "torque_keys" in value else "free")
@@ -251,7 +251,7 @@ def _parse_controller(value: Any, override: Optional[str], duration_s: float,
     if "torque_keys" not in value:
         raise SpecError("spec.controller.torque_keys: required by the low controller "
                         "({\"L\": [[time_s, torque_nm], ...], \"R\": [...]})")
-    return kind, _parse_torque_keys(value["torque_keys"], duration_s, interpolation)
+    return kind, _parse_torque_keys(value["torque_keys"], interpolation)
 
 
 def parse_spec(data: Any, controller: Optional[str] = None,
@@ -276,9 +276,7 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     hand, start = _parse_start(top.get("start", {}))
     holders = _parse_holders(top, params)
     settings = _parse_sim(top.get("sim", {}))
-    duration_s = (frame_end - frame_start) / fps
-    kind, torque = _parse_controller(top.get("controller", {}), controller, duration_s,
-                                     tuple(controllers))
+    kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
     return Spec(primate=params, holders=holders, start=start, settings=settings,
                 controller=kind, torque=torque, fps=fps, frame_start=frame_start,
                 frame_end=frame_end, description=description, raw=dict(top))

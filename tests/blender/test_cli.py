@@ -150,6 +150,14 @@ def test_blend_input_bakes_the_files_torque_curves(cli, capsys, tmp_path, short_
     assert b["controller"] == "low"
     assert b["summary"]["holders_reached"] == a["summary"]["holders_reached"] == [1]
     assert b["frames"]["shoulder_x_m"] == pytest.approx(a["frames"]["shoulder_x_m"], abs=1e-9)
+    # The file Blender loaded before running the command (blender --background FILE --command).
+    bpy.ops.wm.open_mainfile(filepath=str(first))
+    rc, _, err = _run(cli, capsys, "bake", "--out", tmp_path / "third.blend",
+                      "--report", tmp_path / "third.json")
+    assert rc == 0, err
+    c = json.loads((tmp_path / "third.json").read_text())
+    assert c["inputs"]["blend"] == str(first)
+    assert c["frames"]["shoulder_x_m"] == pytest.approx(a["frames"]["shoulder_x_m"], abs=1e-9)
     # Free swing of the same file: no torque, so no grasp of holder 1.
     rc, _, err = _run(cli, capsys, "bake", "--blend", first, "--controller", "free",
                       "--out", tmp_path / "free.blend", "--report", tmp_path / "free.json")
@@ -181,6 +189,8 @@ BAD_SPECS = [
      r"spec\.controller\.torque_keys\.R\[1\]\[1\]: expected a finite number"),
     (("controller", "torque_keys", "L", 2, 0), 0.1,
      r"spec\.controller\.torque_keys\.L\[2\]\[0\]: times must increase"),
+    (("controller", "torque_keys", "L", 0, 0), -0.5,
+     r"spec\.controller\.torque_keys\.L\[0\]\[0\]: time -0\.5 s is before the clip's start"),
     (("controller", "type"), "banana", r"spec\.controller\.type: expected one of free, low"),
     (("holders",), [[0.0, 2.0]], r"spec\.holders: expected at least 2 holders"),
     (("holders",), [[0.0, 2.0], [1.5, 2.0]], r"spec\.holders\[1\]: 1\.500 m from holders\[0\], "
