@@ -269,7 +269,7 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     if not 1 <= fps <= 1000:
         raise SpecError(f"spec.fps: expected 1..1000, got {fps}")
     frame_start = _integer("spec.frame_start", top.get("frame_start", 1))
-    frame_end = _integer("spec.frame_end", top.get("frame_end", frame_start + 10 * fps - 1))
+    frame_end = _integer("spec.frame_end", top.get("frame_end", frame_start + 10 * fps))  # 10 s
     if frame_end <= frame_start:
         raise SpecError(f"spec.frame_end: must be after frame_start ({frame_start}), got {frame_end}")
     params = _parse_primate(top.get("primate", {}))
