@@ -113,3 +113,20 @@ def test_mjcf_export_reloads_with_the_same_dynamics():
     err = float(np.abs(d.qpos - traj.qpos[-1]).max())
     print(f"\nMJCF reload: max |qpos| difference after {n} steps = {err:.2g}")
     assert err < 1e-9
+
+
+def test_each_fast_pass_is_one_miss(fast_target):
+    """Over 6 s the palm passes the holder three times, always fast: three misses, one per pass,
+    at the entries into the tolerance seen on the same swing without a target in reach."""
+    _, xz, _ = fast_target
+    probe = physics.Simulator(PARAMS, physics.HolderLayout(positions_m=(BAR, (9.0, 9.0))), start=GENERIC).run(None, 6.0)
+    dist = np.linalg.norm(probe.palm_pos_m[:, 1] - np.array(xz), axis=1)
+    speed = np.linalg.norm(probe.palm_vel_m_s[:, 1], axis=1)
+    inside = dist <= physics.SimSettings().grasp_tolerance_m
+    entries = np.flatnonzero(np.diff(inside.astype(int)) == 1) + 1
+    assert speed[inside].min() > 2.0 and entries.size >= 2
+    traj = physics.Simulator(PARAMS, physics.HolderLayout(positions_m=(BAR, xz)), start=GENERIC).run(None, 6.0)
+    misses = [e for e in traj.events if e.type == "miss"]
+    assert len(traj.events) == len(misses) == entries.size
+    assert np.allclose([e.time_s for e in misses], probe.time_s[entries], atol=1e-9)
+    assert np.allclose([e.palm_speed_m_s for e in misses], speed[entries], rtol=1e-6)
