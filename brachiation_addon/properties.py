@@ -102,16 +102,27 @@ class BrachiationSimSettings(bpy.types.PropertyGroup):
         default=_d("grasp_max_speed_m_s", _SIM_DEFAULTS), min=0.0, soft_max=10.0)
 
 
+def _swap_shoulders(self, _context):
+    """Changing the holding hand mirrors the start pose: the holding arm stays overhead."""
+    self.shoulder_L_deg, self.shoulder_R_deg = self.shoulder_R_deg, self.shoulder_L_deg
+    self.shoulder_L_rate_deg_s, self.shoulder_R_rate_deg_s = (self.shoulder_R_rate_deg_s,
+                                                              self.shoulder_L_rate_deg_s)
+
+
+#: The extension's default start: already swinging back (see torque.DEFAULT_KEYS).
+DEFAULT_START_THETA_H_DEG = -40.0
+
+
 class BrachiationStartSettings(bpy.types.PropertyGroup):
     """The start state (physics.StartState) plus which hand holds which holder."""
 
-    holding_hand: EnumProperty(name="Holding Hand", default='L', items=[
+    holding_hand: EnumProperty(name="Holding Hand", default='L', update=_swap_shoulders, items=[
         ('L', "Left", "The left hand holds the start holder"),
         ('R', "Right", "The right hand holds the start holder")])
     holder: PointerProperty(name="Start Holder", type=bpy.types.Object, poll=_is_holder_poll,
                             description="The holder held at the start; the target is the next "
                             "holder along +x")
-    theta_h_deg: FloatProperty(name="Holding Arm Angle (deg)", default=_d("theta_h_deg", _START_DEFAULTS),
+    theta_h_deg: FloatProperty(name="Holding Arm Angle (deg)", default=DEFAULT_START_THETA_H_DEG,
                                description="theta_h: holding arm (hand to shoulder) from the "
                                "downward vertical, positive with the shoulder ahead (+x)",
                                soft_min=-180.0, soft_max=180.0)

@@ -83,3 +83,24 @@ def test_add_operators(mods, empty_scene):
         fc = mods.torque.torque_fcurve(rig, hand)
         assert fc is not None and 2 <= len(fc.keyframe_points) <= 8
         assert all(kp.interpolation == 'BEZIER' for kp in fc.keyframe_points)
+
+
+def test_default_scene_from_operators_grasps(mods, empty_scene):
+    """Add Holders, Add Primate, Add Default Torque Curve, Simulate and Bake, all defaults."""
+    empty_scene.frame_start, empty_scene.frame_end = 1, 49
+    for op in (bpy.ops.brachiation.add_holders, bpy.ops.brachiation.add_primate,
+               bpy.ops.brachiation.add_default_torque, bpy.ops.brachiation.simulate_bake):
+        assert op() == {'FINISHED'}
+    rig = mods.rig.find_rig(empty_scene)
+    assert rig.brachiation.controller == 'low'
+    r = rig.brachiation.results
+    assert r.has_results and r.holders_reached >= 1, r.message
+    assert any(m.name == "grasp R->1" for m in empty_scene.timeline_markers)
+
+
+def test_switching_holding_hand_mirrors_start_pose(mods, empty_scene):
+    rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
+    st = rig.brachiation.start
+    assert (st.shoulder_L_deg, st.shoulder_R_deg) == (180.0, 0.0)
+    st.holding_hand = 'R'
+    assert (st.shoulder_L_deg, st.shoulder_R_deg) == (0.0, 180.0)
