@@ -155,8 +155,11 @@ class HangingTree:
             torque = np.asarray(torque, float)
             n = int(round(duration_s / dt_hold))
             for k in range(n):
-                sol = solve_ivp(rhs, (k * dt_hold, (k + 1) * dt_hold), y, method="DOP853",
-                                rtol=rtol, atol=atol, args=(torque[k, 0], torque[k, 1]))
+                # the RHS is smooth within a hold interval; starting with the whole interval as
+                # the trial step spares the step-size search (the error control still applies)
+                t_a, t_b = k * dt_hold, (k + 1) * dt_hold
+                sol = solve_ivp(rhs, (t_a, t_b), y, method="DOP853", rtol=rtol, atol=atol,
+                                first_step=t_b - t_a, args=(torque[k, 0], torque[k, 1]))
                 y = sol.y[:, -1]
         return y[:3], y[3:]
 
