@@ -256,9 +256,10 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
 
     s = report["summary"]
     d = s.get("min_d_gt_m")
+    last = p.holders.count - 1
     log(f"brachiation: baked frames {p.frame_start}-{p.frame_end} with the {controller} "
-        f"controller: {'grasp' if s['grasp_success'] else 'no grasp'}, holders reached "
-        f"{s['holders_reached'] or 'none'}, smallest D_gt "
+        f"controller: holders grasped {s['holders_reached'] or 'none'} (row 0-{last}), "
+        f"grasp_success {'yes' if s['grasp_success'] else 'no'}, smallest D_gt "
         f"{'n/a' if d is None else f'{d:.3f} m'}, max E_K {s['max_kinetic_energy_j']:.2f} J")
     for e in report["events"]:
         if e["type"] != "release":
