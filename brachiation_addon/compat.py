@@ -112,7 +112,7 @@ def ensure_fcurve(id_data, data_path: str, index: int = 0, group: str = ""):
     fc = coll.new(data_path, index=index)
     if group:
         groups = _channel_groups(id_data)
-        grp = groups.get(group) if hasattr(groups, "get") else None
+        grp = next((g for g in groups if g.name == group), None)
         if grp is None:
             grp = groups.new(group)
         fc.group = grp
