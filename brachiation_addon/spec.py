@@ -274,6 +274,10 @@ def parse_spec(data: Any, controller: Optional[str] = None,
         raise SpecError(f"spec.frame_end: must be after frame_start ({frame_start}), got {frame_end}")
     params = _parse_primate(top.get("primate", {}))
     hand, start = _parse_start(top.get("start", {}))
+    for i, angle_deg in enumerate(start.shoulder_deg):
+        if not params.shoulder_min_deg <= angle_deg <= params.shoulder_max_deg:
+            raise SpecError(f"spec.start.joint_angles_deg[{i}]: {angle_deg:g} deg is outside the "
+                            f"shoulder range {params.shoulder_min_deg:g}..{params.shoulder_max_deg:g} deg")
     holders = _parse_holders(top, params)
     settings = _parse_sim(top.get("sim", {}))
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))

@@ -184,6 +184,8 @@ BAD_SPECS = [
     (("fsp",), 24, r"spec\.fsp: unknown field"),
     (("primate", "arm_mass_kg"), -1.0, r"spec\.primate: arm_mass_kg must be a positive"),
     (("primate", "tail_length_m"), 0.3, r"spec\.primate\.tail_length_m: unknown field"),
+    (("start", "joint_angles_deg"), [180.0, 250.0],
+     r"spec\.start\.joint_angles_deg\[1\]: 250 deg is outside the shoulder range -60\.\.240 deg"),
     (("start", "holding_hand"), "X", r"spec\.start\.holding_hand: expected \"L\" or \"R\""),
     (("controller", "torque_keys", "R", 1, 1), float("nan"),
      r"spec\.controller\.torque_keys\.R\[1\]\[1\]: expected a finite number"),
