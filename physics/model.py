@@ -5,7 +5,9 @@ shoulder point; both arms hinge there (the actuated one-DOF shoulders, ``<motor>
 whose ``ctrlrange`` is the torque limit).  Each palm carries a site.  A hand's grip is a
 ``connect`` equality between its palm site and a mocap "grip" body, switched with
 ``data.eq_active``; the grip body is placed where the palm closes on the holder, so the hand
-pivots freely (unactuated) about the holder.  Contacts are off: the model is planar and the
+pivots freely (unactuated) about the holder.  The shoulder range of motion is a joint limit
+with the same stiff solver reference as the grips, so a limit stops the arm within a fraction
+of a degree instead of MuJoCo's default soft ~7 degrees.  Contacts are off: the model is planar and the
 holders are reached only through the grips.  The stiff constraint settings and RK4 follow
 ../shared/notes/mujoco-backend.md (measured there: ~1 um hand drift, < 1e-4 J energy error).
 """
@@ -82,7 +84,7 @@ def mjcf(params: PrimateParams, holders: HolderLayout, settings: SimSettings) ->
         lines += [
             f'      <body name="arm_{hand}">',
             f'        <joint name="shoulder_{hand}" type="hinge" axis="0 -1 0" range="{_fmt(lo, hi)}" '
-            f'damping="{params.joint_damping_nms!r}"/>',
+            f'solreflimit="{solref}" solimplimit="{solimp}" damping="{params.joint_damping_nms!r}"/>',
             f'        <inertial pos="{_fmt(0, 0, -arm.com_m)}" mass="{arm.mass_kg!r}" '
             f'diaginertia="{_fmt(arm.inertia_kgm2, arm.inertia_kgm2, tiny)}"/>',
             f'        <geom type="capsule" fromto="{_fmt(0, 0, 0, 0, 0, -arm.length_m)}" size="0.03"/>',
