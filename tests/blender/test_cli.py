@@ -117,7 +117,8 @@ def test_handler_bakes_spec_and_writes_valid_report(cli, mods, capsys, tmp_path,
         ph.SimSettings(**model["sim"]),
         mods.spec.parse_spec(short_spec).start,
     ).run(torque, (SHORT_FRAME_END - 1) / 24, sample_dt_s=1 / 24)
-    np.testing.assert_allclose(f["shoulder_x_m"], traj.qpos[:n, 0], atol=1e-9)
+    # (Blender stores and evaluates the torque keys in float32.)
+    np.testing.assert_allclose(f["shoulder_x_m"], traj.qpos[:n, 0], atol=1e-5)
     np.testing.assert_allclose(f["time_s"], traj.time_s[:n], atol=1e-12)
     assert len(traj.events) == len(report["events"])
     for mine, theirs in zip(traj.events, report["events"]):  # torque keys are float32 in Blender
