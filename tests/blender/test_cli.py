@@ -122,7 +122,12 @@ def test_handler_bakes_spec_and_writes_valid_report(cli, mods, capsys, tmp_path,
     np.testing.assert_allclose(f["time_s"], traj.time_s[:n], atol=1e-12)
     assert len(traj.events) == len(report["events"])
     for mine, theirs in zip(traj.events, report["events"]):  # torque keys are float32 in Blender
-        assert {k: v for k, v in theirs.items() if k != "frame"} == pytest.approx(mine.as_dict())
+        mine = mine.as_dict()
+        for key, value in mine.items():
+            if isinstance(value, float):
+                assert theirs[key] == pytest.approx(value, rel=1e-4, abs=1e-9), key
+            else:
+                assert theirs[key] == value, key
 
     # OUT.blend holds the baked rig and its torque curves.
     bpy.ops.wm.open_mainfile(filepath=str(out))
