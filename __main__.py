@@ -9,7 +9,9 @@ repository whose folder holds this source tree as ``brachiation``, enables the e
 extension registered, with the same arguments.  ``make setup`` (tools/dev_link.py) provides the
 ``brachiation`` link in the venv.
 """
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 
@@ -22,11 +24,18 @@ def _fail(message: str) -> "NoReturn":
     sys.exit(1)
 
 
+def _temp_dir(prefix: str) -> str:
+    """A temporary directory removed when the process exits."""
+    path = tempfile.mkdtemp(prefix=prefix)
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path
+
+
 def _extension_parent(source_dir: str) -> str:
     """A folder that holds the source tree under the extension id (a link if need be)."""
     if os.path.basename(source_dir) == EXTENSION_ID:
         return os.path.dirname(source_dir)
-    parent = tempfile.mkdtemp(prefix="brachiation_repo_")
+    parent = _temp_dir("brachiation_repo_")
     os.symlink(source_dir, os.path.join(parent, EXTENSION_ID), target_is_directory=True)
     return parent
 
@@ -36,7 +45,8 @@ def main(argv) -> int:
         # Too late to isolate this process: start a clean one.
         env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="brachiation_user_"))
         os.execve(sys.executable, [sys.executable, "-m", EXTENSION_ID, *argv], env)
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="brachiation_user_"))
+    if "BLENDER_USER_RESOURCES" not in os.environ:
+        os.environ["BLENDER_USER_RESOURCES"] = _temp_dir("brachiation_user_")
 
     import bpy
     import addon_utils
