@@ -68,15 +68,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate and bake a brachiation scene headless and write a JSON report.")
     bake.add_argument("blend_positional", nargs="?", metavar="FILE.blend",
                       help="a .blend to bake (same as --blend)")
-    bake.add_argument("--blend", help="a .blend whose rig, holders and torque curves are baked")
-    bake.add_argument("--spec", help="SPEC.json scene description (see README)")
+    bake.add_argument("--blend", metavar="FILE.blend",
+                      help="a .blend whose rig, holders and torque curves are baked")
+    bake.add_argument("--spec", metavar="SPEC.json", help="scene description (see README)")
     bake.add_argument("--controller", choices=controller_names(), default=None,
                       help="controller (default: the spec's controller.type, or the rig's setting)")
-    bake.add_argument("--out", required=True, help="the baked .blend to write")
-    bake.add_argument("--report", required=True, help="REPORT.json to write")
-    bake.add_argument("--render", help="PREVIEW.png: a stroboscopic Workbench preview")
+    bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked .blend to write")
+    bake.add_argument("--report", required=True, metavar="REPORT.json", help="the report to write")
+    bake.add_argument("--render", metavar="PREVIEW.png",
+                      help="a stroboscopic (onion-skin) preview rendered with Workbench")
     bake.add_argument("--preview-samples", type=int, default=None, metavar="N",
-                      help="poses drawn in the preview (default: about one per 0.25 s, at most 16)")
+                      help="poses drawn in the preview (default: about one per 0.4 s, 6 to 12, "
+                      "plus the grasps)")
     return parser
 
 
