@@ -53,6 +53,7 @@ def read_problem(scene, rig) -> Problem:
     """(params, holders, settings, start, frame_start, frame_end, fps) for ``rig`` in ``scene``.
 
     The start holder is ``rig.brachiation.start.holder``; the target is the next holder along +x.
+    The physics takes one radius for all holders: the largest holder radius is used.
     """
     if rig is None or not is_rig(rig):
         raise BrachiationError("no brachiation rig given: add one with Add > Brachiation Primate")
@@ -121,3 +122,23 @@ def read_problem(scene, rig) -> Problem:
     if not fps > 0:
         raise BrachiationError(f"scene '{scene.name}' frame rate {fps!r} must be positive")
     return Problem(params, layout, settings, start, int(frame_start), int(frame_end), float(fps))
+
+
+def start_qpos(problem: Problem):
+    """The generalised position [x_m, z_m, phi, q_L, q_R] at the start of ``problem``."""
+    from ..physics.simulator import start_qpos_qvel
+    h = problem.holders
+    qpos, _qvel = start_qpos_qvel(problem.params, h.positions_m[h.start_holder], h.start_hand,
+                                  problem.start)
+    return qpos
+
+
+def pose_at_start(scene, rig) -> bool:
+    """Pose the rig (unkeyed) hanging from its start holder; False when the scene is incomplete."""
+    from .rig import set_pose
+    try:
+        problem = read_problem(scene, rig)
+    except BrachiationError:
+        return False
+    set_pose(rig, start_qpos(problem))
+    return True

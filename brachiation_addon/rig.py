@@ -15,6 +15,7 @@ carries that rotation, so the baked values do not depend on Blender's bone-roll 
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Tuple
 
@@ -96,22 +97,17 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
     rig.rotation_mode = 'XYZ'
     rig.show_in_front = True
 
-    # Edit bones need edit mode; edit mode needs the object in the view layer and active.
-    leave = _edit_mode(scene, rig)
-    try:
-        ebones = arm_data.edit_bones
-        spec = {
-            BONE_TRUNK: (0.0, params.trunk_length_m),
-            BONE_ARM["L"]: (ARM_DEPTH_OFFSET_M, params.arm_length_m),
-            BONE_ARM["R"]: (-ARM_DEPTH_OFFSET_M, params.arm_length_m),
-        }
+    spec = {
+        BONE_TRUNK: (0.0, params.trunk_length_m),
+        BONE_ARM["L"]: (ARM_DEPTH_OFFSET_M, params.arm_length_m),
+        BONE_ARM["R"]: (-ARM_DEPTH_OFFSET_M, params.arm_length_m),
+    }
+    with _edit_mode(scene, rig) as ebones:
         for bone_name, (y, length) in spec.items():
             eb = ebones.new(bone_name)
             eb.head = (0.0, y, 0.0)
             eb.tail = (0.0, y, -length)
             eb.roll = 0.0
-    finally:
-        leave()
 
     for pb in rig.pose.bones:
         pb.rotation_mode = 'XYZ'
@@ -139,23 +135,22 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
     return rig
 
 
+@contextlib.contextmanager
 def _edit_mode(scene, rig):
-    """Context manager-free helper: enter edit mode on ``rig``; returns a function to leave it."""
+    """Edit mode on ``rig`` (needed for edit bones) without any editor area; back to Object Mode."""
     view_layer = scene.view_layers[0]
     prev_active = view_layer.objects.active
     view_layer.objects.active = rig
-    override = bpy.context.temp_override(scene=scene, view_layer=view_layer, active_object=rig,
-                                         object=rig, selected_objects=[rig])
-    override.__enter__()
-    bpy.ops.object.mode_set(mode='EDIT')
-
-    def leave():
-        try:
-            bpy.ops.object.mode_set(mode='OBJECT')
-        finally:
-            override.__exit__(None, None, None)
-            view_layer.objects.active = prev_active if prev_active is not None else rig
-    return leave
+    try:
+        with bpy.context.temp_override(scene=scene, view_layer=view_layer, active_object=rig,
+                                       object=rig, selected_objects=[rig]):
+            bpy.ops.object.mode_set(mode='EDIT')
+            try:
+                yield rig.data.edit_bones
+            finally:
+                bpy.ops.object.mode_set(mode='OBJECT')
+    finally:
+        view_layer.objects.active = prev_active if prev_active is not None else rig
 
 
 def sync_proportions(scene, rig, params: PrimateParams) -> bool:
@@ -169,14 +164,11 @@ def sync_proportions(scene, rig, params: PrimateParams) -> bool:
     bones = rig.data.bones
     if all(abs(bones[b].length - length) < 1e-6 for b, length in want.items()):
         return False
-    leave = _edit_mode(scene, rig)
-    try:
+    with _edit_mode(scene, rig) as ebones:
         for name, length in want.items():
-            eb = rig.data.edit_bones[name]
+            eb = ebones[name]
             eb.tail = (eb.head[0], eb.head[1], eb.head[2] - length)
             eb.roll = 0.0
-    finally:
-        leave()
     for part in scene.objects:
         bone = part.get("brachiation_part")
         if part.parent == rig and bone in want and part.type == 'MESH':
@@ -243,3 +235,18 @@ def hinge_axis(rig, bone_name: str) -> Tuple[int, float]:
     m = np.array(rig.data.bones[bone_name].matrix_local, dtype=np.float64)[:3, :3]
     k = int(np.argmax(np.abs(m[1, :])))
     return k, float(np.sign(m[1, k]))
+
+
+def set_pose(rig, qpos) -> None:
+    """Pose ``rig`` (unkeyed) at generalised position ``qpos`` = [x_m, z_m, phi, q_L, q_R]."""
+    rig.rotation_mode = 'XYZ'
+    rig.location.x = float(qpos[0])
+    rig.location.z = float(qpos[1])
+    rig.rotation_euler = (0.0, -float(qpos[2]), 0.0)
+    for col, hand in ((3, "L"), (4, "R")):
+        pb = rig.pose.bones[BONE_ARM[hand]]
+        pb.rotation_mode = 'XYZ'
+        k, sign = hinge_axis(rig, pb.name)
+        rot = [0.0, 0.0, 0.0]
+        rot[k] = -sign * float(qpos[col])
+        pb.rotation_euler = rot

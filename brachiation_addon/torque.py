@@ -24,11 +24,12 @@ TORQUE_GROUP = "Brachiation Torque"
 #: The default torque curve as (time_s, torque_nm) Bezier keys per role, a starting point to
 #: edit.  With the default scene (Add Holders: spacing 0.9 m, level; Add Primate: left hand on
 #: the first holder, swinging back from theta_h = -40 deg) it brings the right hand onto the next
-#: holder at about 1.0 s.  Found by a short Nelder-Mead search over these ten values (rounded to
-#: 0.1 N m); the holding shoulder kicks first, the grasping shoulder lifts the free arm forward.
+#: holder at about 1.0 s, also with a 0.001 s timestep or the start angle 1 deg off.  Open-loop
+#: keys depend on the physics: after a model change re-run ``tools/tune_default_torque.py``
+#: (Nelder-Mead over these ten values, rounded to 0.1 N m).
 DEFAULT_KEYS = {
-    "holding": [(0.0, 7.9), (0.3, 0.3), (0.6, -0.3), (0.9, -0.2), (1.2, 1.3)],
-    "grasping": [(0.0, -5.3), (0.3, -1.6), (0.6, 0.3), (0.9, 1.4), (1.2, 1.7)],
+    "holding": [(0.0, 7.1), (0.3, 0.3), (0.6, -0.3), (0.9, -0.2), (1.2, 1.3)],
+    "grasping": [(0.0, -5.2), (0.3, -1.6), (0.6, 0.3), (0.9, 1.4), (1.2, 1.7)],
 }
 
 

@@ -9,7 +9,8 @@ from bpy.types import Context, Operator
 
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.holders import add_holder_row
-from ..brachiation_addon.rig import build_primate
+from ..brachiation_addon.problem import pose_at_start
+from ..brachiation_addon.rig import build_primate, is_rig
 from ..physics.params import PrimateParams
 
 _D = PrimateParams()
@@ -41,6 +42,7 @@ class BRACHIATION_OT_add_primate(Operator):
                                trunk_mass_kg=self.trunk_mass_kg, arm_mass_kg=self.arm_mass_kg)
         cursor = context.scene.cursor.location
         rig = build_primate(context.scene, params, location_m=(cursor.x, cursor.z))
+        pose_at_start(context.scene, rig)  # hang it from its start holder when there is one
         for obj in context.view_layer.objects:
             obj.select_set(False)
         context.view_layer.objects.active = rig
@@ -77,6 +79,9 @@ class BRACHIATION_OT_add_holders(Operator):
         except BrachiationError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
+        for obj in context.scene.objects:
+            if is_rig(obj) and obj.animation_data is None:
+                pose_at_start(context.scene, obj)
         self.report({'INFO'}, f"Added {len(objs)} holders")
         return {'FINISHED'}
 

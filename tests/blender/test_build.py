@@ -104,3 +104,25 @@ def test_switching_holding_hand_mirrors_start_pose(mods, empty_scene):
     assert (st.shoulder_L_deg, st.shoulder_R_deg) == (180.0, 0.0)
     st.holding_hand = 'R'
     assert (st.shoulder_L_deg, st.shoulder_R_deg) == (0.0, 180.0)
+
+
+def test_new_rig_hangs_from_its_start_holder(mods, empty_scene):
+    bpy.ops.brachiation.add_holders(count=3, spacing_m=0.9, height_m=2.0)
+    bpy.ops.brachiation.add_primate()
+    rig = mods.rig.find_rig(empty_scene)
+    bpy.context.view_layer.update()
+    palm = rig.matrix_world @ rig.pose.bones["arm.L"].tail
+    assert (palm.x, palm.z) == pytest.approx((0.0, 2.0), abs=1e-5)
+    shoulder = rig.matrix_world.translation
+    theta = math.degrees(math.atan2(shoulder.x - palm.x, palm.z - shoulder.z))
+    assert theta == pytest.approx(rig.brachiation.start.theta_h_deg, abs=1e-3)
+
+
+def test_custom_centre_of_mass_and_inertia(mods, empty_scene):
+    rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
+    p = rig.brachiation.primate
+    p.derive_com_inertia = False
+    p.arm_com_m, p.arm_inertia_kgm2 = 0.25, 0.03
+    params = mods.problem.read_params(rig)
+    assert params.arm.com_m == pytest.approx(0.25) and params.arm.inertia_kgm2 == pytest.approx(0.03)
+    assert params.trunk.com_m == pytest.approx(0.225)
