@@ -121,6 +121,10 @@ def read_problem(scene, rig) -> Problem:
     fps = scene_fps(scene)
     if not fps > 0:
         raise BrachiationError(f"scene '{scene.name}' frame rate {fps!r} must be positive")
+    if settings.timestep_s * fps > 1.0 + 1e-9:
+        raise BrachiationError(
+            f"timestep_s {settings.timestep_s:g} s is longer than one frame at {fps:g} fps: "
+            "use a smaller timestep")
     return Problem(params, layout, settings, start, int(frame_start), int(frame_end), float(fps))
 
 

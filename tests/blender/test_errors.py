@@ -74,6 +74,10 @@ def test_bad_sizes_and_ranges(mods, grasp_scene):
     with pytest.raises(err, match="timestep_s"):
         mods.problem.read_problem(scene, rig)
     s.sim.timestep_s = 0.002
+    scene.render.fps = 1000
+    with pytest.raises(err, match="longer than one frame"):
+        mods.problem.read_problem(scene, rig)
+    scene.render.fps = 24
     with pytest.raises(err, match="unknown controller 'warp'"):
         mods.bake.simulate_and_bake(scene, rig, "warp")
     with pytest.raises(err, match="spacing_m"):
