@@ -24,6 +24,7 @@ import numpy as np
 
 from ..physics.params import PrimateParams
 from .errors import BrachiationError
+from .holders import find_holders
 
 BONE_TRUNK = "trunk"
 BONE_ARM = {"L": "arm.L", "R": "arm.R"}
@@ -58,7 +59,7 @@ def _link_collection(scene, name):
     return coll
 
 
-def _capsule_mesh(name: str, length_m: float, radius_m: float, segments: int = 12):
+def _limb_mesh(name: str, length_m: float, radius_m: float, segments: int = 12):
     """A closed cylinder along bone-local +Y from ``-length_m`` (the head) to 0 (the tail).
 
     Objects parented to a bone sit at the bone's tail, in the bone's axes; building the mesh in
@@ -69,7 +70,7 @@ def _capsule_mesh(name: str, length_m: float, radius_m: float, segments: int = 1
     bottom = ring + (0.0, -length_m, 0.0)
     top = ring.copy()
     verts = np.concatenate([bottom, top, [(0.0, -length_m, 0.0), (0.0, 0.0, 0.0)]])
-    nb, nt = segments, segments
+    nb = segments
     faces = []
     for i in range(segments):
         j = (i + 1) % segments
@@ -119,7 +120,7 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
     for bone_name, radius in ((BONE_TRUNK, TRUNK_RADIUS_M), (BONE_ARM["L"], ARM_RADIUS_M),
                               (BONE_ARM["R"], ARM_RADIUS_M)):
         length = arm_data.bones[bone_name].length
-        mesh = _capsule_mesh(f"{name}.{bone_name}", length, radius)
+        mesh = _limb_mesh(f"{name}.{bone_name}", length, radius)
         part = bpy.data.objects.new(f"{name}.{bone_name}", mesh)
         part.parent = rig
         part.parent_type = 'BONE'
@@ -128,7 +129,6 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
         part["brachiation_part"] = bone_name
         coll.objects.link(part)
 
-    from .holders import find_holders
     holders = find_holders(scene)
     if holders:
         settings.start.holder = holders[0]
@@ -174,7 +174,7 @@ def sync_proportions(scene, rig, params: PrimateParams) -> bool:
         if part.parent == rig and bone in want and part.type == 'MESH':
             radius = TRUNK_RADIUS_M if bone == BONE_TRUNK else ARM_RADIUS_M
             old = part.data
-            part.data = _capsule_mesh(old.name, want[bone], radius)
+            part.data = _limb_mesh(old.name, want[bone], radius)
             if old.users == 0:
                 bpy.data.meshes.remove(old)
     return True
