@@ -139,3 +139,13 @@ def test_bake_follows_edited_proportions_and_own_frame_range(mods, grasp_scene):
     tail = rig.matrix_world @ rig.pose.bones["arm.R"].tail
     i = 20 - 11
     assert (tail.x, tail.z) == pytest.approx(tuple(result.trajectory.palm_pos_m[i, 1]), abs=2e-4)
+
+
+def test_low_without_curves_uses_the_torque_property(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    free = mods.bake.simulate(scene, rig, "free")[0]
+    low = mods.bake.simulate(scene, rig, "low")[0]               # no curves, torque_nm = 0
+    assert np.allclose(free.qpos, low.qpos)
+    rig.pose.bones["arm.R"].brachiation.torque_nm = 2.5
+    low = mods.bake.simulate(scene, rig, "low")[0]
+    assert np.allclose(low.torque_nm[:, 1], 2.5) and np.allclose(low.torque_nm[:, 0], 0.0)

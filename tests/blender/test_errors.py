@@ -98,3 +98,20 @@ def test_other_holders_may_be_deleted(mods, grasp_scene):
     bpy.data.objects.remove(hs[2])
     result = mods.bake.simulate_and_bake(scene, rig, "free")
     assert result.problem.holders.count == 2
+
+
+def test_two_rigs_need_a_choice(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    other = mods.rig.build_primate(scene, mods.physics.PrimateParams(), name="Second")
+    with pytest.raises(mods.errors.BrachiationError, match="2 brachiation rigs.*Brachiator.*Second"):
+        mods.rig.find_rig(scene)
+    assert mods.rig.find_rig(scene, prefer=other) == other
+    bpy.context.view_layer.objects.active = rig
+    assert bpy.ops.brachiation.simulate_bake.poll()
+
+
+def test_renamed_bone_is_named(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    rig.data.bones["arm.R"].name = "hand.R"
+    with pytest.raises(mods.errors.BrachiationError, match="missing bone.*arm.R"):
+        mods.bake.simulate_and_bake(scene, rig, "free")
