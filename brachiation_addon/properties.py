@@ -102,11 +102,21 @@ class BrachiationSimSettings(bpy.types.PropertyGroup):
         default=_d("grasp_max_speed_m_s", _SIM_DEFAULTS), min=0.0, soft_max=10.0)
 
 
-def _swap_shoulders(self, _context):
+def _repose(self, context):
+    """Show an edited start state: re-pose the rig at it unless a bake animates the rig."""
+    rig = self.id_data
+    if context is None or context.scene is None or rig.animation_data is not None:
+        return
+    from .problem import pose_at_start
+    pose_at_start(context.scene, rig)
+
+
+def _swap_shoulders(self, context):
     """Changing the holding hand mirrors the start pose: the holding arm stays overhead."""
     self.shoulder_L_deg, self.shoulder_R_deg = self.shoulder_R_deg, self.shoulder_L_deg
     self.shoulder_L_rate_deg_s, self.shoulder_R_rate_deg_s = (self.shoulder_R_rate_deg_s,
                                                               self.shoulder_L_rate_deg_s)
+    _repose(self, context)
 
 
 #: The extension's default start: already swinging back (see torque.DEFAULT_KEYS).
@@ -119,19 +129,19 @@ class BrachiationStartSettings(bpy.types.PropertyGroup):
     holding_hand: EnumProperty(name="Holding Hand", default='L', update=_swap_shoulders, items=[
         ('L', "Left", "The left hand holds the start holder"),
         ('R', "Right", "The right hand holds the start holder")])
-    holder: PointerProperty(name="Start Holder", type=bpy.types.Object, poll=_is_holder_poll,
+    holder: PointerProperty(update=_repose, name="Start Holder", type=bpy.types.Object, poll=_is_holder_poll,
                             description="The holder held at the start; the target is the next "
                             "holder along +x")
-    theta_h_deg: FloatProperty(name="Holding Arm Angle (deg)", default=DEFAULT_START_THETA_H_DEG,
+    theta_h_deg: FloatProperty(update=_repose, name="Holding Arm Angle (deg)", default=DEFAULT_START_THETA_H_DEG,
                                description="theta_h: holding arm (hand to shoulder) from the "
                                "downward vertical, positive with the shoulder ahead (+x)",
                                soft_min=-180.0, soft_max=180.0)
     theta_h_rate_deg_s: FloatProperty(name="Holding Arm Rate (deg/s)",
                                       default=_d("theta_h_rate_deg_s", _START_DEFAULTS))
-    shoulder_L_deg: FloatProperty(name="Left Shoulder (deg)", default=180.0,
+    shoulder_L_deg: FloatProperty(update=_repose, name="Left Shoulder (deg)", default=180.0,
                                   description="Left arm relative to the trunk: 0 along the trunk, "
                                   "180 overhead")
-    shoulder_R_deg: FloatProperty(name="Right Shoulder (deg)", default=0.0,
+    shoulder_R_deg: FloatProperty(update=_repose, name="Right Shoulder (deg)", default=0.0,
                                   description="Right arm relative to the trunk: 0 along the trunk, "
                                   "180 overhead")
     shoulder_L_rate_deg_s: FloatProperty(name="Left Shoulder Rate (deg/s)", default=0.0)

@@ -126,3 +126,14 @@ def test_custom_centre_of_mass_and_inertia(mods, empty_scene):
     params = mods.problem.read_params(rig)
     assert params.arm.com_m == pytest.approx(0.25) and params.arm.inertia_kgm2 == pytest.approx(0.03)
     assert params.trunk.com_m == pytest.approx(0.225)
+
+
+def test_editing_the_start_reposes_an_unbaked_rig(mods, empty_scene):
+    mods.holders.add_holder_row(empty_scene, 3, 0.9, 1.0)
+    rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
+    rig.brachiation.start.theta_h_deg = 25.0
+    bpy.context.view_layer.update()
+    palm = rig.matrix_world @ rig.pose.bones["arm.L"].tail
+    shoulder = rig.matrix_world.translation
+    assert (palm.x, palm.z) == pytest.approx((0.0, 1.0), abs=1e-5)
+    assert math.degrees(math.atan2(shoulder.x - palm.x, palm.z - shoulder.z)) == pytest.approx(25.0, abs=1e-3)
