@@ -1,0 +1,567 @@
+"""The mid-level tailored controller (paper section 4.2): swing-up and grasping control.
+
+The controller is a torque source for :class:`physics.Simulator`: ``ctrl(t_s, sim) -> (tau_L,
+tau_R)`` every physics step, ``ctrl.on_event(event, sim)`` for grasps and misses, and
+``ctrl.state`` (the current state name, recorded per sample).
+
+What the paper specifies, and how it is implemented
+---------------------------------------------------
+* **States** SFD (SFD-U / SFD-L), SFU, SBD, SBU (section 4.2.1, Fig. 2) and GRP (4.2.2).  The
+  swing phase comes from :mod:`physics.swing_states` (whole-body angular momentum about the
+  holding hand and the COM's side of the vertical, latched; the paper does not say how it reads
+  the phase).
+* **Joint-space PD to each state's target posture** (4.2.1; targets of Table 1): the holding
+  shoulder drives the trunk "parallel to the holding arm" in SFD and SBD (holding shoulder angle
+  pi, the extended body lowers the COM going down) and "perpendicular to the ground" in SFU and
+  SBU (trunk vertical, the contracted body raises the COM going up).
+* **Grasping control** (4.2.2): GRP fires when both alarms reach their thresholds, D_gt <=
+  ``grp_d_gt_m`` and theta_h >= ``grp_theta_h_deg`` (the shoulder past the held holder, toward
+  the target), while the body swings forward.  In GRP, PD reduces alpha (angle GST, from the
+  grasping arm SG to the target ST: the free arm turns onto the line S->T) and gamma (trunk to
+  vertical: the holding shoulder turns the trunk upright).  The Simulator closes the grip when
+  the palm is within its tolerance and slower than its speed limit.
+
+Additions the body needs (not in the paper; measured need in ../shared/notes/controller-findings.md)
+------------------------------------------------------------------------------------------------
+1. **Free-arm schedule.**  The trunk's two targets coincide at the bottom of the swing, so the
+   paper's trunk schedule alone pumps only to second order in amplitude.  The free arm carries
+   most of the pumping: it *reaches toward the next holder during the forward up-swing* (SFU),
+   goes *beside the holding arm in the backward up-swing* (SBU), and *hangs along the trunk in
+   the down states* (lowering its mass near the swing's extremes, raising it near the bottom:
+   the classic pumping cycle the paper describes for the whole body).
+2. **Stiff aiming with velocity feed-forward and bias compensation.**  3 cm at 0.6 m is 2.9
+   degrees.  The PD is written in acceleration form on the shoulders (``kp``, ``kd`` in 1/s^2
+   and 1/s) and turned into torques through the body's own dynamics with the holding hand as a
+   passive pivot (collocated partial feedback linearisation: the inertia and the gravity /
+   Coriolis bias of the pinned three-link chain, see :func:`pinned_dynamics`).  The aim's rate
+   (the angle of S->T changes as the shoulder moves) is fed forward.
+3. **Energy regulation.**  The total energy relative to the held holder is driven toward a
+   target: that of the grasp pose (both arms straight to the two holders, trunk upright, at
+   rest) plus ``energy_margin_j``.  Below the band the schedule above pumps; inside the band it
+   is neutral (trunk extended and the free arm aimed at the target throughout); above it brakes
+   (the schedule with down and up swapped).  The target is raised by ``miss_energy_step_j``
+   after each forward swing that fell short of the target, and lowered after a pass that was too
+   fast to grasp.
+4. **Start-up kick.**  From rest the down-state posture is the rest posture, so nothing would
+   move: while the swing's angular momentum is below ``kick_angular_momentum_kgm2_s`` the free
+   arm follows the up-swing schedule, which tips the body into its first swing.
+5. **Limits.**  Torques are clipped to the model's limit, targets to the shoulder range (minus
+   ``joint_margin_deg``), and the commanded joint speed to ``max_joint_speed_rad_s`` (at most the
+   model's ``PrimateParams.max_joint_speed_rad_s``).
+6. **Continuous brachiation.**  After a grasp the Simulator releases the old grip and advances
+   the target; the controller swaps the arms' roles, re-reads the phase about the new holder and
+   goes on.  With no target left it hangs (``HANG``: trunk along the arm, free arm down, the
+   swing braked).  A holder beyond the body's reach, or not grasped within the swing budget, is
+   reported as :class:`UnreachableHolder` (``ctrl.failure``); the controller then hangs and the
+   driver (:mod:`physics.traverse`) stops.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from . import kinematics as kin
+from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
+from .swing_states import GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams
+
+PUMP, NEUTRAL, BRAKE = "pump", "neutral", "brake"
+TWO_PI = 2.0 * math.pi
+
+
+class UnreachableHolder(RuntimeError):
+    """A holder the primate cannot reach: ``holder`` (index), ``distance_m`` (from the held
+    holder), ``reach_m`` (the geometric limit) and ``reason``."""
+
+    def __init__(self, holder: int, distance_m: float, reach_m: float, reason: str,
+                 time_s: float = 0.0, min_d_gt_m: Optional[float] = None):
+        self.holder = holder
+        self.distance_m = distance_m
+        self.reach_m = reach_m
+        self.reason = reason
+        self.time_s = time_s
+        self.min_d_gt_m = min_d_gt_m
+        extra = "" if min_d_gt_m is None else f", closest palm approach {min_d_gt_m:.3f} m"
+        super().__init__(f"holder {holder} is unreachable: {reason} (distance {distance_m:.3f} m from "
+                         f"the held holder, reach {reach_m:.3f} m{extra}, t={time_s:.2f} s)")
+
+    def as_dict(self) -> Dict[str, object]:
+        return {"holder": self.holder, "distance_m": self.distance_m, "reach_m": self.reach_m,
+                "reason": self.reason, "time_s": self.time_s, "min_d_gt_m": self.min_d_gt_m}
+
+
+@dataclass(frozen=True)
+class MidLevelParams:
+    """Every gain, target and threshold of the mid-level controller (units in the names).
+
+    PD gains are in acceleration form (the torque is computed through the body's dynamics):
+    ``kp`` in 1/s^2, ``kd`` in 1/s.
+    """
+
+    # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
+    trunk_kp_1_s2: float = 150.0
+    trunk_kd_1_s: float = 25.0
+    free_arm_kp_1_s2: float = 400.0
+    free_arm_kd_1_s: float = 40.0
+    # posture targets (Table 1): trunk parallel to the holding arm = holding shoulder at pi
+    extended_shoulder_deg: float = 180.0
+    upright_max_theta_deg: float = 60.0  # the trunk is held vertical only within this swing angle
+    free_arm_down_deg: float = 0.0       # free arm along the trunk
+    free_arm_up_deg: float = 180.0       # free arm overhead (braking, backward swing)
+    # grasp control (4.2.2)
+    grp_d_gt_m: float = 0.25
+    grp_theta_h_deg: float = 0.0
+    grp_kp_1_s2: float = 400.0
+    grp_kd_1_s: float = 40.0
+    # energy regulation
+    energy_margin_j: float = 1.0
+    energy_band_j: float = 0.25          # pump below target - band
+    brake_band_j: float = 2.0            # brake above target + band; neutral in between
+    over_top_theta_deg: float = 110.0    # brake at once beyond this swing angle
+    over_top_energy_j: float = 5.0       # or above this energy (relative to the held holder)
+    miss_energy_step_j: float = 0.5
+    max_energy_raise_j: float = 8.0
+    # energy regulation: pumping lean of the trunk toward the swing direction
+    pump_gain_rad_per_j: float = 0.15
+    pump_lean_max_deg: float = 30.0
+    brake_lean_max_deg: float = 30.0
+    # limits
+    max_joint_speed_rad_s: float = 12.0
+    joint_margin_deg: float = 2.0
+    # hanging at the last holder
+    hang_brake: bool = True
+    # unreachable holders
+    reach_tolerance_m: float = 0.03
+    swing_budget: int = 30
+    # phase classifier dead bands
+    angular_momentum_deadband_kgm2_s: float = 0.02
+    com_offset_deadband_m: float = 0.005
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool):
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+            if f.name not in ("grp_theta_h_deg", "free_arm_down_deg", "free_arm_up_deg",
+                              "extended_shoulder_deg", "over_top_energy_j") and v < 0:
+                raise ValueError(f"{f.name} must not be negative, got {v!r}")
+        for name in ("trunk_kd_1_s", "free_arm_kd_1_s", "grp_kd_1_s", "max_joint_speed_rad_s",
+                     "grp_d_gt_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not isinstance(self.swing_budget, int) or self.swing_budget < 1:
+            raise ValueError(f"swing_budget must be a positive integer, got {self.swing_budget!r}")
+
+    def with_overrides(self, **overrides) -> "MidLevelParams":
+        names = {f.name for f in fields(self)}
+        for key in overrides:
+            if key not in names:
+                raise ValueError(f"unknown mid-level parameter {key!r}; known: {sorted(names)}")
+        return replace(self, **overrides)
+
+    def as_dict(self) -> Dict[str, object]:
+        return asdict(self)
+
+    def check_against(self, params: PrimateParams) -> None:
+        if self.max_joint_speed_rad_s > params.max_joint_speed_rad_s:
+            raise ValueError(
+                f"max_joint_speed_rad_s ({self.max_joint_speed_rad_s!r}) exceeds the model's joint-speed "
+                f"limit PrimateParams.max_joint_speed_rad_s ({params.max_joint_speed_rad_s!r})")
+
+
+# -- dynamics of the body pinned at the holding hand --------------------------------------------
+def pinned_dynamics(params: PrimateParams, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
+    """Inertia ``M`` (3x3 list) and bias ``h`` (3 list) of the body hanging from its holding hand.
+
+    Coordinates x = (theta_h, q_hold, q_free): the holding arm's angle about the hand (passive)
+    and the two shoulder angles.  ``M x_ddot + h = (0, tau_hold, tau_free)``.  Derived with
+    absolute link angles b = (theta_h, phi, a_free), phi = theta_h - q_hold - pi,
+    a_free = phi + q_free, where the chain's inertia has entries K cos(b_i - b_j) and the
+    velocity terms K sin(b_i - b_j) b_j_dot^2; ``M_x = A^T M_b A``, ``h_x = A^T h_b``.
+    """
+    t, a = params.trunk, params.arm
+    la = params.arm_length_m
+    ma, ca, ia = a.mass_kg, a.com_m, a.inertia_kgm2
+    mt, ct, it = t.mass_kg, t.com_m, t.inertia_kgm2
+    r1 = la - ca
+    g = GRAVITY_M_S2
+    phi = theta - q_h - math.pi
+    af = phi + q_f
+    phi_dot = theta_dot - q_h_dot
+    af_dot = phi_dot + q_f_dot
+    k12 = mt * la * ct
+    k13 = ma * la * ca
+    c12 = k12 * math.cos(theta - phi)
+    c13 = k13 * math.cos(theta - af)
+    s12 = k12 * math.sin(theta - phi)
+    s13 = k13 * math.sin(theta - af)
+    m11 = ma * r1 * r1 + ia + (mt + ma) * la * la
+    m22 = mt * ct * ct + it
+    m33 = ma * ca * ca + ia
+    hb1 = s12 * phi_dot * phi_dot + s13 * af_dot * af_dot + g * (ma * r1 + (mt + ma) * la) * math.sin(theta)
+    hb2 = -s12 * theta_dot * theta_dot + g * mt * ct * math.sin(phi)
+    hb3 = -s13 * theta_dot * theta_dot + g * ma * ca * math.sin(af)
+    # A = [[1,0,0],[1,-1,0],[1,-1,1]] maps x_dot to b_dot
+    # M_b = [[m11,c12,c13],[c12,m22,0],[c13,0,m33]]
+    # M_b A columns:
+    col0 = (m11 + c12 + c13, c12 + m22, c13 + m33)
+    col1 = (-c12 - c13, -m22, -m33)
+    col2 = (c13, 0.0, m33)
+    def at(col):  # A^T col
+        return (col[0] + col[1] + col[2], -col[1] - col[2], col[2])
+    M0, M1, M2 = at(col0), at(col1), at(col2)
+    M = [[M0[0], M1[0], M2[0]], [M0[1], M1[1], M2[1]], [M0[2], M1[2], M2[2]]]
+    h = [hb1 + hb2 + hb3, -hb2 - hb3, hb3]
+    return M, h
+
+
+def _wrap(a: float) -> float:
+    return math.pi - (math.pi - a) % TWO_PI
+
+
+def _vector_angle(vx: float, vz: float) -> float:
+    return math.atan2(vx, -vz)
+
+
+def grasp_pose(params: PrimateParams, held_xz, target_xz):
+    """The reference grasp pose: shoulder at the lower intersection of the two arm circles,
+    trunk upright (or as near as the shoulder range allows), at rest.
+
+    Returns ``(theta_h_rad, phi_rad, potential_energy_j)`` with the potential energy relative to
+    the held holder, or ``None`` when the holders are more than two arm lengths apart.
+    """
+    la = params.arm_length_m
+    hx, hz = float(held_xz[0]), float(held_xz[1])
+    dx, dz = float(target_xz[0]) - hx, float(target_xz[1]) - hz
+    d = math.hypot(dx, dz)
+    if d > 2.0 * la or d == 0.0:
+        return None
+    mx, mz = dx / 2.0, dz / 2.0
+    depth = math.sqrt(max(la * la - d * d / 4.0, 0.0))
+    # unit normal to H->T, pick the one pointing down
+    nx, nz = -dz / d, dx / d
+    if nz > 0:
+        nx, nz = -nx, -nz
+    sx, sz = mx + depth * nx, mz + depth * nz
+    theta = _vector_angle(sx, sz)
+    lo, hi = params.shoulder_range_rad
+    q_h = min(max(theta + math.pi, lo), hi)
+    phi = _wrap(theta - q_h - math.pi)
+    a_free = _vector_angle(dx - sx, dz - sz)
+    t, a = params.trunk, params.arm
+    zc = (a.mass_kg * (-(la - a.com_m) * math.cos(theta))  # holding arm com
+          + t.mass_kg * (sz - t.com_m * math.cos(phi))
+          + a.mass_kg * (sz - a.com_m * math.cos(a_free)))
+    return theta, phi, GRAVITY_M_S2 * zc
+
+
+class MidLevelController:
+    """The mid-level controller as a Simulator torque source (see the module docstring).
+
+    ``MidLevelController(params, holders, mid=None, settings=None)``; then
+    ``sim.run(ctrl, duration)``.  Attributes after (or during) a run: ``state`` (SFD, SFU, SBD,
+    SBU, GRP, HANG), ``substate`` (SFD-U, SFD-L, ...), ``mode`` (pump / neutral / brake),
+    ``failure`` (an :class:`UnreachableHolder` or None), ``done`` (hanging at the last holder),
+    ``swings`` (per target holder: forward swings, misses, closest approach, energy target),
+    ``peak_joint_speed_rad_s``.
+    """
+
+    def __init__(self, params: PrimateParams, holders: HolderLayout, mid: Optional[MidLevelParams] = None,
+                 settings: Optional[SimSettings] = None):
+        self.params = params
+        self.holders = holders
+        self.mid = mid or MidLevelParams()
+        self.mid.check_against(params)
+        self.settings = settings or SimSettings()
+        self.holder_xz = np.asarray(holders.positions_m, dtype=float)
+        self.classifier = SwingClassifier(params, SwingStateParams(
+            self.mid.angular_momentum_deadband_kgm2_s, self.mid.com_offset_deadband_m))
+        lo, hi = params.shoulder_range_rad
+        margin = math.radians(self.mid.joint_margin_deg)
+        self._q_lo, self._q_hi = lo + margin, hi - margin
+        self.state = SFD
+        self.substate = "SFD-L"
+        self.mode = None
+        self.lean_rad = 0.0
+        self._mode_state = None
+        self.failure: Optional[UnreachableHolder] = None
+        self.done = False
+        self.swings: List[Dict[str, object]] = []
+        self.peak_joint_speed_rad_s = 0.0
+        self.energy_j = 0.0
+        self.energy_target_j = 0.0
+        self._target: Optional[int] = -2  # unknown: read from the simulator on the first call
+        self._in_grp = False
+        self._last_dir = None
+        self._prev_state = None
+
+    # -- bookkeeping per target ---------------------------------------------------------------
+    def _new_target(self, sim, target: Optional[int], held: int) -> None:
+        self._target = target
+        self.classifier.reset()
+        self._in_grp = False
+        self._prev_state = None
+        self._raise_j = 0.0
+        if target is None:
+            self.done = True
+            self._grasp_pe = None
+            return
+        hxz, txz = self.holder_xz[held], self.holder_xz[target]
+        dist = float(np.hypot(*(txz - hxz)))
+        reach = 2.0 * self.params.arm_length_m + self.mid.reach_tolerance_m
+        self._cur = {"holder": int(target), "from_holder": int(held), "distance_m": dist,
+                     "start_s": float(sim.time_s), "forward_swings": 0, "misses_short": 0,
+                     "misses_fast": 0, "min_d_gt_m": math.inf, "grasp_s": None,
+                     "energy_target_j": None}
+        self.swings.append(self._cur)
+        if dist > reach:
+            self._fail(sim, target, dist, reach, "farther than two arm lengths plus the grasp tolerance")
+            return
+        pose = grasp_pose(self.params, hxz, txz)
+        if pose is None:  # between 2 la and 2 la + tolerance: treat as arms straight out
+            pose = grasp_pose(self.params, hxz, hxz + (txz - hxz) * (2.0 * self.params.arm_length_m - 1e-6) / dist)
+        self._grasp_pe = pose[2]
+        self._grasp_theta = pose[0]
+        self._swing_min_d = math.inf
+        self._swing_fast = False
+        self.energy_target_j = self._grasp_pe + self.mid.energy_margin_j
+        self._cur["energy_target_j"] = self.energy_target_j
+
+    def _fail(self, sim, target, dist, reach, reason) -> None:
+        md = self._cur.get("min_d_gt_m") if self.swings else None
+        md = None if md is None or not math.isfinite(md) else float(md)
+        self.failure = UnreachableHolder(int(target), dist, reach, reason, float(sim.time_s), md)
+        self._cur["failure"] = reason
+
+    def on_event(self, event, sim) -> None:
+        if event.type == "grasp":
+            if self.swings:
+                self._cur["grasp_s"] = float(event.time_s)
+                self._cur["palm_speed_m_s"] = float(event.palm_speed_m_s)
+                self._cur["kinetic_energy_lost_j"] = float(event.kinetic_energy_lost_j)
+            self._pending_new_target = True
+        elif event.type == "miss":
+            self._swing_fast = True
+
+    # -- the torque source --------------------------------------------------------------------
+    def __call__(self, t_s: float, sim):
+        mid = self.mid
+        qpos, qvel = sim.data.qpos, sim.data.qvel
+        hand = sim.holding_hand
+        if not hand:
+            return 0.0, 0.0
+        held = sim.holding[hand]
+        if self._target == -2 or getattr(self, "_pending_new_target", False) or (
+                self._target is not None and sim.target != self._target):
+            self._pending_new_target = False
+            self._new_target(sim, sim.target, held)
+        free = "R" if hand == "L" else "L"
+        ih, if_ = (3, 4) if hand == "L" else (4, 3)
+        q_h, q_f = float(qpos[ih]), float(qpos[if_])
+        qd_h, qd_f = float(qvel[ih]), float(qvel[if_])
+        phi, phid = float(qpos[2]), float(qvel[2])
+        sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
+        if sp > self.peak_joint_speed_rad_s:
+            self.peak_joint_speed_rad_s = sp
+        theta = _wrap(phi + q_h + math.pi)
+        thetad = phid + qd_h
+        pivot = self.holder_xz[held]
+        phase = self.classifier.update(qpos, qvel, hand, pivot)
+        M, hb = pinned_dynamics(self.params, theta, q_h, q_f, thetad, qd_h, qd_f)
+        # energy relative to the held holder
+        ke = 0.5 * sum(M[i][j] * v_i * v_j for i, v_i in enumerate((thetad, qd_h, qd_f))
+                       for j, v_j in enumerate((thetad, qd_h, qd_f)))
+        self.energy_j = ke + self._potential(qpos, pivot)
+
+        la = self.params.arm_length_m
+        sx, sz = float(qpos[0]), float(qpos[1])
+        target = self._target
+        if target is not None and self.failure is None:
+            tx, tz = self.holder_xz[target]
+            a_f = phi + q_f
+            px, pz = sx + la * math.sin(a_f), sz - la * math.cos(a_f)
+            d_gt = math.hypot(px - tx, pz - tz)
+            if d_gt < self._cur["min_d_gt_m"]:
+                self._cur["min_d_gt_m"] = d_gt
+            if d_gt < self._swing_min_d:
+                self._swing_min_d = d_gt
+        else:
+            tx = tz = None
+            d_gt = math.inf
+
+        # swing bookkeeping: forward swings, misses and the energy target
+        state = phase.state
+        if state == SFD and self._prev_state not in (SFD, None) and target is not None:
+            self._cur["forward_swings"] += 1
+        if self._prev_state in (SFU,) and state == SBD and target is not None and self.failure is None:
+            # a forward swing ended without a grasp
+            if self._swing_fast:
+                self._cur["misses_fast"] += 1
+                self._raise_j -= mid.miss_energy_step_j
+            elif self._swing_min_d < mid.grp_d_gt_m * 2:
+                self._cur["misses_short"] += 1
+                self._raise_j = min(self._raise_j + mid.miss_energy_step_j, mid.max_energy_raise_j)
+            self.energy_target_j = self._grasp_pe + mid.energy_margin_j + self._raise_j
+            self._cur["energy_target_j"] = self.energy_target_j
+            self._swing_min_d = math.inf
+            self._swing_fast = False
+        if self._prev_state is None and target is not None:
+            self._cur["forward_swings"] += 1 if state in (SFD, SFU) else 0
+        self._prev_state = state
+        if (target is not None and self.failure is None
+                and self._cur["forward_swings"] > mid.swing_budget):
+            self._fail(sim, target, self._cur["distance_m"], 2.0 * la + mid.reach_tolerance_m,
+                       f"not grasped within the swing budget of {mid.swing_budget} forward swings")
+
+        # energy regulation (addition 3): the mode is decided when the phase changes (latched
+        # for the quarter swing, so the posture does not flip mid-swing), except that a swing
+        # past ``over_top_theta_deg`` or above ``over_top_energy_j`` brakes at once.
+        if target is None or self.failure is not None:
+            etarget = self._hang_energy(pivot) if mid.hang_brake else self.energy_j
+        else:
+            etarget = self.energy_target_j
+        err = etarget - self.energy_j
+        if state != self._mode_state or self.mode is None:
+            self._mode_state = state
+            if err > mid.energy_band_j:
+                self.mode = PUMP
+                self.lean_rad = min(mid.pump_gain_rad_per_j * (err - mid.energy_band_j),
+                                    math.radians(mid.pump_lean_max_deg))
+            elif err < -mid.brake_band_j:
+                self.mode = BRAKE
+                self.lean_rad = -min(mid.pump_gain_rad_per_j * (-err - mid.brake_band_j),
+                                     math.radians(mid.brake_lean_max_deg))
+            else:
+                self.mode = NEUTRAL
+                self.lean_rad = 0.0
+        if abs(theta) > math.radians(mid.over_top_theta_deg) or self.energy_j > mid.over_top_energy_j:
+            self.mode = BRAKE
+            self.lean_rad = -math.radians(mid.brake_lean_max_deg)
+        mode, lean = self.mode, self.lean_rad
+
+        # grasp control alarms (4.2.2)
+        theta_grp = math.radians(mid.grp_theta_h_deg)
+        if target is not None and self.failure is None:
+            if phase.direction > 0 and d_gt <= mid.grp_d_gt_m and theta >= theta_grp:
+                self._in_grp = True
+            elif phase.direction < 0:
+                self._in_grp = False
+        else:
+            self._in_grp = False
+
+        # posture targets (Table 1 + additions 1 and 3)
+        ext = math.radians(mid.extended_shoulder_deg)
+        # holding shoulder angle that puts the trunk vertical; beyond +-upright_max_theta_deg of
+        # swing the trunk only follows to that angle (keeping it vertical through a high, fast
+        # swing pumps tens of joules into a whirl over the top)
+        th_max = math.radians(mid.upright_max_theta_deg)
+        if -th_max <= theta <= th_max:
+            upright, upright_rate = theta + math.pi, thetad
+        else:
+            upright, upright_rate = math.copysign(th_max, theta) + math.pi, 0.0
+        aim = aim_rate = None
+        if tx is not None:
+            # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
+            rx, rz = tx - sx, tz - sz
+            aim = _vector_angle(rx, rz)
+            svx, svz = float(qvel[0]), float(qvel[1])
+            aim_rate = (rz * svx - rx * svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
+        down = math.radians(mid.free_arm_down_deg)
+        up = math.radians(mid.free_arm_up_deg)
+        kp_f, kd_f = mid.free_arm_kp_1_s2, mid.free_arm_kd_1_s
+        d = phase.direction
+        hanging = target is None or self.failure is not None
+        if self._in_grp and mode != BRAKE:
+            self.state = GRP
+            qh_t, ff_h = upright, upright_rate    # gamma -> 0
+            qf_t, ff_f = aim - phi, aim_rate - phid  # alpha -> 0
+            kp_f, kd_f = mid.grp_kp_1_s2, mid.grp_kd_1_s
+        else:
+            self.state = HANG if hanging else state
+            forward = state in (SFD, SFU)
+            if mode == PUMP:
+                # Table 1 posture, leaning toward the swing; arm reaches ahead going forward
+                if state in (SFD, SBD):
+                    qh_t, ff_h = ext, 0.0
+                else:
+                    qh_t, ff_h = upright, upright_rate
+                qh_t -= lean * d
+                if forward and aim is not None:
+                    qf_t, ff_f = aim - phi, aim_rate - phid
+                elif forward:
+                    qf_t, ff_f = up, 0.0
+                elif state == SBU:
+                    qf_t, ff_f = q_h, qd_h  # beside the holding arm
+                else:
+                    qf_t, ff_f = down, 0.0
+            elif mode == NEUTRAL:
+                # fixed posture: body extended, free arm held toward the target
+                qh_t, ff_h = ext, 0.0
+                if aim is not None:
+                    qf_t, ff_f = aim - phi, aim_rate - phid
+                else:
+                    qf_t, ff_f = down, 0.0
+            else:
+                # brake: body extended, leaning against the swing; the arm's schedule reversed
+                qh_t, ff_h = ext - lean * d, 0.0
+                if forward or hanging:
+                    qf_t, ff_f = down, 0.0
+                else:
+                    qf_t, ff_f = up, 0.0
+        kp_t, kd_t = mid.trunk_kp_1_s2, mid.trunk_kd_1_s
+        self.substate = phase.substate if self.state == state else self.state
+
+        qh_t = self._in_range(qh_t, q_h)
+        qf_t = self._in_range(qf_t, q_f)
+        vcap = mid.max_joint_speed_rad_s
+        acc_h = self._pd(qh_t, q_h, qd_h, ff_h, kp_t, kd_t, vcap)
+        acc_f = self._pd(qf_t, q_f, qd_f, ff_f, kp_f, kd_f, vcap)
+        # collocated partial feedback linearisation: theta_h is passive
+        mpp = M[0][0]
+        tau_h = ((M[1][1] - M[1][0] * M[0][1] / mpp) * acc_h + (M[1][2] - M[1][0] * M[0][2] / mpp) * acc_f
+                 + hb[1] - M[1][0] * hb[0] / mpp)
+        tau_f = ((M[2][1] - M[2][0] * M[0][1] / mpp) * acc_h + (M[2][2] - M[2][0] * M[0][2] / mpp) * acc_f
+                 + hb[2] - M[2][0] * hb[0] / mpp)
+        lim = self.params.torque_limit_nm
+        tau_h = min(max(tau_h, -lim), lim)
+        tau_f = min(max(tau_f, -lim), lim)
+        return (tau_h, tau_f) if hand == "L" else (tau_f, tau_h)
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _potential(self, qpos, pivot) -> float:
+        t, a = self.params.trunk, self.params.arm
+        sz = float(qpos[1]) - float(pivot[1])
+        phi = float(qpos[2])
+        zc = ((t.mass_kg * (sz - t.com_m * math.cos(phi)))
+              + a.mass_kg * (sz - a.com_m * math.cos(phi + float(qpos[3])))
+              + a.mass_kg * (sz - a.com_m * math.cos(phi + float(qpos[4]))))
+        return GRAVITY_M_S2 * zc
+
+    def _hang_energy(self, pivot) -> float:
+        """Energy of hanging still at the held holder (the HANG brake's target)."""
+        t, a = self.params.trunk, self.params.arm
+        la = self.params.arm_length_m
+        return -GRAVITY_M_S2 * (a.mass_kg * (la - a.com_m) + t.mass_kg * (la + t.com_m)
+                                + a.mass_kg * (la + a.com_m))
+
+    def _in_range(self, target: float, current: float) -> float:
+        """The representative of ``target`` (mod 2 pi) nearest ``current``, clipped to the range."""
+        target = current + _wrap(target - current)
+        lo, hi = self._q_lo, self._q_hi
+        if target > hi and target - TWO_PI >= lo:
+            target -= TWO_PI
+        elif target < lo and target + TWO_PI <= hi:
+            target += TWO_PI
+        return min(max(target, lo), hi)
+
+    @staticmethod
+    def _pd(q_t, q, qd, ff, kp, kd, vcap) -> float:
+        """PD in acceleration form with a speed cap: the commanded rate
+        ``ff + (kp/kd) (q_t - q)`` is clipped to +-vcap, then tracked with gain kd."""
+        v_cmd = ff + kp / kd * (q_t - q)
+        v_cmd = min(max(v_cmd, -vcap), vcap)
+        return kd * (v_cmd - qd)
