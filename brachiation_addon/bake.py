@@ -275,7 +275,8 @@ def _store_results(rig, summary: Dict[str, object], event_count: int) -> None:
     r.max_potential_energy_j = float(summary["max_potential_energy_j"])
     r.event_count = event_count
     reached = ", ".join(str(h) for h in summary["holders_reached"]) or "none"
-    r.message = f"{'grasped' if r.grasp_success else 'no grasp'}; holders reached: {reached}"
+    r.message = (f"{'grasp success' if r.grasp_success else 'no grasp of the target'}; "
+                 f"holders reached: {reached}")
 
 
 def is_baked_channel(rig, data_path: str, index: int) -> bool:

@@ -52,7 +52,9 @@ def read_params(rig) -> PrimateParams:
 def read_problem(scene, rig) -> Problem:
     """(params, holders, settings, start, frame_start, frame_end, fps) for ``rig`` in ``scene``.
 
-    The start holder is ``rig.brachiation.start.holder``; the target is the next holder along +x.
+    The start holder is ``rig.brachiation.start.holder``; the target is the next holder along +x
+    (set explicitly, so that the summary's ``grasp_success`` means "the target or the last holder
+    was grasped"; after a grasp the simulator moves on to the following holder).
     The physics takes one radius for all holders: the largest holder radius is used.
     """
     if rig is None or not is_rig(rig):
@@ -89,7 +91,7 @@ def read_problem(scene, rig) -> Problem:
     try:
         layout = HolderLayout(positions_m=tuple(holder_position_m(o) for o in holder_objs),
                               radius_m=radius_m, start_holder=start_index,
-                              start_hand=s.start.holding_hand)
+                              start_hand=s.start.holding_hand, target_holder=start_index + 1)
     except ValueError as err:
         raise BrachiationError(f"holders: {err}") from None
 

@@ -22,7 +22,8 @@ def test_bake_keys_match_trajectory_through_a_grasp(mods, grasp_scene):
     # The right hand grasped holder 1, the left released holder 0 (grip passes holder to holder).
     grasps = [e for e in traj.events if e.type == "grasp"]
     assert grasps and grasps[0].hand == "R" and grasps[0].holder == 1
-    assert result.summary["grasp_success"] is True or result.summary["holders_reached"] == [1]
+    assert result.summary["grasp_success"] is True and result.summary["holders_reached"][0] == 1
+    assert result.problem.holders.target_holder == 1
     assert "R" in traj.holding_hand and "L" in traj.holding_hand
 
     # Keys: one per frame, exactly the trajectory's values.

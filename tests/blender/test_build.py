@@ -94,7 +94,7 @@ def test_default_scene_from_operators_grasps(mods, empty_scene):
     rig = mods.rig.find_rig(empty_scene)
     assert rig.brachiation.controller == 'low'
     r = rig.brachiation.results
-    assert r.has_results and r.holders_reached >= 1, r.message
+    assert r.has_results and r.grasp_success and r.holders_reached >= 1, r.message
     assert any(m.name == "grasp R->1" for m in empty_scene.timeline_markers)
 
 
