@@ -137,3 +137,26 @@ def test_editing_the_start_reposes_an_unbaked_rig(mods, empty_scene):
     shoulder = rig.matrix_world.translation
     assert (palm.x, palm.z) == pytest.approx((0.0, 1.0), abs=1e-5)
     assert math.degrees(math.atan2(shoulder.x - palm.x, palm.z - shoulder.z)) == pytest.approx(25.0, abs=1e-3)
+
+
+def test_build_and_bake_in_a_scene_that_is_not_the_context_scene(mods, empty_scene):
+    other = bpy.data.scenes.new("Elsewhere")
+    other.frame_start, other.frame_end = 1, 25
+    mods.holders.add_holder_row(other, 3, 0.9, 0.0)
+    rig = mods.rig.build_primate(other, mods.physics.PrimateParams())
+    assert {b.name for b in rig.data.bones} == {"trunk", "arm.L", "arm.R"}
+    assert bpy.context.scene == empty_scene and not empty_scene.objects
+    mods.torque.add_default_torque_curve(rig, 1, 24.0)
+    result = mods.bake.simulate_and_bake(other, rig, "low")
+    assert len(result.frames) == 25 and not empty_scene.timeline_markers
+
+
+def test_add_default_torque_keeps_or_replaces(mods, empty_scene):
+    rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
+    bpy.context.view_layer.objects.active = rig
+    fc = mods.torque.write_torque_keys(rig, "L", [1, 10], [3.0, 4.0])
+    assert bpy.ops.brachiation.add_default_torque() == {'FINISHED'}
+    assert len(fc.keyframe_points) == 2                          # the animator's curve is kept
+    assert len(mods.torque.torque_fcurve(rig, "R").keyframe_points) == 5
+    assert bpy.ops.brachiation.add_default_torque(replace=True) == {'FINISHED'}
+    assert len(mods.torque.torque_fcurve(rig, "L").keyframe_points) == 5
