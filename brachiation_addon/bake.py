@@ -42,7 +42,7 @@ from .fcurve_io import write_keys
 from .problem import Problem, read_problem
 from .properties import OUTPUT_CHANNELS
 from .rig import BONE_ARM, hinge_axis, sync_proportions
-from .torque import TORQUE_GROUP, sample_torque
+from .torque import sample_torque
 
 MOTION_GROUP = "Brachiation Motion"
 OUTPUT_GROUP = "Brachiation Outputs"

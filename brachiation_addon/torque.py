@@ -8,7 +8,6 @@ except :func:`add_default_torque_curve`, which the animator asks for explicitly.
 """
 from __future__ import annotations
 
-import math
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np

@@ -1,6 +1,5 @@
 """A re-bake replaces only what the previous bake wrote; torque keys never change; a way back."""
 import bpy
-import numpy as np
 import pytest
 
 

@@ -1,6 +1,5 @@
 """Panels draw without errors (through a recording layout; background has no editor areas)."""
 import bpy
-import pytest
 
 
 class _Layout:
