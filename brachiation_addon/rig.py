@@ -137,9 +137,11 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
 
 @contextlib.contextmanager
 def _edit_mode(scene, rig):
-    """Edit mode on ``rig`` (needed for edit bones) without any editor area; back to Object Mode."""
+    """Edit mode on ``rig`` (needed for edit bones) without any editor area, then back to the
+    rig's previous mode (Object or Pose)."""
     view_layer = scene.view_layers[0]
     prev_active = view_layer.objects.active
+    prev_mode = rig.mode if rig.mode in ('OBJECT', 'POSE') else 'OBJECT'
     view_layer.objects.active = rig
     try:
         with bpy.context.temp_override(scene=scene, view_layer=view_layer, active_object=rig,
@@ -148,7 +150,7 @@ def _edit_mode(scene, rig):
             try:
                 yield rig.data.edit_bones
             finally:
-                bpy.ops.object.mode_set(mode='OBJECT')
+                bpy.ops.object.mode_set(mode=prev_mode)
     finally:
         view_layer.objects.active = prev_active if prev_active is not None else rig
 

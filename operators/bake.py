@@ -21,9 +21,9 @@ class BRACHIATION_OT_simulate_bake(Operator):
 
     @classmethod
     def poll(cls, context: Context) -> bool:
-        # Object Mode (edit-mode data would not be read), and a rig to simulate.
-        if context.mode != 'OBJECT':
-            cls.poll_message_set("Switch to Object Mode first")
+        # Object or Pose Mode (edit-mode data would not be read), and a rig to simulate.
+        if context.mode not in {'OBJECT', 'POSE'}:
+            cls.poll_message_set("Switch to Object or Pose Mode first")
             return False
         if _rig_or_none(context) is None:
             cls.poll_message_set("Add or select a brachiation primate first")

@@ -150,3 +150,14 @@ def test_low_without_curves_uses_the_torque_property(mods, grasp_scene):
     rig.pose.bones["arm.R"].brachiation.torque_nm = 2.5
     low = mods.bake.simulate(scene, rig, "low")[0]
     assert np.allclose(low.torque_nm[:, 1], 2.5) and np.allclose(low.torque_nm[:, 0], 0.0)
+
+
+def test_bake_from_pose_mode_with_edited_lengths(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    bpy.context.view_layer.objects.active = rig
+    with bpy.context.temp_override(active_object=rig, object=rig, selected_objects=[rig]):
+        bpy.ops.object.mode_set(mode='POSE')
+    assert bpy.context.mode == 'POSE'
+    rig.brachiation.primate.trunk_length_m = 0.5
+    assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
+    assert rig.mode == 'POSE' and rig.data.bones["trunk"].length == pytest.approx(0.5, abs=1e-6)
