@@ -90,7 +90,7 @@ class OptimiserConfig:
     max_generations: int = 25         # per swing state (SFD, SFU, SBD, SBU)
     grp_max_generations: int = 50     # per GRP attempt
     grp_extra_generations: int = 6    # generations kept after GRP's first feasible grasp
-    stall_generations: int = 8        # stop a state after this many generations without gain
+    stall_generations: int = 6        # stop a state after this many generations without gain
     sigma0: float = 0.3               # initial CMA-ES step, as a fraction of the torque limit
     # posture penalties (Table 1's "targeted posture"), at the end of the state:
     posture_weight_j_per_rad2: float = 20.0     # E_K / E_P states: J per rad^2 of posture error
@@ -105,7 +105,10 @@ class OptimiserConfig:
     grp_speed_weight_s: float = 0.2
     grasp_tolerance_margin: float = 0.8   # the optimiser grasps within 0.8 * tolerance ...
     grasp_speed_margin: float = 0.9       # ... and below 0.9 * the palm-speed limit
-    joint_limit_margin_deg: float = 1.0
+    joint_limit_margin_deg: float = 3.0   # "at the stop": within this of a shoulder limit
+    # at the grasp both shoulders must be this far from their stops: the released arm keeps
+    # moving after the impact and would otherwise end on its stop in the next swing
+    grasp_stop_clearance_deg: float = 15.0
     # GRP's alarm (paper 4.2.2): D_gt below this during the forward up-swing starts GRP
     grp_alarm_d_gt_m: float = 0.45
     grp_min_window_s: float = 0.3         # GRP starts at least this long before the swing's top
@@ -115,6 +118,9 @@ class OptimiserConfig:
     horizon_factor: float = 1.5           # rollout horizon / estimated state duration
     hang_s: float = 0.6                   # simulated after the last grasp (torques ramp to 0)
     time_budget_s: float = 300.0          # whole optimisation; exceeded -> stops, success False
+    # when a swing fails, retry it warm-started from the mid-level controller's curve from there
+    midlevel_fallback: bool = True
+    midlevel_max_s: float = 8.0
 
     def __post_init__(self) -> None:
         if self.keys_per_state < 1:
@@ -170,11 +176,10 @@ class TorqueKeys:
         return eval_keys(self.times_s, self.values_nm, np.atleast_1d(np.asarray(t_s, dtype=float)))
 
     def truncated(self, t_end_s: float, state: str = "") -> "TorqueKeys":
-        """Keys before ``t_end_s`` (keeping at least one), plus a key at ``t_end_s`` with the curve's
-        value there (the curve up to the last kept key is unchanged)."""
+        """Keys before ``t_end_s``, plus a key at ``t_end_s`` with the curve's value there (the
+        curve up to the last kept key is unchanged; after it, it eases to that value)."""
         v_end = self(t_end_s)[0]
         keep = self.times_s < t_end_s - 1e-9
-        keep[0] = True if not keep.any() and self.times_s[0] < t_end_s - 1e-9 else keep[0]
         times = np.append(self.times_s[keep], t_end_s)
         values = np.vstack([self.values_nm[keep], v_end])
         states = [s for s, k in zip(self.states, keep) if k] + [state]
@@ -353,7 +358,7 @@ WarmStart = Union[None, str, SampledTorque, TorqueKeys, Callable]
 
 def _warm_callable(warm: WarmStart) -> Optional[Callable[[np.ndarray], np.ndarray]]:
     """A function of absolute times (n,) -> torques (n, 2), or None for "previous"/zero."""
-    if warm is None or (isinstance(warm, str) and warm in ("zero", "default", "previous")):
+    if warm is None or (isinstance(warm, str) and warm in ("zero", "default", "previous", "midlevel")):
         return None
     if isinstance(warm, SampledTorque):
         return warm.at
@@ -376,12 +381,14 @@ class SingleSwingSetup:
     description: str
 
 
-def single_swing_setup(theta_h_deg: float = -50.0, spacing_m: float = 0.9) -> SingleSwingSetup:
+def single_swing_setup(theta_h_deg: float = -40.0, spacing_m: float = 0.9) -> SingleSwingSetup:
     """Gibbon body holding holder 0 with the left hand, at rest at the back end of a swing
     (holding arm ``theta_h_deg`` behind the vertical, overhead; free arm along the trunk), the
-    target ``spacing_m`` ahead at the same height.  A free swing (zero torque) from here swings
-    to about +45 degrees and back, its free palm never nearer the target than about 0.58 m (the
-    paper's FS: "lack of strength, grasping unsuccessful", smallest D_gt 0.8)."""
+    target ``spacing_m`` ahead at the same height (the demo scene's start).  A free swing (zero
+    torque) from here swings to about +37 degrees and back, its free palm never nearer the
+    target than 0.79 m: the paper's FS ("lack of strength, grasping unsuccessful", smallest D_gt
+    0.8).  Measured smallest D_gt of the free swing for other starts: -35 deg 0.90 m, -45 deg
+    0.69 m, -50 deg 0.58 m."""
     return SingleSwingSetup(
         params=PrimateParams(),
         holders=HolderLayout(((0.0, 0.0), (float(spacing_m), 0.0)), start_hand="L"),
@@ -623,6 +630,10 @@ class _Problem:
             fit = fit + cfg.grp_posture_weight_m_per_rad2 * gamma ** 2 + self.smooth_pen(vals, last_nm, cfg.grp_smooth_weight)
             end = np.where(grasped, g, n - 1)
             viol = self.violations(qpos, qvel, u, end)
+            q_at = qpos[np.arange(K), at, 3:5]
+            clearance = np.minimum(q_at - self.lo, self.hi - q_at).min(axis=1)
+            short = np.maximum(math.radians(cfg.grasp_stop_clearance_deg) - clearance, 0.0)
+            viol = viol + np.where(grasped & np.isfinite(short), short, 0.0)
             feas = viol <= 0
             metric = np.where(grasped, d[np.arange(K), at], np.min(np.where(np.isfinite(d), d, 1e3), axis=1))
             return fit, feas, grasped & feas, {"violation": viol, "metric": metric, "end": end, "grasp": g}
@@ -683,8 +694,12 @@ def constraint_report(traj: Trajectory, settings: Optional[SimSettings] = None,
 
 
 def _commit(prob: _Problem, snap: Snapshot, committed: TorqueKeys, times, values, state: str, t_end: float):
-    """Committed keys up to ``t_end`` and the snapshot there (re-simulated with those keys)."""
-    keys = committed.extended(times, values, state).truncated(t_end, state)
+    """Committed keys up to ``t_end`` and the snapshot there (re-simulated with those keys).
+
+    Invariant: the last committed key is never before the snapshot's time, so cutting the new
+    keys (at or after that key) changes the curve only after the snapshot."""
+    t_cut = max(t_end, committed.times_s[-1])
+    keys = committed.extended(times, values, state).truncated(t_cut, state)
     n = int(round((t_end - snap.time_s) / prob.dt))
     if n <= 0:
         return keys, snap
@@ -706,7 +721,9 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
     ``start`` is the start state on ``holders.start_holder`` (default: hanging at rest).  The
     run continues from grasp to grasp until the last holder (or ``max_grasps`` grasps).
     ``warm_start``: None / "zero" (zero torque), "previous" (each swing starts from the previous
-    swing's curve, shifted in time and mirrored left/right), or a curve over absolute time (a
+    swing's curve, shifted in time and mirrored left/right), "midlevel" (each swing starts from the
+    mid-level controller's curve from that swing's start, :func:`midlevel_curve`), or a curve
+    over absolute time (a
     :class:`SampledTorque`, e.g. the mid-level controller's baked curve, :class:`TorqueKeys`, or
     ``f(times_s (n,)) -> (n, 2)``).  ``seed`` makes the result reproducible (independent of
     ``nthread``).  ``progress(state, generation, best_objective)`` is called once per generation;
@@ -737,10 +754,20 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
                 shift = swing_start.time_s - pt0
                 base = (lambda t, pk=pk, shift=shift: pk(np.asarray(t) - shift))
                 warm = _swap_lr(base) if phand != swing_start.holding_hand else base
-            ok, committed, msg = _optimise_one_swing(prob, sim, swing_start, committed, warm)
+            tries = [warm] + (["midlevel"] if cfg.midlevel_fallback and warm_start != "midlevel" else [])
+            if warm_start == "midlevel":
+                tries = ["midlevel"]
+            for w in tries:
+                if isinstance(w, str):  # "midlevel": the mid-level controller's curve from here
+                    w = midlevel_curve(sim, cfg.midlevel_max_s)
+                ok, keys, msg = _optimise_one_swing(prob, sim, swing_start, committed, w)
+                if ok or prob.over_budget():
+                    break
             if not ok:
                 message = msg
+                committed = keys
                 break
+            committed = keys
             grasps.append(sim.events[-1] if sim.events[-1].type == "grasp" else
                           [e for e in sim.events if e.type == "grasp"][-1])
             if first_grasp_wall is None:
@@ -767,10 +794,42 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
                           constraints=constraints)
 
 
+def clone_simulator(sim: Simulator) -> Simulator:
+    """An independent Simulator in the same state as ``sim`` (grips, target, time); events empty."""
+    import mujoco
+    c = Simulator(sim.params, sim.holders, sim.settings)
+    d, cd = sim.data, c.data
+    cd.qpos[:] = d.qpos; cd.qvel[:] = d.qvel
+    cd.eq_active[:] = d.eq_active; cd.mocap_pos[:] = d.mocap_pos
+    cd.time = d.time
+    c.time_s = sim.time_s
+    c.holding = dict(sim.holding)
+    c.target = sim.target
+    c.primary_hand, c.last_holder = sim.primary_hand, sim.last_holder
+    c._miss_latched = dict(sim._miss_latched)
+    c.impact_loss_j = sim.impact_loss_j
+    c.events = []
+    mujoco.mj_forward(c.model, cd)
+    return c
+
+
+def midlevel_curve(sim: Simulator, max_s: float = 8.0) -> SampledTorque:
+    """The mid-level controller's torque curve from ``sim``'s current state until its next grasp
+    (or ``max_s``), over absolute time: a warm start for the optimiser (``sim`` is untouched)."""
+    from .midlevel import MidLevelController
+    c = clone_simulator(sim)
+    ctrl = MidLevelController(sim.params, sim.holders, settings=sim.settings)
+
+    def stop(s):
+        return ctrl.failure is not None or any(e.type == "grasp" for e in s.events)
+
+    traj = c.run(ctrl, max_s, stop=stop)
+    return SampledTorque(traj.time_s, traj.torque_nm)
+
+
 def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committed: TorqueKeys, warm):
     """States along one holder's swing up to a verified grasp.  Returns (ok, committed, message)."""
     cfg = prob.cfg
-    swing_keys0 = committed
     forward = 0
     name = prob.state_now(snap)
     while True:
@@ -802,9 +861,9 @@ def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committe
             gbest, gtimes, t_grasp = prob.optimise_grp(s0, k0, t_top, warm, attempt)
             if gbest["success"]:
                 keys, _snap = _commit(prob, s0, k0, gtimes, gbest["values"], GRP, t_grasp)
-                ok = _verify_grasp(prob, sim, swing_keys0 if False else keys, t_grasp)
-                if ok:
-                    return True, keys.truncated(sim.time_s, GRP), ""
+                ok = _verify_grasp(prob, sim, keys, t_grasp)
+                if ok:  # keys stay as verified (the simulator may grasp a little before t_grasp)
+                    return True, keys, ""
         # no grasp this forward swing: keep the energy-maximising SFU to the top, swing on
         if forward >= cfg.max_forward_swings:
             return False, committed, f"no grasp of holder {snap.target_holder} in {forward} forward swings"
@@ -840,5 +899,5 @@ def _verify_grasp(prob: _Problem, sim: Simulator, keys: TorqueKeys, t_grasp: flo
     return ok
 
 
-__all__ = ["SingleSwingSetup", "single_swing_setup", "constraint_report", "OptimiserConfig", "OptimiseResult", "StateRecord", "TorqueKeys", "CMAES", "eval_keys", "optimise",
+__all__ = ["clone_simulator", "midlevel_curve", "SingleSwingSetup", "single_swing_setup", "constraint_report", "OptimiserConfig", "OptimiseResult", "StateRecord", "TorqueKeys", "CMAES", "eval_keys", "optimise",
            "OptimisationCancelled"]
