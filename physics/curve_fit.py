@@ -164,6 +164,9 @@ def _hermite_design(t, key_t):
 
 
 def _solve(t, y, key_idx, ridge, smooth):
+    """Least-squares key values and slopes.  Least squares (rather than keys interpolating the
+    samples) keeps the residual orthogonal to every key's basis functions, so the fit's error
+    averages out locally: what an open-loop replay integrates twice."""
     key_t = t[key_idx]
     A, seg = _hermite_design(t, key_t)
     k = key_t.size
@@ -171,16 +174,14 @@ def _solve(t, y, key_idx, ridge, smooth):
     # penalties (weights relative to one sample): ``smooth`` on the slope jump at each key
     # (prefers aligned handles where the data allows), ``ridge`` on the slopes (keeps segments
     # without interior samples well posed)
-    rows, cols, vals = [], [], []
-    for j in range(k):
-        rows += [j, j]; cols += [3 * j + 1, 3 * j + 2]; vals += [1.0, -1.0]
-    D = sps.csr_matrix((vals, (rows, cols)), shape=(k, 3 * k)) * (smooth * h_mean)
+    j = np.arange(k)
+    D = sps.csr_matrix((np.tile([1.0, -1.0], k), (np.repeat(j, 2), np.stack([3 * j + 1, 3 * j + 2], 1).ravel())),
+                       shape=(k, 3 * k)) * (smooth * h_mean)
     R = sps.diags(np.tile([0.0, 1.0, 1.0], k)) * (ridge * h_mean)
     AtA = (A.T @ A + D.T @ D + R.T @ R).tocsc()
-    Aty = A.T @ y
-    x = spla.spsolve(AtA, Aty)
+    x = spla.spsolve(AtA, A.T @ y)
     if not np.all(np.isfinite(x)):  # pragma: no cover
-        x = spla.lsqr(sps.vstack([A, D, R]), np.concatenate([y, np.zeros(2 * k + 3 * k - k)]))[0]
+        x = spla.lsqr(sps.vstack([A, D, R]), np.concatenate([y, np.zeros(D.shape[0] + R.shape[0])]))[0]
     return x[0::3], x[1::3], x[2::3], A @ x, seg
 
 
@@ -216,16 +217,20 @@ def fit_bezier(times_s, values, tolerance: float, max_keys: Optional[int] = None
         if worst <= tolerance or key_idx.size >= cap:
             break
         # the worst sample of every violating segment becomes a key
+        # segments with a sample (their own keys included) beyond the tolerance
+        bad_seg = np.zeros(key_idx.size - 1, dtype=bool)
+        over = err > tolerance
+        bad_seg[np.unique(seg[over])] = True
+        over_keys = np.flatnonzero(over[key_idx])
+        bad_seg[np.clip(over_keys - 1, 0, key_idx.size - 2)] = True
+        bad_seg[np.clip(over_keys, 0, key_idx.size - 2)] = True
         err_c = err.copy()
-        err_c[key_idx] = 0.0  # a key sample cannot become a new key
-        bad = err_c > tolerance
-        if not bad.any():
-            break
+        err_c[key_idx] = -1.0  # a key sample cannot become a new key
         order = np.lexsort((-err_c, seg))  # by segment, worst first
         seg_sorted = seg[order]
         first = np.ones(order.size, dtype=bool)
         first[1:] = seg_sorted[1:] != seg_sorted[:-1]
-        cand = order[first & bad[order]]
+        cand = order[first & bad_seg[seg[order]] & (err_c[order] >= 0)]
         # a worst sample close to the segment's end (the misfit is then spread over the
         # segment) is replaced by the segment's middle sample: bisection, not clustering
         s_of = seg[cand]

@@ -116,7 +116,7 @@ class MidLevelParams:
     grp_kp_1_s2: float = 400.0
     grp_kd_1_s: float = 40.0
     # energy regulation
-    energy_margin_j: float = 1.0
+    energy_margin_j: float = 2.5
     energy_band_j: float = 0.25          # pump below target - band
     brake_band_j: float = 2.0            # brake above target + band; neutral in between
     over_top_theta_deg: float = 110.0    # brake at once beyond this swing angle
@@ -402,7 +402,9 @@ class MidLevelController:
             if self._swing_fast:
                 self._cur["misses_fast"] += 1
                 self._raise_j -= mid.miss_energy_step_j
-            elif self._swing_min_d < mid.grp_d_gt_m * 2:
+            elif (self.energy_j >= self.energy_target_j - mid.energy_band_j
+                  and self._swing_min_d > self.settings.grasp_tolerance_m):
+                # the energy was at its target yet the palm fell short: raise the target
                 self._cur["misses_short"] += 1
                 self._raise_j = min(self._raise_j + mid.miss_energy_step_j, mid.max_energy_raise_j)
             self.energy_target_j = self._grasp_pe + mid.energy_margin_j + self._raise_j
