@@ -84,6 +84,9 @@ class BakeResult:
     controller: str
     timings_s: Dict[str, float] = field(default_factory=dict)
     markers: List[Tuple[str, int]] = field(default_factory=list)
+    #: Motion channels that held keys not written by a bake (the animator's); now baked over,
+    #: the old keys are in ``rig.brachiation.previous_action``.
+    overwritten: List[str] = field(default_factory=list)
 
 
 def event_frame(event: Event, frame_start: int, fps: float) -> int:
@@ -129,14 +132,14 @@ def simulate_and_bake(scene, rig, controller: str = "low") -> BakeResult:
     t0 = time.perf_counter()
     traj, problem, frames = simulate(scene, rig, controller)
     t1 = time.perf_counter()
-    markers = bake_trajectory(scene, rig, traj, frames, problem)
+    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem)
     t2 = time.perf_counter()
     summary = dict(traj.summary())
     summary.update(controller=controller, frame_start=problem.frame_start,
                    frame_end=problem.frame_end, fps=problem.fps)
     _store_results(rig, summary, len(traj.events))
     return BakeResult(trajectory=traj, summary=summary, frames=frames, problem=problem,
-                      controller=controller, markers=markers,
+                      controller=controller, markers=markers, overwritten=overwritten,
                       timings_s={"physics": t1 - t0, "write": t2 - t1})
 
 
@@ -228,7 +231,11 @@ def _remove_previous_bake(scene, rig) -> None:
 
 
 def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem):
-    """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers; return the markers."""
+    """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers.
+
+    Returns (markers written as (name, frame), channels whose non-bake keys were overwritten:
+    those keys survive in the pre-bake stash).
+    """
     sync_proportions(scene, rig, problem.params)
     _stash_action(rig)
     _remove_previous_bake(scene, rig)
@@ -237,7 +244,11 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
         rig.pose.bones[bone].rotation_mode = 'XYZ'
 
     written: List[Tuple[str, int]] = []
+    overwritten: List[str] = []
     for path, index, group, values in motion_channels(rig, traj):
+        existing = compat.find_fcurve(rig, path, index)
+        if existing is not None and len(existing.keyframe_points):
+            overwritten.append(f"{path}[{index}]")  # the animator's keys (kept in the stash)
         fc = compat.ensure_fcurve(rig, path, index, group)
         write_keys(fc, frames, values, interpolation='LINEAR')
         written.append((path, index))
@@ -260,7 +271,7 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
     compat.action_of(rig)[BAKED_CHANNELS_KEY] = json.dumps(written)
     rig.brachiation.baked_markers = json.dumps(markers)
     rig.update_tag()
-    return markers
+    return markers, overwritten
 
 
 def _store_results(rig, summary: Dict[str, object], event_count: int) -> None:

@@ -40,6 +40,10 @@ class BRACHIATION_OT_simulate_bake(Operator):
         s = result.summary
         d = s.get("min_d_gt_m")
         d_text = "no target" if d is None else f"smallest D_gt {d:.3f} m"
+        if result.overwritten:
+            stash = rig.brachiation.previous_action
+            self.report({'WARNING'}, f"Baked over your keys on {', '.join(result.overwritten)}; "
+                        f"the previous keys are in action '{stash.name if stash else '?'}'")
         self.report({'INFO'}, f"Baked {len(result.frames)} frames ({result.controller}): "
                     f"{'grasp' if s['grasp_success'] else 'no grasp'}, {d_text}")
         return {'FINISHED'}

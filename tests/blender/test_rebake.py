@@ -33,6 +33,7 @@ def test_rebake_changes_nothing_else(mods, grasp_scene):
     holders_before = [tuple(h.matrix_basis.col[3]) for h in hs]
 
     first = mods.bake.simulate_and_bake(scene, rig, controller="low")
+    assert first.overwritten == []
     after_first = _snapshot_fcurves(mods, rig)
     markers_first = sorted((m.name, m.frame) for m in scene.timeline_markers)
     baked = set(mods.bake.baked_channels(rig))
@@ -42,6 +43,7 @@ def test_rebake_changes_nothing_else(mods, grasp_scene):
     # Change the start so that the second bake's values differ, then bake again.
     rig.brachiation.start.theta_h_deg = -35.0
     second = mods.bake.simulate_and_bake(scene, rig, controller="low")
+    assert second.overwritten == []                         # its own keys, not the animator's
     after_second = _snapshot_fcurves(mods, rig)
     assert set(after_second) == set(after_first)           # same channels, none duplicated
     assert any(after_second[k] != after_first[k] for k in baked)  # ... with the new values
@@ -84,3 +86,21 @@ def test_failed_bake_writes_nothing(mods, grasp_scene):
         mods.bake.simulate_and_bake(scene, rig, controller="free")
     assert _snapshot_fcurves(mods, rig) == before
     assert sorted((m.name, m.frame) for m in scene.timeline_markers) == markers
+
+
+def test_baking_over_hand_keyed_motion_warns_and_stashes(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    rig.location.x = 0.7
+    rig.keyframe_insert("location", index=0, frame=5)
+    result = mods.bake.simulate_and_bake(scene, rig, controller="free")
+    assert result.overwritten == ["location[0]"]
+    stash = rig.brachiation.previous_action
+    old = [fc for fc in stash_fcurves(mods, rig, stash) if fc.data_path == "location"]
+    assert len(old) == 1 and tuple(old[0].keyframe_points[0].co) == pytest.approx((5.0, 0.7))
+
+
+def stash_fcurves(mods, rig, action):
+    """F-curves of a stashed action (assign it to a scratch object to read it portably)."""
+    scratch = bpy.data.objects.new("scratch", None)
+    mods.compat.assign_action(scratch, action)
+    return mods.compat.fcurves_of(scratch)
