@@ -6,8 +6,8 @@
 * 5.0: ``action.fcurves`` is gone: F-curves live in a channelbag per (layer strip, slot).
 
 Everything else in the extension goes through the functions here, gated on ``bpy.app.version``.
-Verified on bpy 4.2.23 and 5.0.1 (tests/blender runs under both); the 4.4/4.5 path follows the
-same slot/channelbag calls as 5.0 and only differs in how groups are assigned.
+Verified with the whole tests/blender suite on bpy 4.2.23 and 5.0.1 (``make test``) and, by
+hand, on bpy 4.5.15 (the slot/channelbag path with groups assigned through ``fc.group``).
 """
 from __future__ import annotations
 
