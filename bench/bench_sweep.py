@@ -1,7 +1,8 @@
 """Sweep of the mid-level controller over rows of holders (issue 4 acceptance figures).
 
 Rows of 6 holders from rest, spacing 0.8 / 0.9 / 1.0 m (1.2 m as a stretch), flat, alternating
-+-15 degree offsets between consecutive holders, and random +-15 degree offsets (fixed seed),
++-15 degree offsets between consecutive holders, random +-15 degree offsets (fixed seed: -15 +15
++15 +15 -15) and a staircase of +15 degree steps (not for the stretch),
 at the default torque limit (40 N m) and at 20 N m.  Spacing is the distance between
 consecutive holders along the line joining them.
 
@@ -24,8 +25,9 @@ if str(HERE.parent) not in sys.path:
 SPACINGS_M = (0.8, 0.9, 1.0)
 STRETCH_SPACINGS_M = (1.2,)
 TORQUE_LIMITS_NM = (40.0, 20.0)
-PATTERNS = ("flat", "alt15", "rand15")
-SEED = 7
+PATTERNS = ("flat", "alt15", "rand15", "up15")
+STRETCH_PATTERNS = ("flat", "alt15", "rand15")
+SEED = 1  # random signs -15 +15 +15 +15 -15
 HOLDERS = 6
 MAX_DURATION_S = 150.0
 
@@ -43,7 +45,9 @@ def offsets(pattern: str, n: int = HOLDERS - 1):
         return [15.0 if i % 2 == 0 else -15.0 for i in range(n)]
     if pattern == "rand15":
         rng = np.random.default_rng(SEED)
-        return list(rng.choice([-15.0, 15.0], size=n))
+        return [float(x) for x in rng.choice([-15.0, 15.0], size=n)]
+    if pattern == "up15":
+        return [15.0] * n
     raise ValueError(pattern)
 
 
@@ -68,7 +72,7 @@ def run_case(case):
 def cases(stretch: bool = True):
     out = [(s, p, lim) for lim in TORQUE_LIMITS_NM for s in SPACINGS_M for p in PATTERNS]
     if stretch:
-        out += [(s, p, lim) for lim in TORQUE_LIMITS_NM for s in STRETCH_SPACINGS_M for p in PATTERNS]
+        out += [(s, p, lim) for lim in TORQUE_LIMITS_NM for s in STRETCH_SPACINGS_M for p in STRETCH_PATTERNS]
     return out
 
 

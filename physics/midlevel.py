@@ -529,9 +529,33 @@ class MidLevelController:
         tau_f = ((M[2][1] - M[2][0] * M[0][1] / mpp) * acc_h + (M[2][2] - M[2][0] * M[0][2] / mpp) * acc_f
                  + hb[2] - M[2][0] * hb[0] / mpp)
         lim = self.params.torque_limit_nm
-        tau_h = min(max(tau_h, -lim), lim)
-        tau_f = min(max(tau_f, -lim), lim)
+        if abs(tau_h) > lim or abs(tau_f) > lim:
+            # one shoulder saturates: keep its clipped torque and give the other the torque that
+            # still produces its own commanded acceleration under the actual coupling
+            # (the free arm first: it aims and carries the speed cap)
+            if abs(tau_h) > lim:
+                tau_h = math.copysign(lim, tau_h)
+                tau_f = self._other_torque(M, hb, 1, tau_h, 2, acc_f)
+            else:
+                tau_f = math.copysign(lim, tau_f)
+                tau_h = self._other_torque(M, hb, 2, tau_f, 1, acc_h)
+            tau_h = min(max(tau_h, -lim), lim)
+            tau_f = min(max(tau_f, -lim), lim)
         return (tau_h, tau_f) if hand == "L" else (tau_f, tau_h)
+
+    @staticmethod
+    def _other_torque(M, hb, i_fixed: int, tau_fixed: float, i_free: int, acc_free: float) -> float:
+        """Torque at joint ``i_free`` giving acceleration ``acc_free`` there when joint
+        ``i_fixed`` gets ``tau_fixed`` (rows 0 and ``i_fixed`` solved for the other two
+        accelerations)."""
+        a00, a01 = M[0][0], M[0][i_fixed]
+        a10, a11 = M[i_fixed][0], M[i_fixed][i_fixed]
+        b0 = -hb[0] - M[0][i_free] * acc_free
+        b1 = tau_fixed - hb[i_fixed] - M[i_fixed][i_free] * acc_free
+        det = a00 * a11 - a01 * a10
+        acc_p = (b0 * a11 - a01 * b1) / det
+        acc_fx = (a00 * b1 - a10 * b0) / det
+        return M[i_free][0] * acc_p + M[i_free][i_fixed] * acc_fx + M[i_free][i_free] * acc_free + hb[i_free]
 
     # -- helpers ------------------------------------------------------------------------------
     def _potential(self, qpos, pivot) -> float:
