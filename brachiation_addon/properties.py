@@ -112,7 +112,14 @@ def _repose(self, context):
 
 
 def _swap_shoulders(self, context):
-    """Changing the holding hand mirrors the start pose: the holding arm stays overhead."""
+    """Changing the holding hand mirrors the start pose: the holding arm stays overhead.
+
+    Blender calls this on every assignment, also of the same hand, so the hand the angles were
+    last mirrored for is remembered in ``pose_hand``.
+    """
+    if self.holding_hand == self.pose_hand:
+        return
+    self.pose_hand = self.holding_hand
     self.shoulder_L_deg, self.shoulder_R_deg = self.shoulder_R_deg, self.shoulder_L_deg
     self.shoulder_L_rate_deg_s, self.shoulder_R_rate_deg_s = (self.shoulder_R_rate_deg_s,
                                                               self.shoulder_L_rate_deg_s)
@@ -129,6 +136,8 @@ class BrachiationStartSettings(bpy.types.PropertyGroup):
     holding_hand: EnumProperty(name="Holding Hand", default='L', update=_swap_shoulders, items=[
         ('L', "Left", "The left hand holds the start holder"),
         ('R', "Right", "The right hand holds the start holder")])
+    pose_hand: StringProperty(name="Start Pose Hand", default='L', options={'HIDDEN'},
+                              description="The holding hand the start shoulder angles were set for")
     holder: PointerProperty(update=_repose, name="Start Holder", type=bpy.types.Object, poll=_is_holder_poll,
                             description="The holder held at the start; the target is the next "
                             "holder along +x")

@@ -102,8 +102,14 @@ def test_switching_holding_hand_mirrors_start_pose(mods, empty_scene):
     rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
     st = rig.brachiation.start
     assert (st.shoulder_L_deg, st.shoulder_R_deg) == (180.0, 0.0)
+    st.holding_hand = 'L'                                        # the same hand: no change
+    assert (st.shoulder_L_deg, st.shoulder_R_deg) == (180.0, 0.0)
     st.holding_hand = 'R'
     assert (st.shoulder_L_deg, st.shoulder_R_deg) == (0.0, 180.0)
+    st.holding_hand = 'R'
+    assert (st.shoulder_L_deg, st.shoulder_R_deg) == (0.0, 180.0)
+    st.holding_hand = 'L'
+    assert (st.shoulder_L_deg, st.shoulder_R_deg) == (180.0, 0.0)
 
 
 def test_new_rig_hangs_from_its_start_holder(mods, empty_scene):
