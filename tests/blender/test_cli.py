@@ -87,7 +87,7 @@ def test_handler_bakes_spec_and_writes_valid_report(cli, mods, capsys, tmp_path,
                 "trunk_angle_deg", "state"):
         assert len(f[key]) == n, key
     assert f["time_s"][24] == pytest.approx(1.0, abs=0.001)  # nearest 2 ms physics step
-    assert f["theta_h_deg"][0] == pytest.approx(-40.0, abs=1e-3)
+    assert f["theta_h_deg"][0] == pytest.approx(short_spec["start"]["holding_arm_angle_deg"], abs=1e-3)
     assert f["kinetic_energy_j"][0] == pytest.approx(0.0, abs=1e-6)
     assert max(f["kinetic_energy_j"]) == pytest.approx(s["max_kinetic_energy_j"], rel=0.2)
     total_mass = report["model"]["total_mass_kg"]
