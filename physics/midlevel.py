@@ -21,39 +21,54 @@ What the paper specifies, and how it is implemented
   vertical: the holding shoulder turns the trunk upright).  The Simulator closes the grip when
   the palm is within its tolerance and slower than its speed limit.
 
-Additions the body needs (not in the paper; measured need in ../shared/notes/controller-findings.md)
+Additions the body needs (not in the paper; the measured need is in
+../shared/notes/controller-findings.md, the figures here are from this model)
 ------------------------------------------------------------------------------------------------
 1. **Free-arm schedule.**  The trunk's two targets coincide at the bottom of the swing, so the
-   paper's trunk schedule alone pumps only to second order in amplitude.  The free arm carries
-   most of the pumping: it *reaches toward the next holder during the forward up-swing* (SFU),
-   goes *beside the holding arm in the backward up-swing* (SBU), and *hangs along the trunk in
-   the down states* (lowering its mass near the swing's extremes, raising it near the bottom:
-   the classic pumping cycle the paper describes for the whole body).
-2. **Stiff aiming with velocity feed-forward and bias compensation.**  3 cm at 0.6 m is 2.9
-   degrees.  The PD is written in acceleration form on the shoulders (``kp``, ``kd`` in 1/s^2
-   and 1/s) and turned into torques through the body's own dynamics with the holding hand as a
-   passive pivot (collocated partial feedback linearisation: the inertia and the gravity /
-   Coriolis bias of the pinned three-link chain, see :func:`pinned_dynamics`).  The aim's rate
-   (the angle of S->T changes as the shoulder moves) is fed forward.
-3. **Energy regulation.**  The total energy relative to the held holder is driven toward a
-   target: that of the grasp pose (both arms straight to the two holders, trunk upright, at
-   rest) plus ``energy_margin_j``.  Below the band the schedule above pumps; inside the band it
-   is neutral (trunk extended and the free arm aimed at the target throughout); above it brakes
-   (the schedule with down and up swapped).  The target is raised by ``miss_energy_step_j``
-   after each forward swing that fell short of the target, and lowered after a pass that was too
-   fast to grasp.
-4. **Start-up kick.**  From rest the down-state posture is the rest posture, so nothing would
-   move: while the swing's angular momentum is below ``kick_angular_momentum_kgm2_s`` the free
-   arm follows the up-swing schedule, which tips the body into its first swing.
+   paper's trunk schedule alone pumps only to second order in amplitude (measured: Table 1
+   with the free arm down except for a reach in SFU gained under 5 J in 10 s from a 5 degree
+   swing; the grasp at 0.9 m needs about 16 J).  The free arm *reaches toward the next holder through the forward swing* (SFD and
+   SFU: it is then already aimed when GRP fires), goes *beside the holding arm in the backward
+   up-swing* (SBU) and *hangs along the trunk in the backward down-swing* (SBD).  Its mass then
+   rides high going forward and low coming back, which pumps to first order (from rest the
+   swing starts by itself: raising the arm shifts the COM ahead of the hand).
+2. **Pumping lean.**  On top of the Table 1 target the trunk leans toward the swing direction
+   by ``lean`` (holding shoulder target ``table_target - lean * direction``): a first-order
+   pump, like a child leaning on a swing.  ``lean = pump_gain_rad_per_j * (E_target - E)``
+   clipped to ``pump_lean_max_deg``.  With both, 6 forward swings take the body from rest to
+   the first grasp at 0.9 m.
+3. **Stiff aiming with velocity feed-forward and bias compensation.**  3 cm at 0.6 m is 2.9
+   degrees.  The PD is written in acceleration form on the shoulders (``kp`` in 1/s^2, ``kd``
+   in 1/s) and turned into torques through the body's own dynamics with the holding hand as a
+   passive pivot (collocated partial feedback linearisation with the inertia and the gravity /
+   Coriolis bias of the pinned three-link chain, :func:`pinned_dynamics`, checked against
+   MuJoCo).  The aim's rate (the direction S->T turns as the shoulder moves) is fed forward.
+   When one shoulder saturates, the other gets the torque that still gives its commanded
+   acceleration under the actual coupling.
+4. **Energy regulation.**  The energy relative to the held holder (kinetic + potential) is
+   driven toward a target: the grasp pose's potential energy (shoulder where both straight arms
+   meet the two holders, trunk upright, at rest; :func:`grasp_pose`) plus
+   ``energy_margin_j``.  Decided at each change of swing state (latched for the quarter swing):
+   below ``target - energy_band_j`` it *pumps* (items 1 and 2); up to ``target + brake_band_j``
+   it is *neutral* (body extended, free arm held toward the target); above it *brakes* (body
+   extended and leaning against the swing, the arm schedule reversed), and at once whenever
+   the swing passes ``over_top_theta_deg`` or the energy ``over_top_energy_j`` (keeping the
+   trunk upright through a high, fast swing otherwise pumps tens of joules into a whirl over
+   the top; the upright target also stops at ``upright_max_theta_deg``).  The target's offset is
+   raised by ``miss_energy_step_j`` after a forward swing that ended short at its target
+   energy, lowered after a grasp faster than ``grasp_palm_speed_goal_m_s`` or a pass too fast
+   to grasp, and carried from holder to holder.
 5. **Limits.**  Torques are clipped to the model's limit, targets to the shoulder range (minus
-   ``joint_margin_deg``), and the commanded joint speed to ``max_joint_speed_rad_s`` (at most the
-   model's ``PrimateParams.max_joint_speed_rad_s``).
+   ``joint_margin_deg``), and the commanded joint speed to ``max_joint_speed_rad_s`` (at most
+   the model's ``PrimateParams.max_joint_speed_rad_s``).
 6. **Continuous brachiation.**  After a grasp the Simulator releases the old grip and advances
-   the target; the controller swaps the arms' roles, re-reads the phase about the new holder and
-   goes on.  With no target left it hangs (``HANG``: trunk along the arm, free arm down, the
-   swing braked).  A holder beyond the body's reach, or not grasped within the swing budget, is
-   reported as :class:`UnreachableHolder` (``ctrl.failure``); the controller then hangs and the
-   driver (:mod:`physics.traverse`) stops.
+   the target; the controller swaps the arms' roles, re-reads the phase about the new holder
+   and goes on.  With no target left it hangs (``HANG``: trunk along the arm, free arm down, the
+   swing braked).  A holder farther from the held one than two arm lengths plus
+   ``reach_tolerance_m`` (the palm cannot get within the grasp tolerance: both arms straight
+   span 2 * arm length), or not grasped within ``swing_budget`` forward swings, is reported as
+   :class:`UnreachableHolder` (``ctrl.failure``); the controller then hangs and the driver
+   (:mod:`physics.traverse`) stops and raises it.
 """
 from __future__ import annotations
 
@@ -123,6 +138,8 @@ class MidLevelParams:
     over_top_energy_j: float = 5.0       # or above this energy (relative to the held holder)
     miss_energy_step_j: float = 0.5
     max_energy_raise_j: float = 8.0
+    grasp_palm_speed_goal_m_s: float = 1.2  # a faster grasp lowers the next energy targets
+    stop_pump_at_target: bool = True     # in SFU, pumping stops as soon as the target is reached
     # energy regulation: pumping lean of the trunk toward the swing direction
     pump_gain_rad_per_j: float = 0.15
     pump_lean_max_deg: float = 30.0
@@ -295,6 +312,7 @@ class MidLevelController:
         self.energy_j = 0.0
         self.energy_target_j = 0.0
         self._target: Optional[int] = -2  # unknown: read from the simulator on the first call
+        self._raise_j = 0.0  # learned energy-target offset, carried from holder to holder
         self._in_grp = False
         self._last_dir = None
         self._prev_state = None
@@ -305,7 +323,6 @@ class MidLevelController:
         self.classifier.reset()
         self._in_grp = False
         self._prev_state = None
-        self._raise_j = 0.0
         if target is None:
             self.done = True
             self._grasp_pe = None
@@ -343,6 +360,11 @@ class MidLevelController:
                 self._cur["grasp_s"] = float(event.time_s)
                 self._cur["palm_speed_m_s"] = float(event.palm_speed_m_s)
                 self._cur["kinetic_energy_lost_j"] = float(event.kinetic_energy_lost_j)
+                self._cur["energy_at_grasp_j"] = float(self.energy_j)
+            # a hard arrival lowers the energy target of the next holders
+            if event.palm_speed_m_s > self.mid.grasp_palm_speed_goal_m_s:
+                self._raise_j = max(self._raise_j - self.mid.miss_energy_step_j,
+                                    -self.mid.energy_margin_j + self.mid.energy_band_j)
             self._pending_new_target = True
         elif event.type == "miss":
             self._swing_fast = True
@@ -401,7 +423,8 @@ class MidLevelController:
             # a forward swing ended without a grasp
             if self._swing_fast:
                 self._cur["misses_fast"] += 1
-                self._raise_j -= mid.miss_energy_step_j
+                self._raise_j = max(self._raise_j - mid.miss_energy_step_j,
+                                    -mid.energy_margin_j + mid.energy_band_j)
             elif (self.energy_j >= self.energy_target_j - mid.energy_band_j
                   and self._swing_min_d > self.settings.grasp_tolerance_m):
                 # the energy was at its target yet the palm fell short: raise the target
@@ -440,6 +463,12 @@ class MidLevelController:
             else:
                 self.mode = NEUTRAL
                 self.lean_rad = 0.0
+        elif (mid.stop_pump_at_target and self.mode == PUMP and state == SFU
+              and target is not None and err <= 0.0):
+            # the forward up-swing reached the target energy: stop pumping now, not at the
+            # next phase change, so the palm does not arrive with the surplus
+            self.mode = NEUTRAL
+            self.lean_rad = 0.0
         if abs(theta) > math.radians(mid.over_top_theta_deg) or self.energy_j > mid.over_top_energy_j:
             self.mode = BRAKE
             self.lean_rad = -math.radians(mid.brake_lean_max_deg)
