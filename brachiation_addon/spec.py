@@ -37,6 +37,8 @@ CONTROLLER_FIELDS: Dict[str, Tuple[str, ...]] = {
 }
 DEFAULT_CONTROLLERS = tuple(CONTROLLER_FIELDS)
 TORQUE_INTERPOLATIONS = ("BEZIER", "LINEAR", "CONSTANT")
+#: Torque keys are stored as float32 F-curve keys; anything this large is a typo.
+MAX_TORQUE_KEY_NM = 1e6
 
 _TOP_FIELDS = ("description", "primate", "holders", "holder_radius_m", "start",
                "controller", "sim", "fps", "frame_start", "frame_end")
@@ -215,7 +217,11 @@ def _parse_torque_keys(value: Any, interpolation: str) -> TorqueKeys:
         path = f"spec.controller.torque_keys.{hand}"
         items = _list(path, keys.get(hand, []))
         pairs = [_pair(f"{path}[{i}]", item) for i, item in enumerate(items)]
-        for i, (time_s, _torque) in enumerate(pairs):
+        for i, (time_s, torque_nm) in enumerate(pairs):
+            if abs(torque_nm) > MAX_TORQUE_KEY_NM:
+                raise SpecError(f"{path}[{i}][1]: {torque_nm:g} N m is beyond any shoulder torque "
+                                f"(at most {MAX_TORQUE_KEY_NM:g}; the physics clips to "
+                                "primate.torque_limit_nm anyway)")
             if time_s < 0:
                 raise SpecError(f"{path}[{i}][0]: time {time_s:g} s is before the clip's start "
                                 "(times count from frame_start)")

@@ -195,6 +195,8 @@ BAD_SPECS = [
     (("start", "holding_hand"), "X", r"spec\.start\.holding_hand: expected \"L\" or \"R\""),
     (("controller", "torque_keys", "R", 1, 1), float("nan"),
      r"spec\.controller\.torque_keys\.R\[1\]\[1\]: expected a finite number"),
+    (("controller", "torque_keys", "R", 0, 1), 1e39,
+     r"spec\.controller\.torque_keys\.R\[0\]\[1\]: 1e\+39 N m is beyond any shoulder torque"),
     (("controller", "torque_keys", "L", 2, 0), 0.1,
      r"spec\.controller\.torque_keys\.L\[2\]\[0\]: times must increase"),
     (("controller", "torque_keys", "L", 0, 0), -0.5,
@@ -310,3 +312,18 @@ def test_python_m_brachiation_subprocess(tmp_path, short_spec):
     assert _single_error_line(proc.stderr) == \
         'brachiation: error: spec.holders[2][1]: expected a number, got "a"'
     assert not (out / "bad.blend").exists()
+
+
+def test_late_failure_leaves_no_output(cli, mods, capsys, tmp_path, short_spec, monkeypatch):
+    """A failure after the physics ran and OUT.blend went to its temporary file (here the preview
+    render) still leaves no output at all."""
+    out, report, png = tmp_path / "o" / "out.blend", tmp_path / "o" / "r.json", tmp_path / "o" / "p.png"
+
+    def broken_render(*_args, **_kwargs):
+        raise mods.errors.BrachiationError("preview render failed: no GPU backend (test)")
+
+    monkeypatch.setattr(mods.preview, "render_preview", broken_render)
+    rc, _, err = _run(cli, capsys, "bake", "--spec", _write(tmp_path, "spec.json", short_spec),
+                      "--out", out, "--report", report, "--render", png)
+    assert rc == 2 and _single_error_line(err).endswith("no GPU backend (test)")
+    assert list((tmp_path / "o").iterdir()) == []
