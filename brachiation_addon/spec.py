@@ -144,7 +144,7 @@ def _parse_primate(value: Any) -> PrimateParams:
         raise _wrap("spec.primate", error) from None
 
 
-def _parse_holders(data: Dict[str, Any], params: PrimateParams) -> HolderLayout:
+def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> HolderLayout:
     if "holders" not in data:
         raise SpecError("spec.holders: required field is missing (a list of [x_m, z_m])")
     items = _list("spec.holders", data["holders"])
@@ -166,10 +166,9 @@ def _parse_holders(data: Dict[str, Any], params: PrimateParams) -> HolderLayout:
                             f"primate's reach of {reach_m:.3f} m (2 x arm_length_m)")
         if gap_m < 2 * radius_m:
             raise SpecError(f"spec.holders[{i}]: overlaps holders[{i - 1}] ({gap_m:.3f} m apart)")
-    hand = _object("spec.start", data.get("start", {}), _START_FIELDS).get("holding_hand", "L")
     try:
         return HolderLayout(positions_m=tuple(positions), radius_m=radius_m, start_holder=0,
-                            start_hand=hand if hand in ("L", "R") else "L")
+                            start_hand=hand)
     except ValueError as error:
         raise _wrap("spec.holders", error) from None
 
@@ -234,7 +233,8 @@ def _parse_torque_keys(value: Any, interpolation: str) -> TorqueKeys:
     return TorqueKeys(keys_s_nm=out, interpolation=interpolation)
 
 
-def _parse_controller(value: Any, override: Optional[str], controllers: Sequence[str]) -> Tuple[str, Optional[TorqueKeys]]:
+def _parse_controller(value: Any, override: Optional[str], controllers: Sequence[str]
+                      ) -> Tuple[str, Optional[TorqueKeys]]:
     if not isinstance(value, dict):
         raise SpecError(f"spec.controller: expected an object, got {_show(value)}")
     kind = value.get("type", "low" if "torque_keys" in value else "free")
@@ -284,7 +284,7 @@ def parse_spec(data: Any, controller: Optional[str] = None,
         if not params.shoulder_min_deg <= angle_deg <= params.shoulder_max_deg:
             raise SpecError(f"spec.start.joint_angles_deg[{i}]: {angle_deg:g} deg is outside the "
                             f"shoulder range {params.shoulder_min_deg:g}..{params.shoulder_max_deg:g} deg")
-    holders = _parse_holders(top, params)
+    holders = _parse_holders(top, params, hand)
     settings = _parse_sim(top.get("sim", {}))
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
     return Spec(primate=params, holders=holders, start=start, settings=settings,
