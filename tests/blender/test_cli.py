@@ -201,7 +201,8 @@ BAD_SPECS = [
      r"spec\.controller\.torque_keys\.L\[2\]\[0\]: times must increase"),
     (("controller", "torque_keys", "L", 0, 0), -0.5,
      r"spec\.controller\.torque_keys\.L\[0\]\[0\]: time -0\.5 s is before the clip's start"),
-    (("controller", "type"), "banana", r"spec\.controller\.type: expected one of free, low"),
+    (("controller", "type"), "banana",
+     r"spec\.controller\.type: expected one of free, low(, [\w-]+)*, got \"banana\""),
     (("holders",), [[0.0, 2.0]], r"spec\.holders: expected at least 2 holders"),
     (("holders",), [[0.0, 2.0], [1.5, 2.0]], r"spec\.holders\[1\]: 1\.500 m from holders\[0\], "
                                              r"beyond the primate's reach of 1\.200 m"),
@@ -231,7 +232,7 @@ def test_bad_arguments_and_files_fail_cleanly(cli, capsys, tmp_path, short_spec)
     cases = [
         (["bake", "--spec", spec, "--report", tmp_path / "r.json"], "required: --out"),
         (["bake", "--spec", spec, "--out", tmp_path / "o.blend", "--report", tmp_path / "r.json",
-          "--controller", "mid"], "--controller: invalid choice"),
+          "--controller", "banana"], "--controller: invalid choice"),
         (["bake", "--spec", tmp_path / "missing.json", "--out", tmp_path / "o.blend",
           "--report", tmp_path / "r.json"], "cannot read"),
         (["bake", "--out", tmp_path / "o.blend", "--report", tmp_path / "r.json"], "nothing to bake"),
