@@ -135,7 +135,7 @@ class MidLevelParams:
     energy_band_j: float = 0.25          # pump below target - band
     brake_band_j: float = 2.0            # brake above target + band; neutral in between
     over_top_theta_deg: float = 110.0    # brake at once beyond this swing angle
-    over_top_energy_j: float = 5.0       # or above this energy (relative to the held holder)
+    over_top_energy_j: float = 15.0      # or above this energy (relative to the held holder)
     miss_energy_step_j: float = 0.5
     max_energy_raise_j: float = 8.0
     grasp_palm_speed_goal_m_s: float = 1.2  # a faster grasp lowers the next energy targets
