@@ -44,9 +44,10 @@ test-blender42: setup42
 bench: setup
 	$(PY) bench/run.py
 
-# Headless bake of the shipped demo spec (README, "Command line"); prints a short summary.
+# Headless bake of the shipped demo spec (README, "Command line"): the mid-level traverse of
+# six holders; prints a short summary.  demo/low_spec.json is the low-level demo (--controller low).
 demo: setup
-	$(PY) -m brachiation bake --spec demo/demo_spec.json --controller low \
+	$(PY) -m brachiation bake --spec demo/demo_spec.json --controller mid \
 	  --out out/demo.blend --report out/demo_report.json --render out/demo.png
 
 # Extension zips (one per platform) with the bundled wheels the manifest lists.

@@ -7,7 +7,7 @@ Blender enables it (``bl_ext.dev.brachiation``):
    bench checks it).  The ratio is per-key time over bulk time; target at least 20x.  Medians of
    interleaved repeats, process CPU time (the machine is shared).
 2. The total headless bake of a 10 s clip at 24 fps (frames 1..241): the demo spec
-   (demo/demo_spec.json) with a longer frame range, run through the command handler
+   (demo/low_spec.json, the low-level demo) with a longer frame range, run through the command handler
    (``brachiation bake``, no preview render), split into building the scene, physics, Blender
    writing (keys, output channels, markers) and saving the .blend.
 
@@ -131,7 +131,7 @@ def bench_keyframes(bpy) -> float:
 
 def bench_headless_bake(bpy) -> dict:
     cli = importlib.import_module(f"{MODULE}.brachiation_addon.cli")
-    with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
+    with open(REPO_ROOT / "demo" / "low_spec.json", encoding="utf-8") as handle:
         spec = copy.deepcopy(json.load(handle))
     spec["frame_start"], spec["frame_end"], spec["fps"] = 1, FRAMES, 24
     with tempfile.TemporaryDirectory(prefix="brachiation_bench_") as tmp:

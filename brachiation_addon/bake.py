@@ -10,11 +10,20 @@ What a bake writes, all on the rig object's action (and nothing else):
    E_K, E_P, D_gt, theta_h, alpha, gamma, joint angles, velocities, accelerations, torques);
 3. timeline markers ``"grasp R->2"``, ``"release L->1"``, ``"miss R->2"`` at the event frames.
 
+The mid-level controller (``"mid"``, :mod:`.midlevel_bake`) also writes 4. the controller's
+torques as the rig's torque F-curves (sparse Bezier keys with FREE handles, within the rig's
+``mid.torque_tolerance_nm``), REPLACING the torque keys that were there (they stay in the
+pre-bake stash, below), 5. the per-frame state as ``brachiation.out.state_code`` (legend
+``properties.STATE_LEGEND``, shown by name as ``brachiation.out.state``) and 6. a timeline marker
+per state transition (``SFD-U``, ``SFD-L``, ``SFU``, ``SBD``, ``SBU``, ``GRP``, ``HANG``).  Its
+run stops at the last holder plus the settle time or at the end of the frame range, whichever
+comes first; keys end at the frame it stopped at.  Only the mid-level bake writes torque keys.
+
 Bookkeeping, so that a re-bake replaces ONLY what the previous bake wrote:
 the action's custom property ``"brachiation_baked_channels"`` (JSON) lists the (data_path,
 index) pairs the bake wrote into it (so the list travels with a stashed action), and
 ``rig.brachiation.baked_markers`` the (name, frame) markers of the last bake.  The torque
-F-curves (``torque.TORQUE_GROUP``) are never written by a bake.
+F-curves (``torque.TORQUE_GROUP``) are written only by the mid-level bake.
 
 A way back: before writing, the rig's current action is copied to ``<action>.before_bake``
 (fake user, referenced by ``rig.brachiation.previous_action``; one copy, the latest).
@@ -29,7 +38,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Tuple
+from typing import Callable, Dict, List, Optional, Tuple
 
 import bpy
 import numpy as np
@@ -38,11 +47,12 @@ from ..physics.simulator import SimulationDiverged, Simulator
 from ..physics.trajectory import Event, Trajectory
 from . import compat
 from .errors import BrachiationError
-from .fcurve_io import write_keys
+from .fcurve_io import keys_snapshot, write_bezier_keys, write_keys
+from .midlevel_bake import MidLevelRun, curve_in_frames, transition_markers
 from .problem import Problem, read_problem
-from .properties import OUTPUT_CHANNELS
-from .rig import BONE_ARM, hinge_axis, sync_proportions
-from .torque import sample_torque
+from .properties import OUTPUT_CHANNELS, STATE_CODES, read_mid_params
+from .rig import BONE_ARM, hinge_axis, sync_proportions, torque_data_path
+from .torque import TORQUE_GROUP, sample_torque
 
 MOTION_GROUP = "Brachiation Motion"
 OUTPUT_GROUP = "Brachiation Outputs"
@@ -60,11 +70,31 @@ def _low_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
     return sample_torque(rig, step_times_s, problem.frame_start, problem.fps)
 
 
+def _mid_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
+    """The mid-level controller's traverse of the holders (paper 4.2), with the rig's
+    ``brachiation.mid`` settings (:class:`.midlevel_bake.MidLevelRun`)."""
+    m = rig.brachiation.mid
+    try:
+        mid = read_mid_params(m)
+    except ValueError as err:
+        raise BrachiationError(f"rig '{rig.name}' mid-level settings: {err}") from None
+    return MidLevelRun(mid, m.torque_tolerance_nm, m.settle_s)
+
+
 #: Controller name -> factory(scene, rig, problem, step_times_s) -> physics torque source
-#: (None, SampledTorque, or a callable controller object).  Later issues add "mid", "high", ...
+#: (None, SampledTorque, or a callable controller object), or an object with
+#: ``run_bake(problem, duration_s, sample_dt_s) -> Trajectory`` that runs itself (mid).
 CONTROLLERS: Dict[str, Callable] = {
     "free": _free_controller,
     "low": _low_controller,
+    "mid": _mid_controller,
+}
+
+#: Combinations (paper: M-L): name -> the controllers baked one after the other.  The headless
+#: command runs them (``--controller mid-low``); in the sidebar: bake Mid level, edit the torque
+#: curves, bake Low level.
+COMBINATIONS: Dict[str, Tuple[str, ...]] = {
+    "mid-low": ("mid", "low"),
 }
 
 
@@ -87,6 +117,8 @@ class BakeResult:
     #: Motion channels that held keys not written by a bake (the animator's); now baked over,
     #: the old keys are in ``rig.brachiation.previous_action``.
     overwritten: List[str] = field(default_factory=list)
+    #: The mid-level run (torque curves, state labels, traverse statistics), else None.
+    mid: Optional[MidLevelRun] = None
 
 
 def event_frame(event: Event, frame_start: int, fps: float) -> int:
@@ -101,19 +133,30 @@ def event_marker_name(event: Event) -> str:
 # -- running -----------------------------------------------------------------------------------
 def simulate(scene, rig, controller: str = "low") -> Tuple[Trajectory, Problem, np.ndarray]:
     """Run the physics for ``rig`` over its frame range; return (trajectory, problem, frames)."""
+    return simulate_run(scene, rig, controller)[:3]
+
+
+def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] = None):
+    """:func:`simulate` plus the torque source (a MidLevelRun for "mid").  ``frame_end``
+    (optional) ends the run earlier than the rig's frame range."""
     factory = CONTROLLERS.get(controller)
     if factory is None:
         raise BrachiationError(
             f"unknown controller {controller!r}; available: {', '.join(CONTROLLERS)}")
     problem = read_problem(scene, rig)
+    if frame_end is not None and problem.frame_start < frame_end < problem.frame_end:
+        problem = problem._replace(frame_end=int(frame_end))
     duration_s = (problem.frame_end - problem.frame_start) / problem.fps
     dt = problem.settings.timestep_s
     nsteps = int(round(duration_s / dt))
     step_times_s = np.arange(nsteps + 1) * dt
     torque = factory(scene, rig, problem, step_times_s)
     try:
-        sim = Simulator(problem.params, problem.holders, problem.settings, problem.start)
-        traj = sim.run(torque, duration_s, sample_dt_s=1.0 / problem.fps)
+        if hasattr(torque, "run_bake"):
+            traj = torque.run_bake(problem, duration_s, 1.0 / problem.fps)
+        else:
+            sim = Simulator(problem.params, problem.holders, problem.settings, problem.start)
+            traj = sim.run(torque, duration_s, sample_dt_s=1.0 / problem.fps)
     except SimulationDiverged as err:
         frame = problem.frame_start + err.time_s * problem.fps
         raise BrachiationError(f"{err} (frame {frame:.1f}); try a smaller timestep or "
@@ -121,26 +164,51 @@ def simulate(scene, rig, controller: str = "low") -> Tuple[Trajectory, Problem, 
     except ValueError as err:
         raise BrachiationError(str(err)) from None
     frames = problem.frame_start + np.rint(traj.time_s * problem.fps)
-    return traj, problem, frames
+    return traj, problem, frames, torque
 
 
-def simulate_and_bake(scene, rig, controller: str = "low") -> BakeResult:
-    """Simulate ``rig`` in ``scene`` with ``controller`` ("free" or "low") and bake the result.
+def simulate_and_bake(scene, rig, controller: str = "low",
+                      frame_end: Optional[int] = None) -> BakeResult:
+    """Simulate ``rig`` in ``scene`` with ``controller`` ("free", "low" or "mid") and bake the
+    result (``frame_end``: stop before the rig's frame range ends).
 
     Raises BrachiationError (naming the problem) for bad input; then nothing is written.
     """
     t0 = time.perf_counter()
-    traj, problem, frames = simulate(scene, rig, controller)
+    traj, problem, frames, source = simulate_run(scene, rig, controller, frame_end)
+    mid = source if isinstance(source, MidLevelRun) else None
     t1 = time.perf_counter()
-    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem)
+    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem, mid=mid)
     t2 = time.perf_counter()
     summary = dict(traj.summary())
     summary.update(controller=controller, frame_start=problem.frame_start,
-                   frame_end=problem.frame_end, fps=problem.fps)
+                   frame_end=int(frames[-1]), fps=problem.fps,
+                   clip_frame_end=problem.frame_end)
+    if mid is not None:
+        summary.update(stop_reason=mid.stop_reason, torque_keys=mid.torque_key_count(),
+                       torque_tolerance_nm=mid.torque_tolerance_nm,
+                       torque_fit_error_nm=mid.fit_error_nm(),
+                       all_holders_reached=bool(mid.stats.get("success")))
     _store_results(rig, summary, len(traj.events))
     return BakeResult(trajectory=traj, summary=summary, frames=frames, problem=problem,
                       controller=controller, markers=markers, overwritten=overwritten,
-                      timings_s={"physics": t1 - t0, "write": t2 - t1})
+                      timings_s={"physics": t1 - t0, "write": t2 - t1}, mid=mid)
+
+
+def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
+                                  between: Optional[Callable] = None) -> Tuple[BakeResult, BakeResult]:
+    """The M-L combination: bake the mid-level traverse, call ``between(rig, first_result)``
+    (the animator's edits of the torque curves, e.g. ``refine.apply_refine``), then re-simulate
+    with the low-level controller over the same frames and bake that.  Returns both results;
+    the rig's pre-bake stash then holds the mid-level bake (unedited curves)."""
+    if name not in COMBINATIONS:
+        raise BrachiationError(f"unknown combination {name!r}; available: {', '.join(COMBINATIONS)}")
+    first, second = COMBINATIONS[name]
+    a = simulate_and_bake(scene, rig, first)
+    if between is not None:
+        between(rig, a)
+    b = simulate_and_bake(scene, rig, second, frame_end=int(a.summary["frame_end"]))
+    return a, b
 
 
 # -- writing -----------------------------------------------------------------------------------
@@ -157,8 +225,9 @@ def motion_channels(rig, traj: Trajectory) -> List[Tuple[str, int, str, np.ndarr
     return out
 
 
-def output_values(traj: Trajectory) -> Dict[str, np.ndarray]:
-    """Per-sample values of every OUTPUT_CHANNELS entry (degrees for angles)."""
+def output_values(traj: Trajectory, labels=None) -> Dict[str, np.ndarray]:
+    """Per-sample values of every OUTPUT_CHANNELS entry (degrees for angles).  ``labels``
+    (per sample) refine the trajectory's controller states for ``state_code``."""
     deg = np.degrees
     values = {
         "kinetic_energy_j": traj.kinetic_energy_j,
@@ -181,6 +250,8 @@ def output_values(traj: Trajectory) -> Dict[str, np.ndarray]:
         "torque_R_nm": traj.torque_nm[:, 1],
         "actuator_work_j": traj.actuator_work_j,
         "holding_holder": np.asarray(traj.holding_holder, dtype=float),
+        "state_code": np.array([STATE_CODES.get(str(x), 0) for x in
+                                (traj.state if labels is None else labels)], dtype=float),
     }
     assert set(values) == {name for name, _ in OUTPUT_CHANNELS}
     return values
@@ -230,8 +301,42 @@ def _remove_previous_bake(scene, rig) -> None:
     s.baked_markers = "[]"
 
 
-def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem):
-    """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers.
+MID_TORQUE_KEY = "brachiation_mid_torque"
+
+
+def _torque_digest(fc) -> str:
+    import hashlib
+    return hashlib.sha1(keys_snapshot(fc).tobytes()).hexdigest()
+
+
+def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List[str]) -> None:
+    """Replace the torque F-curves with the mid-level run's fitted keys (after the stash).
+
+    Keys that differ from what the last mid-level bake wrote (the animator's, or edited) are
+    reported in ``overwritten``; they are in the stash.  Modifiers are removed and the curves
+    unmuted, so that the low-level re-simulation replays exactly the baked keys."""
+    action = compat.action_of(rig)
+    previous = json.loads(action.get(MID_TORQUE_KEY, "{}")) if action is not None else {}
+    digests = {}
+    for hand, keys in mid.curves.items():
+        path = torque_data_path(hand)
+        existing = compat.find_fcurve(rig, path, 0)
+        if existing is not None and len(existing.keyframe_points) and \
+                previous.get(hand) != _torque_digest(existing):
+            overwritten.append(f"{path}[0]")
+        fc = compat.ensure_fcurve(rig, path, 0, TORQUE_GROUP)
+        for mod in list(fc.modifiers):
+            fc.modifiers.remove(mod)
+        fc.mute = False
+        write_bezier_keys(fc, *curve_in_frames(keys, problem.frame_start, problem.fps))
+        digests[hand] = _torque_digest(fc)
+    compat.action_of(rig)[MID_TORQUE_KEY] = json.dumps(digests)
+
+
+def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem,
+                    mid: Optional[MidLevelRun] = None):
+    """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers; with ``mid``
+    (a mid-level run) also its torque curves, state codes and state-transition markers.
 
     Returns (markers written as (name, frame), channels whose non-bake keys were overwritten:
     those keys survive in the pre-bake stash).
@@ -245,6 +350,8 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
 
     written: List[Tuple[str, int]] = []
     overwritten: List[str] = []
+    if mid is not None:
+        _write_mid_torque(rig, mid, problem, overwritten)
     for path, index, group, values in motion_channels(rig, traj):
         existing = compat.find_fcurve(rig, path, index)
         if existing is not None and len(existing.keyframe_points):
@@ -252,14 +359,16 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
         fc = compat.ensure_fcurve(rig, path, index, group)
         write_keys(fc, frames, values, interpolation='LINEAR')
         written.append((path, index))
-    for name, values in output_values(traj).items():
+    labels = mid.sample_labels if mid is not None else None
+    for name, values in output_values(traj, labels).items():
         values = np.asarray(values, dtype=float)
         ok = np.isfinite(values)
-        if not ok.any():
+        if not ok.any() or (name == "state_code" and not values.any()):
             continue
         fc = compat.ensure_fcurve(rig, OUT_PATH + name, 0, OUTPUT_GROUP)
         write_keys(fc, frames[ok], values[ok],
-                   interpolation='CONSTANT' if name == "holding_holder" else 'LINEAR')
+                   interpolation='CONSTANT' if name in ("holding_holder", "state_code")
+                   else 'LINEAR')
         written.append((OUT_PATH + name, 0))
 
     markers = []
@@ -268,6 +377,10 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
         frame = event_frame(event, problem.frame_start, problem.fps)
         scene.timeline_markers.new(name, frame=frame)
         markers.append((name, frame))
+    if mid is not None:
+        for name, frame in transition_markers(mid.transitions, problem.frame_start, problem.fps):
+            scene.timeline_markers.new(name, frame=frame)
+            markers.append((name, frame))
     compat.action_of(rig)[BAKED_CHANNELS_KEY] = json.dumps(written)
     rig.brachiation.baked_markers = json.dumps(markers)
     rig.update_tag()
@@ -288,6 +401,10 @@ def _store_results(rig, summary: Dict[str, object], event_count: int) -> None:
     reached = ", ".join(str(h) for h in summary["holders_reached"]) or "none"
     r.message = (f"{'grasp success' if r.grasp_success else 'no grasp of the target'}; "
                  f"holders reached: {reached}")
+    r.baked_frame_end = int(summary.get("frame_end", 0))
+    r.stop_reason = str(summary.get("stop_reason", ""))
+    r.torque_key_count = int(summary.get("torque_keys", 0))
+    r.torque_fit_error_nm = float(summary.get("torque_fit_error_nm", 0.0))
 
 
 def is_baked_channel(rig, data_path: str, index: int) -> bool:

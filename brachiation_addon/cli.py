@@ -5,8 +5,8 @@ module (which never parses argv) reaches the same handler through the repository
 ``__main__.py`` (``python -m brachiation bake ...``).  Usage::
 
     brachiation bake [--spec SPEC.json] [--blend FILE.blend | FILE.blend]
-                     [--controller free|low] --out OUT.blend --report REPORT.json
-                     [--render PREVIEW.png]
+                     [--controller free|low|mid|mid-low] [--refine REFINE.json]
+                     --out OUT.blend --report REPORT.json [--render PREVIEW.png]
 
 With ``--spec`` the scene is built from SPEC.json (spec.py) in an empty file (or in the given
 .blend, which must then have no rig); with a .blend alone, that file's rig, holders and torque
@@ -54,9 +54,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def controller_names() -> List[str]:
-    """Controllers the bake knows (``bake.CONTROLLERS``, the one registry)."""
-    from .bake import CONTROLLERS
-    return list(CONTROLLERS)
+    """Controllers the bake knows (``bake.CONTROLLERS``, the one registry) and their
+    combinations (``bake.COMBINATIONS``: mid-low)."""
+    from .bake import COMBINATIONS, CONTROLLERS
+    return list(CONTROLLERS) + list(COMBINATIONS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--spec", metavar="SPEC.json", help="scene description (see README)")
     bake.add_argument("--controller", choices=controller_names(), default=None,
                       help="controller (default: the spec's controller.type, or the rig's setting)")
+    bake.add_argument("--refine", metavar="REFINE.json",
+                      help="mid-low only: torque-key edits applied to the baked mid-level curves "
+                      "before the low-level re-simulation (see README)")
     bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked .blend to write")
     bake.add_argument("--report", required=True, metavar="REPORT.json", help="the report to write")
     bake.add_argument("--render", metavar="PREVIEW.png",
@@ -152,7 +156,7 @@ def _save_blend(path: str) -> None:
 
 def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     """Run ``bake`` for parsed ``args``; return the report dict.  Raises BrachiationError."""
-    from .bake import simulate_and_bake
+    from .bake import COMBINATIONS, simulate_and_bake
     from .preview import render_preview
     from .report import build_report, write_json_atomic
     from .rig import find_rig, is_rig
@@ -182,8 +186,15 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     if args.preview_samples is not None and not 2 <= args.preview_samples <= 64:
         raise UsageError(f"--preview-samples: expected 2..64, got {args.preview_samples}")
 
-    # Validate the spec before touching the Blender file.
+    if args.refine is not None and args.controller != "mid-low":
+        raise UsageError("--refine: only with --controller mid-low")
+    refine_path = _abs(args.refine)
+    # Validate the spec (and the refinement file) before touching the Blender file.
     spec = load_spec(spec_path, args.controller, controller_names()) if spec_path else None
+    edits = None
+    if refine_path is not None:
+        from .refine import load_refine
+        edits = load_refine(refine_path)
 
     if blend is not None:
         _open_blend(blend)
@@ -203,7 +214,13 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         controller = args.controller or rig.brachiation.controller
     t_built = time.perf_counter()
 
-    result = simulate_and_bake(scene, rig, controller=controller)
+    extra: Dict[str, object] = {}
+    if controller in COMBINATIONS:
+        result = _bake_combination(scene, rig, controller, edits, extra)
+    else:
+        result = simulate_and_bake(scene, rig, controller=controller)
+        if result.mid is not None:
+            extra.update(_mid_sections(rig, result))
     t_baked = time.perf_counter()
 
     temps: List[str] = []
@@ -237,10 +254,12 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         timings["total"] = time.perf_counter() - t_start
         report = build_report(
             result.trajectory, p.params, p.holders, p.settings, fps=p.fps,
-            frame_start=p.frame_start, frame_end=p.frame_end, controller=controller,
-            timings_s=timings,
+            frame_start=p.frame_start, frame_end=int(result.summary.get("frame_end", p.frame_end)),
+            controller=controller, timings_s=timings,
             inputs={"spec": spec_path, "blend": blend, "out": out_path, "render": render_path,
-                    "rig": rig.name, "blender_version": bpy.app.version_string})
+                    "rig": rig.name, "blender_version": bpy.app.version_string,
+                    **({"refine": refine_path} if refine_path else {})})
+        _add_mid_sections(report, result, extra)
         tmp_report = _temp_path(report_path, ".json")
         temps.append(tmp_report)
         write_json_atomic(tmp_report, report)
@@ -260,7 +279,7 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     s = report["summary"]
     d = s.get("min_d_gt_m")
     last = p.holders.count - 1
-    log(f"brachiation: baked frames {p.frame_start}-{p.frame_end} with the {controller} "
+    log(f"brachiation: baked frames {p.frame_start}-{report['frame_end']} with the {controller} "
         f"controller: holders grasped {s['holders_reached'] or 'none'} (row 0-{last}), "
         f"grasp_success {'yes' if s['grasp_success'] else 'no'}, smallest D_gt "
         f"{'n/a' if d is None else f'{d:.3f} m'}, max E_K {s['max_kinetic_energy_j']:.2f} J")
@@ -269,11 +288,90 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
             log(f"brachiation:   frame {e['frame']:6.1f} ({e['time_s']:.3f} s): {e['type']} "
                 f"{e['hand']} -> holder {e['holder']}, palm {e['palm_speed_m_s']:.2f} m/s, "
                 f"E_K lost {e['kinetic_energy_lost_j']:.2f} J")
+    if "midlevel" in report:
+        m = report["midlevel"]
+        log(f"brachiation: mid-level traverse: holders {m['holders_reached'] or 'none'}, "
+            f"stopped at frame {m['frame_end']} ({m['stop_reason']}); torque keys "
+            f"L {m['torque_keys']['L']} + R {m['torque_keys']['R']} for {m['frames']} frames, "
+            f"within {m['torque_fit_error_nm']:.3f} N m (tolerance {m['torque_tolerance_nm']:g})")
+    if "ml_replay" in report:
+        r = report["ml_replay"]
+        log(f"brachiation: low-level re-simulation ({len(report['refine']['edits'])} edits): "
+            f"palms within {100 * r['max_palm_error_first_swing_m']:.3f} cm of the mid-level "
+            f"motion up to its first grasp ({r['first_swing_end_s']:.2f} s), within 1 cm until "
+            f"{r['within_limit_until_s']:.2f} s; grasps {r['replay_grasps'] or 'none'}")
     tm = report["timings_s"]
     log(f"brachiation: wrote {out_path}, {report_path}" + (f", {render_path}" if render_path else "")
         + f" in {tm['total']:.1f} s (physics {tm['physics']:.2f} s, bake {tm['bake']:.2f} s, "
         f"render {tm['render']:.1f} s)")
     return report
+
+
+# -- mid-level and M-L (issue 4) -----------------------------------------------------------------
+def _mid_sections(rig, result) -> Dict[str, object]:
+    """Report sections of a mid-level bake: ``midlevel`` (how the traverse went and stopped, the
+    torque keys' count and fit) and ``torque_keys`` (the baked keys, as REFINE.json indexes them)."""
+    from .midlevel_bake import torque_keys_section
+    mid, s, p = result.mid, result.summary, result.problem
+    st = mid.stats
+    return {
+        "midlevel": {
+            "all_holders_reached": bool(st.get("success")),
+            "holders_reached": list(st.get("holders_reached", [])),
+            "stop_reason": mid.stop_reason, "frame_end": int(s["frame_end"]),
+            "clip_frame_end": int(p.frame_end),
+            "torque_tolerance_nm": mid.torque_tolerance_nm,
+            "torque_fit_error_nm": mid.fit_error_nm(),
+            "torque_keys": {h: len(c) for h, c in mid.curves.items()},
+            "physics_steps": int(mid.step_times_s.size),
+            "frames": int(len(result.frames)),
+            "per_holder": st.get("per_holder", []),
+            "forward_swings_first": st.get("forward_swings_first"),
+            "forward_swings_later": st.get("forward_swings_later", []),
+            "peak_joint_speed_rad_s": st.get("peak_joint_speed_rad_s"),
+            "mid_level_params": mid.mid.as_dict(),
+            "_substates": list(mid.sample_labels),
+        },
+        "torque_keys": torque_keys_section(rig, p.frame_start, p.fps),
+    }
+
+
+def _bake_combination(scene, rig, name, edits, extra):
+    """mid-low: bake mid, apply the refinement edits, re-simulate low; fill ``extra``."""
+    from .bake import simulate_and_bake_combination
+    from .midlevel_bake import replay_deviation, torque_keys_section
+    from .refine import apply_refine
+    applied: List[Dict[str, object]] = []
+
+    def between(rig_, first):
+        extra.update(_mid_sections(rig_, first))
+        if edits:
+            applied.extend(apply_refine(rig_, edits, first.problem.frame_start, first.problem.fps))
+
+    first, second = simulate_and_bake_combination(scene, rig, name, between)
+    extra["refine"] = {"edits": applied}
+    extra["ml_replay"] = replay_deviation(first.trajectory, second.trajectory)
+    extra["torque_keys"] = torque_keys_section(rig, second.problem.frame_start, second.problem.fps)
+    for key in ("physics", "write"):
+        second.timings_s[key] = second.timings_s.get(key, 0.0) + first.timings_s.get(key, 0.0)
+    return second
+
+
+def _add_mid_sections(report, result, extra) -> None:
+    """Merge the mid-level sections into ``report``; per-frame states with the SFD sub-states
+    as ``frames.substate`` (the mid-level bake's, on the frames it baked)."""
+    from .report import _clean, frame_sample_indices
+    import numpy as np
+    if not extra:
+        return
+    mid = dict(extra["midlevel"])
+    labels = mid.pop("_substates")
+    if result.mid is not None:
+        traj, p = result.trajectory, result.problem
+        frames = np.asarray(report["frames"]["frame"], dtype=float)
+        idx = frame_sample_indices(np.asarray(traj.time_s), frames, p.frame_start, p.fps)
+        report["frames"]["substate"] = [labels[i] for i in idx]
+    report.update(_clean({**extra, "midlevel": mid}))
 
 
 # -- the handler ---------------------------------------------------------------------------------

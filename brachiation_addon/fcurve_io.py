@@ -80,3 +80,58 @@ def keys_snapshot(fc) -> np.ndarray:
     kp.foreach_get("interpolation", buf)
     out.append(buf.astype(np.float32))
     return np.concatenate(out) if out else np.empty(0, dtype=np.float32)
+
+
+_HANDLE_TYPE_ENUM = {
+    item.identifier: item.value
+    for item in bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items
+}
+
+
+def write_bezier_keys(fc, frames, values, left_handles, right_handles) -> None:
+    """Replace ``fc``'s keys with Bezier keys whose handles are given explicitly, in bulk.
+
+    ``frames``, ``values`` (k,); ``left_handles``, ``right_handles`` (k, 2) as (frame, value).
+    Handle types are FREE (Blender keeps them as given), interpolation BEZIER.  Written with
+    ``foreach_set`` on ``co``, ``handle_left``, ``handle_right``, the handle types and the
+    interpolation; never one key at a time.
+    """
+    frames = np.asarray(frames, dtype=np.float64).ravel()
+    values = np.asarray(values, dtype=np.float64).ravel()
+    left = np.asarray(left_handles, dtype=np.float64).reshape(-1, 2)
+    right = np.asarray(right_handles, dtype=np.float64).reshape(-1, 2)
+    n = frames.size
+    if values.size != n or left.shape[0] != n or right.shape[0] != n:
+        raise ValueError(f"write_bezier_keys: {n} frames, {values.size} values, "
+                         f"{left.shape[0]} left and {right.shape[0]} right handles")
+    for arr in (values, left, right):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"write_bezier_keys: non-finite key or handle for "
+                             f"{fc.data_path}[{fc.array_index}]")
+    kp = fc.keyframe_points
+    if len(kp):
+        kp.clear()
+    if n == 0:
+        return
+    kp.add(n)
+    free = _HANDLE_TYPE_ENUM['FREE']
+    kp.foreach_set("handle_left_type", np.full(n, free, dtype=np.int32))
+    kp.foreach_set("handle_right_type", np.full(n, free, dtype=np.int32))
+    kp.foreach_set("interpolation", np.full(n, _INTERPOLATION_ENUM['BEZIER'], dtype=np.int32))
+    kp.foreach_set("co", np.stack([frames, values], axis=1).astype(np.float32).ravel())
+    kp.foreach_set("handle_left", left.astype(np.float32).ravel())
+    kp.foreach_set("handle_right", right.astype(np.float32).ravel())
+    fc.update()
+
+
+def read_bezier_keys(fc):
+    """``(frames, values, left_handles, right_handles)`` of ``fc``'s keys as float64 arrays."""
+    kp = fc.keyframe_points
+    n = len(kp)
+    out = []
+    for prop in ("co", "handle_left", "handle_right"):
+        buf = np.empty(2 * n, dtype=np.float32)
+        kp.foreach_get(prop, buf)
+        out.append(buf.astype(np.float64).reshape(n, 2))
+    co, left, right = out
+    return co[:, 0].copy(), co[:, 1].copy(), left, right

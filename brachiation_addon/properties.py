@@ -17,17 +17,21 @@ import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
                        StringProperty)
 
+from ..physics.midlevel import MidLevelParams
 from ..physics.params import PrimateParams, SimSettings, StartState
 
 _PRIMATE_DEFAULTS = {f.name: f.default for f in fields(PrimateParams)}
 _SIM_DEFAULTS = {f.name: f.default for f in fields(SimSettings)}
 _START_DEFAULTS = {f.name: f.default for f in fields(StartState)}
 
-#: Controller choices.  "mid", "high", "mid-low", "high-low" are added by later issues; the
-#: dispatch lives in ``bake.CONTROLLERS``.
+#: Controller choices; the dispatch lives in ``bake.CONTROLLERS``.  The M-L combination is
+#: "mid" (bakes editable torque curves) then "low" (re-simulates the edited curves).
 CONTROLLER_ITEMS = [
     ('free', "Free swing", "Zero shoulder torque: the primate just swings (paper Table 2, FS)"),
     ('low', "Low level", "Shoulder torques from the animator's torque F-curves (paper section 4.1)"),
+    ('mid', "Mid level", "The mid-level controller traverses the holders (paper section 4.2) and "
+     "bakes its torques as editable torque F-curves (they REPLACE the torque keys; the old ones "
+     "stay in the pre-bake action)"),
 ]
 
 
@@ -157,6 +161,121 @@ class BrachiationStartSettings(bpy.types.PropertyGroup):
     shoulder_R_rate_deg_s: FloatProperty(name="Right Shoulder Rate (deg/s)", default=0.0)
 
 
+# -- mid-level controller settings (mirror physics.midlevel.MidLevelParams) -------------------
+#: Unit suffixes of the MidLevelParams field names -> label units (longest first).
+_UNIT_LABELS = (("_rad_per_j", "rad/J"), ("_kgm2_s", "kg m^2/s"), ("_rad_s", "rad/s"),
+                ("_1_s2", "1/s^2"), ("_1_s", "1/s"), ("_m_s", "m/s"), ("_deg", "deg"),
+                ("_m", "m"), ("_j", "J"))
+_LABEL_WORDS = {"kp": "Kp", "kd": "Kd", "grp": "GRP", "d": "D", "gt": "gt", "theta": "theta",
+                "h": "h"}
+#: One-line descriptions (the physics/midlevel.py docstring has the full story).
+MID_DESCRIPTIONS = {
+    "trunk_kp_1_s2": "Holding-shoulder (trunk posture) PD stiffness, acceleration form",
+    "trunk_kd_1_s": "Holding-shoulder (trunk posture) PD damping, acceleration form",
+    "free_arm_kp_1_s2": "Free-arm PD stiffness, acceleration form",
+    "free_arm_kd_1_s": "Free-arm PD damping, acceleration form",
+    "extended_shoulder_deg": "Holding-shoulder angle of the extended body (Table 1: trunk parallel "
+                             "to the holding arm = 180)",
+    "upright_max_theta_deg": "The trunk is held vertical (SFU, SBU) only within this swing angle",
+    "free_arm_down_deg": "Free arm 'down' (along the trunk)",
+    "free_arm_up_deg": "Free arm 'up' (overhead; braking and the backward swing)",
+    "grp_d_gt_m": "GRP fires when the palm-to-target distance D_gt is at most this",
+    "grp_theta_h_deg": "... and the holding-arm angle theta_h is at least this",
+    "grp_kp_1_s2": "Grasp-control PD stiffness (alpha and gamma to zero)",
+    "grp_kd_1_s": "Grasp-control PD damping",
+    "energy_margin_j": "Energy target above the grasp pose's potential energy",
+    "energy_band_j": "Pump while the energy is below target minus this band",
+    "brake_band_j": "Brake while the energy is above target plus this band; neutral in between",
+    "over_top_theta_deg": "Brake at once beyond this swing angle",
+    "over_top_energy_j": "Brake at once above this energy (relative to the held holder)",
+    "miss_energy_step_j": "Energy-target step after a forward swing short of the target",
+    "max_energy_raise_j": "Largest total raise of the energy target",
+    "grasp_palm_speed_goal_m_s": "A grasp faster than this lowers the next energy targets",
+    "pump_gain_rad_per_j": "Pumping lean of the trunk per joule of energy deficit",
+    "pump_lean_max_deg": "Largest pumping lean",
+    "brake_lean_max_deg": "Largest braking lean",
+    "max_joint_speed_rad_s": "Commanded joint-speed cap (at most the primate's Max Joint Speed)",
+    "joint_margin_deg": "Posture targets stay this far inside the shoulder range",
+    "hang_brake": "At the last holder, brake the swing while hanging",
+    "reach_tolerance_m": "A holder farther than two arm lengths plus this is unreachable",
+    "swing_budget": "A holder not grasped within this many forward swings is unreachable",
+    "angular_momentum_deadband_kgm2_s": "Swing-phase classifier: dead band of the angular momentum",
+    "com_offset_deadband_m": "Swing-phase classifier: dead band of the COM offset (down -> up)",
+}
+
+
+def mid_label(name: str) -> str:
+    """'trunk_kp_1_s2' -> 'Trunk Kp (1/s^2)': the field's words, its unit in brackets."""
+    unit = ""
+    for suffix, text in _UNIT_LABELS:
+        if name.endswith(suffix):
+            name, unit = name[: -len(suffix)], text
+            break
+    words = [_LABEL_WORDS.get(w, w) for w in name.split("_")]
+    words[0] = words[0][:1].upper() + words[0][1:]
+    return " ".join(words) + (f" ({unit})" if unit else "")
+
+
+def _mid_property(f):
+    label, desc = mid_label(f.name), MID_DESCRIPTIONS.get(f.name, "")
+    if isinstance(f.default, bool):
+        return BoolProperty(name=label, description=desc, default=f.default)
+    if isinstance(f.default, int):
+        return IntProperty(name=label, description=desc, default=f.default, min=1)
+    return FloatProperty(name=label, description=desc, default=float(f.default), precision=3)
+
+
+#: The MidLevelParams field names, in their dataclass order (the sidebar's order).
+MID_FIELDS = tuple(f.name for f in fields(MidLevelParams))
+
+#: Bake settings of the mid-level controller that are not controller parameters.
+DEFAULT_TORQUE_TOLERANCE_NM = 0.5
+DEFAULT_SETTLE_S = 1.0
+
+BrachiationMidLevelSettings = type("BrachiationMidLevelSettings", (bpy.types.PropertyGroup,), {
+    "__doc__": "Mirrors physics.midlevel.MidLevelParams (same names, same units), plus the "
+               "bake's torque tolerance and settle time.",
+    "__annotations__": {
+        **{f.name: _mid_property(f) for f in fields(MidLevelParams)},
+        "torque_tolerance_nm": FloatProperty(
+            name="Torque Tolerance (N m)", default=DEFAULT_TORQUE_TOLERANCE_NM, min=0.001,
+            soft_max=5.0, precision=3,
+            description="The baked torque keys stay within this of the controller's torque at "
+                        "every physics step (fewer keys with a larger tolerance)"),
+        "settle_s": FloatProperty(
+            name="Settle Time (s)", default=DEFAULT_SETTLE_S, min=0.0, soft_max=10.0,
+            description="The traverse stops this long after the last holder is grasped (or at "
+                        "the end of the frame range, whichever comes first)"),
+    },
+})
+
+
+def read_mid_params(settings) -> MidLevelParams:
+    """The MidLevelParams stored in ``settings`` (a BrachiationMidLevelSettings); ValueError
+    names the field."""
+    import numpy as np
+    kw = {}
+    for f in fields(MidLevelParams):
+        value = getattr(settings, f.name)
+        if isinstance(f.default, float):
+            # Blender stores floats in single precision: take the shortest decimal that rounds
+            # to the stored value (0.2, not 0.20000000298...), as the animator typed it
+            value = float(str(np.float32(value)))
+        kw[f.name] = type(f.default)(value)
+    return MidLevelParams(**kw)
+
+
+#: Controller states of the per-frame state output ``brachiation.out.state_code`` (code, label).
+STATE_LEGEND = [(0, "none"), (1, "SFD"), (2, "SFD-U"), (3, "SFD-L"), (4, "SFU"), (5, "SBD"),
+                (6, "SBU"), (7, "GRP"), (8, "HANG")]
+STATE_CODES = {label: code for code, label in STATE_LEGEND}
+STATE_CODES[""] = 0
+
+
+def _state_from_code(self):
+    return int(round(self.state_code)) if 0 <= round(self.state_code) < len(STATE_LEGEND) else 0
+
+
 class BrachiationResults(bpy.types.PropertyGroup):
     has_results: BoolProperty(name="Has Results", default=False)
     controller: StringProperty(name="Controller", default="")
@@ -167,6 +286,15 @@ class BrachiationResults(bpy.types.PropertyGroup):
     max_potential_energy_j: FloatProperty(name="Largest E_P (J)", default=0.0, precision=2)
     event_count: IntProperty(name="Events", default=0)
     message: StringProperty(name="Message", default="")
+    # mid-level bakes
+    baked_frame_end: IntProperty(name="Last Baked Frame", default=0,
+                                 description="The frame the last bake's simulation stopped at")
+    stop_reason: StringProperty(name="Stopped", default="")
+    torque_key_count: IntProperty(name="Torque Keys", default=0,
+                                  description="Torque keys the mid-level bake wrote (L + R)")
+    torque_fit_error_nm: FloatProperty(name="Torque Fit Error (N m)", default=0.0, precision=3,
+                                       description="Largest gap between the baked torque keys' "
+                                       "curves and the controller's torque at a physics step")
 
 
 #: The output channels a bake keys: (property name, label).  Angles in degrees.
@@ -191,13 +319,19 @@ OUTPUT_CHANNELS = [
     ("torque_R_nm", "Applied Right Torque (N m)"),
     ("actuator_work_j", "Actuator Work (J, cumulative)"),
     ("holding_holder", "Held Holder (index, -1 none)"),
+    ("state_code", "Controller State (code, see State)"),
 ]
 
 BrachiationOutputs = type("BrachiationOutputs", (bpy.types.PropertyGroup,), {
-    "__doc__": "Baked state outputs, one animatable float per channel (see OUTPUT_CHANNELS).",
+    "__doc__": "Baked state outputs, one animatable float per channel (see OUTPUT_CHANNELS); "
+               "``state`` shows ``state_code`` by name (the legend, STATE_LEGEND).",
     "__annotations__": {
-        name: FloatProperty(name=label, default=0.0, options={'ANIMATABLE'})
-        for name, label in OUTPUT_CHANNELS
+        **{name: FloatProperty(name=label, default=0.0, options={'ANIMATABLE'})
+           for name, label in OUTPUT_CHANNELS},
+        "state": EnumProperty(
+            name="State", get=_state_from_code,
+            description="The controller's state at this frame (from the baked state_code)",
+            items=[(label, label, f"state_code {code}", code) for code, label in STATE_LEGEND]),
     },
 })
 
@@ -209,6 +343,7 @@ class BrachiationRigSettings(bpy.types.PropertyGroup):
     sim: PointerProperty(type=BrachiationSimSettings)
     start: PointerProperty(type=BrachiationStartSettings)
     controller: EnumProperty(name="Controller", items=CONTROLLER_ITEMS, default='low')
+    mid: PointerProperty(type=BrachiationMidLevelSettings)
     use_scene_range: BoolProperty(name="Use Scene Frame Range", default=True)
     frame_start: IntProperty(name="Start Frame", default=1, min=0)
     frame_end: IntProperty(name="End Frame", default=96, min=0)
@@ -229,6 +364,7 @@ CLASSES = (
     BrachiationPrimateSettings,
     BrachiationSimSettings,
     BrachiationStartSettings,
+    BrachiationMidLevelSettings,
     BrachiationResults,
     BrachiationOutputs,
     BrachiationRigSettings,

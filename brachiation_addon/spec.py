@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
+from ..physics.midlevel import MidLevelParams
 from .errors import BrachiationError
 
 
@@ -31,9 +32,15 @@ class SpecError(BrachiationError):
 # names themselves come from ``bake.CONTROLLERS`` (passed in as ``controllers``); a later
 # controller (mid, mid-low, high, high-low) adds its fields here and a branch in
 # ``_parse_controller`` if it needs settings from the spec.
+#: The mid-level bake's own settings (not MidLevelParams): the torque keys' tolerance and the
+#: settle time after the last grasp.
+MID_BAKE_FIELDS = ("torque_tolerance_nm", "settle_s")
+MID_FIELDS = tuple(MidLevelParams.__dataclass_fields__) + MID_BAKE_FIELDS
 CONTROLLER_FIELDS: Dict[str, Tuple[str, ...]] = {
     "free": (),
     "low": ("torque_keys", "interpolation"),
+    "mid": MID_FIELDS,
+    "mid-low": MID_FIELDS,
 }
 DEFAULT_CONTROLLERS = tuple(CONTROLLER_FIELDS)
 TORQUE_INTERPOLATIONS = ("BEZIER", "LINEAR", "CONSTANT")
@@ -73,6 +80,8 @@ class Spec:
     frame_end: int
     description: str = ""
     raw: Dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    #: mid / mid-low: overrides of MidLevelParams and of MID_BAKE_FIELDS, by name (validated)
+    mid: Dict[str, Any] = field(default_factory=dict)
 
     @property
     def duration_s(self) -> float:
@@ -238,6 +247,7 @@ def _parse_controller(value: Any, override: Optional[str], controllers: Sequence
     if not isinstance(value, dict):
         raise SpecError(f"spec.controller: expected an object, got {_show(value)}")
     kind = value.get("type", "low" if "torque_keys" in value else "free")
+    declared = kind
     if kind not in controllers:
         raise SpecError(f"spec.controller.type: expected one of {', '.join(controllers)}, "
                         f"got {_show(kind)}")
@@ -246,7 +256,8 @@ def _parse_controller(value: Any, override: Optional[str], controllers: Sequence
             raise SpecError(f"--controller: expected one of {', '.join(controllers)}, "
                             f"got {_show(override)}")
         kind = override
-    known = ("type",) + tuple(sorted({f for fs in CONTROLLER_FIELDS.values() for f in fs}))
+    known = ("type",) + CONTROLLER_FIELDS.get(declared, ()) + (
+        CONTROLLER_FIELDS.get(kind, ()) if kind != declared else ())
     _object("spec.controller", value, known)
     if kind != "low":
         return kind, None
@@ -258,6 +269,45 @@ def _parse_controller(value: Any, override: Optional[str], controllers: Sequence
         raise SpecError("spec.controller.torque_keys: required by the low controller "
                         "({\"L\": [[time_s, torque_nm], ...], \"R\": [...]})")
     return kind, _parse_torque_keys(value["torque_keys"], interpolation)
+
+
+def _parse_mid(value: Any, params: PrimateParams) -> Dict[str, Any]:
+    """The mid-level overrides of ``spec.controller`` (MidLevelParams fields by name, plus
+    ``torque_tolerance_nm`` and ``settle_s``), each checked on its own so that an error names
+    its field."""
+    if not isinstance(value, dict):
+        return {}
+    defaults = {f: MidLevelParams.__dataclass_fields__[f].default
+                for f in MidLevelParams.__dataclass_fields__}
+    clean: Dict[str, Any] = {}
+    for name in MID_FIELDS:
+        if name not in value:
+            continue
+        path, item = f"spec.controller.{name}", value[name]
+        if name in MID_BAKE_FIELDS:
+            clean[name] = _number(path, item, positive=(name == "torque_tolerance_nm"))
+            if name == "settle_s" and clean[name] < 0:
+                raise SpecError(f"{path}: expected a number >= 0, got {_show(item)}")
+            continue
+        default = defaults[name]
+        if isinstance(default, bool):
+            if not isinstance(item, bool):
+                raise SpecError(f"{path}: expected true or false, got {_show(item)}")
+            clean[name] = item
+        elif isinstance(default, int):
+            clean[name] = _integer(path, item)
+        else:
+            clean[name] = _number(path, item)
+        try:
+            MidLevelParams(**{name: clean[name]})
+        except ValueError as error:
+            raise SpecError(f"{path}: {error}") from None
+    overrides = {k: v for k, v in clean.items() if k not in MID_BAKE_FIELDS}
+    try:
+        MidLevelParams(**overrides).check_against(params)
+    except ValueError as error:
+        raise SpecError(f"spec.controller: {error}") from None
+    return clean
 
 
 def parse_spec(data: Any, controller: Optional[str] = None,
@@ -287,9 +337,10 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     holders = _parse_holders(top, params, hand)
     settings = _parse_sim(top.get("sim", {}))
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
+    mid = _parse_mid(top.get("controller", {}), params) if kind in ("mid", "mid-low") else {}
     return Spec(primate=params, holders=holders, start=start, settings=settings,
                 controller=kind, torque=torque, fps=fps, frame_start=frame_start,
-                frame_end=frame_end, description=description, raw=dict(top))
+                frame_end=frame_end, description=description, raw=dict(top), mid=mid)
 
 
 def load_spec(path: str, controller: Optional[str] = None,
@@ -348,6 +399,10 @@ def build_scene(scene, spec: Spec):
         s.controller = spec.controller
     except TypeError:
         pass  # a controller the panel does not list yet; the bake is told it explicitly
+    if spec.controller in ("mid", "mid-low"):
+        s.controller = 'mid'
+        for name, value in spec.mid.items():
+            setattr(s.mid, name, value)
     if spec.torque is not None:
         for key_hand, keys in spec.torque.keys_s_nm.items():
             if not keys:

@@ -76,6 +76,26 @@ class BRACHIATION_PT_parameters(_RigPanel, Panel):
             col.prop(s.start, name)
 
 
+class BRACHIATION_PT_midlevel(_RigPanel, Panel):
+    """Every MidLevelParams field (physics/midlevel.py), plus the bake's torque tolerance."""
+
+    bl_label = "Mid-level"
+    bl_parent_id = "BRACHIATION_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context: Context) -> None:
+        from ..brachiation_addon.properties import MID_FIELDS
+        m = _rig(context).brachiation.mid
+        layout = self.layout
+        layout.use_property_split = True
+        col = layout.column(heading="Bake")
+        col.prop(m, "torque_tolerance_nm")
+        col.prop(m, "settle_s")
+        col = layout.column(heading="Controller")
+        for name in MID_FIELDS:
+            col.prop(m, name)
+
+
 class BRACHIATION_PT_torque(_RigPanel, Panel):
     bl_label = "Torque Curves"
     bl_parent_id = "BRACHIATION_PT_main"
@@ -130,15 +150,21 @@ class BRACHIATION_PT_results(_RigPanel, Panel):
         col.label(text=f"Largest E_K: {r.max_kinetic_energy_j:.2f} J")
         col.label(text=f"Largest E_P: {r.max_potential_energy_j:.2f} J")
         col.label(text=f"Events: {r.event_count} (timeline markers)")
+        if r.controller == "mid":
+            col.label(text=f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}")
+            col.label(text=f"Torque keys: {r.torque_key_count} (within {r.torque_fit_error_nm:.3f} N m)")
         box = layout.box()
         box.label(text="At the current frame")
         out = rig.brachiation.out
         for name in ("kinetic_energy_j", "potential_energy_j", "d_gt_m", "theta_h_deg",
                      "alpha_deg", "gamma_deg"):
             box.prop(out, name)
+        if r.controller == "mid":
+            box.prop(out, "state")
 
 
-CLASSES = (BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_torque,
+CLASSES = (BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_midlevel,
+           BRACHIATION_PT_torque,
            BRACHIATION_PT_bake, BRACHIATION_PT_results)
 
 

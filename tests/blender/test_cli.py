@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
-DEMO_SPEC = REPO_ROOT / "demo" / "demo_spec.json"
+DEMO_SPEC = REPO_ROOT / "demo" / "low_spec.json"  # the low-level demo (make demo: mid level)
 SHORT_FRAME_END = 41  # 1.67 s at 24 fps: past the demo's first grasp (about 1.03 s)
 
 

@@ -1,0 +1,341 @@
+"""The mid-level bake (issue 4, Blender side): sparse editable torque keys, state markers and
+outputs, the M-L combination (low-level re-simulation of the baked and edited curves), the
+headless ``--controller mid`` / ``mid-low`` paths and unreachable holders.
+
+Short rows keep these fast: three holders 0.9 m apart, the body already swinging (theta_h -50
+deg, free arm raised 120 deg), so that the first grasp comes at about 0.73 s.
+"""
+import json
+import math
+import os
+import pathlib
+
+import bpy
+import numpy as np
+import pytest
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
+FPS = 24
+START_THETA_H_DEG = -50.0
+START_FREE_ARM_DEG = 120.0
+ROW = [(0.0, 2.0), (0.9, 2.0), (1.8, 2.0)]
+
+
+@pytest.fixture
+def mid_scene(mods, empty_scene):
+    """A 3-holder row and a rig set to the mid-level controller, frames 1..241 (10 s)."""
+    scene = empty_scene
+    scene.render.fps, scene.render.fps_base = FPS, 1.0
+    scene.frame_start, scene.frame_end = 1, 1 + 10 * FPS
+    for x, z in ROW:
+        mods.holders.add_holder(scene, x, z, 0.02)
+    rig = mods.rig.build_primate(scene, mods.physics.PrimateParams())
+    st = rig.brachiation.start
+    st.theta_h_deg = START_THETA_H_DEG
+    st.shoulder_R_deg = START_FREE_ARM_DEG
+    rig.brachiation.controller = 'mid'
+    return scene, rig
+
+
+def _palm_paths(scene, rig, frames):
+    """Both palms (the arm bones' tails) in world X, Z at ``frames``, read from the baked rig
+    through Blender's own animation evaluation."""
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        ev = rig.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        row = []
+        for bone in ("arm.L", "arm.R"):
+            p = ev.matrix_world @ ev.pose.bones[bone].tail
+            row.append((p.x, p.z))
+        out.append(row)
+    return np.array(out)
+
+
+def _first_swing_frames(result):
+    """Frames from the start up to the mid-level run's first grasp (inclusive of its frame)."""
+    g = next(e for e in result.trajectory.events if e.type == "grasp")
+    last = int(result.problem.frame_start + math.floor(g.time_s * result.problem.fps))
+    return np.arange(result.problem.frame_start, last + 1), g
+
+
+def test_mid_bake_writes_sparse_torque_keys_states_and_markers(mods, mid_scene):
+    scene, rig = mid_scene
+    tol = rig.brachiation.mid.torque_tolerance_nm
+    result = mods.bake.simulate_and_bake(scene, rig, "mid")
+    s, mid = result.summary, result.mid
+    # every holder of the short row grasped; the run stopped after the settle time
+    assert s["holders_reached"] == [1, 2] and s["all_holders_reached"]
+    assert s["stop_reason"] == mods.midlevel_bake.STOP_SETTLED
+    assert s["frame_end"] < scene.frame_end and int(result.frames[-1]) == s["frame_end"]
+    grasps = [e for e in result.trajectory.events if e.type == "grasp"]
+    assert all(e.palm_speed_m_s < 2.0 and e.kinetic_energy_lost_j < 5.0 for e in grasps)
+    frames = len(result.frames)
+    steps = mid.step_times_s.size
+    for hand in ("L", "R"):
+        fc = mods.torque.torque_fcurve(rig, hand)
+        n = len(fc.keyframe_points)
+        # sparse: well under one key per frame, and ~30x fewer than the physics steps
+        assert n < 0.75 * frames and n < steps / 20, (hand, n, frames, steps)
+        kp = fc.keyframe_points
+        assert {k.handle_left_type for k in kp} == {'FREE'} == {k.handle_right_type for k in kp}
+        assert {k.interpolation for k in kp} == {'BEZIER'}
+        # Blender's evaluation of the written keys is within the tolerance at every step
+        ev = mods.fcurve_io.sample_fcurve(fc, 1 + mid.step_times_s * FPS)
+        err = np.abs(ev - mid.step_torques_nm[:, "LR".index(hand)]).max()
+        assert err <= tol + 2e-3, (hand, err)
+        print(f"\n{hand}: {n} torque keys for {frames} frames ({steps} physics steps), "
+              f"Blender evaluation within {err:.4f} N m (tolerance {tol} N m)")
+    # state transitions and events as markers
+    names = {m.name for m in scene.timeline_markers}
+    assert {"SFU", "GRP", "SBD", "SBU"} <= names and names & {"SFD-U", "SFD-L"}
+    assert {"grasp R->1", "grasp L->2"} <= names
+    # the per-frame state, coded and by name
+    fc = mods.compat.find_fcurve(rig, "brachiation.out.state_code", 0)
+    assert fc is not None and fc.keyframe_points[0].interpolation == 'CONSTANT'
+    codes = {c for c, _ in mods.properties.STATE_LEGEND}
+    values = set(np.rint(mods.fcurve_io.read_keys(fc)[1]).astype(int))
+    assert values <= codes and {4, 7} <= values  # SFU and GRP occur
+    grp_frame = next(m.frame for m in scene.timeline_markers if m.name == "GRP")
+    scene.frame_set(grp_frame + 1)
+    assert rig.brachiation.out.state == "GRP"
+    r = rig.brachiation.results
+    assert r.torque_key_count == s["torque_keys"] and r.baked_frame_end == s["frame_end"]
+
+
+def test_mid_bake_keeps_the_animators_torque_keys_recoverable(mods, mid_scene):
+    scene, rig = mid_scene
+    mods.torque.add_default_torque_curve(rig, scene.frame_start, FPS)
+    before = {h: mods.fcurve_io.keys_snapshot(fc).copy()
+              for h, fc in mods.torque.torque_fcurves(rig).items()}
+    result = mods.bake.simulate_and_bake(scene, rig, "mid")
+    paths = [f'pose.bones["arm.{h}"].brachiation.torque_nm[0]' for h in "LR"]
+    assert set(paths) <= set(result.overwritten)  # said so (the operator warns)
+    # the animator's keys are in the pre-bake stash: Restore Pre-Bake Action brings them back
+    mods.bake.restore_previous_bake(rig)
+    for h, fc in mods.torque.torque_fcurves(rig).items():
+        np.testing.assert_array_equal(mods.fcurve_io.keys_snapshot(fc), before[h])
+    # re-baking over the mid level's own (unedited) keys is not reported as overwriting
+    mods.bake.restore_previous_bake(rig)
+    again = mods.bake.simulate_and_bake(scene, rig, "mid")
+    assert not set(paths) & set(again.overwritten)
+
+
+def test_ml_unedited_replay_matches_the_controller_and_an_edit_changes_it(mods, mid_scene):
+    """M-L through Blender: bake mid, bake low from the baked curves, compare the palms of the
+    two baked rigs frame by frame up to the first grasp; then edit one key and re-simulate."""
+    scene, rig = mid_scene
+    mid = mods.bake.simulate_and_bake(scene, rig, "mid")
+    swing, grasp = _first_swing_frames(mid)
+    mid_palms = _palm_paths(scene, rig, swing)
+    # the rig's palms are the trajectory's palms (the comparison is meaningful)
+    traj_palms = mid.trajectory.palm_pos_m[:len(swing)]
+    assert np.abs(mid_palms - traj_palms).max() < 1e-4
+
+    low = mods.bake.simulate_and_bake(scene, rig, "low", frame_end=mid.summary["frame_end"])
+    low_palms = _palm_paths(scene, rig, swing)
+    err = np.linalg.norm(low_palms - mid_palms, axis=2).max()
+    dev = mods.midlevel_bake.replay_deviation(mid.trajectory, low.trajectory)
+    print(f"\nM-L unedited replay: palms within {100 * err:.4f} cm over the first swing "
+          f"(to the grasp at {grasp.time_s:.2f} s, {len(swing)} frames); within 1 cm until "
+          f"{dev['within_limit_until_s']:.2f} s of {mid.trajectory.time_s[-1]:.2f} s")
+    assert err < 0.01
+    assert [e.holder for e in low.trajectory.events if e.type == "grasp"][:1] == [1]
+
+    # edit: the holding shoulder's key nearest 0.25 s up by 3 N m (handles move with it)
+    fc = mods.torque.torque_fcurve(rig, "L")
+    frames, values = mods.fcurve_io.read_keys(fc)
+    k = int(np.abs(frames - (1 + 0.25 * FPS)).argmin())
+    kp = fc.keyframe_points[k]
+    kp.co[1] += 3.0
+    kp.handle_left[1] += 3.0
+    kp.handle_right[1] += 3.0
+    fc.update()
+    mods.bake.simulate_and_bake(scene, rig, "low", frame_end=mid.summary["frame_end"])
+    edited = _palm_paths(scene, rig, swing)
+    moved = np.linalg.norm(edited - low_palms, axis=2).max()
+    print(f"edited key {k} (+3 N m at frame {frames[k]:.2f}): palms move by up to "
+          f"{100 * moved:.1f} cm over the first swing")
+    assert moved > 0.01
+
+
+def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene):
+    from dataclasses import fields
+    scene, rig = mid_scene
+    import importlib
+    MidLevelParams = importlib.import_module(f"{mods.physics.__name__}.midlevel").MidLevelParams
+    m = rig.brachiation.mid
+    props = m.bl_rna.properties
+    for f in fields(MidLevelParams):
+        assert f.name in props, f.name
+        assert getattr(m, f.name) == pytest.approx(f.default)
+    assert mods.properties.read_mid_params(m) == MidLevelParams()
+    assert props["trunk_kp_1_s2"].name == "Trunk Kp (1/s^2)"
+    assert props["grp_d_gt_m"].name == "GRP D gt (m)"
+    m.swing_budget = 5
+    m.grp_d_gt_m = 0.2
+    assert mods.properties.read_mid_params(m).grp_d_gt_m == pytest.approx(0.2)
+
+    class Layout:
+        def __init__(self, log):
+            self.log, self.use_property_split, self.enabled = log, False, True
+
+        def column(self, **kw):
+            return Layout(self.log)
+
+        def prop(self, data, name, **kw):
+            assert name in data.bl_rna.properties, name
+            self.log.append(name)
+
+    bpy.context.view_layer.objects.active = rig
+    cls = bpy.types.BRACHIATION_PT_midlevel
+    assert cls.poll(bpy.context)
+    panel = type("P", (), {})()
+    panel.layout = Layout([])
+    cls.draw(panel, bpy.context)
+    assert set(mods.properties.MID_FIELDS) | {"torque_tolerance_nm", "settle_s"} == set(panel.layout.log)
+
+
+# -- headless ---------------------------------------------------------------------------------
+def _spec(**controller):
+    return {"description": "short mid-level row",
+            "holders": [list(p) for p in ROW],
+            "start": {"holding_hand": "L", "holding_arm_angle_deg": START_THETA_H_DEG,
+                      "joint_angles_deg": [180.0, START_FREE_ARM_DEG]},
+            "controller": {"type": "mid", **controller},
+            "fps": FPS, "frame_start": 1, "frame_end": 1 + 10 * FPS}
+
+
+def _write(tmp_path, name, data):
+    path = tmp_path / name
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+def _run(cli, capsys, *argv):
+    rc = cli.handle([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return rc, captured.out, captured.err
+
+
+def _one_error(err):
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("brachiation: error: "), lines
+    return lines[0]
+
+
+def test_cli_mid_writes_a_valid_report(mods, capsys, tmp_path):
+    spec = _write(tmp_path, "spec.json", _spec(torque_tolerance_nm=0.5, grp_d_gt_m=0.25))
+    out, report = tmp_path / "mid.blend", tmp_path / "mid.json"
+    rc, stdout, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid",
+                           "--out", out, "--report", report)
+    assert rc == 0, err
+    r = json.loads(report.read_text())
+    assert r["controller"] == "mid" and r["summary"]["holders_reached"] == [1, 2]
+    assert [e["holder"] for e in r["events"] if e["type"] == "grasp"] == [1, 2]
+    m = r["midlevel"]
+    assert m["all_holders_reached"] and m["stop_reason"].startswith("last holder")
+    assert r["frame_end"] == m["frame_end"] == r["frames"]["frame"][-1]
+    n = len(r["frames"]["frame"])
+    assert all(len(v) == n for v in r["frames"].values())
+    assert {"SFU", "GRP", "SBD"} <= set(r["frames"]["state"])
+    assert set(r["frames"]["substate"]) & {"SFD-U", "SFD-L"}
+    assert len(r["torque_keys"]["L"]) == m["torque_keys"]["L"] < 0.75 * n
+    assert m["torque_fit_error_nm"] <= 0.5 + 1e-9
+    assert "mid-level traverse" in stdout
+    bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False)
+    rig = bpy.data.objects["Brachiator"]
+    assert rig.brachiation.controller == "mid"
+    assert len(mods.torque.torque_fcurve(rig, "R").keyframe_points) == m["torque_keys"]["R"]
+    assert "GRP" in {mk.name for mk in bpy.context.scene.timeline_markers}
+
+
+def test_cli_mid_low_with_a_refinement_file(mods, capsys, tmp_path):
+    spec = _write(tmp_path, "spec.json", _spec())
+    refine = _write(tmp_path, "refine.json", {"edits": [
+        {"hand": "L", "key": 2, "add_nm": 3.0}, {"hand": "R", "key": 3, "set_nm": 0.0}]})
+    out, report = tmp_path / "ml.blend", tmp_path / "ml.json"
+    rc, stdout, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
+                           "--refine", refine, "--out", out, "--report", report)
+    assert rc == 0, err
+    r = json.loads(report.read_text())
+    assert r["controller"] == "mid-low"
+    edits = r["refine"]["edits"]
+    assert [(e["hand"], e["key"]) for e in edits] == [("L", 2), ("R", 3)]
+    assert edits[0]["after_nm"] == pytest.approx(edits[0]["before_nm"] + 3.0, abs=1e-4)
+    assert edits[1]["after_nm"] == pytest.approx(0.0, abs=1e-6)
+    assert r["torque_keys"]["L"][2][1] == pytest.approx(edits[0]["after_nm"], abs=1e-4)
+    assert r["midlevel"]["holders_reached"] == [1, 2]
+    assert r["frame_end"] == r["midlevel"]["frame_end"]
+    assert r["ml_replay"]["max_palm_error_first_swing_m"] > 0.0
+
+    # without edits the low-level replay follows the controller over the first swing
+    report0 = tmp_path / "ml0.json"
+    rc, stdout, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
+                           "--out", tmp_path / "ml0.blend", "--report", report0)
+    assert rc == 0, err
+    r0 = json.loads(report0.read_text())
+    assert r0["ml_replay"]["max_palm_error_first_swing_m"] < 0.01
+    assert r0["refine"]["edits"] == [] and 1 in r0["summary"]["holders_reached"]
+    # a bad key in the refinement file: one line naming the edit, nothing written
+    bad = _write(tmp_path, "refine_bad.json", {"edits": [{"hand": "R", "key": 100000, "add_nm": 1.0}]})
+    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
+                      "--refine", bad, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
+    assert rc == 2 and "refine.edits[0].key: no key 100000" in _one_error(err)
+    assert not (tmp_path / "bad.blend").exists() and not (tmp_path / "bad.json").exists()
+    bad = _write(tmp_path, "refine_bad2.json", {"edits": [{"hand": "L", "time_s": 0.3001, "add_nm": 1.0,
+                                                    "set_nm": 2.0}]})
+    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
+                      "--refine", bad, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
+    assert rc == 2 and "exactly one of set_nm or add_nm" in _one_error(err)
+    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid",
+                      "--refine", refine, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
+    assert rc == 2 and "only with --controller mid-low" in _one_error(err)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("trunk_kp_1_s2", -1.0, "spec.controller.trunk_kp_1_s2: trunk_kp_1_s2 must not be negative"),
+    ("swing_budget", 2.5, "spec.controller.swing_budget: expected an integer"),
+    ("hang_brake", 1, "spec.controller.hang_brake: expected true or false"),
+    ("torque_tolerance_nm", 0.0, "spec.controller.torque_tolerance_nm: expected a positive number"),
+    ("warp", 1.0, "spec.controller.warp: unknown field"),
+    ("max_joint_speed_rad_s", 99.0, "exceeds the model's joint-speed limit"),
+])
+def test_spec_mid_fields_are_validated_by_name(mods, field, value, message):
+    with pytest.raises(mods.spec.SpecError) as err:
+        mods.spec.parse_spec(_spec(**{field: value}), None, mods.cli.controller_names())
+    assert message in str(err.value)
+
+
+def test_unreachable_holder_fails_cleanly(mods, capsys, tmp_path):
+    # in a spec: named by the spec check
+    spec = _spec()
+    spec["holders"] = [[0.0, 2.0], [0.9, 2.0], [2.4, 2.0]]
+    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", _write(tmp_path, "far.json", spec),
+                      "--out", tmp_path / "far.blend", "--report", tmp_path / "far.json")
+    assert rc == 2 and "spec.holders[2]" in _one_error(err) and "reach" in err
+    # in a .blend (no spec check): the mid-level traverse reports it after grasping holder 1
+    scene = bpy.context.scene
+    scene.render.fps, scene.frame_start, scene.frame_end = FPS, 1, 1 + 10 * FPS
+    for x, z in spec["holders"]:
+        mods.holders.add_holder(scene, x, z, 0.02)
+    rig = mods.rig.build_primate(scene, mods.physics.PrimateParams())
+    rig.brachiation.start.theta_h_deg = START_THETA_H_DEG
+    rig.brachiation.start.shoulder_R_deg = START_FREE_ARM_DEG
+    rig.brachiation.controller = 'mid'
+    blend = str(tmp_path / "far_scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    rc, _, err = _run(mods.cli, capsys, "bake", blend, "--controller", "mid",
+                      "--out", tmp_path / "out.blend", "--report", tmp_path / "out.json")
+    line = _one_error(err)
+    assert rc == 2 and "holder 2 is unreachable" in line and "nothing was baked" in line
+    assert not (tmp_path / "out.blend").exists() and not (tmp_path / "out.json").exists()
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".out")]
+
+
+def test_demo_spec_is_the_mid_level_traverse_of_six_holders(mods):
+    with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
+        data = json.load(handle)
+    spec = mods.spec.parse_spec(data, None, mods.cli.controller_names())
+    assert spec.controller == "mid" and spec.holders.count == 6
+    assert spec.start.theta_h_deg != 0.0  # starts swinging
