@@ -145,6 +145,7 @@ class MidLevelParams:
     pump_lean_max_deg: float = 30.0
     brake_lean_max_deg: float = 30.0
     # limits
+    torque_filter_s: float = 0.01        # time constant of a low-pass on the output torques
     max_joint_speed_rad_s: float = 12.0
     joint_margin_deg: float = 2.0
     # hanging at the last holder
@@ -309,6 +310,7 @@ class MidLevelController:
         self.done = False
         self.swings: List[Dict[str, object]] = []
         self.peak_joint_speed_rad_s = 0.0
+        self._tau_prev = None
         self.energy_j = 0.0
         self.energy_target_j = 0.0
         self._target: Optional[int] = -2  # unknown: read from the simulator on the first call
@@ -392,7 +394,12 @@ class MidLevelController:
         theta = _wrap(phi + q_h + math.pi)
         thetad = phid + qd_h
         pivot = self.holder_xz[held]
-        phase = self.classifier.update(qpos, qvel, hand, pivot)
+        # the phase is read about the holding palm (the grip's anchor, within the grasp
+        # tolerance of the holder), as classify_trajectory does
+        a_h = phi + q_h
+        la_ = self.params.arm_length_m
+        palm = (float(qpos[0]) + la_ * math.sin(a_h), float(qpos[1]) - la_ * math.cos(a_h))
+        phase = self.classifier.update(qpos, qvel, hand, palm)
         M, hb = pinned_dynamics(self.params, theta, q_h, q_f, thetad, qd_h, qd_f)
         # energy relative to the held holder
         ke = 0.5 * sum(M[i][j] * v_i * v_j for i, v_i in enumerate((thetad, qd_h, qd_f))
@@ -570,7 +577,16 @@ class MidLevelController:
                 tau_h = self._other_torque(M, hb, 2, tau_f, 1, acc_h)
             tau_h = min(max(tau_h, -lim), lim)
             tau_f = min(max(tau_f, -lim), lim)
-        return (tau_h, tau_f) if hand == "L" else (tau_f, tau_h)
+        out = [tau_h, tau_f] if hand == "L" else [tau_f, tau_h]
+        tf = mid.torque_filter_s
+        if tf > 0.0:
+            # first-order low-pass on the output (smoother torque curves, fewer Bezier keys)
+            prev = self._tau_prev
+            if prev is not None:
+                a = self.settings.timestep_s / (tf + self.settings.timestep_s)
+                out = [prev[0] + a * (out[0] - prev[0]), prev[1] + a * (out[1] - prev[1])]
+            self._tau_prev = out
+        return out[0], out[1]
 
     @staticmethod
     def _other_torque(M, hb, i_fixed: int, tau_fixed: float, i_free: int, acc_free: float) -> float:
