@@ -85,6 +85,9 @@ class OptimiserConfig:
     """Settings of the high-level controller.  Units in the names; weights documented inline."""
 
     keys_per_state: int = 3
+    # the first state after a grasp gets this many extra keys, min_key_gap_s apart from its start:
+    # the released arm is left overhead and must be lowered under control at once
+    early_keys: int = 3
     min_key_gap_s: float = 0.05
     population: int = 16              # candidates per generation (a multiple of the threads)
     max_generations: int = 25         # per swing state (SFD, SFU, SBD, SBU)
@@ -100,6 +103,10 @@ class OptimiserConfig:
     grp_posture_weight_m_per_rad2: float = 0.02  # GRP: metres of D_gt per rad^2 of gamma
     # smoothness: objective units per (key jump / torque limit)^2, summed over the state's keys
     smooth_weight: float = 0.2
+    # E_K / E_P states: J per unit of constraint violation in the lookahead_s after the state's
+    # end (torque held at its last key)
+    lookahead_s: float = 0.12
+    lookahead_weight: float = 10.0
     grp_smooth_weight: float = 0.002
     # GRP objective: min over the window of D_gt + this * (palm speed above the limit), m per m/s
     grp_speed_weight_s: float = 0.2
@@ -119,7 +126,8 @@ class OptimiserConfig:
     hang_s: float = 0.6                   # simulated after the last grasp (torques ramp to 0)
     time_budget_s: float = 300.0          # whole optimisation; exceeded -> stops, success False
     # when a swing fails, retry it warm-started from the mid-level controller's curve from there
-    midlevel_fallback: bool = True
+    midlevel_fallback: bool = False
+    swing_retries: int = 2                # a failed swing is retried (fresh CMA-ES samples)
     midlevel_max_s: float = 8.0
 
     def __post_init__(self) -> None:
@@ -298,6 +306,7 @@ class StateRecord:
     metric_name: str             # "E_K_j" | "E_P_j" | "D_gt_m"
     metric_value: float
     feasible: bool
+    violation: float             # constraint violation of the best candidate (0 = feasible)
     grasped: bool
     generations: int
     evaluations: int
@@ -478,7 +487,7 @@ class _Problem:
             base = np.where((t > last_key)[:, None], w, base)
         qpos, qvel, _ = self.ev.run(snap, base[None])
         end = self.end_index(name, qpos, qvel, snap)[0]
-        return float(np.clip((end + 1) * self.dt, 0.12, self.cfg.max_state_s))
+        return float(min((end + 1) * self.dt, self.cfg.max_state_s))
 
     def end_index(self, name: str, qpos, qvel, snap: Snapshot) -> np.ndarray:
         """Per candidate, the first step index where state ``name`` has ended (else n-1)."""
@@ -494,9 +503,17 @@ class _Problem:
                 ends[k] = int(np.argmax(out))
         return ends
 
-    def key_times(self, committed: TorqueKeys, t_start: float, duration: float, m: int) -> np.ndarray:
+    def key_times(self, committed: TorqueKeys, t_start: float, duration: float, m: int,
+                  early: bool = False) -> np.ndarray:
+        """``m`` keys evenly over (start, start + duration]; ``early`` adds one ``min_key_gap_s``
+        after the start (a quick response right after a grasp)."""
         first = max(t_start, committed.times_s[-1])
-        t_end = max(t_start + duration, first + m * self.cfg.min_key_gap_s)
+        n_early = self.cfg.early_keys if early else 0
+        gap = self.cfg.min_key_gap_s
+        t_end = max(t_start + duration, first + (m + n_early) * gap)
+        if n_early:
+            lead = first + gap * np.arange(1, n_early + 1)
+            return np.append(lead, lead[-1] + (t_end - lead[-1]) * (np.arange(1, m + 1) / m))
         return first + (t_end - first) * (np.arange(1, m + 1) / m)
 
     def warm_values(self, times, committed: TorqueKeys, warm) -> np.ndarray:
@@ -562,24 +579,26 @@ class _Problem:
             state=name, holder=snap.target_holder, attempt=attempt, start_s=snap.time_s, end_s=float(t_end),
             key_times_s=[float(t) for t in times], key_values_nm=best["values"].tolist(),
             best_objective=best["rank"], metric_name=metric_name, metric_value=float(best["info"]["metric"]),
-            feasible=best["feasible"], grasped=bool(best["success"]), generations=best["generations"],
+            feasible=best["feasible"], violation=float(best["info"]["violation"]), grasped=bool(best["success"]), generations=best["generations"],
             evaluations=best["evaluations"], history=best["history"], wall_time_s=time.perf_counter() - t_wall))
 
     def smooth_pen(self, vals, last_nm, weight):
         seq = np.concatenate([np.broadcast_to(last_nm, (vals.shape[0], 1, 2)), vals], axis=1) / self.lim
         return weight * np.sum(np.diff(seq, axis=1) ** 2, axis=(1, 2))
 
-    def optimise_swing_state(self, name: str, snap: Snapshot, committed: TorqueKeys, warm):
+    def optimise_swing_state(self, name: str, snap: Snapshot, committed: TorqueKeys, warm,
+                             early: bool = False):
         """SFD / SBD (E_K) or SFU / SBU (E_P) from ``snap``.  Returns (best, times, end_time)."""
         cfg = self.cfg
         t_wall = time.perf_counter()
-        dur = self.estimate_end(name, snap, committed, warm)
-        times = self.key_times(committed, snap.time_s, dur, cfg.keys_per_state)
+        dur = max(self.estimate_end(name, snap, committed, warm), 0.12)
+        times = self.key_times(committed, snap.time_s, dur, cfg.keys_per_state, early)
         n = int(round(min(cfg.max_state_s, cfg.horizon_factor * (times[-1] - snap.time_s) + 0.1) / self.dt))
         hold = snap.holding_hand
         j_hold = kin.SHOULDER_QPOS[hold]
         z_ref = self.holder_xz[snap.holding_holder, 1]
         down = name in (ss.SFD, ss.SBD)
+        look = int(round(cfg.lookahead_s / self.dt))
 
         def score(u, qpos, qvel, vals, last_nm):
             K = qpos.shape[0]
@@ -595,6 +614,10 @@ class _Problem:
             fit = (-metric + cfg.posture_weight_j_per_rad2 * post + cfg.end_rate_weight_j_s2_per_rad2 * rates
                    + self.smooth_pen(vals, last_nm, cfg.smooth_weight))
             viol = self.violations(qpos, qvel, u, end)
+            # lookahead: violations just after the end (torque held) steer away from end states
+            # the next state could not recover from (a penalty, not a constraint)
+            ahead = self.violations(qpos, qvel, u, np.minimum(end + look, n - 1)) - viol
+            fit = fit + cfg.lookahead_weight * np.maximum(ahead, 0.0)
             fit = np.where(np.isfinite(fit), fit, 1e6)
             return fit, viol <= 0, np.zeros(K, bool), {"violation": viol, "metric": metric, "end": end}
 
@@ -754,12 +777,14 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
                 shift = swing_start.time_s - pt0
                 base = (lambda t, pk=pk, shift=shift: pk(np.asarray(t) - shift))
                 warm = _swap_lr(base) if phand != swing_start.holding_hand else base
-            tries = [warm] + (["midlevel"] if cfg.midlevel_fallback and warm_start != "midlevel" else [])
+            tries = [warm] * (1 + cfg.swing_retries)
+            if cfg.midlevel_fallback and warm_start != "midlevel":
+                tries.append("midlevel")
             if warm_start == "midlevel":
                 tries = ["midlevel"]
             for w in tries:
                 if isinstance(w, str):  # "midlevel": the mid-level controller's curve from here
-                    w = midlevel_curve(sim, cfg.midlevel_max_s)
+                    w = midlevel_curve(sim, cfg.midlevel_max_s).at
                 ok, keys, msg = _optimise_one_swing(prob, sim, swing_start, committed, w)
                 if ok or prob.over_budget():
                     break
@@ -832,18 +857,34 @@ def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committe
     cfg = prob.cfg
     forward = 0
     name = prob.state_now(snap)
+    # after a grasp the released arm keeps moving: the swing's first state gets an early key
+    first_state = snap.holding_holder != prob.holders.start_holder
     while True:
         if prob.over_budget():
             return False, committed, "time budget exhausted"
         if name in (ss.SFD, ss.SBD, ss.SBU):
-            best, times, t_end = prob.optimise_swing_state(name, snap, committed, warm)
+            if first_state:  # a state that ends at once (just after a grasp) is not optimised
+                dur = prob.estimate_end(name, snap, committed, warm)
+                if dur <= 2 * cfg.min_key_gap_s:
+                    n = int(round(dur / prob.dt))
+                    committed = committed.truncated(max(snap.time_s + n * prob.dt, committed.times_s[-1]), name)
+                    if n > 0:
+                        _q, _v, states = prob.advance(snap, committed, n)
+                        snap = snap.with_state(states[-1], snap.time_s + n * prob.dt)
+                    name = {ss.SFD: ss.SFU, ss.SBD: ss.SBU, ss.SBU: ss.SFD}[name]
+                    continue
+            best, times, t_end = prob.optimise_swing_state(name, snap, committed, warm, early=first_state)
+            first_state = False
+            if not best["feasible"]:
+                return False, committed, f"{name} before holder {snap.target_holder}: no feasible curve"
             committed, snap = _commit(prob, snap, committed, times, best["values"], name, t_end)
             name = {ss.SFD: ss.SFU, ss.SBD: ss.SBU, ss.SBU: ss.SFD}[name]
             continue
         # SFU, then GRP from its alarm
         forward += 1
         sfu_snap, sfu_keys = snap, committed
-        best, times, t_top = prob.optimise_swing_state(ss.SFU, snap, committed, warm)
+        best, times, t_top = prob.optimise_swing_state(ss.SFU, snap, committed, warm, early=first_state)
+        first_state = False
         d = np.hypot(*(kin.palm_pos(best["qpos"], prob.params, snap.free_hand) - prob.target_xz(snap)).T)
         k_top = int(round((t_top - snap.time_s) / prob.dt))
         alarm = np.flatnonzero(d[:k_top] <= cfg.grp_alarm_d_gt_m)
@@ -865,6 +906,8 @@ def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committe
                 if ok:  # keys stay as verified (the simulator may grasp a little before t_grasp)
                     return True, keys, ""
         # no grasp this forward swing: keep the energy-maximising SFU to the top, swing on
+        if not sfu_best["feasible"]:
+            return False, committed, f"SFU before holder {snap.target_holder}: no feasible curve"
         if forward >= cfg.max_forward_swings:
             return False, committed, f"no grasp of holder {snap.target_holder} in {forward} forward swings"
         committed, snap = _commit(prob, sfu_snap, sfu_keys, sfu_times, sfu_best["values"], ss.SFU, t_top)

@@ -1,0 +1,85 @@
+"""High-level controller (physics/optimise.py): candidate evaluations per second with 1 and 2
+threads (native mujoco.rollout), and the wall time to the first grasping solution in the
+single-swing setup (physics.optimise.single_swing_setup)."""
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+import physics
+from physics import batch_eval as be
+from physics import optimise as op
+
+CANDIDATES = 32          # one batch = 2 CMA-ES generations of 16
+STEPS = 400              # 0.8 s of swing at 2 ms (a typical state interval plus horizon)
+REPEATS = 5
+
+
+def _candidates(rng):
+    """Smooth random torque curves (4 keys per shoulder over 0.8 s, within +-15 N m)."""
+    dt = physics.SimSettings().timestep_s
+    t = np.arange(STEPS) * dt
+    key_t = np.linspace(0.0, STEPS * dt, 5)
+    vals = rng.uniform(-15.0, 15.0, (CANDIDATES, 5, 2))
+    vals[:, 0] = 0.0
+    return op.eval_keys(key_t, vals, t)
+
+
+def evals_per_second():
+    setup = op.single_swing_setup()
+    sim = physics.Simulator(setup.params, setup.holders, start=setup.start)
+    snap = be.snapshot(sim)
+    u = _candidates(np.random.default_rng(0))
+    evs = {k: be.BatchEvaluator(sim.model, k) for k in (1, 2)}
+    rates = {1: [], 2: []}
+    ratios = []
+    try:
+        for ev in evs.values():
+            ev.run(snap, u[:4])  # warm up
+        for _ in range(REPEATS):  # paired, interleaved: the machine's load hits both alike
+            pair = {}
+            for k, ev in evs.items():
+                t0 = time.perf_counter()
+                ev.run(snap, u)
+                pair[k] = CANDIDATES / (time.perf_counter() - t0)
+                rates[k].append(pair[k])
+            ratios.append(pair[2] / pair[1])
+    finally:
+        for ev in evs.values():
+            ev.close()
+    return {k: statistics.median(v) for k, v in rates.items()}, statistics.median(ratios)
+
+
+def main():
+    rates, ratio = evals_per_second()
+    ncpu = os.cpu_count()
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
+    print(f"optimiser candidate evaluations ({CANDIDATES} candidates x {STEPS} RK4 steps, median of "
+          f"{REPEATS}; {ncpu} cores, load average {load:.1f}):")
+    print(f"  1 thread : {rates[1]:7.1f} evals/s  ({rates[1] * STEPS:9.0f} steps/s)")
+    print(f"  2 threads: {rates[2]:7.1f} evals/s  ({rates[2] * STEPS:9.0f} steps/s)")
+    print(f"  speed-up 2 vs 1 threads: {ratio:.2f}x (paired median; target >= 1.7x on 2 idle cores)")
+    setup = op.single_swing_setup()
+    fs = physics.Simulator(setup.params, setup.holders, start=setup.start).run(None, 4.0)
+    print(f"single-swing setup: {setup.description}")
+    print(f"  free swing: min D_gt {np.nanmin(fs.d_gt_m):.3f} m, grasps {len(fs.grasp_events())}")
+    seeds = [int(a) for a in os.environ.get("BENCH_OPTIMISE_SEEDS", "0").split(",")]
+    for seed in seeds:
+        r = op.optimise(setup.params, setup.holders, start=setup.start, seed=seed, nthread=2)
+        first = r.first_grasp_wall_time_s
+        g = r.grasps[0] if r.grasps else None
+        print(f"  seed {seed}: success {r.success}, wall time to first grasping solution "
+              f"{'-' if first is None else f'{first:.1f} s'}, total {r.wall_time_s:.1f} s, "
+              f"{r.evaluations} evaluations"
+              + (f", grasp at t={g.time_s:.3f} s, palm {g.palm_speed_m_s:.2f} m/s" if g else f" ({r.message})"))
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    main()

@@ -1,0 +1,136 @@
+"""High-level controller (physics/optimise.py): determinism, constraints, a small solve, callbacks."""
+import threading
+
+import numpy as np
+import pytest
+
+import physics
+from physics import batch_eval as be
+from physics import optimise as op
+
+PARAMS = physics.PrimateParams()
+HOLDERS = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0)))
+SETUP = op.single_swing_setup()
+TINY = op.OptimiserConfig(population=8, max_generations=3, grp_max_generations=3, grp_extra_generations=0,
+                          stall_generations=3, max_forward_swings=1)
+
+
+@pytest.fixture(scope="module")
+def solved():
+    """A small-budget single-swing solve (the acceptance setup), 2 threads."""
+    cfg = op.OptimiserConfig(max_forward_swings=1, time_budget_s=80.0)
+    return op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=cfg, seed=0, nthread=2)
+
+
+def test_free_swing_falls_short():
+    traj = physics.Simulator(SETUP.params, SETUP.holders, start=SETUP.start).run(None, 4.0)
+    assert not traj.grasp_events()
+    assert np.nanmin(traj.d_gt_m) > 0.3
+
+
+def test_small_budget_single_swing_grasps(solved):
+    r = solved
+    assert r.success, r.message
+    assert [e.holder for e in r.grasps] == [1]
+    # the real Simulator's grasp rule fired, within every constraint
+    assert r.constraints["feasible"], r.constraints
+    assert r.grasps[0].palm_speed_m_s <= physics.SimSettings().grasp_max_speed_m_s
+    # replaying the returned torque reproduces the grasp
+    traj = physics.Simulator(SETUP.params, SETUP.holders, start=SETUP.start).run(
+        r.torque, float(r.torque.times_s[-1]))
+    assert [e.holder for e in traj.grasp_events()] == [1]
+    assert abs(traj.grasp_events()[0].time_s - r.grasps[0].time_s) < 1e-9
+    hist = r.objective_history()
+    assert hist and hist[-1]["state"] == "GRP" and hist[-1]["grasped"]
+    assert {"SFD", "SFU"} <= {h["state"] for h in hist}
+    assert all(len(h["history"]) == h["generations"] for h in hist)
+
+
+def test_deterministic_across_threads():
+    runs = [op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, seed=3, nthread=k)
+            for k in (1, 2, 1)]
+    ref = runs[0]
+    trace = lambda r: [(s.state, s.history, s.key_values_nm, s.metric_value) for s in r.states]
+    assert len(ref.states) >= 3
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.keys.times_s, ref.keys.times_s)
+        np.testing.assert_array_equal(r.keys.values_nm, ref.keys.values_nm)
+        assert trace(r) == trace(ref)
+    other = op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, seed=4, nthread=2)
+    assert trace(other) != trace(ref)
+
+
+def test_constraint_violation_is_infeasible_even_when_grasping(solved):
+    """The grasping solution, scored with a joint-speed cap below its peak speed, is not a
+    success (and ranks below every feasible candidate) although its D_gt is tiny."""
+    r = solved
+    t_grasp = r.grasps[0].time_s
+    peak = r.constraints["max_joint_speed_rad_s"]
+    for cap, expect in ((PARAMS.max_joint_speed_rad_s, True), (0.5 * peak, False)):
+        params = PARAMS.with_overrides(max_joint_speed_rad_s=cap)
+        sim = physics.Simulator(params, HOLDERS, start=SETUP.start)
+        snap = be.snapshot(sim)
+        n = int(round(t_grasp / sim.settings.timestep_s)) + 5
+        u = r.torque.at(np.arange(n) * sim.settings.timestep_s)[None]
+        with be.BatchEvaluator(sim.model, 1) as ev:
+            qpos, qvel, _ = ev.run(snap, u)
+            prob = op._Problem(params, HOLDERS, sim.settings, op.OptimiserConfig(grasp_tolerance_margin=1.0,
+                                                                                 grasp_speed_margin=1.0),
+                               ev, np.random.default_rng(0), None, None, 0.0)
+            fit, feas, succ, info = prob.grasp_score(snap)(u, qpos, qvel, np.zeros((1, 1, 2)), np.zeros(2))
+        assert info["grasp"][0] >= 0 and info["metric"][0] <= 0.03  # the grasp rule fires
+        assert bool(feas[0]) is expect and bool(succ[0]) is expect
+        if not expect:
+            assert info["violation"][0] > 0
+
+
+def test_joint_limit_time_is_a_violation():
+    sim = physics.Simulator(PARAMS, HOLDERS, start=SETUP.start)
+    with be.BatchEvaluator(sim.model, 1) as ev:
+        prob = op._Problem(PARAMS, HOLDERS, sim.settings, op.OptimiserConfig(), ev, np.random.default_rng(0),
+                           None, None, 0.0)
+        n = 50
+        qpos = np.zeros((2, n, 5)); qvel = np.zeros((2, n, 5)); u = np.zeros((2, n, 2))
+        qpos[:, :, 3] = np.pi
+        qpos[1, 10:20, 4] = PARAMS.shoulder_range_rad[1]  # leaning on the stop for 10 steps
+        viol = prob.violations(qpos, qvel, u, np.array([n - 1, n - 1]))
+    assert viol[0] == 0 and viol[1] > 0
+
+
+def test_progress_and_cancel():
+    calls = []
+    op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, seed=0, nthread=2,
+                progress=lambda state, gen, best: calls.append((state, gen, best)))
+    assert calls and calls[0][0] == "SFD" and calls[0][1] == 0
+    assert all(isinstance(c[2], float) for c in calls)
+    flag = threading.Event()
+
+    def progress(state, gen, best):
+        if gen >= 1:
+            flag.set()
+
+    with pytest.raises(op.OptimisationCancelled):
+        op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, seed=0, nthread=2,
+                    progress=progress, cancel=flag)
+    with pytest.raises(op.OptimisationCancelled):
+        op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, cancel=lambda: True)
+
+
+def test_fcurve_keys_reproduce_the_curve():
+    keys = op.TorqueKeys(np.array([0.0, 0.2, 0.5, 0.6]), np.array([[0, 1], [10, -5], [-3, 2], [4, 4.0]]),
+                         ["start", "SFD", "SFD", "SFU"])
+    t = np.linspace(0.0, 0.6, 241)
+    ref = keys(t)
+    for j, hand in enumerate("LR"):
+        fk = keys.fcurve_keys(hand)
+        out = np.empty_like(t)
+        for a, b in zip(fk[:-1], fk[1:]):
+            # Bezier in (t, v) with handles at 1/3: t(s) is linear, so s = (t - t0) / h
+            sel = (t >= a["time_s"]) & (t <= b["time_s"])
+            s = (t[sel] - a["time_s"]) / (b["time_s"] - a["time_s"])
+            p0, p1, p2, p3 = a["value_nm"], a["handle_right"][1], b["handle_left"][1], b["value_nm"]
+            out[sel] = (1 - s) ** 3 * p0 + 3 * (1 - s) ** 2 * s * p1 + 3 * (1 - s) * s ** 2 * p2 + s ** 3 * p3
+            assert abs(a["handle_right"][0] - (a["time_s"] + (b["time_s"] - a["time_s"]) / 3)) < 1e-12
+        np.testing.assert_allclose(out, ref[:, j], atol=1e-9)
+    # within the limit whenever the keys are
+    assert np.abs(ref).max() <= 10.0 + 1e-12
