@@ -181,7 +181,8 @@ def test_ml_replay_reproduces_hand_paths(one_swing):
     replay = physics.Simulator(PARAMS, holders, SETTINGS, SWINGING).run(src, traj.time_s[-1])
     err = _palm_error(traj, replay)
     assert err.max() < 0.01
-    assert [e.holder for e in replay.grasp_events()] == [e.holder for e in traj.grasp_events()]
+    assert [(e.holder, round(e.time_s, 6)) for e in replay.grasp_events()] == \
+        [(e.holder, round(e.time_s, 6)) for e in traj.grasp_events()]
 
 
 def test_editing_a_key_changes_the_replay(one_swing):
