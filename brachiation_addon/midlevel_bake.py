@@ -144,8 +144,10 @@ class MidLevelRun:
                                        controller=ctrl)
         except UnreachableHolder as err:
             frame = problem.frame_start + err.time_s * problem.fps
+            hint = ("raise swing_budget or the energy margin, or move the holder closer"
+                    if "swing budget" in err.reason else "move the holder closer")
             raise BrachiationError(f"mid-level traverse stopped: {err} (frame {frame:.0f}); "
-                                   "move the holder closer (nothing was baked)") from None
+                                   f"{hint} (nothing was baked)") from None
         self.trajectory, self.stats = traj, stats
         t = np.asarray(ctrl.steps_t)
         u = np.asarray(ctrl.steps_u).reshape(-1, 2)

@@ -165,9 +165,8 @@ class BrachiationStartSettings(bpy.types.PropertyGroup):
 #: Unit suffixes of the MidLevelParams field names -> label units (longest first).
 _UNIT_LABELS = (("_rad_per_j", "rad/J"), ("_kgm2_s", "kg m^2/s"), ("_rad_s", "rad/s"),
                 ("_1_s2", "1/s^2"), ("_1_s", "1/s"), ("_m_s", "m/s"), ("_deg", "deg"),
-                ("_m", "m"), ("_j", "J"))
-_LABEL_WORDS = {"kp": "Kp", "kd": "Kd", "grp": "GRP", "d": "D", "gt": "gt", "theta": "theta",
-                "h": "h"}
+                ("_m", "m"), ("_j", "J"), ("_s", "s"))
+_LABEL_WORDS = {"kp": "Kp", "kd": "Kd", "grp": "GRP", "com": "COM", "at": "at"}
 #: One-line descriptions (the physics/midlevel.py docstring has the full story).
 MID_DESCRIPTIONS = {
     "trunk_kp_1_s2": "Holding-shoulder (trunk posture) PD stiffness, acceleration form",
@@ -191,6 +190,9 @@ MID_DESCRIPTIONS = {
     "miss_energy_step_j": "Energy-target step after a forward swing short of the target",
     "max_energy_raise_j": "Largest total raise of the energy target",
     "grasp_palm_speed_goal_m_s": "A grasp faster than this lowers the next energy targets",
+    "stop_pump_at_target": "In SFU, stop pumping as soon as the energy target is reached",
+    "torque_filter_s": "Time constant of a low-pass on the output torques (smoother curves, "
+                       "fewer keys; 0 = off)",
     "pump_gain_rad_per_j": "Pumping lean of the trunk per joule of energy deficit",
     "pump_lean_max_deg": "Largest pumping lean",
     "brake_lean_max_deg": "Largest braking lean",
@@ -205,19 +207,22 @@ MID_DESCRIPTIONS = {
 
 
 def mid_label(name: str) -> str:
-    """'trunk_kp_1_s2' -> 'Trunk Kp (1/s^2)': the field's words, its unit in brackets."""
+    """'trunk_kp_1_s2' -> 'Trunk Kp (1/s^2)', 'grp_d_gt_m' -> 'GRP D_gt (m)': the field's
+    words, its unit in brackets."""
     unit = ""
     for suffix, text in _UNIT_LABELS:
         if name.endswith(suffix):
             name, unit = name[: -len(suffix)], text
             break
-    words = [_LABEL_WORDS.get(w, w) for w in name.split("_")]
-    words[0] = words[0][:1].upper() + words[0][1:]
-    return " ".join(words) + (f" ({unit})" if unit else "")
+    name = name.replace("d_gt", "D~gt").replace("theta_h", "theta~h")  # symbols stay whole
+    words = [_LABEL_WORDS.get(w, w if w.startswith(("theta", "D~")) else w.capitalize())
+             for w in name.split("_")]
+    return " ".join(words).replace("~", "_") + (f" ({unit})" if unit else "")
 
 
 def _mid_property(f):
-    label, desc = mid_label(f.name), MID_DESCRIPTIONS.get(f.name, "")
+    label = mid_label(f.name)
+    desc = MID_DESCRIPTIONS.get(f.name, f"physics.midlevel.MidLevelParams.{f.name}")
     if isinstance(f.default, bool):
         return BoolProperty(name=label, description=desc, default=f.default)
     if isinstance(f.default, int):

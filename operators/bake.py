@@ -16,7 +16,8 @@ class BRACHIATION_OT_simulate_bake(Operator):
     bl_idname = "brachiation.simulate_bake"
     bl_label = "Simulate and Bake"
     bl_description = ("Simulate the rig over the frame range with the chosen controller and key "
-                      "the motion, state outputs and grasp markers (replaces the previous bake)")
+                      "the motion, state outputs and grasp markers (replaces the previous bake; "
+                      "Mid level also replaces the torque keys, kept in the pre-bake action)")
     bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
@@ -44,6 +45,12 @@ class BRACHIATION_OT_simulate_bake(Operator):
             stash = rig.brachiation.previous_action
             self.report({'WARNING'}, f"Baked over your keys on {', '.join(result.overwritten)}; "
                         f"the previous keys are in action '{stash.name if stash else '?'}'")
+        if result.mid is not None:
+            reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
+            self.report({'INFO'}, f"Mid level: holders {reached} grasped, stopped at frame "
+                        f"{s['frame_end']} ({s['stop_reason']}); {s['torque_keys']} torque keys "
+                        f"within {s['torque_fit_error_nm']:.2f} N m")
+            return {'FINISHED'}
         self.report({'INFO'}, f"Baked {len(result.frames)} frames ({result.controller}): "
                     f"{'grasp' if s['grasp_success'] else 'no grasp'}, {d_text}")
         return {'FINISHED'}

@@ -159,6 +159,24 @@ def test_ml_unedited_replay_matches_the_controller_and_an_edit_changes_it(mods, 
     assert moved > 0.01
 
 
+def test_operator_bakes_mid_level_and_cancels_on_an_unreachable_holder(mods, mid_scene):
+    scene, rig = mid_scene
+    bpy.context.view_layer.objects.active = rig
+    assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
+    r = rig.brachiation.results
+    assert r.controller == "mid" and r.holders_reached == 2 and r.torque_key_count > 0
+    # move the last holder out of reach: the bake stops with the holder named, writes nothing
+    before = mods.fcurve_io.keys_snapshot(mods.torque.torque_fcurve(rig, "L")).copy()
+    markers = sorted((m.name, m.frame) for m in scene.timeline_markers)
+    holders = mods.holders.find_holders(scene)
+    holders[-1].location.x = 2.4
+    with pytest.raises(RuntimeError, match="holder 2 is unreachable"):
+        bpy.ops.brachiation.simulate_bake()
+    np.testing.assert_array_equal(
+        mods.fcurve_io.keys_snapshot(mods.torque.torque_fcurve(rig, "L")), before)
+    assert sorted((m.name, m.frame) for m in scene.timeline_markers) == markers
+
+
 def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene):
     from dataclasses import fields
     scene, rig = mid_scene
@@ -171,7 +189,7 @@ def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene):
         assert getattr(m, f.name) == pytest.approx(f.default)
     assert mods.properties.read_mid_params(m) == MidLevelParams()
     assert props["trunk_kp_1_s2"].name == "Trunk Kp (1/s^2)"
-    assert props["grp_d_gt_m"].name == "GRP D gt (m)"
+    assert props["grp_d_gt_m"].name == "GRP D_gt (m)"
     m.swing_budget = 5
     m.grp_d_gt_m = 0.2
     assert mods.properties.read_mid_params(m).grp_d_gt_m == pytest.approx(0.2)
