@@ -289,7 +289,10 @@ class MidLevelController:
     """
 
     def __init__(self, params: PrimateParams, holders: HolderLayout, mid: Optional[MidLevelParams] = None,
-                 settings: Optional[SimSettings] = None):
+                 settings: Optional[SimSettings] = None, record_torques: bool = False):
+        self.record_torques = record_torques
+        self._log_t: List[float] = []
+        self._log_u: List[tuple] = []
         self.params = params
         self.holders = holders
         self.mid = mid or MidLevelParams()
@@ -586,7 +589,17 @@ class MidLevelController:
                 a = self.settings.timestep_s / (tf + self.settings.timestep_s)
                 out = [prev[0] + a * (out[0] - prev[0]), prev[1] + a * (out[1] - prev[1])]
             self._tau_prev = out
+        if self.record_torques:
+            lim = self.params.torque_limit_nm
+            self._log_t.append(t_s)
+            self._log_u.append((min(max(out[0], -lim), lim), min(max(out[1], -lim), lim)))
         return out[0], out[1]
+
+    def torque_log(self):
+        """``(times_s (n,), torques_nm (n, 2))``: every physics step's torques (L, R) as applied,
+        when constructed with ``record_torques=True``; fit these (physics.curve_fit) for the
+        torque F-curves, so that an open-loop replay reads the controller's exact values."""
+        return np.asarray(self._log_t, dtype=float), np.asarray(self._log_u, dtype=float).reshape(-1, 2)
 
     @staticmethod
     def _other_torque(M, hb, i_fixed: int, tau_fixed: float, i_free: int, acc_free: float) -> float:

@@ -37,19 +37,22 @@ def run_traverse(params: PrimateParams, holders: HolderLayout, start: Optional[S
                  mid_params: Optional[MidLevelParams] = None, settings: Optional[SimSettings] = None,
                  max_duration_s: float = 120.0, sample_dt_s: Optional[float] = 0.01,
                  settle_s: float = 1.0, raise_on_unreachable: bool = True,
-                 controller: Optional[MidLevelController] = None) -> Tuple[Trajectory, Dict[str, object]]:
+                 controller: Optional[MidLevelController] = None,
+                 record_torques: bool = False) -> Tuple[Trajectory, Dict[str, object]]:
     """Traverse ``holders`` from ``start``; returns ``(trajectory, stats)``.
 
     ``stats``: ``success`` (every holder after the start one grasped), ``holders_reached``,
     ``per_holder`` (one dict per target: forward_swings, grasp_s, palm_speed_m_s,
     kinetic_energy_lost_j, min_d_gt_m, misses), ``forward_swings_first``,
     ``forward_swings_later`` (list), ``peak_joint_speed_rad_s``, ``failure`` (dict or None),
-    ``timed_out``, ``intervals`` (state intervals), ``summary`` (Trajectory.summary()).
+    ``timed_out``, ``intervals`` (state intervals), ``summary`` (Trajectory.summary()); with
+    ``record_torques`` also ``step_times_s`` and ``step_torques_nm`` (n, 2): the torques of every
+    physics step (what curve_fit.fit_torques should fit when the trajectory is sampled per frame).
     """
     settings = settings or SimSettings()
     mid = mid_params or MidLevelParams()
     sim = Simulator(params, holders, settings, start)
-    ctrl = controller or MidLevelController(params, holders, mid, settings)
+    ctrl = controller or MidLevelController(params, holders, mid, settings, record_torques=record_torques)
     done_at = [None]
 
     def stop(s: Simulator) -> bool:
@@ -64,6 +67,8 @@ def run_traverse(params: PrimateParams, holders: HolderLayout, start: Optional[S
     traj = sim.run(ctrl, max_duration_s, sample_dt_s=sample_dt_s, stop=stop)
     stats = traverse_stats(traj, ctrl)
     stats["timed_out"] = ctrl.failure is None and not stats["success"]
+    if ctrl.record_torques:
+        stats["step_times_s"], stats["step_torques_nm"] = ctrl.torque_log()
     if ctrl.failure is not None and raise_on_unreachable:
         err = ctrl.failure
         err.trajectory = traj
