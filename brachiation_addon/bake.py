@@ -318,12 +318,20 @@ def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List
     action = compat.action_of(rig)
     previous = json.loads(action.get(MID_TORQUE_KEY, "{}")) if action is not None else {}
     digests = {}
-    for hand, keys in mid.curves.items():
+    replaced = []
+    for hand in mid.curves:
         path = torque_data_path(hand)
         existing = compat.find_fcurve(rig, path, 0)
         if existing is not None and len(existing.keyframe_points) and \
                 previous.get(hand) != _torque_digest(existing):
-            overwritten.append(f"{path}[0]")
+            replaced.append(f"{path}[0]")
+    if replaced:
+        # The animator's (or edited) torque keys: besides the one-deep pre-bake stash, keep a
+        # copy that later bakes never drop (replaced only by the next such copy).
+        _backup_torque_action(rig, action)
+        overwritten.extend(replaced)
+    for hand, keys in mid.curves.items():
+        path = torque_data_path(hand)
         fc = compat.ensure_fcurve(rig, path, 0, TORQUE_GROUP)
         for mod in list(fc.modifiers):
             fc.modifiers.remove(mod)
@@ -331,6 +339,20 @@ def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List
         write_bezier_keys(fc, *curve_in_frames(keys, problem.frame_start, problem.fps))
         digests[hand] = _torque_digest(fc)
     compat.action_of(rig)[MID_TORQUE_KEY] = json.dumps(digests)
+
+
+def _backup_torque_action(rig, action) -> None:
+    """Copy ``action`` (holding torque keys a mid-level bake is about to replace) to
+    ``<action>.torque_keys`` with a fake user, referenced by ``rig.brachiation.torque_backup``;
+    the previous such copy is dropped unless something else uses it."""
+    s = rig.brachiation
+    old = s.torque_backup
+    copy = action.copy()
+    copy.name = f"{action.name}.torque_keys"
+    copy.use_fake_user = True
+    s.torque_backup = copy
+    if old is not None and old.users <= int(old.use_fake_user):
+        bpy.data.actions.remove(old)
 
 
 def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem,

@@ -361,6 +361,10 @@ class BrachiationRigSettings(bpy.types.PropertyGroup):
     previous_action: PointerProperty(
         name="Before Last Bake", type=bpy.types.Action,
         description="A copy of the rig's action taken just before the last bake overwrote it")
+    torque_backup: PointerProperty(
+        name="Torque Keys Before Mid Level", type=bpy.types.Action,
+        description="A copy of the rig's action taken when a mid-level bake last replaced torque "
+                    "keys it had not written itself (your keys or edits); later bakes keep it")
 
 
 CLASSES = (

@@ -119,6 +119,14 @@ def test_mid_bake_keeps_the_animators_torque_keys_recoverable(mods, mid_scene):
     mods.bake.restore_previous_bake(rig)
     again = mods.bake.simulate_and_bake(scene, rig, "mid")
     assert not set(paths) & set(again.overwritten)
+    # ... and however many bakes follow, the replaced keys stay in the torque backup
+    mods.bake.simulate_and_bake(scene, rig, "mid")
+    backup = rig.brachiation.torque_backup
+    assert backup is not None and backup.use_fake_user
+    mods.compat.assign_action(rig, None)
+    mods.compat.assign_action(rig, backup)
+    for h, fc in mods.torque.torque_fcurves(rig).items():
+        np.testing.assert_array_equal(mods.fcurve_io.keys_snapshot(fc), before[h])
 
 
 def test_ml_unedited_replay_matches_the_controller_and_an_edit_changes_it(mods, mid_scene):
