@@ -209,3 +209,15 @@ def test_params_validation():
         MidLevelParams().with_overrides(nope=1)
     with pytest.raises(ValueError, match="swing_budget"):
         MidLevelParams(swing_budget=0)
+
+
+def test_per_step_torque_log_when_sampling_per_frame():
+    holders = row_of_holders(3, 0.9)
+    traj, st = run_traverse(PARAMS, holders, SWINGING, max_duration_s=3.0, sample_dt_s=1 / 24,
+                            record_torques=True, raise_on_unreachable=False)
+    t, u = st["step_times_s"], st["step_torques_nm"]
+    assert t.size == int(round(traj.time_s[-1] / SETTINGS.timestep_s)) + 1
+    curves = fit_torques(t, u, 0.05)
+    replay = physics.Simulator(PARAMS, holders, SETTINGS, SWINGING).run(
+        keys_to_sampled_torque(curves, t), traj.time_s[-1], sample_dt_s=1 / 24)
+    assert _palm_error(traj, replay).max() < 0.01
