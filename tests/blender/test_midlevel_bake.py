@@ -149,6 +149,12 @@ def test_ml_unedited_replay_matches_the_controller_and_an_edit_changes_it(mods, 
           f"{dev['within_limit_until_s']:.2f} s of {mid.trajectory.time_s[-1]:.2f} s")
     assert err < 0.01
     assert [e.holder for e in low.trajectory.events if e.type == "grasp"][:1] == [1]
+    # and on through one whole swing on holder 1 (about 1.8 s there and back)
+    on = np.arange(swing[-1], min(swing[-1] + int(1.8 * FPS), mid.summary["frame_end"]) + 1)
+    scene.frame_set(1)
+    err_on = np.linalg.norm(_palm_paths(scene, rig, on) - mid.trajectory.palm_pos_m[on - 1], axis=2).max()
+    print(f"... and within {100 * err_on:.3f} cm over the next 1.8 s (one swing on holder 1)")
+    assert err_on < 0.01
 
     # edit: the holding shoulder's key nearest 0.25 s up by 3 N m (handles move with it)
     fc = mods.torque.torque_fcurve(rig, "L")
@@ -209,9 +215,17 @@ def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene):
         def column(self, **kw):
             return Layout(self.log)
 
+        box = row = column
+
         def prop(self, data, name, **kw):
             assert name in data.bl_rna.properties, name
             self.log.append(name)
+
+        def label(self, text="", **kw):
+            self.log.append(text)
+
+        def operator(self, *a, **kw):
+            pass
 
     bpy.context.view_layer.objects.active = rig
     cls = bpy.types.BRACHIATION_PT_midlevel
@@ -220,6 +234,13 @@ def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene):
     panel.layout = Layout([])
     cls.draw(panel, bpy.context)
     assert set(mods.properties.MID_FIELDS) | {"torque_tolerance_nm", "settle_s"} == set(panel.layout.log)
+    # after a mid-level bake the Results panel shows where it stopped, the keys and the state
+    mods.bake.simulate_and_bake(scene, rig, "mid")
+    panel.layout = Layout([])
+    bpy.types.BRACHIATION_PT_results.draw(panel, bpy.context)
+    log = panel.layout.log
+    assert "state" in log and any(str(t).startswith("Stopped at frame") for t in log)
+    assert any(str(t).startswith("Torque keys:") for t in log)
 
 
 # -- headless ---------------------------------------------------------------------------------
