@@ -79,9 +79,15 @@ def cases(stretch: bool = True):
 def sweep(case_list, workers: int = 2):
     if workers <= 1:
         return [run_case(c) for c in case_list]
+    # the workers need run_case importable by name (bench/run.py loads this file without
+    # registering it as a module)
+    import importlib
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
+    worker = importlib.import_module("bench_sweep").run_case
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers) as pool:
-        return pool.map(run_case, case_list, chunksize=1)
+        return pool.map(worker, case_list, chunksize=1)
 
 
 def _fmt_list(values, fmt="{:.2f}"):
