@@ -150,6 +150,7 @@ class MidLevelParams:
     joint_margin_deg: float = 2.0
     # hanging at the last holder
     hang_brake: bool = True
+    hang_arm_brake_min_kgm2_s: float = 1.0  # hanging: the arm brakes too while |L| is above this
     # unreachable holders
     reach_tolerance_m: float = 0.03
     swing_budget: int = 30
@@ -456,19 +457,21 @@ class MidLevelController:
         # for the quarter swing, so the posture does not flip mid-swing), except that a swing
         # past ``over_top_theta_deg`` or above ``over_top_energy_j`` brakes at once.
         if target is None or self.failure is not None:
-            etarget = self._hang_energy(pivot) if mid.hang_brake else self.energy_j
+            etarget = self._hang_energy(pivot, palm) if mid.hang_brake else self.energy_j
         else:
             etarget = self.energy_target_j
         err = etarget - self.energy_j
+        hanging_now = target is None or self.failure is not None
         if state != self._mode_state or self.mode is None:
             self._mode_state = state
             if err > mid.energy_band_j:
                 self.mode = PUMP
                 self.lean_rad = min(mid.pump_gain_rad_per_j * (err - mid.energy_band_j),
                                     math.radians(mid.pump_lean_max_deg))
-            elif err < -mid.brake_band_j:
+            elif err < -(mid.energy_band_j if hanging_now else mid.brake_band_j):
+                band = mid.energy_band_j if hanging_now else mid.brake_band_j
                 self.mode = BRAKE
-                self.lean_rad = -min(mid.pump_gain_rad_per_j * (-err - mid.brake_band_j),
+                self.lean_rad = -min(max(mid.pump_gain_rad_per_j * (-err - band), math.radians(5.0)),
                                      math.radians(mid.brake_lean_max_deg))
             else:
                 self.mode = NEUTRAL
@@ -549,7 +552,7 @@ class MidLevelController:
             else:
                 # brake: body extended, leaning against the swing; the arm's schedule reversed
                 qh_t, ff_h = ext - lean * d, 0.0
-                if forward or hanging:
+                if forward or (hanging and abs(phase.L_kgm2_s) < mid.hang_arm_brake_min_kgm2_s):
                     qf_t, ff_f = down, 0.0
                 else:
                     qf_t, ff_f = up, 0.0
@@ -625,12 +628,15 @@ class MidLevelController:
               + a.mass_kg * (sz - a.com_m * math.cos(phi + float(qpos[4]))))
         return GRAVITY_M_S2 * zc
 
-    def _hang_energy(self, pivot) -> float:
-        """Energy of hanging still at the held holder (the HANG brake's target)."""
+    def _hang_energy(self, pivot, palm) -> float:
+        """Energy of hanging still from the holding palm (the grip's anchor, which may sit up to
+        the grasp tolerance off the holder), relative to the held holder: the HANG brake's
+        target."""
         t, a = self.params.trunk, self.params.arm
         la = self.params.arm_length_m
-        return -GRAVITY_M_S2 * (a.mass_kg * (la - a.com_m) + t.mass_kg * (la + t.com_m)
-                                + a.mass_kg * (la + a.com_m))
+        return GRAVITY_M_S2 * (self.params.total_mass_kg * (float(palm[1]) - float(pivot[1]))
+                               - (a.mass_kg * (la - a.com_m) + t.mass_kg * (la + t.com_m)
+                                  + a.mass_kg * (la + a.com_m)))
 
     def _in_range(self, target: float, current: float) -> float:
         """The representative of ``target`` (mod 2 pi) nearest ``current``, clipped to the range."""
