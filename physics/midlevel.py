@@ -63,8 +63,9 @@ Additions the body needs (not in the paper; the measured need is in
    the model's ``PrimateParams.max_joint_speed_rad_s``).
 6. **Continuous brachiation.**  After a grasp the Simulator releases the old grip and advances
    the target; the controller swaps the arms' roles, re-reads the phase about the new holder
-   and goes on.  With no target left it hangs (``HANG``: trunk along the arm, free arm down, the
-   swing braked).  A holder farther from the held one than two arm lengths plus
+   and goes on.  With no target left it hangs (``HANG``: trunk along the arm, the swing braked
+   by the lean and, while ``|L|`` exceeds ``hang_arm_brake_min_kgm2_s``, by the free arm, which
+   then hangs down).  A holder farther from the held one than two arm lengths plus
    ``reach_tolerance_m`` (the palm cannot get within the grasp tolerance: both arms straight
    span 2 * arm length), or not grasped within ``swing_budget`` forward swings, is reported as
    :class:`UnreachableHolder` (``ctrl.failure``); the controller then hangs and the driver
