@@ -345,6 +345,17 @@ class MidLevelController:
         if dist > reach:
             self._fail(sim, target, dist, reach, "farther than two arm lengths plus the grasp tolerance")
             return
+        # the grip is anchored where the palm closed (up to the grasp tolerance short of the
+        # holder), so the palm's own distance decides as well
+        palm = sim.palm_xz(sim.holding_hand)
+        dist_palm = float(np.hypot(*(txz - palm)))
+        self._cur["palm_distance_m"] = dist_palm
+        if dist_palm > reach + 1e-9:
+            self._fail(sim, target, dist, reach,
+                       f"the holding palm, which closed {float(np.hypot(*(palm - hxz))):.3f} m off holder "
+                       f"{held}, is {dist_palm:.3f} m from it: farther than two arm lengths plus the "
+                       "grasp tolerance")
+            return
         pose = grasp_pose(self.params, hxz, txz)
         if pose is None:  # between 2 la and 2 la + tolerance: treat as arms straight out
             pose = grasp_pose(self.params, hxz, hxz + (txz - hxz) * (2.0 * self.params.arm_length_m - 1e-6) / dist)
