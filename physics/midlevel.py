@@ -67,7 +67,8 @@ Additions the body needs (not in the paper; the measured need is in
    by the lean and, while ``|L|`` exceeds ``hang_arm_brake_min_kgm2_s``, by the free arm, which
    then hangs down).  A holder farther from the held one than two arm lengths plus
    ``reach_tolerance_m`` (the palm cannot get within the grasp tolerance: both arms straight
-   span 2 * arm length), or not grasped within ``swing_budget`` forward swings, is reported as
+   span 2 * arm length; tested from the held holder and from the holding palm, where the grip
+   closed, up to the grasp tolerance short of it), or not grasped within ``swing_budget`` forward swings, is reported as
    :class:`UnreachableHolder` (``ctrl.failure``); the controller then hangs and the driver
    (:mod:`physics.traverse`) stops and raises it.
 """
