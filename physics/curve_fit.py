@@ -34,6 +34,12 @@ import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
 
+#: Default torque tolerance (N m) for baked torque F-curves: over the first swing of the demo row
+#: the open-loop replay of keys fitted at this tolerance stays within 0.001 cm of the controller's
+#: palm paths (bench/bench_ml_replay.py), with about 42 keys per second per shoulder.
+DEFAULT_TORQUE_TOLERANCE_NM = 0.05
+
+
 @dataclass(frozen=True)
 class BezierKeys:
     """One F-curve: ``times_s`` (k,), ``values`` (k,), ``left_handles`` and ``right_handles``
@@ -252,7 +258,7 @@ def fit_bezier(times_s, values, tolerance: float, max_keys: Optional[int] = None
     return BezierKeys(key_t, v, left, right, float(tolerance), worst)
 
 
-def fit_torques(times_s, torques_nm, tolerance_nm: float = 0.05,
+def fit_torques(times_s, torques_nm, tolerance_nm: float = DEFAULT_TORQUE_TOLERANCE_NM,
                 max_keys: Optional[int] = None) -> Tuple[BezierKeys, BezierKeys]:
     """Fit both shoulders' torques (n, 2) = (L, R): one :class:`BezierKeys` per shoulder."""
     u = np.asarray(torques_nm, dtype=float)
