@@ -60,7 +60,9 @@ Additions the body needs (not in the paper; the measured need is in
    to grasp, and carried from holder to holder.
 5. **Limits.**  Torques are clipped to the model's limit, targets to the shoulder range (minus
    ``joint_margin_deg``), and the commanded joint speed to ``max_joint_speed_rad_s`` (at most
-   the model's ``PrimateParams.max_joint_speed_rad_s``).
+   the model's ``PrimateParams.max_joint_speed_rad_s``).  The output torques pass a first-order
+   low-pass of ``torque_filter_s`` (10 ms: the PD's jumps at state changes become short ramps,
+   and the Bezier fit of the baked curves needs a third fewer keys).
 6. **Continuous brachiation.**  After a grasp the Simulator releases the old grip and advances
    the target; the controller swaps the arms' roles, re-reads the phase about the new holder
    and goes on.  With no target left it hangs (``HANG``: trunk along the arm, the swing braked
