@@ -45,6 +45,11 @@ class BRACHIATION_OT_simulate_bake(Operator):
             stash = rig.brachiation.previous_action
             self.report({'WARNING'}, f"Baked over your keys on {', '.join(result.overwritten)}; "
                         f"the previous keys are in action '{stash.name if stash else '?'}'")
+        over_s = s.get("time_over_joint_speed_limit_s") or 0.0
+        if over_s > 0.0:
+            self.report({'WARNING'}, f"A shoulder turned faster than the {s['joint_speed_limit_rad_s']:.0f} rad/s "
+                        f"cap for {over_s:.2f} s (peak {s['max_joint_speed_rad_s']:.1f} rad/s): "
+                        "the arm whirls; soften the torque curves")
         if result.mid is not None:
             reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
             self.report({'INFO'}, f"Mid level: holders {reached} grasped, stopped at frame "

@@ -146,6 +146,18 @@ class Trajectory:
                 out[mask] = kin.alpha(self.qpos[mask], self.params, hand, target[mask])
         return out
 
+    def time_over_joint_speed_limit_s(self) -> float:
+        """Time (s) during which a shoulder turns faster than ``params.max_joint_speed_rad_s``.
+
+        The cap is a realism limit (a light arm must not whirl): controllers respect it; an
+        animator's open-loop torque curves can exceed it, and this says by how long.
+        """
+        if len(self) < 2:
+            return 0.0
+        over = np.abs(self.shoulder_rates_rad_s).max(axis=1) > self.params.max_joint_speed_rad_s
+        dt = np.diff(self.time_s, append=self.time_s[-1])
+        return float(np.sum(dt[over]))
+
     # -- summary ------------------------------------------------------------------------------
     def grasp_events(self) -> List[Event]:
         return [e for e in self.events if e.type == "grasp"]
@@ -169,6 +181,8 @@ class Trajectory:
             "max_potential_energy_j": float(self.potential_energy_j.max()),
             "max_com_height_m": float(self.com_height_m.max()),
             "max_joint_speed_rad_s": float(np.abs(self.shoulder_rates_rad_s).max()),
+            "joint_speed_limit_rad_s": float(self.params.max_joint_speed_rad_s),
+            "time_over_joint_speed_limit_s": self.time_over_joint_speed_limit_s(),
             "max_abs_torque_nm": float(np.abs(self.torque_nm).max()),
             "actuator_work_j": float(self.actuator_work_j[-1]),
             "impact_loss_j": float(self.impact_loss_j[-1]),
