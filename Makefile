@@ -1,18 +1,21 @@
 # Brachiation for Blender: developer entry points.
 #   make demo   set up, build the demo scene, bake a brachiation, write out/demo.*
-#   make test   set up, run the whole suite (bpy 5.0 and bpy 4.2 LTS)
+#   make test   set up, run the whole suite (bpy 5.0, 4.5 LTS and 4.2 LTS)
 #   make bench  print the benchmark ratios
 #   make build  download platform wheels and build the extension zips into dist/
 PYTHON ?= python3
 VENV := .venv
 VENV42 := .venv42
+VENV45 := .venv45
 PY := $(VENV)/bin/python
 PY42 := $(VENV42)/bin/python
+PY45 := $(VENV45)/bin/python
 
-.PHONY: setup setup42 test test-physics test-blender test-blender42 bench demo build clean
+.PHONY: setup setup42 setup45 test test-physics test-blender test-blender42 test-blender45 bench demo build clean
 
 setup: $(VENV)/.stamp
 setup42: $(VENV42)/.stamp
+setup45: $(VENV45)/.stamp
 
 $(VENV)/.stamp: requirements.txt
 	$(PYTHON) -m venv $(VENV)
@@ -28,9 +31,17 @@ $(VENV42)/.stamp: requirements-blender42.txt
 	$(PY42) tools/dev_link.py $(VENV42)
 	touch $@
 
-test: setup setup42
+$(VENV45)/.stamp: requirements-blender45.txt
+	$(PYTHON) -m venv $(VENV45)
+	$(PY45) -m pip install -q --upgrade pip
+	$(PY45) -m pip install -q -r requirements-blender45.txt
+	$(PY45) tools/dev_link.py $(VENV45)
+	touch $@
+
+test: setup setup42 setup45
 	$(PY) -m pytest -q tests
 	$(PY42) -m pytest -q tests/blender
+	$(PY45) -m pytest -q tests/blender
 
 test-physics: setup
 	$(PY) -m pytest -q tests/physics
@@ -40,6 +51,9 @@ test-blender: setup
 
 test-blender42: setup42
 	$(PY42) -m pytest -q tests/blender
+
+test-blender45: setup45
+	$(PY45) -m pytest -q tests/blender
 
 bench: setup
 	$(PY) bench/run.py
