@@ -81,20 +81,37 @@ def _mid_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
     return MidLevelRun(mid, m.torque_tolerance_nm, m.settle_s)
 
 
+def _high_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
+    """The high-level optimiser (paper 4.3) with the rig's ``brachiation.high`` settings
+    (:class:`.highlevel_bake.HighLevelRun`); warm start "curves" samples the rig's torque
+    F-curves at the physics steps."""
+    from .highlevel_bake import HighLevelRun, read_high_settings
+    from .torque import torque_fcurve
+    values = read_high_settings(rig.brachiation.high)
+    warm = None
+    if values["warm_start"] == "curves" and any(
+            torque_fcurve(rig, h) is not None and len(torque_fcurve(rig, h).keyframe_points)
+            for h in ("L", "R")):
+        warm = sample_torque(rig, step_times_s, problem.frame_start, problem.fps)
+    return HighLevelRun(values, warm_curve=warm)
+
+
 #: Controller name -> factory(scene, rig, problem, step_times_s) -> physics torque source
 #: (None, SampledTorque, or a callable controller object), or an object with
-#: ``run_bake(problem, duration_s, sample_dt_s) -> Trajectory`` that runs itself (mid).
+#: ``run_bake(problem, duration_s, sample_dt_s) -> Trajectory`` that runs itself (mid, high).
 CONTROLLERS: Dict[str, Callable] = {
     "free": _free_controller,
     "low": _low_controller,
     "mid": _mid_controller,
+    "high": _high_controller,
 }
 
-#: Combinations (paper: M-L): name -> the controllers baked one after the other.  The headless
-#: command runs them (``--controller mid-low``); in the sidebar: bake Mid level, edit the torque
-#: curves, bake Low level.
+#: Combinations (paper: M-L, H-L): name -> the controllers baked one after the other.  The
+#: headless command runs them (``--controller mid-low`` / ``high-low``); in the sidebar: bake Mid
+#: (or High) level, edit the torque curves, bake Low level.
 COMBINATIONS: Dict[str, Tuple[str, ...]] = {
     "mid-low": ("mid", "low"),
+    "high-low": ("high", "low"),
 }
 
 
@@ -119,6 +136,9 @@ class BakeResult:
     overwritten: List[str] = field(default_factory=list)
     #: The mid-level run (torque curves, state labels, traverse statistics), else None.
     mid: Optional[MidLevelRun] = None
+    #: The high-level run (``highlevel_bake.HighLevelRun``: ``.result`` is the OptimiseResult,
+    #: torque curves, state labels), else None.
+    high: Optional[object] = None
 
 
 def event_frame(event: Event, frame_start: int, fps: float) -> int:
@@ -136,9 +156,13 @@ def simulate(scene, rig, controller: str = "low") -> Tuple[Trajectory, Problem, 
     return simulate_run(scene, rig, controller)[:3]
 
 
-def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] = None):
-    """:func:`simulate` plus the torque source (a MidLevelRun for "mid").  ``frame_end``
-    (optional) ends the run earlier than the rig's frame range."""
+def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] = None,
+                 source=None, progress=None, cancel=None):
+    """:func:`simulate` plus the torque source (a MidLevelRun for "mid", a HighLevelRun for
+    "high").  ``frame_end`` (optional) ends the run earlier than the rig's frame range.
+    ``source``: a torque source already made (e.g. a HighLevelRun the modal operator optimised
+    in the background) instead of the controller's factory; ``progress`` / ``cancel`` are handed
+    to a source that takes them (the high-level optimiser's callback and cancel flag)."""
     factory = CONTROLLERS.get(controller)
     if factory is None:
         raise BrachiationError(
@@ -150,7 +174,11 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
     dt = problem.settings.timestep_s
     nsteps = int(round(duration_s / dt))
     step_times_s = np.arange(nsteps + 1) * dt
-    torque = factory(scene, rig, problem, step_times_s)
+    torque = source if source is not None else factory(scene, rig, problem, step_times_s)
+    if progress is not None and hasattr(torque, "progress"):
+        torque.progress = progress
+    if cancel is not None and hasattr(torque, "cancel"):
+        torque.cancel = cancel
     try:
         if hasattr(torque, "run_bake"):
             traj = torque.run_bake(problem, duration_s, 1.0 / problem.fps)
@@ -168,17 +196,24 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
 
 
 def simulate_and_bake(scene, rig, controller: str = "low",
-                      frame_end: Optional[int] = None) -> BakeResult:
-    """Simulate ``rig`` in ``scene`` with ``controller`` ("free", "low" or "mid") and bake the
-    result (``frame_end``: stop before the rig's frame range ends).
+                      frame_end: Optional[int] = None, source=None, progress=None,
+                      cancel=None) -> BakeResult:
+    """Simulate ``rig`` in ``scene`` with ``controller`` ("free", "low", "mid" or "high") and
+    bake the result (``frame_end``: stop before the rig's frame range ends; ``source``,
+    ``progress``, ``cancel``: see :func:`simulate_run`).
 
-    Raises BrachiationError (naming the problem) for bad input; then nothing is written.
+    Raises BrachiationError (naming the problem) for bad input; then nothing is written.  A
+    cancelled high-level run raises ``physics.optimise.OptimisationCancelled``, also before
+    anything is written.
     """
+    from .highlevel_bake import HighLevelRun
     t0 = time.perf_counter()
-    traj, problem, frames, source = simulate_run(scene, rig, controller, frame_end)
+    traj, problem, frames, source = simulate_run(scene, rig, controller, frame_end, source,
+                                                 progress, cancel)
     mid = source if isinstance(source, MidLevelRun) else None
+    high = source if isinstance(source, HighLevelRun) else None
     t1 = time.perf_counter()
-    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem, mid=mid)
+    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem, mid=mid or high)
     t2 = time.perf_counter()
     summary = dict(traj.summary())
     summary.update(controller=controller, frame_start=problem.frame_start,
@@ -189,22 +224,31 @@ def simulate_and_bake(scene, rig, controller: str = "low",
                        torque_tolerance_nm=mid.torque_tolerance_nm,
                        torque_fit_error_nm=mid.fit_error_nm(),
                        all_holders_reached=bool(mid.stats.get("success")))
+    if high is not None:
+        r = high.result
+        summary.update(stop_reason=high.stop_reason, torque_keys=high.torque_key_count(),
+                       torque_tolerance_nm=0.0, torque_fit_error_nm=0.0,
+                       all_holders_reached=bool(r.success), optimiser_success=bool(r.success),
+                       optimiser_message=r.message, optimiser_wall_time_s=r.wall_time_s,
+                       optimiser_evaluations=int(r.evaluations))
     _store_results(rig, summary, len(traj.events))
     return BakeResult(trajectory=traj, summary=summary, frames=frames, problem=problem,
                       controller=controller, markers=markers, overwritten=overwritten,
-                      timings_s={"physics": t1 - t0, "write": t2 - t1}, mid=mid)
+                      timings_s={"physics": t1 - t0, "write": t2 - t1}, mid=mid, high=high)
 
 
 def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
-                                  between: Optional[Callable] = None) -> Tuple[BakeResult, BakeResult]:
-    """The M-L combination: bake the mid-level traverse, call ``between(rig, first_result)``
-    (the animator's edits of the torque curves, e.g. ``refine.apply_refine``), then re-simulate
-    with the low-level controller over the same frames and bake that.  Returns both results;
-    the rig's pre-bake stash then holds the mid-level bake (unedited curves)."""
+                                  between: Optional[Callable] = None, progress=None,
+                                  cancel=None) -> Tuple[BakeResult, BakeResult]:
+    """The M-L (H-L) combination: bake the mid-level traverse (the high-level optimisation),
+    call ``between(rig, first_result)`` (the animator's edits of the torque curves, e.g.
+    ``refine.apply_refine``), then re-simulate with the low-level controller over the same
+    frames and bake that.  Returns both results; the rig's pre-bake stash then holds the first
+    bake (unedited curves).  ``progress`` / ``cancel`` go to the high-level optimiser."""
     if name not in COMBINATIONS:
         raise BrachiationError(f"unknown combination {name!r}; available: {', '.join(COMBINATIONS)}")
     first, second = COMBINATIONS[name]
-    a = simulate_and_bake(scene, rig, first)
+    a = simulate_and_bake(scene, rig, first, progress=progress, cancel=cancel)
     if between is not None:
         between(rig, a)
     b = simulate_and_bake(scene, rig, second, frame_end=int(a.summary["frame_end"]))
@@ -427,6 +471,9 @@ def _store_results(rig, summary: Dict[str, object], event_count: int) -> None:
     r.stop_reason = str(summary.get("stop_reason", ""))
     r.torque_key_count = int(summary.get("torque_keys", 0))
     r.torque_fit_error_nm = float(summary.get("torque_fit_error_nm", 0.0))
+    r.optimiser_message = str(summary.get("optimiser_message", ""))
+    r.optimiser_wall_time_s = float(summary.get("optimiser_wall_time_s", 0.0))
+    r.optimiser_evaluations = int(summary.get("optimiser_evaluations", 0))
 
 
 def is_baked_channel(rig, data_path: str, index: int) -> bool:

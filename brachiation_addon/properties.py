@@ -32,6 +32,10 @@ CONTROLLER_ITEMS = [
     ('mid', "Mid level", "The mid-level controller traverses the holders (paper section 4.2) and "
      "bakes its torques as editable torque F-curves (they REPLACE the torque keys; the old ones "
      "stay in the pre-bake action)"),
+    ('high', "High level", "The high-level optimiser (paper section 4.3) finds torque curves that "
+     "grasp holder after holder (per-state objectives of the paper's Table 1, within every "
+     "constraint) and bakes them as editable torque F-curves (they REPLACE the torque keys; the "
+     "old ones stay in the pre-bake action). Runs in the background: Esc cancels"),
 ]
 
 
@@ -270,6 +274,55 @@ def read_mid_params(settings) -> MidLevelParams:
     return MidLevelParams(**kw)
 
 
+# -- high-level optimiser settings (a curated part of physics.optimise.OptimiserConfig) --------
+def _high_settings_class():
+    from ..physics.optimise import OptimiserConfig
+    from .highlevel_bake import WARM_START_ITEMS
+    d = {f.name: f.default for f in fields(OptimiserConfig)}
+    ann = {
+        "seed": IntProperty(name="Seed", default=0, min=0,
+                            description="The optimiser's random seed: the same seed gives the same curves"),
+        "warm_start": EnumProperty(name="Warm Start", items=WARM_START_ITEMS, default='DEFAULT',
+                                   description="The torque curve the search starts from"),
+        "threads": IntProperty(name="Threads", default=2, min=0, soft_max=64,
+                               description="Threads for the candidate rollouts (0 = every core)"),
+        "max_grasps": IntProperty(name="Grasps", default=0, min=0,
+                                  description="Stop after this many grasps (0 = every holder of "
+                                  "the row)"),
+        "time_budget_s": FloatProperty(name="Budget (s)", default=float(d["time_budget_s"]),
+                                       min=1.0, soft_max=1800.0,
+                                       description="Wall-time budget of the whole optimisation; "
+                                       "when exceeded it stops and bakes what it found"),
+        "keys_per_state": IntProperty(name="Keys per State", default=d["keys_per_state"], min=1,
+                                      soft_max=8, description="Torque keys per shoulder in each "
+                                      "swing state's interval (the search variables)"),
+        "population": IntProperty(name="Population", default=d["population"], min=4, soft_max=64,
+                                  description="Candidate curves per generation (CMA-ES)"),
+        "max_generations": IntProperty(name="Generations per State", default=d["max_generations"],
+                                       min=1, soft_max=200,
+                                       description="Most generations for SFD, SFU, SBD, SBU"),
+        "grp_max_generations": IntProperty(name="GRP Generations", default=d["grp_max_generations"],
+                                           min=1, soft_max=400,
+                                           description="Most generations per grasp attempt"),
+        "max_forward_swings": IntProperty(name="Forward Swings", default=d["max_forward_swings"],
+                                          min=1, soft_max=10,
+                                          description="Forward swings per holder before it gives up"),
+        "swing_retries": IntProperty(name="Swing Retries", default=d["swing_retries"], min=0,
+                                     soft_max=10, description="A failed swing is retried this often "
+                                     "(fresh samples)"),
+        "midlevel_fallback": BoolProperty(name="Mid-level Fallback", default=d["midlevel_fallback"],
+                                          description="When a swing fails, retry it warm-started from "
+                                          "the mid-level controller's curve"),
+    }
+    return type("BrachiationHighLevelSettings", (bpy.types.PropertyGroup,), {
+        "__doc__": "The high-level bake's settings: seed, warm start, threads, grasps, and the "
+                   "OptimiserConfig fields an animator tunes (same names, same units).",
+        "__annotations__": ann})
+
+
+BrachiationHighLevelSettings = _high_settings_class()
+
+
 #: Controller states of the per-frame state output ``brachiation.out.state_code`` (code, label).
 STATE_LEGEND = [(0, "none"), (1, "SFD"), (2, "SFD-U"), (3, "SFD-L"), (4, "SFU"), (5, "SBD"),
                 (6, "SBU"), (7, "GRP"), (8, "HANG")]
@@ -300,6 +353,10 @@ class BrachiationResults(bpy.types.PropertyGroup):
     torque_fit_error_nm: FloatProperty(name="Torque Fit Error (N m)", default=0.0, precision=3,
                                        description="Largest gap between the baked torque keys' "
                                        "curves and the controller's torque at a physics step")
+    # high-level bakes
+    optimiser_message: StringProperty(name="Optimiser", default="")
+    optimiser_wall_time_s: FloatProperty(name="Optimiser Time (s)", default=0.0, precision=1)
+    optimiser_evaluations: IntProperty(name="Evaluations", default=0)
 
 
 #: The output channels a bake keys: (property name, label).  Angles in degrees.
@@ -349,6 +406,7 @@ class BrachiationRigSettings(bpy.types.PropertyGroup):
     start: PointerProperty(type=BrachiationStartSettings)
     controller: EnumProperty(name="Controller", items=CONTROLLER_ITEMS, default='low')
     mid: PointerProperty(type=BrachiationMidLevelSettings)
+    high: PointerProperty(type=BrachiationHighLevelSettings)
     use_scene_range: BoolProperty(name="Use Scene Frame Range", default=True)
     frame_start: IntProperty(name="Start Frame", default=1, min=0)
     frame_end: IntProperty(name="End Frame", default=96, min=0)
@@ -374,6 +432,7 @@ CLASSES = (
     BrachiationSimSettings,
     BrachiationStartSettings,
     BrachiationMidLevelSettings,
+    BrachiationHighLevelSettings,
     BrachiationResults,
     BrachiationOutputs,
     BrachiationRigSettings,

@@ -17,8 +17,34 @@ class BRACHIATION_OT_simulate_bake(Operator):
     bl_label = "Simulate and Bake"
     bl_description = ("Simulate the rig over the frame range with the chosen controller and key "
                       "the motion, state outputs and grasp markers (replaces the previous bake; "
-                      "Mid level also replaces the torque keys, kept in the pre-bake action)")
+                      "Mid and High level also replace the torque keys, kept in the pre-bake "
+                      "action). High level runs in the background: Esc or right-click cancels")
     bl_options = {'REGISTER', 'UNDO'}
+
+    # -- High level: modal, the optimiser in a worker thread (brachiation_addon.highlevel_bake) --
+    def invoke(self, context: Context, event) -> Set[str]:
+        rig = _rig_or_none(context)
+        if (rig is None or rig.brachiation.controller != 'high' or context.window is None
+                or bpy.app.background):
+            return self.execute(context)  # synchronous (headless: no event loop for a timer)
+        from ..brachiation_addon.highlevel_bake import HighLevelJob
+        try:
+            job = HighLevelJob(context.scene, rig)
+        except BrachiationError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        return modal_start(self, context, job)
+
+    def modal(self, context: Context, event) -> Set[str]:
+        return modal_step(self, context, event)
+
+    def cancel(self, context: Context) -> None:
+        # Blender ends the operator (file load, window closed): stop the worker, write nothing.
+        job = getattr(self, "_job", None)
+        if job is not None:
+            job.request_cancel()
+            job.wait(10.0)
+            _modal_cleanup(self, context)
 
     @classmethod
     def poll(cls, context: Context) -> bool:
@@ -38,27 +64,122 @@ class BRACHIATION_OT_simulate_bake(Operator):
         except BrachiationError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        s = result.summary
-        d = s.get("min_d_gt_m")
-        d_text = "no target" if d is None else f"smallest D_gt {d:.3f} m"
-        if result.overwritten:
-            stash = rig.brachiation.previous_action
-            self.report({'WARNING'}, f"Baked over your keys on {', '.join(result.overwritten)}; "
-                        f"the previous keys are in action '{stash.name if stash else '?'}'")
-        over_s = s.get("time_over_joint_speed_limit_s") or 0.0
-        if over_s > 0.0:
-            self.report({'WARNING'}, f"A shoulder turned faster than the {s['joint_speed_limit_rad_s']:.0f} rad/s "
-                        f"cap for {over_s:.2f} s (peak {s['max_joint_speed_rad_s']:.1f} rad/s): "
-                        "the arm whirls; soften the torque curves")
-        if result.mid is not None:
-            reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
-            self.report({'INFO'}, f"Mid level: holders {reached} grasped, stopped at frame "
-                        f"{s['frame_end']} ({s['stop_reason']}); {s['torque_keys']} torque keys "
-                        f"within {s['torque_fit_error_nm']:.2f} N m")
-            return {'FINISHED'}
-        self.report({'INFO'}, f"Baked {len(result.frames)} frames ({result.controller}): "
-                    f"{'grasp' if s['grasp_success'] else 'no grasp'}, {d_text}")
+        return report_bake(self, rig, result)
+
+
+def report_bake(self, rig, result) -> Set[str]:
+    """The operator's messages about a finished bake."""
+    s = result.summary
+    d = s.get("min_d_gt_m")
+    d_text = "no target" if d is None else f"smallest D_gt {d:.3f} m"
+    if result.overwritten:
+        stash = rig.brachiation.previous_action
+        self.report({'WARNING'}, f"Baked over your keys on {', '.join(result.overwritten)}; "
+                    f"the previous keys are in action '{stash.name if stash else '?'}'")
+    over_s = s.get("time_over_joint_speed_limit_s") or 0.0
+    if over_s > 0.0:
+        self.report({'WARNING'}, f"A shoulder turned faster than the {s['joint_speed_limit_rad_s']:.0f} rad/s "
+                    f"cap for {over_s:.2f} s (peak {s['max_joint_speed_rad_s']:.1f} rad/s): "
+                    "the arm whirls; soften the torque curves")
+    if result.high is not None:
+        reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
+        level = 'INFO' if s["optimiser_success"] else 'WARNING'
+        self.report({level}, f"High level: holders {reached} grasped "
+                    f"({'every one asked for' if s['optimiser_success'] else s['optimiser_message'] or 'not all'}); "
+                    f"{s['optimiser_evaluations']} candidates in {s['optimiser_wall_time_s']:.1f} s; "
+                    f"{s['torque_keys']} torque keys, baked to frame {s['frame_end']}")
         return {'FINISHED'}
+    if result.mid is not None:
+        reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
+        self.report({'INFO'}, f"Mid level: holders {reached} grasped, stopped at frame "
+                    f"{s['frame_end']} ({s['stop_reason']}); {s['torque_keys']} torque keys "
+                    f"within {s['torque_fit_error_nm']:.2f} N m")
+        return {'FINISHED'}
+    self.report({'INFO'}, f"Baked {len(result.frames)} frames ({result.controller}): "
+                f"{'grasp' if s['grasp_success'] else 'no grasp'}, {d_text}")
+    return {'FINISHED'}
+
+
+# -- the modal high-level bake (driven by a timer; tests call these with a stand-in operator) ----
+TIMER_S = 0.1
+
+
+def _set_status(context, text) -> None:
+    """Status bar and, when there is one, the area header; harmless headless (None to clear)."""
+    workspace = getattr(context, "workspace", None)
+    if workspace is not None:
+        try:
+            workspace.status_text_set(text)
+        except (AttributeError, RuntimeError, TypeError):
+            pass
+    area = getattr(context, "area", None)
+    if area is not None:
+        try:
+            area.header_text_set(text)
+        except (AttributeError, RuntimeError, TypeError):
+            pass
+
+
+def modal_start(op, context, job) -> Set[str]:
+    """Start ``job`` (a HighLevelJob): the worker thread, the progress indicator, the timer."""
+    op._job = job
+    op._timer = None
+    wm = context.window_manager
+    job.start()
+    wm.progress_begin(0, 1000)
+    if context.window is not None:
+        op._timer = wm.event_timer_add(TIMER_S, window=context.window)
+    if isinstance(op, Operator):  # (tests drive the steps with a stand-in)
+        wm.modal_handler_add(op)
+    _set_status(context, job.status_text())
+    return {'RUNNING_MODAL'}
+
+
+def _modal_cleanup(op, context) -> None:
+    wm = context.window_manager
+    timer = getattr(op, "_timer", None)
+    if timer is not None:
+        wm.event_timer_remove(timer)
+        op._timer = None
+    wm.progress_end()
+    _set_status(context, None)
+    op._job = None
+
+
+def modal_step(op, context, event) -> Set[str]:
+    """One modal event: Esc / right-click cancel (the scene stays as it was: nothing is written
+    before the optimiser finishes); on the timer, show progress or, once the optimiser is done,
+    bake its result (one undo step)."""
+    job = op._job
+    if event.type in {'ESC', 'RIGHTMOUSE'} and event.value == 'PRESS':
+        job.request_cancel()
+        job.wait()
+        _modal_cleanup(op, context)
+        op.report({'INFO'}, "High-level bake cancelled; nothing was written")
+        return {'CANCELLED'}
+    if event.type != 'TIMER':
+        return {'PASS_THROUGH'}
+    status = job.poll()
+    if status == "RUNNING":
+        context.window_manager.progress_update(int(1000 * job.fraction()))
+        _set_status(context, job.status_text())
+        return {'RUNNING_MODAL'}
+    _modal_cleanup(op, context)
+    if status == "CANCELLED":
+        op.report({'INFO'}, "High-level bake cancelled; nothing was written")
+        return {'CANCELLED'}
+    if status == "ERROR":
+        op.report({'ERROR'}, job.error)
+        return {'CANCELLED'}
+    try:
+        rig = context.scene.objects.get(job.rig_name)
+        if rig is None:
+            raise BrachiationError(f"rig '{job.rig_name}' is gone; nothing was baked")
+        result = job.finish(context.scene, rig)
+    except BrachiationError as err:
+        op.report({'ERROR'}, str(err))
+        return {'CANCELLED'}
+    return report_bake(op, rig, result)
 
 
 class BRACHIATION_OT_restore_bake(Operator):

@@ -96,6 +96,27 @@ class BRACHIATION_PT_midlevel(_RigPanel, Panel):
             col.prop(m, name)
 
 
+class BRACHIATION_PT_highlevel(_RigPanel, Panel):
+    """The high-level optimiser's settings an animator tunes (OptimiserConfig subset)."""
+
+    bl_label = "High-level"
+    bl_parent_id = "BRACHIATION_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context: Context) -> None:
+        from ..brachiation_addon.highlevel_bake import CONFIG_FIELDS
+        h = _rig(context).brachiation.high
+        layout = self.layout
+        layout.use_property_split = True
+        col = layout.column(heading="Bake")
+        for name in ("seed", "warm_start", "max_grasps", "threads"):
+            col.prop(h, name)
+        col = layout.column(heading="Optimiser")
+        for name in CONFIG_FIELDS:
+            col.prop(h, name)
+        layout.label(text="Simulate and Bake runs it in the background; Esc cancels", icon='INFO')
+
+
 class BRACHIATION_PT_torque(_RigPanel, Panel):
     bl_label = "Torque Curves"
     bl_parent_id = "BRACHIATION_PT_main"
@@ -153,18 +174,23 @@ class BRACHIATION_PT_results(_RigPanel, Panel):
         if r.controller == "mid":
             col.label(text=f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}")
             col.label(text=f"Torque keys: {r.torque_key_count} (within {r.torque_fit_error_nm:.3f} N m)")
+        if r.controller == "high":
+            col.label(text=f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}")
+            col.label(text=f"Torque keys: {r.torque_key_count}")
+            col.label(text=f"Optimiser: {r.optimiser_evaluations} candidates, "
+                      f"{r.optimiser_wall_time_s:.1f} s")
         box = layout.box()
         box.label(text="At the current frame")
         out = rig.brachiation.out
         for name in ("kinetic_energy_j", "potential_energy_j", "d_gt_m", "theta_h_deg",
                      "alpha_deg", "gamma_deg"):
             box.prop(out, name)
-        if r.controller == "mid":
+        if r.controller in ("mid", "high"):
             box.prop(out, "state")
 
 
 CLASSES = (BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_midlevel,
-           BRACHIATION_PT_torque,
+           BRACHIATION_PT_highlevel, BRACHIATION_PT_torque,
            BRACHIATION_PT_bake, BRACHIATION_PT_results)
 
 
