@@ -5,7 +5,7 @@ module (which never parses argv) reaches the same handler through the repository
 ``__main__.py`` (``python -m brachiation bake ...``).  Usage::
 
     brachiation bake [--spec SPEC.json] [--blend FILE.blend | FILE.blend]
-                     [--controller free|low|mid|mid-low] [--refine REFINE.json]
+                     [--controller free|low|mid|mid-low|high|high-low] [--refine REFINE.json]
                      --out OUT.blend --report REPORT.json [--render PREVIEW.png]
 
 With ``--spec`` the scene is built from SPEC.json (spec.py) in an empty file (or in the given
@@ -75,8 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--controller", choices=controller_names(), default=None,
                       help="controller (default: the spec's controller.type, or the rig's setting)")
     bake.add_argument("--refine", metavar="REFINE.json",
-                      help="mid-low only: torque-key edits applied to the baked mid-level curves "
-                      "before the low-level re-simulation (see README)")
+                      help="mid-low and high-low only: torque-key edits applied to the baked "
+                      "mid-level (high-level) curves before the low-level re-simulation (see README)")
     bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked .blend to write")
     bake.add_argument("--report", required=True, metavar="REPORT.json", help="the report to write")
     bake.add_argument("--render", metavar="PREVIEW.png",
@@ -186,8 +186,8 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     if args.preview_samples is not None and not 2 <= args.preview_samples <= 64:
         raise UsageError(f"--preview-samples: expected 2..64, got {args.preview_samples}")
 
-    if args.refine is not None and args.controller != "mid-low":
-        raise UsageError("--refine: only with --controller mid-low")
+    if args.refine is not None and args.controller not in ("mid-low", "high-low"):
+        raise UsageError("--refine: only with --controller mid-low or high-low")
     refine_path = _abs(args.refine)
     # Validate the spec (and the refinement file) before touching the Blender file.
     spec = load_spec(spec_path, args.controller, controller_names()) if spec_path else None
@@ -215,12 +215,15 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     t_built = time.perf_counter()
 
     extra: Dict[str, object] = {}
+    progress = _HighProgress() if controller in ("high", "high-low") else None
     if controller in COMBINATIONS:
-        result = _bake_combination(scene, rig, controller, edits, extra)
+        result = _bake_combination(scene, rig, controller, edits, extra, progress)
     else:
-        result = simulate_and_bake(scene, rig, controller=controller)
+        result = simulate_and_bake(scene, rig, controller=controller, progress=progress)
         if result.mid is not None:
             extra.update(_mid_sections(rig, result))
+        if result.high is not None:
+            extra.update(_high_sections(rig, result))
     t_baked = time.perf_counter()
 
     temps: List[str] = []
@@ -294,6 +297,20 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
             f"stopped at frame {m['frame_end']} ({m['stop_reason']}); torque keys "
             f"L {m['torque_keys']['L']} + R {m['torque_keys']['R']} for {m['frames']} frames, "
             f"within {m['torque_fit_error_nm']:.3f} N m (tolerance {m['torque_tolerance_nm']:g})")
+    if "high" in report:
+        h = report["high"]
+        log(f"brachiation: high-level optimiser: {'success' if h['success'] else 'no success'}"
+            f"{': ' + h['message'] if h['message'] else ''}; grasps "
+            f"{[g['holder'] for g in h['grasps']] or 'none'}, {h['evaluations']} candidate "
+            f"evaluations in {h['wall_time_s']:.1f} s (seed {h['seed']}, {h['nthread']} threads, "
+            f"warm start {h['warm_start']}); torque keys L {h['torque_keys']['L']} + R "
+            f"{h['torque_keys']['R']}, baked to frame {h['frame_end']}")
+    if "hl_replay" in report:
+        r = report["hl_replay"]
+        log(f"brachiation: low-level re-simulation ({len(report['refine']['edits'])} edits): "
+            f"palms within {100 * r['max_palm_error_first_swing_m']:.3f} cm of the high-level "
+            f"motion up to its first grasp ({r['first_swing_end_s']:.2f} s), within 1 cm until "
+            f"{r['within_limit_until_s']:.2f} s; grasps {r['replay_grasps'] or 'none'}")
     if "ml_replay" in report:
         r = report["ml_replay"]
         log(f"brachiation: low-level re-simulation ({len(report['refine']['edits'])} edits): "
@@ -336,21 +353,24 @@ def _mid_sections(rig, result) -> Dict[str, object]:
     }
 
 
-def _bake_combination(scene, rig, name, edits, extra):
-    """mid-low: bake mid, apply the refinement edits, re-simulate low; fill ``extra``."""
+def _bake_combination(scene, rig, name, edits, extra, progress=None):
+    """mid-low (high-low): bake mid (high), apply the refinement edits, re-simulate low; fill
+    ``extra``."""
     from .bake import simulate_and_bake_combination
     from .midlevel_bake import replay_deviation, torque_keys_section
     from .refine import apply_refine
     applied: List[Dict[str, object]] = []
 
     def between(rig_, first):
-        extra.update(_mid_sections(rig_, first))
+        extra.update(_high_sections(rig_, first) if first.high is not None
+                     else _mid_sections(rig_, first))
         if edits:
             applied.extend(apply_refine(rig_, edits, first.problem.frame_start, first.problem.fps))
 
-    first, second = simulate_and_bake_combination(scene, rig, name, between)
+    first, second = simulate_and_bake_combination(scene, rig, name, between, progress=progress)
     extra["refine"] = {"edits": applied}
-    extra["ml_replay"] = replay_deviation(first.trajectory, second.trajectory)
+    replay = "hl_replay" if first.high is not None else "ml_replay"
+    extra[replay] = replay_deviation(first.trajectory, second.trajectory)
     extra["torque_keys"] = torque_keys_section(rig, second.problem.frame_start, second.problem.fps)
     for key in ("physics", "write"):
         second.timings_s[key] = second.timings_s.get(key, 0.0) + first.timings_s.get(key, 0.0)
@@ -364,6 +384,9 @@ def _add_mid_sections(report, result, extra) -> None:
     import numpy as np
     if not extra:
         return
+    if "high" in extra:
+        report.update(_clean(extra))
+        return
     mid = dict(extra["midlevel"])
     labels = mid.pop("_substates")
     if result.mid is not None:
@@ -372,6 +395,40 @@ def _add_mid_sections(report, result, extra) -> None:
         idx = frame_sample_indices(np.asarray(traj.time_s), frames, p.frame_start, p.fps)
         report["frames"]["substate"] = [labels[i] for i in idx]
     report.update(_clean({**extra, "midlevel": mid}))
+
+
+# -- high-level and H-L (issue 5) ------------------------------------------------------------------
+class _HighProgress:
+    """The optimiser's progress callback: one line on stderr per generation, at most one every
+    ``interval_s`` (and always when the state changes):
+    ``brachiation: high-level: SFU generation 7: best objective -12.3456 (2.1 s)``."""
+
+    def __init__(self, interval_s: float = 0.5, stream=None):
+        self.interval_s = interval_s
+        self.stream = stream
+        self.t0 = time.perf_counter()
+        self.last_t = -1e9
+        self.last_state = None
+
+    def __call__(self, state: str, generation: int, best: float) -> None:
+        now = time.perf_counter()
+        if state == self.last_state and now - self.last_t < self.interval_s:
+            return
+        self.last_t, self.last_state = now, state
+        stream = self.stream or sys.stderr
+        print(f"{COMMAND}: high-level: {state} generation {generation + 1}: best objective "
+              f"{best:.6g} ({now - self.t0:.1f} s)", file=stream, flush=True)
+
+
+def _high_sections(rig, result) -> Dict[str, object]:
+    """Report sections of a high-level bake: ``high`` (OptimiseResult.report(): grasps, objective
+    history per state, wall time, evaluations, constraints, keys; plus the bake's warm start,
+    config, stop reason, frame_end) and ``torque_keys`` (as REFINE.json indexes them)."""
+    from .midlevel_bake import torque_keys_section
+    p, s = result.problem, result.summary
+    high = result.high.report_section()
+    high.update(frame_end=int(s["frame_end"]), clip_frame_end=int(p.frame_end))
+    return {"high": high, "torque_keys": torque_keys_section(rig, p.frame_start, p.fps)}
 
 
 # -- the handler ---------------------------------------------------------------------------------

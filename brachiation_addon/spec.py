@@ -22,6 +22,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
 from ..physics.midlevel import MidLevelParams
 from .errors import BrachiationError
+from .highlevel_bake import BAKE_FIELDS as HIGH_BAKE_FIELDS, CONFIG_FIELDS as HIGH_CONFIG_FIELDS
 
 
 class SpecError(BrachiationError):
@@ -36,11 +37,16 @@ class SpecError(BrachiationError):
 #: settle time after the last grasp.
 MID_BAKE_FIELDS = ("torque_tolerance_nm", "settle_s")
 MID_FIELDS = tuple(MidLevelParams.__dataclass_fields__) + MID_BAKE_FIELDS
+#: The high-level bake's settings (highlevel_bake.BAKE_FIELDS) and the OptimiserConfig fields it
+#: exposes (highlevel_bake.CONFIG_FIELDS); torque keys give the "curves" warm start.
+HIGH_FIELDS = HIGH_BAKE_FIELDS + HIGH_CONFIG_FIELDS + ("torque_keys", "interpolation")
 CONTROLLER_FIELDS: Dict[str, Tuple[str, ...]] = {
     "free": (),
     "low": ("torque_keys", "interpolation"),
     "mid": MID_FIELDS,
     "mid-low": MID_FIELDS,
+    "high": HIGH_FIELDS,
+    "high-low": HIGH_FIELDS,
 }
 DEFAULT_CONTROLLERS = tuple(CONTROLLER_FIELDS)
 TORQUE_INTERPOLATIONS = ("BEZIER", "LINEAR", "CONSTANT")
@@ -82,6 +88,8 @@ class Spec:
     raw: Dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     #: mid / mid-low: overrides of MidLevelParams and of MID_BAKE_FIELDS, by name (validated)
     mid: Dict[str, Any] = field(default_factory=dict)
+    #: high / high-low: the high-level bake's settings (HIGH_BAKE_FIELDS, HIGH_CONFIG_FIELDS)
+    high: Dict[str, Any] = field(default_factory=dict)
 
     @property
     def duration_s(self) -> float:
@@ -259,7 +267,10 @@ def _parse_controller(value: Any, override: Optional[str], controllers: Sequence
     known = ("type",) + CONTROLLER_FIELDS.get(declared, ()) + (
         CONTROLLER_FIELDS.get(kind, ()) if kind != declared else ())
     _object("spec.controller", value, known)
-    if kind != "low":
+    if kind in ("high", "high-low"):
+        if "torque_keys" not in value:
+            return kind, None  # optional there: the "curves" warm start
+    elif kind != "low":
         return kind, None
     interpolation = value.get("interpolation", "BEZIER")
     if interpolation not in TORQUE_INTERPOLATIONS:
@@ -310,6 +321,53 @@ def _parse_mid(value: Any, params: PrimateParams) -> Dict[str, Any]:
     return clean
 
 
+def _parse_high(value: Any) -> Dict[str, Any]:
+    """The high-level settings of ``spec.controller``, each checked on its own (the error names
+    its field): seed, warm_start, threads, max_grasps and the OptimiserConfig fields."""
+    from ..physics.optimise import OptimiserConfig
+    from .highlevel_bake import WARM_STARTS
+    if not isinstance(value, dict):
+        return {}
+    defaults = {f: OptimiserConfig.__dataclass_fields__[f].default for f in HIGH_CONFIG_FIELDS}
+    clean: Dict[str, Any] = {}
+    for name in HIGH_BAKE_FIELDS + HIGH_CONFIG_FIELDS:
+        if name not in value:
+            continue
+        path, item = f"spec.controller.{name}", value[name]
+        if name == "warm_start":
+            if item not in WARM_STARTS:
+                raise SpecError(f"{path}: expected one of {', '.join(WARM_STARTS)}, got {_show(item)}")
+            clean[name] = item
+            continue
+        if name in ("seed", "threads", "max_grasps"):
+            n = _integer(path, item)
+            if n < 0:
+                raise SpecError(f"{path}: expected an integer >= 0, got {_show(item)}")
+            clean[name] = n
+            continue
+        default = defaults[name]
+        if isinstance(default, bool):
+            if not isinstance(item, bool):
+                raise SpecError(f"{path}: expected true or false, got {_show(item)}")
+            clean[name] = item
+        elif isinstance(default, int):
+            clean[name] = _integer(path, item)
+            if clean[name] < 0:
+                raise SpecError(f"{path}: expected an integer >= 0, got {_show(item)}")
+        else:
+            clean[name] = _number(path, item)
+            if clean[name] < 0:
+                raise SpecError(f"{path}: expected a number >= 0, got {_show(item)}")
+        try:
+            OptimiserConfig(**{name: clean[name]})
+        except ValueError as error:
+            raise SpecError(f"{path}: {error}") from None
+    if clean.get("warm_start") == "curves" and "torque_keys" not in value:
+        raise SpecError("spec.controller.torque_keys: required by warm_start \"curves\" (the curves "
+                        "the optimiser starts from: {\"L\": [[time_s, torque_nm], ...], \"R\": [...]})")
+    return clean
+
+
 def parse_spec(data: Any, controller: Optional[str] = None,
                controllers: Sequence[str] = DEFAULT_CONTROLLERS) -> Spec:
     """Validate a decoded SPEC.json object.
@@ -338,9 +396,11 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     settings = _parse_sim(top.get("sim", {}))
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
     mid = _parse_mid(top.get("controller", {}), params) if kind in ("mid", "mid-low") else {}
+    high = _parse_high(top.get("controller", {})) if kind in ("high", "high-low") else {}
     return Spec(primate=params, holders=holders, start=start, settings=settings,
                 controller=kind, torque=torque, fps=fps, frame_start=frame_start,
-                frame_end=frame_end, description=description, raw=dict(top), mid=mid)
+                frame_end=frame_end, description=description, raw=dict(top), mid=mid,
+                high=high)
 
 
 def load_spec(path: str, controller: Optional[str] = None,
@@ -403,6 +463,10 @@ def build_scene(scene, spec: Spec):
         s.controller = 'mid'
         for name, value in spec.mid.items():
             setattr(s.mid, name, value)
+    if spec.controller in ("high", "high-low"):
+        s.controller = 'high'
+        for name, value in spec.high.items():
+            setattr(s.high, name, value.upper() if name == "warm_start" else value)
     if spec.torque is not None:
         for key_hand, keys in spec.torque.keys_s_nm.items():
             if not keys:
