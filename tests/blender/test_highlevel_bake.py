@@ -1,0 +1,236 @@
+"""The high-level bake (issue 5, Blender side): the optimiser's curves baked as editable torque
+keys with the motion, states and markers; the modal operator's progress and cancel (driven
+from the test: background bpy has no event loop); H-L with a refinement file; the headless
+``--controller high`` / ``high-low`` paths.
+
+Small budgets keep these fast: the paper's single swing (the demo scene's start: left hand on
+holder 0, theta_h -40 deg, at rest; holder 1 0.9 m ahead at the same height), population 8,
+a few generations per state, one forward swing; seed 0 grasps holder 1 in about 5 s.
+"""
+import json
+import os
+import pathlib
+import threading
+import time
+import types
+
+import bpy
+import numpy as np
+import pytest
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
+FPS = 24
+SMALL = dict(population=8, max_generations=6, grp_max_generations=20, max_forward_swings=1,
+             time_budget_s=40.0, swing_retries=2)
+
+
+def _configure(rig, **over):
+    h = rig.brachiation.high
+    for name, value in {**SMALL, "seed": 0, "threads": 2, **over}.items():
+        setattr(h, name, value)
+    rig.brachiation.controller = 'high'
+
+
+@pytest.fixture
+def high_scene(mods, empty_scene):
+    """The single-swing setup as a scene: holders (0, 0) and (0.9, 0), the default rig (left
+    hand on holder 0 at theta_h -40 deg), frames 1..73 (3 s), high level with a small budget."""
+    scene = empty_scene
+    scene.render.fps, scene.render.fps_base = FPS, 1.0
+    scene.frame_start, scene.frame_end = 1, 1 + 3 * FPS
+    mods.holders.add_holder(scene, 0.0, 0.0, 0.02)
+    mods.holders.add_holder(scene, 0.9, 0.0, 0.02)
+    rig = mods.rig.build_primate(scene, mods.physics.PrimateParams())
+    _configure(rig)
+    return scene, rig
+
+
+def _scene_state(mods, scene, rig):
+    """Everything a bake could write: every F-curve's keys and handles, markers, the actions."""
+    action = mods.compat.action_of(rig)
+    curves = {}
+    for fc in (mods.compat.fcurves_of(rig) if action is not None else []):
+        curves[(fc.data_path, fc.array_index)] = mods.fcurve_io.keys_snapshot(fc).tobytes()
+    return {"action": action.name if action else None,
+            "actions": sorted(a.name for a in bpy.data.actions),
+            "curves": curves,
+            "markers": sorted((m.name, m.frame) for m in scene.timeline_markers),
+            "results": rig.brachiation.results.has_results,
+            "previous": rig.brachiation.previous_action.name if rig.brachiation.previous_action else None}
+
+
+def test_high_bake_writes_keys_states_and_grasps_within_constraints(mods, high_scene):
+    scene, rig = high_scene
+    mods.torque.add_default_torque_curve(rig, scene.frame_start, FPS)  # the animator's keys
+    result = mods.bake.simulate_and_bake(scene, rig, "high")
+    s, high = result.summary, result.high
+    r = high.result
+    assert r.success, r.message
+    assert s["holders_reached"] == [1] and s["grasp_success"]
+    # grasps within the constraints: palm speed, joint-speed cap, torque limit, no stops
+    params = result.problem.params
+    assert r.constraints["feasible"], r.constraints
+    g = [e for e in result.trajectory.events if e.type == "grasp"]
+    assert len(g) == 1 and g[0].palm_speed_m_s <= result.problem.settings.grasp_max_speed_m_s
+    assert np.abs(result.trajectory.torque_nm).max() <= params.torque_limit_nm + 1e-9
+    # keys: the optimiser's, FREE Bezier handles, reproducing its curve at every physics step
+    keys = r.keys
+    free = bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items["FREE"].value
+    dt = result.problem.settings.timestep_s
+    steps = np.arange(int(round(s["frame_end"] / FPS / dt))) * dt
+    sampled = mods.torque.sample_torque(rig, steps, scene.frame_start, FPS).torques_nm
+    np.testing.assert_allclose(sampled, keys(steps), atol=2e-3)
+    for hand in ("L", "R"):
+        fc = mods.torque.torque_fcurve(rig, hand)
+        assert len(fc.keyframe_points) == keys.times_s.size
+        assert all(kp.handle_left_type == 'FREE' and kp.interpolation == 'BEZIER'
+                   for kp in fc.keyframe_points)
+        assert free is not None
+    # the animator's default torque keys are recoverable: stash and torque backup
+    assert result.overwritten and rig.brachiation.torque_backup is not None
+    # motion and outputs up to the optimiser's end, states by name, state markers
+    assert s["frame_end"] == int(result.frames[-1]) and s["frame_end"] < scene.frame_end
+    assert mods.compat.find_fcurve(rig, "location", 0) is not None
+    code = mods.compat.find_fcurve(rig, "brachiation.out.state_code", 0)
+    assert code is not None and len(code.keyframe_points) > 0
+    names = {m.name for m in scene.timeline_markers}
+    assert {"SFD", "SFU", "GRP", "HANG"} <= names and any(n.startswith("grasp") for n in names)
+    assert rig.brachiation.results.controller == "high"
+    assert rig.brachiation.results.optimiser_evaluations == r.evaluations > 0
+    # the low-level re-simulation of the unedited keys (H-L) grasps the same holder
+    low = mods.bake.simulate_and_bake(scene, rig, "low", frame_end=s["frame_end"])
+    assert low.summary["holders_reached"] == [1]
+
+
+def _stub_operator():
+    reports = []
+    op = types.SimpleNamespace(report=lambda level, text: reports.append((set(level), text)))
+    return op, reports
+
+
+def _event(kind, value='NOTHING'):
+    return types.SimpleNamespace(type=kind, value=value)
+
+
+def test_modal_high_bake_progress_then_cancel_leaves_the_scene_unchanged(mods, high_scene):
+    """Drive the operator's modal functions (start, timer steps, Esc) as Blender would; the
+    background module has no window, so no timer is registered and the test sends the events."""
+    from bl_ext.dev.brachiation.operators import bake as op_bake
+    scene, rig = high_scene
+    mods.torque.add_default_torque_curve(rig, scene.frame_start, FPS)
+    _configure(rig, time_budget_s=60.0, max_generations=40, grp_max_generations=60)
+    before = _scene_state(mods, scene, rig)
+    default_keys = mods.fcurve_io.keys_snapshot(mods.torque.torque_fcurve(rig, "L")).tobytes()
+    job = mods.highlevel_bake.HighLevelJob(scene, rig)
+    op, reports = _stub_operator()
+    assert op_bake.modal_start(op, bpy.context, job) == {'RUNNING_MODAL'}
+    # timer events while the optimiser runs: progress with the state and objective
+    deadline = time.time() + 30
+    while job.generations < 3 and time.time() < deadline:
+        assert op_bake.modal_step(op, bpy.context, _event('TIMER')) == {'RUNNING_MODAL'}
+        time.sleep(0.05)
+    text = job.status_text()
+    assert "generation" in text and "best objective" in text and "Esc" in text
+    assert job.latest[0] in ("SFD", "SFU", "GRP", "SBD", "SBU")
+    assert op_bake.modal_step(op, bpy.context, _event('MOUSEMOVE')) == {'PASS_THROUGH'}
+    assert op_bake.modal_step(op, bpy.context, _event('ESC', 'PRESS')) == {'CANCELLED'}
+    assert not job.thread.is_alive() and job.run.result is None
+    assert any("cancelled" in t for _, t in reports)
+    # nothing written: same keys, markers, actions, results as before
+    assert _scene_state(mods, scene, rig) == before
+    assert mods.fcurve_io.keys_snapshot(mods.torque.torque_fcurve(rig, "L")).tobytes() == default_keys
+    assert not any(m.name in ("SFD", "GRP") for m in scene.timeline_markers)
+    assert mods.compat.find_fcurve(rig, "location", 0) is None
+
+
+def test_modal_high_bake_finishes_and_bakes(mods, high_scene):
+    from bl_ext.dev.brachiation.operators import bake as op_bake
+    scene, rig = high_scene
+    job = mods.highlevel_bake.HighLevelJob(scene, rig)
+    op, reports = _stub_operator()
+    op_bake.modal_start(op, bpy.context, job)
+    assert mods.compat.find_fcurve(rig, "location", 0) is None  # nothing until it finishes
+    status = {'RUNNING_MODAL'}
+    deadline = time.time() + 60
+    while status == {'RUNNING_MODAL'} and time.time() < deadline:
+        time.sleep(0.1)
+        status = op_bake.modal_step(op, bpy.context, _event('TIMER'))
+    assert status == {'FINISHED'}, reports
+    assert any("High level: holders 1 grasped" in t for _, t in reports), reports
+    assert len(mods.torque.torque_fcurve(rig, "L").keyframe_points) > 3
+    assert rig.brachiation.results.holders_reached == 1
+
+
+def _run_cli(mods, argv):
+    lines = []
+    code = mods.cli.handle(argv, log=lines.append)
+    return code, lines
+
+
+def _spec(tmp_path, **controller):
+    spec = {"holders": [[0.0, 0.0], [0.9, 0.0]],
+            "start": {"holding_arm_angle_deg": -40.0, "joint_angles_deg": [180.0, 0.0]},
+            "frame_end": 1 + 3 * FPS,
+            "controller": {"type": "high", "seed": 0, **SMALL, "threads": 2, **controller}}
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps(spec))
+    return str(path)
+
+
+def test_cli_high_report_has_objective_history_and_wall_time(mods, tmp_path, capfd):
+    out, report = str(tmp_path / "out.blend"), str(tmp_path / "report.json")
+    code, lines = _run_cli(mods, ["bake", "--spec", _spec(tmp_path), "--controller", "high",
+                                  "--out", out, "--report", report])
+    err = capfd.readouterr().err
+    assert code == 0, err
+    rep = json.loads(pathlib.Path(report).read_text())
+    h = rep["high"]
+    assert h["success"] and [g["holder"] for g in h["grasps"]] == [1]
+    assert h["wall_time_s"] > 0 and h["evaluations"] > 0 and h["warm_start"] == "default"
+    hist = h["objective_history"]
+    assert {"SFD", "SFU", "GRP"} <= {x["state"] for x in hist}
+    assert all(len(x["history"]) == x["generations"] > 0 for x in hist)
+    assert rep["summary"]["holders_reached"] == [1]
+    assert {"SFD", "GRP"} <= set(rep["frames"]["state"])
+    assert len(rep["torque_keys"]["L"]) == len(h["keys"]["times_s"])
+    # progress lines on stderr: state, generation, best objective
+    progress = [ln for ln in err.splitlines() if ln.startswith("brachiation: high-level:")]
+    assert progress and "generation" in progress[0] and "best objective" in progress[0]
+    assert os.path.isfile(out)
+
+
+def test_cli_high_low_with_refine_resimulates(mods, tmp_path, capfd):
+    refine = tmp_path / "refine.json"
+    refine.write_text(json.dumps({"edits": [{"hand": "L", "key": 2, "add_nm": 3.0}]}))
+    out, report = str(tmp_path / "out.blend"), str(tmp_path / "report.json")
+    code, lines = _run_cli(mods, ["bake", "--spec", _spec(tmp_path), "--controller", "high-low",
+                                  "--refine", str(refine), "--out", out, "--report", report])
+    err = capfd.readouterr().err
+    assert code == 0, err
+    rep = json.loads(pathlib.Path(report).read_text())
+    assert rep["controller"] == "high-low" and rep["high"]["success"]
+    e = rep["refine"]["edits"][0]
+    assert e["hand"] == "L" and e["key"] == 2 and abs(e["after_nm"] - e["before_nm"] - 3.0) < 1e-4
+    assert rep["torque_keys"]["L"][2][1] == pytest.approx(e["after_nm"], abs=1e-4)
+    r = rep["hl_replay"]
+    # the re-simulation is of the EDITED curves: it departs from the optimised motion
+    assert r["reference_grasps"] == [1] and r["max_palm_error_m"] > 1e-4
+    assert rep["frame_end"] == rep["high"]["frame_end"]
+
+
+def test_spec_high_fields_are_validated_by_name(mods, tmp_path):
+    parse = mods.spec.parse_spec
+    names = mods.cli.controller_names()
+    base = {"holders": [[0, 0], [0.9, 0]]}
+    s = parse({**base, "controller": {"type": "high", "seed": 3, "warm_start": "midlevel",
+                                      "population": 12}}, None, names)
+    assert s.controller == "high" and s.high == {"seed": 3, "warm_start": "midlevel", "population": 12}
+    for field, value, text in (("population", 2, "spec.controller.population: population must be at least 4"),
+                               ("warm_start", "best", "spec.controller.warm_start: expected one of"),
+                               ("seed", -1, "spec.controller.seed: expected an integer >= 0"),
+                               ("time_budget_s", "a", "spec.controller.time_budget_s: expected a number"),
+                               ("sigma0", 0.3, "spec.controller.sigma0: unknown field")):
+        with pytest.raises(mods.spec.SpecError, match=text.replace("(", r"\(")):
+            parse({**base, "controller": {"type": "high", field: value}}, None, names)
+    with pytest.raises(mods.spec.SpecError, match="spec.controller.torque_keys: required"):
+        parse({**base, "controller": {"type": "high", "warm_start": "curves"}}, None, names)
