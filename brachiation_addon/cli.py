@@ -7,6 +7,7 @@ module (which never parses argv) reaches the same handler through the repository
     brachiation bake [--spec SPEC.json] [--blend FILE.blend | FILE.blend]
                      [--controller free|low|mid|mid-low|high|high-low] [--refine REFINE.json]
                      --out OUT.blend --report REPORT.json [--render PREVIEW.png]
+    brachiation experiment --spec SPEC.json --out FOLDER [--rows FS,L,...]   (experiment.py)
 
 With ``--spec`` the scene is built from SPEC.json (spec.py) in an empty file (or in the given
 .blend, which must then have no rig); with a .blend alone, that file's rig, holders and torque
@@ -84,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--preview-samples", type=int, default=None, metavar="N",
                       help="poses drawn in the preview (default: about one per 0.4 s, 6 to 12, "
                       "plus the grasps)")
+    from .experiment import add_parser as add_experiment_parser
+    add_experiment_parser(sub)  # ``experiment``: the paper's Table 2 / Figure 4 (experiment.py)
     return parser
 
 
@@ -453,6 +456,9 @@ def handle(argv: Sequence[str], log=print) -> int:
     try:
         if args.action == "bake":
             bake(args, log=log)
+        elif args.action == "experiment":
+            from .experiment import run_experiment
+            run_experiment(args, log=log)
         return EXIT_OK
     except BrachiationError as err:
         print(f"{COMMAND}: error: {_one_line(err)}", file=sys.stderr)
