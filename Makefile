@@ -11,7 +11,7 @@ PY := $(VENV)/bin/python
 PY42 := $(VENV42)/bin/python
 PY45 := $(VENV45)/bin/python
 
-.PHONY: setup setup42 setup45 test test-physics test-blender test-blender42 test-blender45 bench demo build clean
+.PHONY: setup setup42 setup45 test test-physics test-blender test-blender42 test-blender45 bench demo experiment build clean
 
 setup: $(VENV)/.stamp
 setup42: $(VENV42)/.stamp
@@ -63,6 +63,11 @@ bench: setup
 demo: setup
 	$(PY) -m brachiation bake --spec demo/demo_spec.json --controller mid \
 	  --out out/demo.blend --report out/demo_report.json --render out/demo.png
+
+# The paper's experiment (README, "The paper's experiment"): Table 2's six rows (FS, L, M, H,
+# H-L, M-L) on one swing-and-grasp scene; out/experiment/table2.json, table2.md, fig4_<ROW>.png.
+experiment: setup
+	$(PY) -m brachiation experiment --spec demo/experiment_spec.json --out out/experiment
 
 # Extension zips (one per platform) with the bundled wheels the manifest lists.
 BL_EXT_SCRIPTS := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts
