@@ -77,6 +77,16 @@ def main():
               f"{'-' if first is None else f'{first:.1f} s'}, total {r.wall_time_s:.1f} s, "
               f"{r.evaluations} evaluations"
               + (f", grasp at t={g.time_s:.3f} s, palm {g.palm_speed_m_s:.2f} m/s" if g else f" ({r.message})"))
+    if os.environ.get("BENCH_OPTIMISE_ROW"):
+        row_seeds = [int(a) for a in os.environ["BENCH_OPTIMISE_ROW"].split(",")]
+        holders = physics.HolderLayout(tuple((0.9 * i, 0.0) for i in range(6)))
+        cfg = op.OptimiserConfig(time_budget_s=1500.0)
+        print("demo row: 6 holders 0.9 m apart, gibbon body, start as the single-swing setup, zero warm start")
+        for seed in row_seeds:
+            r = op.optimise(setup.params, holders, start=setup.start, config=cfg, seed=seed, nthread=2)
+            print(f"  seed {seed}: success {r.success}, holders grasped {[e.holder for e in r.grasps]}, "
+                  f"{r.wall_time_s:.0f} s, {r.evaluations} evaluations, constraints feasible "
+                  f"{r.constraints.get('feasible')}" + (f" ({r.message})" if r.message else ""), flush=True)
     sys.stdout.flush()
 
 

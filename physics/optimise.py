@@ -85,15 +85,17 @@ class OptimiserConfig:
     """Settings of the high-level controller.  Units in the names; weights documented inline."""
 
     keys_per_state: int = 3
-    # the first state after a grasp gets this many extra keys, min_key_gap_s apart from its start:
+    # a state starting just after a grasp gets this many extra keys, min_key_gap_s apart from its start:
     # the released arm is left overhead and must be lowered under control at once
     early_keys: int = 3
+    early_window_s: float = 0.3           # ... as does every state starting this soon after it
     min_key_gap_s: float = 0.05
     population: int = 16              # candidates per generation (a multiple of the threads)
     max_generations: int = 25         # per swing state (SFD, SFU, SBD, SBU)
-    grp_max_generations: int = 50     # per GRP attempt
+    grp_max_generations: int = 60     # per GRP attempt
     grp_extra_generations: int = 6    # generations kept after GRP's first feasible grasp
     stall_generations: int = 6        # stop a state after this many generations without gain
+    grp_stall_generations: int = 15   # the same for GRP (the last centimetres need patience)
     sigma0: float = 0.3               # initial CMA-ES step, as a fraction of the torque limit
     # posture penalties (Table 1's "targeted posture"), at the end of the state:
     posture_weight_j_per_rad2: float = 20.0     # E_K / E_P states: J per rad^2 of posture error
@@ -110,8 +112,9 @@ class OptimiserConfig:
     grp_smooth_weight: float = 0.002
     # GRP objective: min over the window of D_gt + this * (palm speed above the limit), m per m/s
     grp_speed_weight_s: float = 0.2
-    grasp_tolerance_margin: float = 0.8   # the optimiser grasps within 0.8 * tolerance ...
-    grasp_speed_margin: float = 0.9       # ... and below 0.9 * the palm-speed limit
+    grasp_tolerance_margin: float = 0.95  # the optimiser grasps within 0.95 * tolerance ...
+    grasp_speed_margin: float = 0.95      # ... and below 0.95 * the palm-speed limit (its rollouts
+    # match the Simulator to 1e-12 m, so the Simulator then grasps at the same step or before)
     joint_limit_margin_deg: float = 3.0   # "at the stop": within this of a shoulder limit
     # at the grasp both shoulders must be this far from their stops: the released arm keeps
     # moving after the impact and would otherwise end on its stop in the next swing
@@ -564,8 +567,9 @@ class _Problem:
                 success_gen = gen
             if success_gen is not None and extra_after_success is not None and gen - success_gen >= extra_after_success:
                 break
-            if stall >= cfg.stall_generations and (extra_after_success is None or gen >= max_gen // 2):
-                break
+            patience = cfg.stall_generations if extra_after_success is None else cfg.grp_stall_generations
+            if stall >= patience and best["feasible"] and (extra_after_success is None or gen >= max_gen // 2):
+                break  # (while nothing is feasible, it searches on to max_gen)
             if self.over_budget():
                 break
         self.evaluations += evals
@@ -858,7 +862,9 @@ def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committe
     forward = 0
     name = prob.state_now(snap)
     # after a grasp the released arm keeps moving: the swing's first state gets an early key
-    first_state = snap.holding_holder != prob.holders.start_holder
+    after_grasp = snap.holding_holder != prob.holders.start_holder
+    t_grasp0 = snap.time_s
+    first_state = after_grasp
     while True:
         if prob.over_budget():
             return False, committed, "time budget exhausted"
@@ -873,7 +879,8 @@ def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committe
                         snap = snap.with_state(states[-1], snap.time_s + n * prob.dt)
                     name = {ss.SFD: ss.SFU, ss.SBD: ss.SBU, ss.SBU: ss.SFD}[name]
                     continue
-            best, times, t_end = prob.optimise_swing_state(name, snap, committed, warm, early=first_state)
+            early = after_grasp and snap.time_s - t_grasp0 < cfg.early_window_s
+            best, times, t_end = prob.optimise_swing_state(name, snap, committed, warm, early=early)
             first_state = False
             if not best["feasible"]:
                 return False, committed, f"{name} before holder {snap.target_holder}: no feasible curve"
@@ -883,7 +890,8 @@ def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committe
         # SFU, then GRP from its alarm
         forward += 1
         sfu_snap, sfu_keys = snap, committed
-        best, times, t_top = prob.optimise_swing_state(ss.SFU, snap, committed, warm, early=first_state)
+        early = after_grasp and snap.time_s - t_grasp0 < cfg.early_window_s
+        best, times, t_top = prob.optimise_swing_state(ss.SFU, snap, committed, warm, early=early)
         first_state = False
         d = np.hypot(*(kin.palm_pos(best["qpos"], prob.params, snap.free_hand) - prob.target_xz(snap)).T)
         k_top = int(round((t_top - snap.time_s) / prob.dt))
