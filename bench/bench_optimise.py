@@ -34,6 +34,7 @@ def evals_per_second():
     u = _candidates(np.random.default_rng(0))
     evs = {k: be.BatchEvaluator(sim.model, k) for k in (1, 2)}
     rates = {1: [], 2: []}
+    cores = {1: [], 2: []}
     ratios = []
     try:
         for ev in evs.values():
@@ -41,19 +42,22 @@ def evals_per_second():
         for _ in range(REPEATS):  # paired, interleaved: the machine's load hits both alike
             pair = {}
             for k, ev in evs.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 ev.run(snap, u)
-                pair[k] = CANDIDATES / (time.perf_counter() - t0)
+                wall = time.perf_counter() - t0
+                pair[k] = CANDIDATES / wall
                 rates[k].append(pair[k])
+                cores[k].append((time.process_time() - c0) / wall)  # cores this process got
             ratios.append(pair[2] / pair[1])
     finally:
         for ev in evs.values():
             ev.close()
-    return {k: statistics.median(v) for k, v in rates.items()}, statistics.median(ratios)
+    return ({k: statistics.median(v) for k, v in rates.items()}, statistics.median(ratios),
+            {k: statistics.median(v) for k, v in cores.items()})
 
 
 def main():
-    rates, ratio = evals_per_second()
+    rates, ratio, cores = evals_per_second()
     ncpu = os.cpu_count()
     try:
         load = os.getloadavg()[0]
@@ -61,9 +65,10 @@ def main():
         load = float("nan")
     print(f"optimiser candidate evaluations ({CANDIDATES} candidates x {STEPS} RK4 steps, median of "
           f"{REPEATS}; {ncpu} cores, load average {load:.1f}):")
-    print(f"  1 thread : {rates[1]:7.1f} evals/s  ({rates[1] * STEPS:9.0f} steps/s)")
-    print(f"  2 threads: {rates[2]:7.1f} evals/s  ({rates[2] * STEPS:9.0f} steps/s)")
-    print(f"  speed-up 2 vs 1 threads: {ratio:.2f}x (paired median; target >= 1.7x on 2 idle cores)")
+    print(f"  1 thread : {rates[1]:7.1f} evals/s  ({rates[1] * STEPS:9.0f} steps/s), CPU cores used {cores[1]:.2f}")
+    print(f"  2 threads: {rates[2]:7.1f} evals/s  ({rates[2] * STEPS:9.0f} steps/s), CPU cores used {cores[2]:.2f}")
+    print(f"  speed-up 2 vs 1 threads: {ratio:.2f}x (paired median; target >= 1.7x on 2 idle cores; "
+          f"the 2-thread run got {cores[2]:.2f} cores of CPU time per wall second)")
     setup = op.single_swing_setup()
     fs = physics.Simulator(setup.params, setup.holders, start=setup.start).run(None, 4.0)
     print(f"single-swing setup: {setup.description}")
