@@ -133,7 +133,12 @@ def test_modal_high_bake_progress_then_cancel_leaves_the_scene_unchanged(mods, h
     assert "generation" in text and "best objective" in text and "Esc" in text
     assert job.latest[0] in ("SFD", "SFU", "GRP", "SBD", "SBU")
     assert op_bake.modal_step(op, bpy.context, _event('MOUSEMOVE')) == {'PASS_THROUGH'}
+    t_esc = time.perf_counter()
     assert op_bake.modal_step(op, bpy.context, _event('ESC', 'PRESS')) == {'CANCELLED'}
+    latency = time.perf_counter() - t_esc
+    print(f"\nhigh-level cancel: {job.generations} generations ran; Esc returned after "
+          f"{1000 * latency:.0f} ms; status: {text}")
+    assert latency < 10.0  # the flag is checked once per generation
     assert not job.thread.is_alive() and job.run.result is None
     assert any("cancelled" in t for _, t in reports)
     # nothing written: same keys, markers, actions, results as before
