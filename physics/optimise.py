@@ -85,6 +85,7 @@ class OptimiserConfig:
     """Settings of the high-level controller.  Units in the names; weights documented inline."""
 
     keys_per_state: int = 3
+    grp_keys: int = 3                 # GRP's keys per shoulder (one more over the whole up-swing)
     # a state starting just after a grasp gets this many extra keys, min_key_gap_s apart from its start:
     # the released arm is left overhead and must be lowered under control at once
     early_keys: int = 3
@@ -673,7 +674,7 @@ class _Problem:
         t_wall = time.perf_counter()
         target = self.target_xz(snap)
         free = snap.free_hand
-        m = cfg.keys_per_state + (1 if attempt == "whole-up-swing" else 0)
+        m = cfg.grp_keys + (1 if attempt == "whole-up-swing" else 0)
         dur = max(t_top - snap.time_s, m * cfg.min_key_gap_s)
         times = self.key_times(committed, snap.time_s, dur, m)
         n = int(round((times[-1] - snap.time_s + cfg.grp_after_top_s) / self.dt))
