@@ -15,8 +15,8 @@ L      low level: the spec's torque keys, the extension's default torque curve
        (``--controller low``)
 M      mid level: the mid-level controller, its torques baked as torque F-curves
        (``--controller mid``)
-H      high level: the optimiser (:func:`physics.optimise.optimise`) with the rig's default
-       high-level settings (seed 0), its curves baked as torque F-curves (``--controller high``)
+H      high level: the optimiser (:func:`physics.optimise.optimise`) with :data:`H_SETTINGS`
+       (fixed seed, modest budget), its curves baked as torque F-curves (``--controller high``)
 M-L    ``--controller mid-low --refine demo/experiment_refine_ml.json``
 H-L    ``--controller high-low --refine demo/experiment_refine_hl.json``
 =====  =============================================================================
@@ -64,6 +64,15 @@ PAPER_FS_MIN_D_GT = 0.8
 
 #: The refinement files' default names, in the spec's folder (demo/).
 DEFAULT_REFINE = {"M-L": "experiment_refine_ml.json", "H-L": "experiment_refine_hl.json"}
+
+#: H and H-L: the high-level bake's settings (spec.controller fields of ``type: high``): a fixed
+#: seed and a modest budget (one forward swing, at most 60 s; it grasps after 768 candidate
+#: evaluations, 10-20 s on 2 shared cores).  The shared spec's ``controller`` section is the L
+#: row's (torque keys), which the other controllers reject as unknown fields, so these rows bake
+#: ``<ROW>_spec.json``: the same file with only this ``controller`` section (written beside the
+#: outputs, for review).
+H_SETTINGS = {"seed": 0, "threads": 2, "warm_start": "default", "time_budget_s": 60.0,
+              "max_forward_swings": 1}
 
 #: table columns: (key, header, format)
 COLUMNS = (
@@ -252,6 +261,24 @@ def _bake_args(**kw) -> Namespace:
     return Namespace(**base)
 
 
+def _write_high_spec(spec_path: str, path: str, controller: str) -> None:
+    """``path``: the spec at ``spec_path`` with the controller section ``{"type": controller,
+    **H_SETTINGS}`` (the scene itself unchanged)."""
+    from .report import write_json_atomic
+    try:
+        with open(spec_path, encoding="utf-8") as handle:
+            data = json.load(handle)
+    except (OSError, json.JSONDecodeError) as err:
+        raise BrachiationError(f"spec: cannot read {spec_path}: {err}") from None
+    if not isinstance(data, dict):
+        raise BrachiationError(f"spec: {spec_path}: expected an object")
+    data["controller"] = {"type": controller, **H_SETTINGS}
+    data["description"] = (f"{data.get('description', '')} [{os.path.basename(path)}: written by "
+                           f"'brachiation experiment' from {os.path.basename(spec_path)}, controller "
+                           "section replaced by the high-level settings]").strip()
+    write_json_atomic(path, data)
+
+
 def run_row(name: str, spec_path: str, out_dir: str, refine_path: Optional[str], cache: Dict,
             log=print) -> Dict[str, object]:
     """Bake one row (files in ``out_dir``) and measure it; returns the row's table entry."""
@@ -265,9 +292,14 @@ def run_row(name: str, spec_path: str, out_dir: str, refine_path: Optional[str],
              "render": os.path.join(out_dir, f"fig4_{name}.png")}
     edits = load_refine(refine_path) if refine_path else None
     t0 = time.perf_counter()
+    row_spec = spec_path
+    if controller in ("high", "high-low"):
+        row_spec = os.path.join(out_dir, f"{name}_spec.json")
+        paths["spec"] = row_spec
+        _write_high_spec(spec_path, row_spec, controller)
     # an empty file first: cli.bake would otherwise bake the file the previous row opened
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-    report = cli.bake(_bake_args(spec=spec_path, controller=controller, refine=refine_path,
+    report = cli.bake(_bake_args(spec=row_spec, controller=controller, refine=refine_path,
                                  out=paths["blend"], report=paths["report"],
                                  render=paths["render"]), log=log)
     # M-L / H-L: the bake ends with the low-level re-simulation of the (edited) curves; H: the
