@@ -134,3 +134,20 @@ def test_experiment_missing_spec(mods, tmp_path, capsys):
     rc = mods.cli.handle(["experiment", "--spec", str(tmp_path / "none.json"), "--out", str(tmp_path)])
     err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
     assert rc == 2 and len(err) == 1 and "no such file" in err[0]
+
+
+def test_ml_refinement_softens_the_catch(mods, tmp_path, capsys):
+    """The M-L row (mid-level curves + demo/experiment_refine_ml.json, low-level re-simulation)
+    still grasps, and its stated intent holds: a softer catch than M's (slower palm, less
+    kinetic energy lost).  Fails when a change to the mid-level controller or its key fit moves
+    the key the refinement names: then re-do the refinement (README, the paper's experiment)."""
+    out = tmp_path / "ml"
+    rc = mods.cli.handle(["experiment", "--spec", str(SPEC), "--out", str(out), "--rows", "M,M-L"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    rows = {r["row"]: r for r in json.loads((out / "table2.json").read_text())["rows"]}
+    m, ml = rows["M"], rows["M-L"]
+    assert m["grasp"] and ml["grasp"]
+    assert ml["palm_speed_m_s"] < m["palm_speed_m_s"]
+    assert ml["kinetic_energy_lost_j"] < m["kinetic_energy_lost_j"] - 0.1
+    assert [e["hand"] for e in ml["refine"]["edits"]] == ["L"]
