@@ -39,7 +39,7 @@ import math
 import os
 import time
 from argparse import Namespace
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
