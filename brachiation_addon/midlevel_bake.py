@@ -17,9 +17,10 @@ within ``torque_tolerance_nm`` at every physics step, built on :func:`physics.cu
 and written with FREE handles (``fcurve_io.write_bezier_keys``), so that Blender's F-curve
 evaluation, which the low-level controller samples at the physics step times, reproduces the
 fitted curve.  The mid-level controller's torque jumps at every state change (the PD target
-switches) and then decays with the PD's time constant; the fit therefore splits the curve at
-those jumps (a key on each side, one physics step apart: between step times nothing is sampled)
-and fits each smooth piece separately.
+switches; through its low-pass the torque turns sharply) and then decays with the PD's time
+constant; the fit therefore splits the curve at those jumps and fits each smooth piece
+separately, the pieces sharing one key at the turn (the step before the jump; its FREE handles
+break there).
 
 State labels: the controller's ``state`` (SFD, SFU, SBD, SBU, GRP, HANG), with SFD refined to
 SFD-U / SFD-L by its ``substate`` (paper Fig. 2).
@@ -84,15 +85,25 @@ def _breaks(u: np.ndarray) -> np.ndarray:
 def fit_torque_curve(times_s: np.ndarray, values: np.ndarray, tolerance_nm: float) -> BezierKeys:
     """Sparse Bezier keys within ``tolerance_nm`` of ``values`` at every ``times_s`` (the
     physics steps): split at the jumps, each piece fitted by ``physics.curve_fit.fit_bezier``.
-    Between two pieces the curve is a straight line over one step (zero-length handles)."""
+    Neighbouring pieces share the sample before the jump (the turn): one key there, holding
+    that sample's value, with the left piece's left handle and the right piece's right handle."""
     t = np.asarray(times_s, dtype=float)
     y = np.asarray(values, dtype=float)
-    edges = np.concatenate([[0], _breaks(y), [t.size]])
-    parts = [fit_bezier(t[a:b], y[a:b], tolerance_nm) for a, b in zip(edges[:-1], edges[1:])]
-    keys = BezierKeys(np.concatenate([p.times_s for p in parts]),
-                      np.concatenate([p.values for p in parts]),
-                      np.concatenate([p.left_handles for p in parts]),
-                      np.concatenate([p.right_handles for p in parts]), float(tolerance_nm), 0.0)
+    br = _breaks(y)
+    starts = np.concatenate([[0], br - 1])
+    ends = np.concatenate([br, [t.size]])
+    parts = [fit_bezier(t[a:b], y[a:b], tolerance_nm) for a, b in zip(starts, ends)]
+    # fit_bezier's end keys are the end samples: drop each piece's last key, keeping its left
+    # handle for the next piece's first key
+    left = [p.left_handles.copy() for p in parts]
+    for k in range(1, len(parts)):
+        left[k][0] = parts[k - 1].left_handles[-1]
+    keep = [slice(None, -1)] * (len(parts) - 1) + [slice(None)]
+    keys = BezierKeys(np.concatenate([p.times_s[s] for p, s in zip(parts, keep)]),
+                      np.concatenate([p.values[s] for p, s in zip(parts, keep)]),
+                      np.concatenate([h[s] for h, s in zip(left, keep)]),
+                      np.concatenate([p.right_handles[s] for p, s in zip(parts, keep)]),
+                      float(tolerance_nm), 0.0)
     err = float(np.abs(keys.evaluate(t) - y).max()) if t.size else 0.0
     return BezierKeys(keys.times_s, keys.values, keys.left_handles, keys.right_handles,
                       float(tolerance_nm), err)

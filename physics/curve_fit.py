@@ -10,22 +10,31 @@ evaluates it at time ``t`` by solving ``x(u) = t`` for the curve parameter ``u``
 neighbouring key (``BKE_fcurve_correct_bezpart``).  :func:`evaluate_bezier` does the same in
 numpy (any x-monotone handles).
 
-:func:`fit_bezier` fits keys placed at sample times with handles one third of the way to the
-neighbouring key in time, ``handle = key +- (h/3, slope * h/3)``.  With those handles ``x(u)`` is
-linear in ``u``, so Blender's curve is exactly the cubic Hermite spline with the keys' values and
-slopes, and the least-squares problem is linear.  Keys are inserted greedily at the worst-error
-sample of every segment that exceeds the tolerance (at its middle sample when the worst one lies
-within a quarter of the segment from its end), the values and slopes refitted (sparse
-least squares, one slope on each side of a key, with a small penalty on their difference),
-until every sample is within ``tolerance_nm``.  The
-handles are written with ``handle_left_type = handle_right_type = 'FREE'`` so Blender keeps
-them as given.
+:func:`fit_bezier` puts keys at sample times, holding the samples' values, and gives every
+segment its own handle lengths: the right handle of key ``k`` is ``(t_k + a h, v_k + a h m0)``
+and the left handle of key ``k+1`` is ``(t_k+1 - b h, v_k+1 - b h m1)`` (``h`` the segment's
+duration), with ``a`` and ``b`` from a fixed set of fractions (0.02 ... 0.98, 1/3 among them)
+and ``a + b <= 1``, so ``x(u)`` is monotone and Blender's handle correction leaves the handles
+alone.  For each pair (a, b), tabulated ``u(t)``, the slopes m0, m1 make the residual's zeroth
+and first moments over the segment vanish (a closed-form 2x2 system, vectorised over the
+pairs), and the pair with the smallest error wins.  The keys are placed greedily from the
+first sample: each segment as long as it can be (exponential probe, then bisection) with every
+sample within the tolerance and the residual integrated twice within ``drift`` (what an
+open-loop replay of a torque curve integrates; because of the vanishing moments it is back at
+zero at every key).  Finally the curve is evaluated as Blender does (:func:`evaluate_bezier`)
+and any segment with a sample beyond the tolerance is split at its worst sample (a segment
+over one sample step is exact, so this ends).  The slopes on the two sides of a key are
+independent (broken handles).  The previous method (handles at thirds, i.e. a cubic Hermite
+spline; values and slopes by sparse least squares; keys inserted greedily at the worst
+samples) is kept for ``max_keys``.  The handles are written with
+``handle_left_type = handle_right_type = 'FREE'`` so Blender keeps them as given.
 
 Keys are at sample times in seconds; the Blender side converts to frames (``frame = t * fps``,
 scaling handle times by the same factor, values unchanged).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Optional, Tuple
 
@@ -34,9 +43,9 @@ import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
 
-#: Default torque tolerance (N m) for baked torque F-curves: over the first swing of the demo row
-#: the open-loop replay of keys fitted at this tolerance stays within 0.001 cm of the controller's
-#: palm paths (bench/bench_ml_replay.py), with about 42 keys per second per shoulder.
+#: Default torque tolerance (N m) for baked torque F-curves: over the first swing of the bench's
+#: 6-holder row (bench/bench_ml_replay.py) the open-loop replay of keys fitted at this tolerance
+#: stays within 0.3 cm of the controller's palm paths, with about 14 keys per second per shoulder.
 DEFAULT_TORQUE_TOLERANCE_NM = 0.05
 
 
@@ -191,29 +200,11 @@ def _solve(t, y, key_idx, ridge, smooth):
     return x[0::3], x[1::3], x[2::3], A @ x, seg
 
 
-def fit_bezier(times_s, values, tolerance: float, max_keys: Optional[int] = None,
-               ridge: float = 1e-4, smooth: float = 1e-2) -> BezierKeys:
-    """Fit a sparse Bezier key set to samples ``values`` at ``times_s`` so that every sample is
-    within ``tolerance`` (same units as ``values``).  Keys sit at sample times; see the module
-    docstring for the handles.  ``max_keys`` caps the key count (the tolerance may then be
-    missed; ``max_error`` says by how much)."""
-    t = np.asarray(times_s, dtype=float).ravel()
-    y = np.asarray(values, dtype=float).ravel()
-    if t.size != y.size:
-        raise ValueError(f"times_s ({t.size}) and values ({y.size}) differ in length")
-    if t.size == 0:
-        raise ValueError("fit_bezier needs at least one sample")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
-        raise ValueError("fit_bezier: samples must be finite")
-    if t.size > 1 and np.any(np.diff(t) <= 0):
-        raise ValueError("fit_bezier: times_s must be strictly increasing")
-    if not (tolerance > 0 and np.isfinite(tolerance)):
-        raise ValueError(f"tolerance must be positive, got {tolerance!r}")
+def _fit_hermite_greedy(t, y, tolerance: float, max_keys: Optional[int], ridge: float,
+                        smooth: float) -> BezierKeys:
+    """The previous fit, kept for ``max_keys``: handles at thirds (Hermite), values and slopes
+    by least squares, keys inserted greedily at the worst samples (see the module docstring)."""
     n = t.size
-    if n == 1:
-        v = np.array([y[0]])
-        hnd = np.array([[t[0], y[0]]])
-        return BezierKeys(t.copy(), v, hnd.copy(), hnd.copy(), float(tolerance), 0.0)
     cap = n if max_keys is None else max(2, min(int(max_keys), n))
     key_idx = np.array([0, n - 1])
     while True:
@@ -256,6 +247,258 @@ def fit_bezier(times_s, values, tolerance: float, max_keys: Optional[int] = None
     left = np.stack([key_t - h_prev / 3.0, v - m_l * h_prev / 3.0], axis=1)
     right = np.stack([key_t + h_next / 3.0, v + m_r * h_next / 3.0], axis=1)
     return BezierKeys(key_t, v, left, right, float(tolerance), worst)
+
+
+# -- fitting with free handle lengths -----------------------------------------------------------
+#: Handle lengths tried per segment side, as fractions of the segment's duration (1/3: Hermite).
+_HANDLE_FRACTIONS = np.array([0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 1.0 / 3.0, 0.4, 0.5, 0.6, 0.7,
+                              0.8, 0.9, 0.98])
+#: Resolution of the tabulated u(s) (normalised time -> curve parameter) per handle pair.
+_TABLE_SIZE = 4097
+#: The search accepts a segment at this fraction of the tolerance (the table is interpolated;
+#: the keys are then checked with :func:`evaluate_bezier`).
+_SEARCH_MARGIN = 0.98
+_TABLE = None
+
+
+def _solve_param(a, b, s, u0=None):
+    """u in [0, 1] with x(u) = s for the normalised segment x(u) of handle fractions a (right
+    handle of the first key) and b (left handle of the second); a, b >= 0, a + b <= 1 keeps
+    x(u) monotone (bracketed Newton from ``u0``, default s)."""
+    a, b, s = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float), np.asarray(s, float))
+    lo = np.zeros(s.shape)
+    hi = np.ones(s.shape)
+    u = s.copy() if u0 is None else np.array(np.broadcast_to(u0, s.shape), dtype=float)
+    for _ in range(80):
+        v = 1.0 - u
+        xu = 3.0 * a * u * v * v + 3.0 * (1.0 - b) * u * u * v + u * u * u - s
+        lo = np.where(xu < 0, u, lo)
+        hi = np.where(xu >= 0, u, hi)
+        dx = 3.0 * (v * v * a + 2.0 * v * u * (1.0 - b - a) + u * u * b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            un = u - xu / dx
+        bad = ~np.isfinite(un) | (un < lo) | (un > hi)
+        un = np.where(bad, 0.5 * (lo + hi), un)
+        done = np.all(np.abs(un - u) < 1e-14)
+        u = un
+        if done:
+            break
+    return u
+
+
+def _handle_table():
+    """(a, b, table): every handle-fraction pair with a + b <= 1 and its u(s) on a uniform s
+    grid (computed once)."""
+    global _TABLE
+    if _TABLE is None:
+        fa, fb = np.meshgrid(_HANDLE_FRACTIONS, _HANDLE_FRACTIONS, indexing="ij")
+        ok = fa + fb <= 1.0 + 1e-12
+        a, b = fa[ok], fb[ok]
+        s = np.linspace(0.0, 1.0, _TABLE_SIZE)
+        # start Newton from the inverse of x(u) tabulated on a finer u grid
+        uf = np.linspace(0.0, 1.0, 4 * _TABLE_SIZE)
+        vf = 1.0 - uf
+        xf = 3.0 * a[:, None] * uf * vf * vf + 3.0 * (1.0 - b[:, None]) * uf * uf * vf + uf ** 3
+        u0 = np.stack([np.interp(s, row, uf) for row in xf])
+        _TABLE = (a, b, _solve_param(a[:, None], b[:, None], s[None, :], u0))
+    return _TABLE
+
+
+def _segment_candidates(s, r, y0, y1, h, drift=None):
+    """For every handle pair: the end slopes (m0, m1) for samples ``r`` at normalised times
+    ``s`` (the segment from value y0 to y1, duration h) and the segment's error: the largest
+    residual, or, with ``drift`` (a weight), the larger of that and ``drift`` times the largest
+    residual integrated twice from the segment's start.  The slopes make the residual's zeroth
+    and first moments over the segment vanish, so that the residual integrated once and twice
+    is back at zero at the segment's end (closed-form 2x2, vectorised over the handle pairs;
+    least squares where that is singular, e.g. one sample in between)."""
+    a, b, table = _handle_table()
+    p = s * (_TABLE_SIZE - 1)
+    i = np.minimum(p.astype(int), _TABLE_SIZE - 2)
+    w = p - i
+    u = table[:, i] * (1.0 - w) + table[:, i + 1] * w
+    v = 1.0 - u
+    b1, b2 = 3.0 * v * v * u, 3.0 * v * u * u
+    res0 = r[None, :] - (y0 * (v * v * v + b1) + y1 * (b2 + u * u * u))
+    c1 = b1 * (a[:, None] * h)
+    c2 = -b2 * (b[:, None] * h)
+    q = s - 0.5
+    s11, s12, t1 = c1.sum(1), c2.sum(1), res0.sum(1)
+    s21, s22, t2 = (c1 * q).sum(1), (c2 * q).sum(1), (res0 * q).sum(1)
+    det = s11 * s22 - s12 * s21
+    scale = np.abs(s11 * s22) + np.abs(s12 * s21)
+    ok = np.abs(det) > 1e-9 * scale
+    det = np.where(ok, det, 1.0)
+    m0 = np.where(ok, (s22 * t1 - s12 * t2) / det, 0.0)
+    m1 = np.where(ok, (s11 * t2 - s21 * t1) / det, 0.0)
+    if not np.all(ok):
+        # least squares with a tiny ridge (one interior sample, or degenerate handles)
+        l11 = (c1 * c1).sum(1) + 1e-12 * h * h
+        l12 = (c1 * c2).sum(1)
+        l22 = (c2 * c2).sum(1) + 1e-12 * h * h
+        lt1, lt2 = (c1 * res0).sum(1), (c2 * res0).sum(1)
+        ld = l11 * l22 - l12 * l12
+        m0 = np.where(ok, m0, (l22 * lt1 - l12 * lt2) / ld)
+        m1 = np.where(ok, m1, (l11 * lt2 - l12 * lt1) / ld)
+    res = res0 - m0[:, None] * c1 - m1[:, None] * c2
+    err = np.abs(res).max(1)
+    if drift is not None:
+        # the residual integrated twice from the segment's start (normalised time steps)
+        ds = np.diff(s, prepend=0.0)
+        e2 = np.cumsum(np.cumsum(res * ds, axis=1) * ds, axis=1) * (h * h)
+        err = np.maximum(err, np.abs(e2).max(1) * drift)
+    return err, m0, m1, a, b
+
+
+def _fit_segment(t, y, i, j, drift=None):
+    """(error, a, b, m0, m1): the best handles for the segment from key i to key j (sample
+    indices; the keys hold the samples' values) over the samples between them (see
+    :func:`_segment_candidates`); the handles are ``(t_i + a h, y_i + a h m0)`` and
+    ``(t_j - b h, y_j - b h m1)``, h = t_j - t_i."""
+    h = t[j] - t[i]
+    if j - i < 2:  # nothing sampled in between: handles at thirds along the chord
+        m = (y[j] - y[i]) / h
+        return 0.0, 1.0 / 3.0, 1.0 / 3.0, m, m
+    s = (t[i + 1:j] - t[i]) / h
+    err, m0, m1, a, b = _segment_candidates(s, y[i + 1:j], y[i], y[j], h, drift)
+    k = int(np.argmin(err))
+    return float(err[k]), float(a[k]), float(b[k]), float(m0[k]), float(m1[k])
+
+
+def _longest_segment(t, y, i, limit, tol, hint, drift):
+    """The farthest sample j <= limit that a segment from key i fits within ``tol`` (and its
+    handles): exponential probe from ``hint`` steps, then bisection."""
+    good, sol = i + 1, _fit_segment(t, y, i, i + 1, drift)
+    step = max(2, int(hint))
+    while True:
+        j = min(i + step, limit)
+        cand = _fit_segment(t, y, i, j, drift)
+        if cand[0] > tol:
+            bad = j
+            break
+        good, sol = j, cand
+        if j == limit:
+            return good, sol
+        step *= 2
+    # a failing probe: bisect between the last good and it (first refine below the hint)
+    while bad - good > 1:
+        mid = (good + bad) // 2
+        cand = _fit_segment(t, y, i, mid, drift)
+        if cand[0] <= tol:
+            good, sol = mid, cand
+        else:
+            bad = mid
+    return good, sol
+
+
+def _keys_from_segments(t, y, key_idx, segs, tolerance):
+    """BezierKeys of keys at samples ``key_idx`` and the segments' handles; the outer handles of
+    the first and last key have zero length."""
+    kt = t[key_idx]
+    kv = y[key_idx].copy()
+    left = np.stack([kt, kv], axis=1)
+    right = left.copy()
+    for k, (_, a, b, m0, m1) in enumerate(segs):
+        h = kt[k + 1] - kt[k]
+        right[k] = (kt[k] + a * h, kv[k] + a * h * m0)
+        left[k + 1] = (kt[k + 1] - b * h, kv[k + 1] - b * h * m1)
+    return BezierKeys(kt, kv, left, right, float(tolerance), 0.0)
+
+
+def _fit_free_handles(t, y, tolerance, drift):
+    """Keys at sample times holding the samples' values; each segment's handle lengths (from
+    ``_HANDLE_FRACTIONS``, a + b <= 1) and end slopes fitted to the samples in between; keys
+    placed greedily, each segment as long as it can be within ``tolerance`` and, the residual
+    integrated twice, within ``drift`` (a segment over one step is exact), then checked with
+    Blender's evaluation (:func:`evaluate_bezier`) and split where a sample misses the
+    tolerance."""
+    n = t.size
+    tol = tolerance * _SEARCH_MARGIN
+    weight = None if drift is None else tol / drift
+    key_idx = [0]
+    segs = []
+    i, hint = 0, 8
+    while i < n - 1:
+        j, sol = _longest_segment(t, y, i, n - 1, tol, hint, weight)
+        hint = max(2, (j - i) // 2)
+        key_idx.append(j)
+        segs.append(sol)
+        i = j
+    key_idx = np.asarray(key_idx)
+    for _ in range(n):
+        keys = _keys_from_segments(t, y, key_idx, segs, tolerance)
+        err = np.abs(keys.evaluate(t) - y)
+        over = np.flatnonzero(err > tolerance)
+        if over.size == 0:
+            return replace(keys, max_error=float(err.max()))
+        # split each failing segment at its worst sample
+        seg_of = np.searchsorted(key_idx, over, side="right") - 1
+        new_idx, new_segs = [key_idx[0]], []
+        for k in range(key_idx.size - 1):
+            a, b = key_idx[k], key_idx[k + 1]
+            if np.any(seg_of == k) and b - a >= 2:
+                m = a + 1 + int(np.argmax(err[a + 1:b]))
+                new_segs += [_fit_segment(t, y, a, m, weight), _fit_segment(t, y, m, b, weight)]
+                new_idx += [m, b]
+            else:
+                new_segs.append(segs[k])
+                new_idx.append(b)
+        key_idx, segs = np.asarray(new_idx), new_segs
+    raise AssertionError("fit_bezier did not converge")  # pragma: no cover
+
+
+#: Default bound on the fit's residual integrated twice over time within a segment (``drift`` of
+#: :func:`fit_bezier`, N m s^2 for torques in N m): ``min(DRIFT_MAX, DRIFT_COEF * tolerance **
+#: 1.5)``.  An open-loop replay of the keys integrates the torque error twice, and the swing
+#: amplifies it (the raised free arm is an inverted pendulum): measured on the 2.6 s first swing
+#: of bench/bench_ml_replay.py, a bound of 2.5e-6 keeps the replay within 0.2 cm of the
+#: controller at 0.05-0.5 N m, while 1e-5 lets it stray by more than 1 cm at 0.2 N m.
+DRIFT_MAX = 2.5e-6
+DRIFT_COEF = 2.2e-4
+
+
+def default_drift(tolerance: float) -> float:
+    """The default ``drift`` bound of :func:`fit_bezier` for ``tolerance`` (see DRIFT_MAX)."""
+    return min(DRIFT_MAX, DRIFT_COEF * float(tolerance) ** 1.5)
+
+
+def fit_bezier(times_s, values, tolerance: float, max_keys: Optional[int] = None,
+               ridge: float = 1e-4, smooth: float = 1e-2, drift: Optional[float] = None) -> BezierKeys:
+    """Fit a sparse Bezier key set to samples ``values`` at ``times_s`` so that every sample is
+    within ``tolerance`` (same units as ``values``) as Blender evaluates the curve.  Keys sit at
+    sample times and hold the samples' values (the first and last key are the first and last
+    sample); see the module docstring for the handles.  ``max_keys`` caps the key count: when
+    the fit needs more, the previous method (handles at thirds, least squares, greedy insertion;
+    ``ridge`` and ``smooth`` are its penalties) fits with at most ``max_keys`` keys, and the
+    tolerance may then be missed (``max_error`` says by how much).  ``drift`` bounds the
+    residual (fit minus samples) integrated twice over time within each segment (value units
+    times s^2; default :func:`default_drift`; ``math.inf`` switches it off): with it, the
+    residual's first two moments vanish over every segment, so an open-loop replay of the curve
+    (which integrates the torque error twice) does not drift from key to key."""
+    t = np.asarray(times_s, dtype=float).ravel()
+    y = np.asarray(values, dtype=float).ravel()
+    if t.size != y.size:
+        raise ValueError(f"times_s ({t.size}) and values ({y.size}) differ in length")
+    if t.size == 0:
+        raise ValueError("fit_bezier needs at least one sample")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
+        raise ValueError("fit_bezier: samples must be finite")
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        raise ValueError("fit_bezier: times_s must be strictly increasing")
+    if not (tolerance > 0 and np.isfinite(tolerance)):
+        raise ValueError(f"tolerance must be positive, got {tolerance!r}")
+    if t.size == 1:
+        v = np.array([y[0]])
+        hnd = np.array([[t[0], y[0]]])
+        return BezierKeys(t.copy(), v, hnd.copy(), hnd.copy(), float(tolerance), 0.0)
+    if drift is None:
+        drift = default_drift(tolerance)
+    if not drift > 0:
+        raise ValueError(f"drift must be positive, got {drift!r}")
+    keys = _fit_free_handles(t, y, tolerance, None if math.isinf(drift) else float(drift))
+    if max_keys is not None and len(keys) > max(2, int(max_keys)):
+        return _fit_hermite_greedy(t, y, tolerance, max_keys, ridge, smooth)
+    return keys
 
 
 def fit_torques(times_s, torques_nm, tolerance_nm: float = DEFAULT_TORQUE_TOLERANCE_NM,
