@@ -86,9 +86,11 @@ def main():
         row_seeds = [int(a) for a in os.environ["BENCH_OPTIMISE_ROW"].split(",")]
         holders = physics.HolderLayout(tuple((0.9 * i, 0.0) for i in range(6)))
         cfg = op.OptimiserConfig(time_budget_s=1500.0)
-        print("demo row: 6 holders 0.9 m apart, gibbon body, start as the single-swing setup, zero warm start")
+        print("demo row: 6 holders 0.9 m apart, gibbon body, start as the single-swing setup, "
+              "warm start: the previous swing's curve")
         for seed in row_seeds:
-            r = op.optimise(setup.params, holders, start=setup.start, config=cfg, seed=seed, nthread=2)
+            r = op.optimise(setup.params, holders, start=setup.start, config=cfg, seed=seed, nthread=2,
+                            warm_start="previous")
             print(f"  seed {seed}: success {r.success}, holders grasped {[e.holder for e in r.grasps]}, "
                   f"{r.wall_time_s:.0f} s, {r.evaluations} evaluations, constraints feasible "
                   f"{r.constraints.get('feasible')}" + (f" ({r.message})" if r.message else ""), flush=True)
