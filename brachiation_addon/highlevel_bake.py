@@ -18,6 +18,8 @@ Warm starts (``rig.brachiation.high.warm_start``): ``DEFAULT`` (zero torque, the
 default), ``PREVIOUS`` (each swing from the previous swing's curve, mirrored), ``MIDLEVEL``
 (each swing from the mid-level controller's curve from that swing's start), ``CURVES`` (the
 rig's current torque F-curves, sampled at the physics steps, e.g. an earlier bake refined).
+The bake defaults to ``PREVIOUS``: for the first swing it is the same as ``DEFAULT``, and along a
+row it is what lets the optimiser cross the demo row (physics/optimise.py, README).
 """
 from __future__ import annotations
 
@@ -134,7 +136,7 @@ class HighLevelRun:
         self.values = dict(values)
         self.config = make_config(self.values)
         self.seed = int(self.values.get("seed", 0))
-        self.warm_start = str(self.values.get("warm_start", "default")).lower()
+        self.warm_start = str(self.values.get("warm_start", "previous")).lower()
         if self.warm_start not in WARM_STARTS:
             raise BrachiationError(f"high-level warm_start: expected one of {', '.join(WARM_STARTS)}, "
                                    f"got {self.warm_start!r}")

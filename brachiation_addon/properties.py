@@ -282,7 +282,7 @@ def _high_settings_class():
     ann = {
         "seed": IntProperty(name="Seed", default=0, min=0,
                             description="The optimiser's random seed: the same seed gives the same curves"),
-        "warm_start": EnumProperty(name="Warm Start", items=WARM_START_ITEMS, default='DEFAULT',
+        "warm_start": EnumProperty(name="Warm Start", items=WARM_START_ITEMS, default='PREVIOUS',
                                    description="The torque curve the search starts from"),
         "threads": IntProperty(name="Threads", default=2, min=0, soft_max=64,
                                description="Threads for the candidate rollouts (0 = every core)"),

@@ -191,7 +191,7 @@ def test_cli_high_report_has_objective_history_and_wall_time(mods, tmp_path, cap
     rep = json.loads(pathlib.Path(report).read_text())
     h = rep["high"]
     assert h["success"] and [g["holder"] for g in h["grasps"]] == [1]
-    assert h["wall_time_s"] > 0 and h["evaluations"] > 0 and h["warm_start"] == "default"
+    assert h["wall_time_s"] > 0 and h["evaluations"] > 0 and h["warm_start"] == "previous"
     hist = h["objective_history"]
     assert {"SFD", "SFU", "GRP"} <= {x["state"] for x in hist}
     assert all(len(x["history"]) == x["generations"] > 0 for x in hist)
