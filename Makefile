@@ -17,26 +17,18 @@ setup: $(VENV)/.stamp
 setup42: $(VENV42)/.stamp
 setup45: $(VENV45)/.stamp
 
-$(VENV)/.stamp: requirements.txt
-	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -r requirements.txt
-	$(PY) tools/dev_link.py $(VENV)
-	touch $@
-
-$(VENV42)/.stamp: requirements-blender42.txt
-	$(PYTHON) -m venv $(VENV42)
-	$(PY42) -m pip install -q --upgrade pip
-	$(PY42) -m pip install -q -r requirements-blender42.txt
-	$(PY42) tools/dev_link.py $(VENV42)
-	touch $@
-
-$(VENV45)/.stamp: requirements-blender45.txt
-	$(PYTHON) -m venv $(VENV45)
-	$(PY45) -m pip install -q --upgrade pip
-	$(PY45) -m pip install -q -r requirements-blender45.txt
-	$(PY45) tools/dev_link.py $(VENV45)
-	touch $@
+# One venv per Blender version: $(1) the folder, $(2) its pinned requirements.
+define venv_rule
+$(1)/.stamp: $(2)
+	$(PYTHON) -m venv $(1)
+	$(1)/bin/python -m pip install -q --upgrade pip
+	$(1)/bin/python -m pip install -q -r $(2)
+	$(1)/bin/python tools/dev_link.py $(1)
+	touch $$@
+endef
+$(eval $(call venv_rule,$(VENV),requirements.txt))
+$(eval $(call venv_rule,$(VENV42),requirements-blender42.txt))
+$(eval $(call venv_rule,$(VENV45),requirements-blender45.txt))
 
 test: setup setup42 setup45
 	$(PY) -m pytest -q tests

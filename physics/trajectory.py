@@ -119,32 +119,28 @@ class Trajectory:
             out[mask] = kin.theta_h(self.qpos[mask], hand)
         return out
 
-    def _grasp_hand_mask(self, hand: str) -> np.ndarray:
-        return np.array([h != hand for h in self.reference_hand])
+    def _per_grasping_hand(self, fn) -> np.ndarray:
+        """``fn(qpos, hand, target_xz)`` over the samples, for the grasping (non-reference) hand
+        and the current target; NaN where there is no target."""
+        out = np.full(len(self), np.nan)
+        has_target = self.target_holder >= 0
+        target = self.holder_xz[np.where(has_target, self.target_holder, 0)]
+        for hand in ("L", "R"):
+            mask = np.array([h != hand for h in self.reference_hand], dtype=bool) & has_target
+            if mask.any():
+                out[mask] = fn(self.qpos[mask], hand, target[mask])
+        return out
 
     @property
     def d_gt_m(self) -> np.ndarray:
         """Distance from the grasping palm to the target holder (NaN when there is no target)."""
-        out = np.full(len(self), np.nan)
-        has_target = self.target_holder >= 0
-        target = self.holder_xz[np.where(has_target, self.target_holder, 0)]
-        for hand in ("L", "R"):
-            mask = self._grasp_hand_mask(hand) & has_target
-            if mask.any():
-                out[mask] = np.linalg.norm(kin.palm_pos(self.qpos[mask], self.params, hand) - target[mask], axis=-1)
-        return out
+        return self._per_grasping_hand(
+            lambda q, hand, t: np.linalg.norm(kin.palm_pos(q, self.params, hand) - t, axis=-1))
 
     @property
     def alpha_rad(self) -> np.ndarray:
         """Signed angle GST at the shoulder, grasping arm to target (NaN without a target)."""
-        out = np.full(len(self), np.nan)
-        has_target = self.target_holder >= 0
-        target = self.holder_xz[np.where(has_target, self.target_holder, 0)]
-        for hand in ("L", "R"):
-            mask = self._grasp_hand_mask(hand) & has_target
-            if mask.any():
-                out[mask] = kin.alpha(self.qpos[mask], self.params, hand, target[mask])
-        return out
+        return self._per_grasping_hand(lambda q, hand, t: kin.alpha(q, self.params, hand, t))
 
     def time_over_joint_speed_limit_s(self) -> float:
         """Time (s) during which a shoulder turns faster than ``params.max_joint_speed_rad_s``.
