@@ -209,12 +209,4 @@ class BRACHIATION_OT_restore_bake(Operator):
 
 CLASSES = (BRACHIATION_OT_simulate_bake, BRACHIATION_OT_restore_bake)
 
-
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -48,12 +48,4 @@ class BRACHIATION_OT_add_default_torque(Operator):
 
 CLASSES = (BRACHIATION_OT_add_default_torque,)
 
-
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

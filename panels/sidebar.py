@@ -193,12 +193,4 @@ CLASSES = (BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_midlev
            BRACHIATION_PT_highlevel, BRACHIATION_PT_torque,
            BRACHIATION_PT_bake, BRACHIATION_PT_results)
 
-
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)
