@@ -5,7 +5,9 @@ Blender enables it (``bl_ext.dev.brachiation``):
    against per-key ``keyframe_insert`` for the same keys: 9 channels (location, rotation,
    scale) x 241 frames (a 10 s clip at 24 fps) on one object.  Both end with the same keys (the
    bench checks it).  The ratio is per-key time over bulk time; target at least 20x.  Medians of
-   interleaved repeats, process CPU time (the machine is shared).
+   interleaved repeats, CPU time of the calling thread (``time.thread_time``): robust to a shared
+   machine, and it leaves out Blender's own worker threads, which are still busy right after
+   ``read_homefile`` (process CPU time charged them to whichever side ran first).
 2. The total headless bake of a 10 s clip at 24 fps (frames 1..241): the demo spec
    (demo/low_spec.json, the low-level demo) with a longer frame range, run through the command handler
    (``brachiation bake``, no preview render), split into building the scene, physics, Blender
@@ -60,17 +62,17 @@ def _bulk(bpy, compat, fcurve_io, values):
     obj = bpy.data.objects.new("bulk", None)
     bpy.context.scene.collection.objects.link(obj)
     frames = list(range(1, FRAMES + 1))
-    t0 = time.process_time()
+    t0 = time.thread_time()
     for (path, index), v in values.items():
         fc = compat.ensure_fcurve(obj, path, index, "Bench")
         fcurve_io.write_keys(fc, frames, v, interpolation='LINEAR')
-    return time.process_time() - t0, obj
+    return time.thread_time() - t0, obj
 
 
 def _per_key(bpy, values):
     obj = bpy.data.objects.new("per_key", None)
     bpy.context.scene.collection.objects.link(obj)
-    t0 = time.process_time()
+    t0 = time.thread_time()
     for (path, index), v in values.items():
         prop = getattr(obj, path)
         for k in range(FRAMES):
@@ -79,7 +81,7 @@ def _per_key(bpy, values):
     for fc in _fcurves(obj):
         for kp in fc.keyframe_points:
             kp.interpolation = 'LINEAR'
-    return time.process_time() - t0, obj
+    return time.thread_time() - t0, obj
 
 
 def _fcurves(obj):
