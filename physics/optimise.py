@@ -132,6 +132,10 @@ class OptimiserConfig:
     # when a swing fails, retry it warm-started from the mid-level controller's curve from there
     midlevel_fallback: bool = False
     swing_retries: int = 2                # a failed swing is retried (fresh CMA-ES samples)
+    # when every try of a swing fails, the previous grasp may be what doomed it (the released arm
+    # left heading for its stop): go back to the previous swing's start and redo that swing, up
+    # to this many times per run
+    max_backtracks: int = 3
     midlevel_max_s: float = 8.0
 
     def __post_init__(self) -> None:
@@ -347,6 +351,7 @@ class OptimiseResult:
     nthread: int
     message: str = ""
     constraints: Dict[str, object] = field(default_factory=dict)
+    backtracks: int = 0   # swings redone because the swing after them found no feasible curve
 
     def objective_history(self) -> List[Dict[str, object]]:
         """Per-state objective history for REPORT.json."""
@@ -361,6 +366,7 @@ class OptimiseResult:
         return {"controller": "high", "success": self.success, "seed": self.seed, "nthread": self.nthread,
                 "wall_time_s": self.wall_time_s, "first_grasp_wall_time_s": self.first_grasp_wall_time_s,
                 "evaluations": self.evaluations, "message": self.message, "constraints": self.constraints,
+                "backtracks": self.backtracks,
                 "grasps": [e.as_dict() for e in self.grasps],
                 "objective_history": self.objective_history(), "keys": self.keys.as_dict()}
 
@@ -772,10 +778,13 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
     first_grasp_wall = None
     message = ""
     prev_swing = None  # (keys, t_start, hand) of the previous successful swing
+    done = []  # per grasped swing, what to restore to redo it: (simulator state, committed, prev_swing)
+    backtracks = 0
     with BatchEvaluator(sim.model, nthread) as ev:
         prob = _Problem(params, holders, settings, cfg, ev, rng, progress, cancel, t_wall0)
         while len(grasps) < wanted and sim.target is not None:
             swing_start = snapshot(sim)
+            before = (_save_sim(sim), committed, prev_swing)
             warm = warm_abs
             if use_previous and prev_swing is not None:
                 pk, pt0, phand = prev_swing
@@ -793,10 +802,18 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
                 ok, keys, msg = _optimise_one_swing(prob, sim, swing_start, committed, w)
                 if ok or prob.over_budget():
                     break
+            if not ok and done and backtracks < cfg.max_backtracks and not prob.over_budget():
+                # redo the previous swing (fresh samples: the generator has moved on)
+                backtracks += 1
+                saved, committed, prev_swing = done.pop()
+                _restore_sim(sim, saved)
+                grasps.pop()
+                continue
             if not ok:
                 message = msg
                 committed = keys
                 break
+            done.append(before)
             committed = keys
             grasps.append(sim.events[-1] if sim.events[-1].type == "grasp" else
                           [e for e in sim.events if e.type == "grasp"][-1])
@@ -821,7 +838,7 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
     return OptimiseResult(success=success, torque=torque, keys=final, trajectory=traj, grasps=vgrasps,
                           states=records, evaluations=evaluations, wall_time_s=time.perf_counter() - t_wall0,
                           first_grasp_wall_time_s=first_grasp_wall, seed=seed, nthread=nthread, message=message,
-                          constraints=constraints)
+                          constraints=constraints, backtracks=backtracks)
 
 
 def clone_simulator(sim: Simulator) -> Simulator:
@@ -935,20 +952,30 @@ def _verify_grasp(prob: _Problem, sim: Simulator, keys: TorqueKeys, t_grasp: flo
     def grasped(s):
         return any(e.type == "grasp" for e in s.events[n_before:])
 
-    # rewind point in case the grasp does not fire
-    import mujoco
-    saved = (sim.data.qpos.copy(), sim.data.qvel.copy(), sim.data.eq_active.copy(), sim.data.mocap_pos.copy(),
-             dict(sim.holding), sim.target, sim.time_s, list(sim.events), sim.primary_hand, sim.last_holder,
-             dict(sim._miss_latched), sim.impact_loss_j)
+    saved = _save_sim(sim)  # rewind point in case the grasp does not fire
     sim.run(torque, duration, stop=grasped)
     ok = any(e.type == "grasp" and e.holder == target for e in sim.events[n_before:])
     if not ok:
-        (qp, qv, eq, mp, holding, tgt, t, events, ph, lh, latch, loss) = saved
-        sim.data.qpos[:] = qp; sim.data.qvel[:] = qv; sim.data.eq_active[:] = eq; sim.data.mocap_pos[:] = mp
-        sim.holding, sim.target, sim.time_s, sim.events = holding, tgt, t, events
-        sim.primary_hand, sim.last_holder, sim._miss_latched, sim.impact_loss_j = ph, lh, latch, loss
-        mujoco.mj_forward(sim.model, sim.data)
+        _restore_sim(sim, saved)
     return ok
+
+
+def _save_sim(sim: Simulator) -> tuple:
+    """Everything :func:`_restore_sim` needs to put ``sim`` back in this state."""
+    d = sim.data
+    return (d.qpos.copy(), d.qvel.copy(), d.eq_active.copy(), d.mocap_pos.copy(), float(d.time),
+            dict(sim.holding), sim.target, sim.time_s, list(sim.events), sim.primary_hand, sim.last_holder,
+            dict(sim._miss_latched), sim.impact_loss_j)
+
+
+def _restore_sim(sim: Simulator, saved: tuple) -> None:
+    import mujoco
+    (qp, qv, eq, mp, t_data, holding, tgt, t, events, ph, lh, latch, loss) = saved
+    d = sim.data
+    d.qpos[:] = qp; d.qvel[:] = qv; d.eq_active[:] = eq; d.mocap_pos[:] = mp; d.time = t_data
+    sim.holding, sim.target, sim.time_s, sim.events = dict(holding), tgt, t, list(events)
+    sim.primary_hand, sim.last_holder, sim._miss_latched, sim.impact_loss_j = ph, lh, dict(latch), loss
+    mujoco.mj_forward(sim.model, d)
 
 
 __all__ = ["clone_simulator", "midlevel_curve", "SingleSwingSetup", "single_swing_setup", "constraint_report", "OptimiserConfig", "OptimiseResult", "StateRecord", "TorqueKeys", "CMAES", "eval_keys", "optimise",

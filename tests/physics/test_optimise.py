@@ -134,3 +134,48 @@ def test_fcurve_keys_reproduce_the_curve():
         np.testing.assert_allclose(out, ref[:, j], atol=1e-9)
     # within the limit whenever the keys are
     assert np.abs(ref).max() <= 10.0 + 1e-12
+
+
+def _fake_swings(monkeypatch, fail_calls):
+    """Replace the per-swing search with a stand-in: a swing is 0.25 s of zero torque, then a
+    grasp event; the calls numbered in ``fail_calls`` fail.  Returns the list of calls, each
+    (simulator time, qpos, target holder) as the swing saw them."""
+    calls = []
+
+    def one_swing(prob, sim, snap, committed, warm):
+        calls.append((sim.time_s, sim.data.qpos.copy(), sim.target))
+        if len(calls) - 1 in fail_calls:
+            return False, committed, "stand-in failure"
+        target = sim.target
+        sim.run(None, 0.25)
+        sim.events.append(physics.Event(sim.time_s, "grasp", "R", target))
+        sim.target = target + 1 if target + 1 < sim.holders.count else None
+        return True, committed.extended([sim.time_s], np.zeros((1, 2)), "GRP"), ""
+
+    monkeypatch.setattr(op, "_optimise_one_swing", one_swing)
+    return calls
+
+
+def test_a_failed_swing_backtracks_to_the_previous_swing_start(monkeypatch):
+    """Every try of swing 2 fails once: the optimiser restores the simulator to swing 1's start,
+    redoes swing 1, then swing 2 again (which now succeeds)."""
+    holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)))
+    cfg = op.OptimiserConfig(swing_retries=2, max_backtracks=3)
+    calls = _fake_swings(monkeypatch, fail_calls={1, 2, 3})  # swing 2's three tries
+    r = op.optimise(PARAMS, holders, start=SETUP.start, config=cfg, seed=0, nthread=1)
+    assert r.backtracks == 1 and r.report()["backtracks"] == 1
+    times = [c[0] for c in calls]
+    assert times == pytest.approx([0.0, 0.25, 0.25, 0.25, 0.0, 0.25], abs=1e-9)
+    assert [c[2] for c in calls] == [1, 2, 2, 2, 1, 2]
+    np.testing.assert_array_equal(calls[4][1], calls[0][1])  # the same state as the first try
+    np.testing.assert_allclose(calls[5][1], calls[1][1], atol=1e-12)  # and deterministic after it
+
+
+def test_backtracking_is_bounded(monkeypatch):
+    holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)))
+    cfg = op.OptimiserConfig(swing_retries=0, max_backtracks=2)
+    calls = _fake_swings(monkeypatch, fail_calls={1, 3, 5})  # swing 2 fails every time
+    r = op.optimise(PARAMS, holders, start=SETUP.start, config=cfg, seed=0, nthread=1)
+    assert r.backtracks == 2 and not r.success
+    assert r.message == "stand-in failure"
+    assert len(calls) == 6
