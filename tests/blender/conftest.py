@@ -70,6 +70,40 @@ class _Modules:
 
 
 @pytest.fixture
+def write_json(tmp_path):
+    """``write_json(name, data)``: ``data`` as JSON in the test's tmp_path; returns the path."""
+    import json
+
+    def write(name, data):
+        path = tmp_path / name
+        path.write_text(json.dumps(data))
+        return str(path)
+    return write
+
+
+@pytest.fixture
+def run_cli(mods, capsys):
+    """``run_cli(*argv)`` runs the ``brachiation`` command handler in-process and returns
+    ``(exit status, stdout, stderr)``."""
+    def run(*argv):
+        rc = mods.cli.handle([str(a) for a in argv])
+        captured = capsys.readouterr()
+        return rc, captured.out, captured.err
+    return run
+
+
+@pytest.fixture
+def error_line():
+    """``error_line(stderr)``: asserts stderr is one ``brachiation: error: ...`` line, returns it."""
+    def one(err):
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert len(lines) == 1, f"expected one stderr line, got {lines!r}"
+        assert lines[0].startswith("brachiation: error: "), lines
+        return lines[0]
+    return one
+
+
+@pytest.fixture
 def mods(ext):
     """``mods.rig``, ``mods.holders``, ``mods.bake``, ... ``mods.physics``."""
     return _Modules()

@@ -19,11 +19,6 @@ SHORT_FRAME_END = 41  # 1.67 s at 24 fps: past the demo's first grasp (about 1.0
 
 
 @pytest.fixture
-def cli(mods):
-    return mods.cli
-
-
-@pytest.fixture
 def demo_spec():
     with open(DEMO_SPEC, encoding="utf-8") as handle:
         return json.load(handle)
@@ -36,30 +31,12 @@ def short_spec(demo_spec):
     return spec
 
 
-def _write(tmp_path, name, data):
-    path = tmp_path / name
-    path.write_text(json.dumps(data))
-    return str(path)
-
-
-def _run(cli, capsys, *argv):
-    rc = cli.handle([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return rc, captured.out, captured.err
-
-
-def _single_error_line(err):
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1, f"expected one stderr line, got {lines!r}"
-    assert lines[0].startswith("brachiation: error: ")
-    return lines[0]
-
-
-def test_handler_bakes_spec_and_writes_valid_report(cli, mods, capsys, tmp_path, short_spec):
-    spec = _write(tmp_path, "spec.json", short_spec)
+def test_handler_bakes_spec_and_writes_valid_report(mods, tmp_path, short_spec,
+                                                    write_json, run_cli):
+    spec = write_json("spec.json", short_spec)
     out, report_path = tmp_path / "out" / "baked.blend", tmp_path / "out" / "report.json"
-    rc, stdout, err = _run(cli, capsys, "bake", "--spec", spec, "--controller", "low",
-                           "--out", out, "--report", report_path)
+    rc, stdout, err = run_cli("bake", "--spec", spec, "--controller", "low",
+                              "--out", out, "--report", report_path)
     assert rc == 0, err
     assert "grasp" in stdout and out.is_file() and report_path.is_file()
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp files left
@@ -141,15 +118,15 @@ def test_handler_bakes_spec_and_writes_valid_report(cli, mods, capsys, tmp_path,
     assert [h.name for h in mods.holders.find_holders(bpy.context.scene)]
 
 
-def test_blend_input_bakes_the_files_torque_curves(cli, capsys, tmp_path, short_spec):
-    spec = _write(tmp_path, "spec.json", short_spec)
+def test_blend_input_bakes_the_files_torque_curves(tmp_path, short_spec, write_json, run_cli):
+    spec = write_json("spec.json", short_spec)
     first = tmp_path / "first.blend"
-    rc, _, err = _run(cli, capsys, "bake", "--spec", spec, "--out", first,
-                      "--report", tmp_path / "first.json")
+    rc, _, err = run_cli("bake", "--spec", spec, "--out", first,
+                         "--report", tmp_path / "first.json")
     assert rc == 0, err
     # Blender passes the .blend positionally; --controller defaults to the rig's setting (low).
-    rc, _, err = _run(cli, capsys, "bake", first, "--out", tmp_path / "second.blend",
-                      "--report", tmp_path / "second.json")
+    rc, _, err = run_cli("bake", first, "--out", tmp_path / "second.blend",
+                         "--report", tmp_path / "second.json")
     assert rc == 0, err
     a = json.loads((tmp_path / "first.json").read_text())
     b = json.loads((tmp_path / "second.json").read_text())
@@ -158,15 +135,15 @@ def test_blend_input_bakes_the_files_torque_curves(cli, capsys, tmp_path, short_
     assert b["frames"]["shoulder_x_m"] == pytest.approx(a["frames"]["shoulder_x_m"], abs=1e-9)
     # The file Blender loaded before running the command (blender --background FILE --command).
     bpy.ops.wm.open_mainfile(filepath=str(first))
-    rc, _, err = _run(cli, capsys, "bake", "--out", tmp_path / "third.blend",
-                      "--report", tmp_path / "third.json")
+    rc, _, err = run_cli("bake", "--out", tmp_path / "third.blend",
+                         "--report", tmp_path / "third.json")
     assert rc == 0, err
     c = json.loads((tmp_path / "third.json").read_text())
     assert c["inputs"]["blend"] == str(first)
     assert c["frames"]["shoulder_x_m"] == pytest.approx(a["frames"]["shoulder_x_m"], abs=1e-9)
     # Free swing of the same file: no torque, so no grasp of holder 1.
-    rc, _, err = _run(cli, capsys, "bake", "--blend", first, "--controller", "free",
-                      "--out", tmp_path / "free.blend", "--report", tmp_path / "free.json")
+    rc, _, err = run_cli("bake", "--blend", first, "--controller", "free",
+                         "--out", tmp_path / "free.blend", "--report", tmp_path / "free.json")
     assert rc == 0, err
     c = json.loads((tmp_path / "free.json").read_text())
     assert c["controller"] == "free" and c["summary"]["holders_reached"] == []
@@ -215,20 +192,21 @@ BAD_SPECS = [
 
 @pytest.mark.parametrize("path,value,message", BAD_SPECS, ids=[m[0][0] + str(i)
                                                                for i, m in enumerate(BAD_SPECS)])
-def test_bad_spec_fails_with_one_line_naming_the_field(cli, capsys, tmp_path, short_spec,
-                                                        path, value, message):
-    spec = _write(tmp_path, "bad.json", _mutate(short_spec, path, value))
+def test_bad_spec_fails_with_one_line_naming_the_field(tmp_path, short_spec, path, value, message,
+                                                       write_json, run_cli, error_line):
+    spec = write_json("bad.json", _mutate(short_spec, path, value))
     out = tmp_path / "out.blend"
-    rc, _, err = _run(cli, capsys, "bake", "--spec", spec, "--out", out,
-                      "--report", tmp_path / "r.json", "--render", tmp_path / "p.png")
+    rc, _, err = run_cli("bake", "--spec", spec, "--out", out,
+                         "--report", tmp_path / "r.json", "--render", tmp_path / "p.png")
     assert rc != 0
     import re
-    assert re.search(message, _single_error_line(err)), err
+    assert re.search(message, error_line(err)), err
     assert list(tmp_path.iterdir()) == [tmp_path / "bad.json"]  # no OUT.blend, nothing else
 
 
-def test_bad_arguments_and_files_fail_cleanly(cli, capsys, tmp_path, short_spec):
-    spec = _write(tmp_path, "spec.json", short_spec)
+def test_bad_arguments_and_files_fail_cleanly(tmp_path, short_spec, write_json,
+                                              run_cli, error_line):
+    spec = write_json("spec.json", short_spec)
     cases = [
         (["bake", "--spec", spec, "--report", tmp_path / "r.json"], "required: --out"),
         (["bake", "--spec", spec, "--out", tmp_path / "o.blend", "--report", tmp_path / "r.json",
@@ -245,17 +223,18 @@ def test_bad_arguments_and_files_fail_cleanly(cli, capsys, tmp_path, short_spec)
     cases.append((["bake", "--spec", tmp_path / "broken.json", "--out", tmp_path / "o.blend",
                    "--report", tmp_path / "r.json"], "is not valid JSON"))
     for argv, needle in cases:
-        rc, _, err = _run(cli, capsys, *argv)
+        rc, _, err = run_cli(*argv)
         assert rc == 2, (argv, err)
-        assert needle in _single_error_line(err), err
+        assert needle in error_line(err), err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.json", "spec.json"]
 
 
-def test_deleted_holder_in_blend_fails_cleanly(cli, mods, capsys, tmp_path, short_spec):
-    spec = _write(tmp_path, "spec.json", short_spec)
+def test_deleted_holder_in_blend_fails_cleanly(mods, tmp_path, short_spec, write_json,
+                                               run_cli, error_line):
+    spec = write_json("spec.json", short_spec)
     baked = tmp_path / "baked.blend"
-    rc, _, err = _run(cli, capsys, "bake", "--spec", spec, "--out", baked,
-                      "--report", tmp_path / "r.json")
+    rc, _, err = run_cli("bake", "--spec", spec, "--out", baked,
+                         "--report", tmp_path / "r.json")
     assert rc == 0, err
     bpy.ops.wm.open_mainfile(filepath=str(baked))
     scene = bpy.context.scene
@@ -264,14 +243,14 @@ def test_deleted_holder_in_blend_fails_cleanly(cli, mods, capsys, tmp_path, shor
     broken = tmp_path / "broken.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(broken))
     out = tmp_path / "out.blend"
-    rc, _, err = _run(cli, capsys, "bake", broken, "--out", out, "--report", tmp_path / "r2.json")
+    rc, _, err = run_cli("bake", broken, "--out", out, "--report", tmp_path / "r2.json")
     assert rc == 2
-    assert "1 holder(s); at least two" in _single_error_line(err)
+    assert "1 holder(s); at least two" in error_line(err)
     assert not out.exists() and not (tmp_path / "r2.json").exists()
     # A spec on top of a file that already has a rig is refused too.
-    rc, _, err = _run(cli, capsys, "bake", baked, "--spec", spec, "--out", out,
-                      "--report", tmp_path / "r2.json")
-    assert rc == 2 and "already has a brachiation rig" in _single_error_line(err)
+    rc, _, err = run_cli("bake", baked, "--spec", spec, "--out", out,
+                         "--report", tmp_path / "r2.json")
+    assert rc == 2 and "already has a brachiation rig" in error_line(err)
     assert not out.exists()
 
 
@@ -281,7 +260,7 @@ def test_demo_spec_is_valid(mods, demo_spec):
     assert spec.fps == 24 and spec.frame_end > spec.frame_start
 
 
-def test_python_m_brachiation_subprocess(tmp_path, short_spec):
+def test_python_m_brachiation_subprocess(tmp_path, short_spec, write_json, error_line):
     """``python -m brachiation`` (root __main__.py) enables the extension as Blender does and
     runs the same handler: here with a render, and once failing."""
     link_parent = tmp_path / "src"
@@ -289,7 +268,7 @@ def test_python_m_brachiation_subprocess(tmp_path, short_spec):
     os.symlink(REPO_ROOT, link_parent / "brachiation", target_is_directory=True)
     env = dict(os.environ, PYTHONPATH=str(link_parent))
     env.pop("BLENDER_USER_RESOURCES", None)
-    spec = _write(tmp_path, "spec.json", short_spec)
+    spec = write_json("spec.json", short_spec)
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, "-m", "brachiation", "bake", "--spec", spec, "--controller", "low",
@@ -304,18 +283,19 @@ def test_python_m_brachiation_subprocess(tmp_path, short_spec):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert (out / "demo.blend").read_bytes()[:4] in (b"BLEN", b"\x28\xb5\x2f\xfd")  # plain, zstd
 
-    bad = _write(tmp_path, "bad.json", _mutate(short_spec, ("holders", 2, 1), "a"))
+    bad = write_json("bad.json", _mutate(short_spec, ("holders", 2, 1), "a"))
     proc = subprocess.run(
         [sys.executable, "-m", "brachiation", "bake", "--spec", bad, "--out", out / "bad.blend",
          "--report", out / "bad.json"],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    assert _single_error_line(proc.stderr) == \
+    assert error_line(proc.stderr) == \
         'brachiation: error: spec.holders[2][1]: expected a number, got "a"'
     assert not (out / "bad.blend").exists()
 
 
-def test_late_failure_leaves_no_output(cli, mods, capsys, tmp_path, short_spec, monkeypatch):
+def test_late_failure_leaves_no_output(mods, tmp_path, short_spec, monkeypatch,
+                                       write_json, run_cli, error_line):
     """A failure after the physics ran and OUT.blend went to its temporary file (here the preview
     render) still leaves no output at all."""
     out, report, png = tmp_path / "o" / "out.blend", tmp_path / "o" / "r.json", tmp_path / "o" / "p.png"
@@ -324,7 +304,7 @@ def test_late_failure_leaves_no_output(cli, mods, capsys, tmp_path, short_spec, 
         raise mods.errors.BrachiationError("preview render failed: no GPU backend (test)")
 
     monkeypatch.setattr(mods.preview, "render_preview", broken_render)
-    rc, _, err = _run(cli, capsys, "bake", "--spec", _write(tmp_path, "spec.json", short_spec),
-                      "--out", out, "--report", report, "--render", png)
-    assert rc == 2 and _single_error_line(err).endswith("no GPU backend (test)")
+    rc, _, err = run_cli("bake", "--spec", write_json("spec.json", short_spec),
+                         "--out", out, "--report", report, "--render", png)
+    assert rc == 2 and error_line(err).endswith("no GPU backend (test)")
     assert list((tmp_path / "o").iterdir()) == []

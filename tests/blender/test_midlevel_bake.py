@@ -254,29 +254,11 @@ def _spec(**controller):
             "fps": FPS, "frame_start": 1, "frame_end": 1 + 10 * FPS}
 
 
-def _write(tmp_path, name, data):
-    path = tmp_path / name
-    path.write_text(json.dumps(data))
-    return str(path)
-
-
-def _run(cli, capsys, *argv):
-    rc = cli.handle([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return rc, captured.out, captured.err
-
-
-def _one_error(err):
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("brachiation: error: "), lines
-    return lines[0]
-
-
-def test_cli_mid_writes_a_valid_report(mods, capsys, tmp_path):
-    spec = _write(tmp_path, "spec.json", _spec(torque_tolerance_nm=0.5, grp_d_gt_m=0.25))
+def test_cli_mid_writes_a_valid_report(mods, tmp_path, write_json, run_cli):
+    spec = write_json("spec.json", _spec(torque_tolerance_nm=0.5, grp_d_gt_m=0.25))
     out, report = tmp_path / "mid.blend", tmp_path / "mid.json"
-    rc, stdout, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid",
-                           "--out", out, "--report", report)
+    rc, stdout, err = run_cli("bake", "--spec", spec, "--controller", "mid",
+                              "--out", out, "--report", report)
     assert rc == 0, err
     r = json.loads(report.read_text())
     assert r["controller"] == "mid" and r["summary"]["holders_reached"] == [1, 2]
@@ -298,13 +280,13 @@ def test_cli_mid_writes_a_valid_report(mods, capsys, tmp_path):
     assert "GRP" in {mk.name for mk in bpy.context.scene.timeline_markers}
 
 
-def test_cli_mid_low_with_a_refinement_file(mods, capsys, tmp_path):
-    spec = _write(tmp_path, "spec.json", _spec())
-    refine = _write(tmp_path, "refine.json", {"edits": [
-        {"hand": "L", "key": 2, "add_nm": 3.0}, {"hand": "R", "key": 3, "set_nm": 0.0}]})
+def test_cli_mid_low_with_a_refinement_file(mods, tmp_path, write_json, run_cli, error_line):
+    spec = write_json("spec.json", _spec())
+    refine = write_json("refine.json", {"edits": [
+            {"hand": "L", "key": 2, "add_nm": 3.0}, {"hand": "R", "key": 3, "set_nm": 0.0}]})
     out, report = tmp_path / "ml.blend", tmp_path / "ml.json"
-    rc, stdout, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
-                           "--refine", refine, "--out", out, "--report", report)
+    rc, stdout, err = run_cli("bake", "--spec", spec, "--controller", "mid-low",
+                              "--refine", refine, "--out", out, "--report", report)
     assert rc == 0, err
     r = json.loads(report.read_text())
     assert r["controller"] == "mid-low"
@@ -319,26 +301,26 @@ def test_cli_mid_low_with_a_refinement_file(mods, capsys, tmp_path):
 
     # without edits the low-level replay follows the controller over the first swing
     report0 = tmp_path / "ml0.json"
-    rc, stdout, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
-                           "--out", tmp_path / "ml0.blend", "--report", report0)
+    rc, stdout, err = run_cli("bake", "--spec", spec, "--controller", "mid-low",
+                              "--out", tmp_path / "ml0.blend", "--report", report0)
     assert rc == 0, err
     r0 = json.loads(report0.read_text())
     assert r0["ml_replay"]["max_palm_error_first_swing_m"] < 0.01
     assert r0["refine"]["edits"] == [] and 1 in r0["summary"]["holders_reached"]
     # a bad key in the refinement file: one line naming the edit, nothing written
-    bad = _write(tmp_path, "refine_bad.json", {"edits": [{"hand": "R", "key": 100000, "add_nm": 1.0}]})
-    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
-                      "--refine", bad, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
-    assert rc == 2 and "refine.edits[0].key: no key 100000" in _one_error(err)
+    bad = write_json("refine_bad.json", {"edits": [{"hand": "R", "key": 100000, "add_nm": 1.0}]})
+    rc, _, err = run_cli("bake", "--spec", spec, "--controller", "mid-low",
+                         "--refine", bad, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
+    assert rc == 2 and "refine.edits[0].key: no key 100000" in error_line(err)
     assert not (tmp_path / "bad.blend").exists() and not (tmp_path / "bad.json").exists()
-    bad = _write(tmp_path, "refine_bad2.json", {"edits": [{"hand": "L", "time_s": 0.3001, "add_nm": 1.0,
-                                                    "set_nm": 2.0}]})
-    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid-low",
-                      "--refine", bad, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
-    assert rc == 2 and "exactly one of set_nm or add_nm" in _one_error(err)
-    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", spec, "--controller", "mid",
-                      "--refine", refine, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
-    assert rc == 2 and "only with --controller mid-low" in _one_error(err)
+    bad = write_json("refine_bad2.json", {"edits": [{"hand": "L", "time_s": 0.3001, "add_nm": 1.0,
+                                                        "set_nm": 2.0}]})
+    rc, _, err = run_cli("bake", "--spec", spec, "--controller", "mid-low",
+                         "--refine", bad, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
+    assert rc == 2 and "exactly one of set_nm or add_nm" in error_line(err)
+    rc, _, err = run_cli("bake", "--spec", spec, "--controller", "mid",
+                         "--refine", refine, "--out", tmp_path / "bad.blend", "--report", tmp_path / "bad.json")
+    assert rc == 2 and "only with --controller mid-low" in error_line(err)
 
 
 @pytest.mark.parametrize("field, value, message", [
@@ -355,13 +337,13 @@ def test_spec_mid_fields_are_validated_by_name(mods, field, value, message):
     assert message in str(err.value)
 
 
-def test_unreachable_holder_fails_cleanly(mods, capsys, tmp_path):
+def test_unreachable_holder_fails_cleanly(mods, tmp_path, write_json, run_cli, error_line):
     # in a spec: named by the spec check
     spec = _spec()
     spec["holders"] = [[0.0, 2.0], [0.9, 2.0], [2.4, 2.0]]
-    rc, _, err = _run(mods.cli, capsys, "bake", "--spec", _write(tmp_path, "far.json", spec),
-                      "--out", tmp_path / "far.blend", "--report", tmp_path / "far.json")
-    assert rc == 2 and "spec.holders[2]" in _one_error(err) and "reach" in err
+    rc, _, err = run_cli("bake", "--spec", write_json("far.json", spec),
+                         "--out", tmp_path / "far.blend", "--report", tmp_path / "far.json")
+    assert rc == 2 and "spec.holders[2]" in error_line(err) and "reach" in err
     # in a .blend (no spec check): the mid-level traverse reports it after grasping holder 1
     scene = bpy.context.scene
     scene.render.fps, scene.frame_start, scene.frame_end = FPS, 1, 1 + 10 * FPS
@@ -373,9 +355,9 @@ def test_unreachable_holder_fails_cleanly(mods, capsys, tmp_path):
     rig.brachiation.controller = 'mid'
     blend = str(tmp_path / "far_scene.blend")
     bpy.ops.wm.save_as_mainfile(filepath=blend)
-    rc, _, err = _run(mods.cli, capsys, "bake", blend, "--controller", "mid",
-                      "--out", tmp_path / "out.blend", "--report", tmp_path / "out.json")
-    line = _one_error(err)
+    rc, _, err = run_cli("bake", blend, "--controller", "mid",
+                         "--out", tmp_path / "out.blend", "--report", tmp_path / "out.json")
+    line = error_line(err)
     assert rc == 2 and "holder 2 is unreachable" in line and "nothing was baked" in line
     assert not (tmp_path / "out.blend").exists() and not (tmp_path / "out.json").exists()
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".out")]
