@@ -754,6 +754,21 @@ def constraint_report(traj: Trajectory, settings: Optional[SimSettings] = None,
     return out
 
 
+def _constraint_failures(c: Dict[str, object], margin_deg: float) -> str:
+    """The broken constraints of a :func:`constraint_report`, in words."""
+    out = []
+    if c["max_joint_speed_rad_s"] > c["joint_speed_cap_rad_s"] + 1e-9:
+        out.append(f"shoulder speed {c['max_joint_speed_rad_s']:.1f} rad/s over the cap {c['joint_speed_cap_rad_s']:g}")
+    if c["time_at_joint_limits_s"] > 0.0:
+        out.append(f"{c['time_at_joint_limits_s']:.3f} s within {margin_deg:g} deg of a shoulder stop")
+    if c["max_abs_torque_nm"] > c["torque_limit_nm"] + 1e-9:
+        out.append(f"torque {c['max_abs_torque_nm']:.1f} N m over the limit {c['torque_limit_nm']:g}")
+    fast = [v for v in c["grasp_palm_speeds_m_s"] if v > c["grasp_max_speed_m_s"]]
+    if fast:
+        out.append(f"grasp at {max(fast):.2f} m/s over the palm-speed limit {c['grasp_max_speed_m_s']:g}")
+    return "; ".join(out) or "none named"
+
+
 def _commit(prob: _Problem, snap: Snapshot, committed: TorqueKeys, times, values, state: str, t_end: float):
     """Committed keys up to ``t_end`` and the snapshot there (re-simulated with those keys).
 
@@ -862,6 +877,8 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
     if len(vgrasps) < len(grasps) and not message:
         message = f"verification grasped {len(vgrasps)} holders, the optimiser {len(grasps)}"
         success = False
+    if not constraints["feasible"] and not message:
+        message = "verification broke a constraint: " + _constraint_failures(constraints, cfg.joint_limit_margin_deg)
     return OptimiseResult(success=success, torque=torque, keys=final, trajectory=traj, grasps=vgrasps,
                           states=records, evaluations=evaluations, wall_time_s=time.perf_counter() - t_wall0,
                           first_grasp_wall_time_s=first_grasp_wall, seed=seed, nthread=nthread, message=message,

@@ -206,3 +206,14 @@ def test_prefix_feasibility_sees_a_violation_before_the_grp_alarm():
         assert 5 < first < n - 1
         assert prob.prefix_feasible(snap, committed, times, best, "SFU", first - 1)
         assert not prob.prefix_feasible(snap, committed, times, best, "SFU", first)
+
+
+def test_a_broken_constraint_is_named():
+    ok = {"max_joint_speed_rad_s": 14.0, "joint_speed_cap_rad_s": 15.0, "time_at_joint_limits_s": 0.0,
+          "max_abs_torque_nm": 40.0, "torque_limit_nm": 40.0, "grasp_palm_speeds_m_s": [1.2, 1.9],
+          "grasp_max_speed_m_s": 2.0}
+    assert op._constraint_failures(ok, 3.0) == "none named"
+    bad = dict(ok, time_at_joint_limits_s=0.05, max_joint_speed_rad_s=15.5, grasp_palm_speeds_m_s=[2.3])
+    msg = op._constraint_failures(bad, 3.0)
+    assert "0.050 s within 3 deg of a shoulder stop" in msg
+    assert "15.5 rad/s over the cap 15" in msg and "2.30 m/s" in msg and "torque" not in msg
