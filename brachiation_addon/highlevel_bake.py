@@ -51,7 +51,8 @@ WARM_STARTS = tuple(item[0].lower() for item in WARM_START_ITEMS)  # default pre
 
 #: OptimiserConfig fields the sidebar's High-level panel (and SPEC.json) expose, in that order.
 CONFIG_FIELDS = ("time_budget_s", "keys_per_state", "population", "max_generations",
-                 "grp_max_generations", "max_forward_swings", "swing_retries", "midlevel_fallback")
+                 "grp_max_generations", "max_forward_swings", "swing_retries", "max_backtracks",
+                 "midlevel_fallback")
 #: The bake's own settings (not OptimiserConfig fields).
 BAKE_FIELDS = ("seed", "warm_start", "threads", "max_grasps")
 

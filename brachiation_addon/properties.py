@@ -310,6 +310,10 @@ def _high_settings_class():
         "swing_retries": IntProperty(name="Swing Retries", default=d["swing_retries"], min=0,
                                      soft_max=10, description="A failed swing is retried this often "
                                      "(fresh samples)"),
+        "max_backtracks": IntProperty(name="Backtracks", default=d["max_backtracks"], min=0,
+                                      soft_max=10, description="When every try of a swing fails, "
+                                      "redo the swing before it (the grasp may be what doomed it); "
+                                      "at most this many times per bake"),
         "midlevel_fallback": BoolProperty(name="Mid-level Fallback", default=d["midlevel_fallback"],
                                           description="When a swing fails, retry it warm-started from "
                                           "the mid-level controller's curve"),

@@ -153,6 +153,9 @@ class OptimiserConfig:
         for name in ("min_key_gap_s", "sigma0", "max_state_s", "horizon_factor", "time_budget_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("swing_retries", "max_backtracks"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must not be negative, got {getattr(self, name)!r}")
 
 
 # -- torque curve representation -------------------------------------------------------------
@@ -649,13 +652,13 @@ class _Problem:
         self._record(name, snap, "", t_end, times, best, "E_K_j" if down else "E_P_j", t_wall)
         return best, times, t_end
 
-    def prefix_feasible(self, snap: Snapshot, committed: TorqueKeys, times, best, state: str, k: int) -> bool:
-        """Whether ``best`` (a state's best candidate from ``snap``) meets every constraint over
-        its first ``k`` steps."""
-        keys = committed.extended(times, best["values"], state)
-        q, v = best["qpos"][None, :k + 1], best["qvel"][None, :k + 1]
-        u = keys(self.step_times(snap, q.shape[1]))[None]
-        return bool(self.violations(q, v, u, np.array([k]))[0] <= 0)
+    def prefix_feasible(self, snap: Snapshot, keys: TorqueKeys, k: int) -> bool:
+        """Whether the curve ``keys`` from ``snap`` meets every constraint over ``k`` steps."""
+        if k <= 0:
+            return True
+        q, v, _ = self.advance(snap, keys, k)
+        u = keys(self.step_times(snap, k))[None]
+        return bool(self.violations(q[None], v[None], u, np.array([k - 1]))[0] <= 0)
 
     def energy_cap_j(self, snap: Snapshot) -> Optional[float]:
         """The swing states' energy cap (relative to the held holder), or None."""
@@ -968,7 +971,7 @@ def _optimise_one_swing(prob: _Problem, sim: Simulator, snap: Snapshot, committe
         sfu_best, sfu_times = best, times
         # GRP from the alarm keeps the SFU curve before it: only if that part is feasible (an
         # infeasible SFU may violate a constraint before the alarm, where GRP's check starts)
-        alarm_ok = best["feasible"] or k_g == 0 or prob.prefix_feasible(snap, committed, times, best, ss.SFU, k_g)
+        alarm_ok = best["feasible"] or prob.prefix_feasible(snap, keys_g, k_g)
         for attempt, (s0, k0) in (("alarm", (snap_g, keys_g)), ("whole-up-swing", (sfu_snap, sfu_keys))):
             if attempt == "alarm" and not alarm_ok:
                 continue

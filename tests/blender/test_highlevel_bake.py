@@ -20,8 +20,11 @@ import pytest
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 FPS = 24
-SMALL = dict(population=8, max_generations=6, grp_max_generations=20, max_forward_swings=1,
-             time_budget_s=40.0, swing_retries=2)
+#: The optimiser's default search with one forward swing (5 of 5 seeds grasp in 4-6 s on an idle
+#: 2-core machine).  A smaller search (population 8, 6 generations) grasped on one machine and
+#: on none of 5 seeds on another: the rollouts are chaotic enough that a search must not be
+#: sized to pass on one machine's floating-point rounding.
+SMALL = dict(max_forward_swings=1, time_budget_s=120.0, swing_retries=2)
 
 
 def _configure(rig, **over):

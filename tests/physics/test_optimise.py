@@ -187,25 +187,25 @@ def test_prefix_feasibility_sees_a_violation_before_the_grp_alarm():
     step where a shoulder passes the speed cap or comes within the margin of its stop."""
     settings = physics.SimSettings()
     sim = physics.Simulator(SETUP.params, SETUP.holders, settings, start=SETUP.start)
-    committed = op.TorqueKeys.single(0.0, np.zeros(2), "start")
-    times = np.array([0.1, 0.2])
-    values = np.full((2, 2), SETUP.params.torque_limit_nm)  # both shoulders flung one way
+    lim = SETUP.params.torque_limit_nm
+    keys = op.TorqueKeys(np.array([0.0, 0.1, 0.2]), np.array([[0.0, 0.0], [lim, lim], [lim, lim]]),
+                         ["start", "SFU", "SFU"])
+    n = 400
+    traj = physics.Simulator(SETUP.params, SETUP.holders, settings, start=SETUP.start).run(
+        keys.sampled(0.0, n * settings.timestep_s, settings.timestep_s), n * settings.timestep_s,
+        sample_dt_s=settings.timestep_s)
+    lo, hi = SETUP.params.shoulder_range_rad
+    margin = np.radians(TINY.joint_limit_margin_deg)
+    q, qd = traj.qpos[1:, 3:5], traj.qvel[1:, 3:5]  # after step 1, 2, ...
+    bad = ((q <= lo + margin) | (q >= hi - margin) | (np.abs(qd) > SETUP.params.max_joint_speed_rad_s))
+    first = int(np.flatnonzero(bad.any(axis=1))[0])  # index k: after step k + 1
+    assert 5 < first < n - 1
     with be.BatchEvaluator(sim.model, 1) as ev:
         prob = op._Problem(SETUP.params, SETUP.holders, settings, TINY, ev, np.random.default_rng(0),
                            None, None, 0.0)
         snap = be.snapshot(sim)
-        n = 400
-        u, qpos, qvel, _ = prob.rollout(snap, np.concatenate([committed.values_nm, values])[None],
-                                        np.append(committed.times_s, times), n)
-        best = {"values": values, "qpos": qpos[0], "qvel": qvel[0]}
-        lo, hi = SETUP.params.shoulder_range_rad
-        margin = np.radians(TINY.joint_limit_margin_deg)
-        q, qd = qpos[0, :, 3:5], qvel[0, :, 3:5]
-        bad = ((q <= lo + margin) | (q >= hi - margin) | (np.abs(qd) > SETUP.params.max_joint_speed_rad_s))
-        first = int(np.flatnonzero(bad.any(axis=1))[0])
-        assert 5 < first < n - 1
-        assert prob.prefix_feasible(snap, committed, times, best, "SFU", first - 1)
-        assert not prob.prefix_feasible(snap, committed, times, best, "SFU", first)
+        assert prob.prefix_feasible(snap, keys, first)
+        assert not prob.prefix_feasible(snap, keys, first + 1)
 
 
 def test_a_broken_constraint_is_named():
