@@ -137,13 +137,6 @@ class OptimiserConfig:
     # to this many times per run
     max_backtracks: int = 3
     midlevel_max_s: float = 8.0
-    # energy regulation of the swing states (an addition to Table 1, as in the mid-level
-    # controller): the energy relative to the held holder at a state's end above the target
-    # holder's grasp-pose energy + this margin is penalised (J of objective per J above); None
-    # leaves the paper's metrics unbounded.  Without it E_K is pumped far past what the grasp
-    # needs and the swing after the next grasp cannot keep the arms off their stops.
-    energy_cap_margin_j: Optional[float] = None
-    energy_over_weight: float = 2.0
 
     def __post_init__(self) -> None:
         if self.keys_per_state < 1:
@@ -620,7 +613,6 @@ class _Problem:
         z_ref = self.holder_xz[snap.holding_holder, 1]
         down = name in (ss.SFD, ss.SBD)
         look = int(round(cfg.lookahead_s / self.dt))
-        cap = self.energy_cap_j(snap)
 
         def score(u, qpos, qvel, vals, last_nm):
             K = qpos.shape[0]
@@ -640,9 +632,6 @@ class _Problem:
             # the next state could not recover from (a penalty, not a constraint)
             ahead = self.violations(qpos, qvel, u, np.minimum(end + look, n - 1)) - viol
             fit = fit + cfg.lookahead_weight * np.maximum(ahead, 0.0)
-            if cap is not None:
-                energy = kinetic_energy_j(qe, ve, self.params) + potential_energy_j(qe, self.params, z_ref)
-                fit = fit + cfg.energy_over_weight * np.maximum(energy - cap, 0.0)
             fit = np.where(np.isfinite(fit), fit, 1e6)
             return fit, viol <= 0, np.zeros(K, bool), {"violation": viol, "metric": metric, "end": end}
 
@@ -659,14 +648,6 @@ class _Problem:
         q, v, _ = self.advance(snap, keys, k)
         u = keys(self.step_times(snap, k))[None]
         return bool(self.violations(q[None], v[None], u, np.array([k - 1]))[0] <= 0)
-
-    def energy_cap_j(self, snap: Snapshot) -> Optional[float]:
-        """The swing states' energy cap (relative to the held holder), or None."""
-        if self.cfg.energy_cap_margin_j is None or snap.target_holder < 0:
-            return None
-        from .midlevel import grasp_pose
-        pose = grasp_pose(self.params, self.holder_xz[snap.holding_holder], self.holder_xz[snap.target_holder])
-        return None if pose is None else pose[2] + self.cfg.energy_cap_margin_j
 
     def grasp_score(self, snap: Snapshot):
         """GRP's scoring of a batch: ``score(u, qpos, qvel, vals, last_nm)`` -> (fitness, feasible,
