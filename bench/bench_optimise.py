@@ -92,8 +92,8 @@ def main():
             r = op.optimise(setup.params, holders, start=setup.start, config=cfg, seed=seed, nthread=2,
                             warm_start="previous")
             print(f"  seed {seed}: success {r.success}, holders grasped {[e.holder for e in r.grasps]}, "
-                  f"{r.wall_time_s:.0f} s, {r.evaluations} evaluations, constraints feasible "
-                  f"{r.constraints.get('feasible')}" + (f" ({r.message})" if r.message else ""), flush=True)
+                  f"{r.wall_time_s:.0f} s, {r.evaluations} evaluations, {r.backtracks} backtracks, "
+                  f"constraints feasible {r.constraints.get('feasible')}" + (f" ({r.message})" if r.message else ""), flush=True)
     sys.stdout.flush()
 
 
