@@ -151,3 +151,19 @@ def test_ml_refinement_softens_the_catch(mods, tmp_path, capsys):
     assert ml["palm_speed_m_s"] < m["palm_speed_m_s"]
     assert ml["kinetic_energy_lost_j"] < m["kinetic_energy_lost_j"] - 0.1
     assert [e["hand"] for e in ml["refine"]["edits"]] == ["L"]
+
+
+def test_hl_refinement_makes_the_grasping_posture_more_upright(mods, tmp_path, capsys):
+    """The H row (the optimiser, seed 0, one forward swing) grasps, and the H-L row (its curves +
+    demo/experiment_refine_hl.json, low-level re-simulation) still grasps with its stated
+    intent: the trunk nearer the vertical at the grasp (Table 1's GRP posture).  Fails when a
+    change to the optimiser moves the key the refinement names: then re-do the refinement."""
+    out = tmp_path / "hl"
+    rc = mods.cli.handle(["experiment", "--spec", str(SPEC), "--out", str(out), "--rows", "H,H-L"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    rows = {r["row"]: r for r in json.loads((out / "table2.json").read_text())["rows"]}
+    h, hl = rows["H"], rows["H-L"]
+    assert h["grasp"] and hl["grasp"]
+    assert abs(hl["gamma_at_grasp_deg"]) < abs(h["gamma_at_grasp_deg"]) - 3.0
+    assert [e["hand"] for e in hl["refine"]["edits"]] == ["L"]
