@@ -150,15 +150,50 @@ def _wrap(path: str, error: ValueError) -> SpecError:
 
 # -- sections ------------------------------------------------------------------------------------
 def _parse_primate(value: Any) -> PrimateParams:
-    names = tuple(PrimateParams.__dataclass_fields__)
+    """The primate's parameters: the defaults with the spec's overrides, by their names in
+    PrimateParams, plus ``mass_kg``, the whole body's mass (trunk + two arms)."""
+    names = tuple(PrimateParams.__dataclass_fields__) + ("mass_kg",)
     overrides = _object("spec.primate", value, names)
     clean: Dict[str, Any] = {}
     for key, item in overrides.items():
         clean[key] = None if item is None else _number(f"spec.primate.{key}", item)
+    if clean.get("mass_kg") is not None:
+        clean.update(_split_body_mass(clean))
+    clean.pop("mass_kg", None)
     try:
         return PrimateParams(**clean)
     except ValueError as error:
         raise _wrap("spec.primate", error) from None
+
+
+def _split_body_mass(clean: Dict[str, Any]) -> Dict[str, float]:
+    """``mass_kg`` as trunk and arm masses.  Alone it scales the default masses (same
+    proportions); with ``arm_mass_kg`` (or ``trunk_mass_kg``) the trunk (or each arm) takes the
+    rest; with both they must add up to it."""
+    total = clean["mass_kg"]
+    if not total > 0:
+        raise SpecError(f"spec.primate.mass_kg: the body mass must be positive, got {total!r}")
+    trunk, arm = clean.get("trunk_mass_kg"), clean.get("arm_mass_kg")
+    if trunk is None and arm is None:
+        d = PrimateParams()
+        scale = total / (d.trunk_mass_kg + 2.0 * d.arm_mass_kg)
+        return {"trunk_mass_kg": d.trunk_mass_kg * scale, "arm_mass_kg": d.arm_mass_kg * scale}
+    if trunk is not None and arm is not None:
+        if abs(trunk + 2.0 * arm - total) > 1e-9 * max(1.0, total):
+            raise SpecError(f"spec.primate.mass_kg: {total:g} kg, but trunk_mass_kg + 2 x arm_mass_kg "
+                            f"= {trunk + 2.0 * arm:g} kg; give mass_kg or the link masses, not both")
+        return {}
+    if arm is not None:
+        rest = total - 2.0 * arm
+        if not rest > 0:
+            raise SpecError(f"spec.primate.mass_kg: {total:g} kg leaves nothing for the trunk after two "
+                            f"arms of arm_mass_kg {arm:g} kg")
+        return {"trunk_mass_kg": rest}
+    rest = (total - trunk) / 2.0
+    if not rest > 0:
+        raise SpecError(f"spec.primate.mass_kg: {total:g} kg leaves nothing for the arms after "
+                        f"trunk_mass_kg {trunk:g} kg")
+    return {"arm_mass_kg": rest}
 
 
 def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> HolderLayout:

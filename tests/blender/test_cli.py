@@ -167,6 +167,11 @@ BAD_SPECS = [
     (("fsp",), 24, r"spec\.fsp: unknown field"),
     (("primate", "arm_mass_kg"), -1.0, r"spec\.primate: arm_mass_kg must be a positive"),
     (("primate", "tail_length_m"), 0.3, r"spec\.primate\.tail_length_m: unknown field"),
+    (("primate", "mass_kg"), -3.0, r"spec\.primate\.mass_kg: the body mass must be positive"),
+    (("primate",), {"mass_kg": 1.0, "arm_mass_kg": 0.8},
+     r"spec\.primate\.mass_kg: 1 kg leaves nothing for the trunk"),
+    (("primate",), {"mass_kg": 7.0, "arm_mass_kg": 0.8, "trunk_mass_kg": 4.4},
+     r"spec\.primate\.mass_kg: 7 kg, but trunk_mass_kg \+ 2 x arm_mass_kg = 6 kg"),
     (("start", "joint_angles_deg"), [180.0, 250.0],
      r"spec\.start\.joint_angles_deg\[1\]: 250 deg is outside the shoulder range -60\.\.240 deg"),
     (("start", "holding_hand"), "X", r"spec\.start\.holding_hand: expected \"L\" or \"R\""),
@@ -308,3 +313,16 @@ def test_late_failure_leaves_no_output(mods, tmp_path, short_spec, monkeypatch,
                          "--out", out, "--report", report, "--render", png)
     assert rc == 2 and error_line(err).endswith("no GPU backend (test)")
     assert list((tmp_path / "o").iterdir()) == []
+
+
+def test_spec_body_mass_splits_into_link_masses(mods):
+    """``primate.mass_kg`` is the whole body: alone it scales the default link masses (4.4 +
+    2 x 0.8 = 6 kg); with one link mass the other links take the rest."""
+    base = {"holders": [[0.0, 0.0], [0.9, 0.0]], "controller": {"type": "free"}}
+    p = mods.spec.parse_spec({**base, "primate": {"mass_kg": 12.0}}).primate
+    assert (p.trunk_mass_kg, p.arm_mass_kg) == pytest.approx((8.8, 1.6))
+    p = mods.spec.parse_spec({**base, "primate": {"mass_kg": 8.0, "arm_mass_kg": 1.0}}).primate
+    assert (p.trunk_mass_kg, p.arm_mass_kg) == pytest.approx((6.0, 1.0))
+    p = mods.spec.parse_spec({**base, "primate": {"mass_kg": 8.0, "trunk_mass_kg": 5.0}}).primate
+    assert (p.trunk_mass_kg, p.arm_mass_kg) == pytest.approx((5.0, 1.5))
+    assert p.arm.inertia_kgm2 == pytest.approx(1.5 * 0.6 ** 2 / 12.0)  # derived from the new mass
