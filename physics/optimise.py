@@ -837,6 +837,9 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
                 continue
             if not ok:
                 message = msg
+                if prob.over_budget():  # the search was cut short, whatever the last state said
+                    message = (f"time budget of {cfg.time_budget_s:g} s exhausted before holder "
+                               f"{swing_start.target_holder} ({msg}); raise time_budget_s")
                 committed = keys
                 break
             done.append(before)

@@ -217,3 +217,11 @@ def test_a_broken_constraint_is_named():
     msg = op._constraint_failures(bad, 3.0)
     assert "0.050 s within 3 deg of a shoulder stop" in msg
     assert "15.5 rad/s over the cap 15" in msg and "2.30 m/s" in msg and "torque" not in msg
+
+
+def test_an_exhausted_budget_says_so():
+    cfg = op.OptimiserConfig(time_budget_s=0.05, max_forward_swings=1)
+    r = op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=cfg, seed=0, nthread=1)
+    assert not r.success
+    assert r.message.startswith("time budget of 0.05 s exhausted before holder 1")
+    assert r.message.endswith("raise time_budget_s")
