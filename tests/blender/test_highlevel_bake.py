@@ -3,9 +3,9 @@ keys with the motion, states and markers; the modal operator's progress and canc
 from the test: background bpy has no event loop); H-L with a refinement file; the headless
 ``--controller high`` / ``high-low`` paths.
 
-Small budgets keep these fast: the paper's single swing (the demo scene's start: left hand on
-holder 0, theta_h -40 deg, at rest; holder 1 0.9 m ahead at the same height), population 8,
-a few generations per state, one forward swing; seed 0 grasps holder 1 in about 5 s.
+One forward swing keeps these fast: the paper's single swing (the demo scene's start: left hand
+on holder 0, theta_h -40 deg, at rest; holder 1 0.9 m ahead at the same height), the default
+search otherwise; seed 0 grasps holder 1 in about 3-5 s.
 """
 import json
 import os
