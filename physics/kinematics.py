@@ -59,6 +59,16 @@ def palm_vel(qpos, qvel, params: PrimateParams, hand: str):
     return qvel[..., QPOS_X:QPOS_Z + 1] + params.arm_length_m * a_dot[..., None] * d_dir
 
 
+def pinned_qvel(qpos, angular_rates, params: PrimateParams, hand: str) -> np.ndarray:
+    """The full qvel (5,) for angular rates (trunk, shoulder L, shoulder R) in rad/s with
+    ``hand``'s palm at rest (its grip holds it): the shoulder's velocity follows from the rates."""
+    qpos = np.asarray(qpos, dtype=float)
+    rates = np.asarray(angular_rates, dtype=float).reshape(3)
+    qvel = np.concatenate([[0.0, 0.0], rates])
+    qvel[QPOS_X:QPOS_Z + 1] = -palm_vel(qpos, qvel, params, hand)
+    return qvel
+
+
 def hip_pos(qpos, params: PrimateParams):
     qpos = np.asarray(qpos, dtype=float)
     return shoulder_pos(qpos) + params.trunk_length_m * direction(qpos[..., QPOS_TRUNK])

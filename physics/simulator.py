@@ -107,6 +107,53 @@ class Simulator:
                     f"start shoulder angle (StartState.shoulder_deg) {h} = {math.degrees(qv):.1f} deg is outside the shoulder range "
                     f"{self.params.shoulder_min_deg:.0f}..{self.params.shoulder_max_deg:.0f} deg")
 
+    def resume(self, qpos, qvel, time_s: float, holding_hand: str, holding_holder: int) -> None:
+        """Continue from a recorded mid-run state instead of a start state: ``qpos``, ``qvel``
+        (5,) at ``time_s``, ``holding_hand`` holding ``holding_holder`` (its grip anchored where
+        that palm is), the next holder as the target.  Events and impact losses start empty.
+        Raises ValueError naming what does not fit (the palm away from its holder, a shoulder
+        out of range, a non-finite value)."""
+        qpos = np.asarray(qpos, dtype=float).reshape(-1)
+        qvel = np.asarray(qvel, dtype=float).reshape(-1)
+        if qpos.shape != (5,) or qvel.shape != (5,):
+            raise ValueError(f"resume: qpos and qvel must have 5 values, got {qpos.size} and {qvel.size}")
+        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel)) and math.isfinite(time_s)):
+            raise ValueError("resume: the state has a non-finite value")
+        if holding_hand not in HANDS:
+            raise ValueError(f"resume: holding_hand must be 'L' or 'R', got {holding_hand!r}")
+        if not 0 <= int(holding_holder) < self.holders.count:
+            raise ValueError(f"resume: holding_holder {holding_holder!r} is not one of the "
+                             f"{self.holders.count} holders")
+        holder = int(holding_holder)
+        palm = kin.palm_pos(qpos, self.params, holding_hand)
+        gap = float(np.hypot(*(palm - self.holder_xz[holder])))
+        if gap > self.settings.grasp_tolerance_m + 1e-3:
+            raise ValueError(f"resume: the {holding_hand} palm is {gap:.3f} m from holder {holder}, "
+                             f"beyond the grasp tolerance {self.settings.grasp_tolerance_m:g} m")
+        lo, hi = self.params.shoulder_range_rad
+        for h, qv in zip(HANDS, qpos[3:5]):
+            if not lo - 1e-6 <= qv <= hi + 1e-6:
+                raise ValueError(f"resume: shoulder {h} = {math.degrees(qv):.1f} deg is outside the "
+                                 f"shoulder range {self.params.shoulder_min_deg:.0f}.."
+                                 f"{self.params.shoulder_max_deg:.0f} deg")
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        self.time_s = float(time_s)
+        d.time = self.time_s
+        self.events = []
+        self.holding = {h: None for h in HANDS}
+        self.target = holder + 1 if holder + 1 < self.holders.count else None
+        self._miss_latched = {h: False for h in HANDS}
+        self.impact_loss_j = 0.0
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        for h in HANDS:
+            d.eq_active[self.index.grip_eq[h]] = 0
+        self._close_grip(holding_hand, holder, anchor_xz=palm)
+        self.primary_hand = holding_hand
+        self.last_holder = holder
+        mujoco.mj_forward(m, d)
+
     def _close_grip(self, hand: str, holder: int, anchor_xz) -> None:
         self.data.mocap_pos[self.index.grip_mocap[hand]] = (anchor_xz[0], 0.0, anchor_xz[1])
         self.data.eq_active[self.index.grip_eq[hand]] = 1
