@@ -156,13 +156,63 @@ def simulate(scene, rig, controller: str = "low") -> Tuple[Trajectory, Problem, 
     return simulate_run(scene, rig, controller)[:3]
 
 
+#: Controllers that can resume from a baked frame (open-loop: the curves alone decide the motion).
+RESUMABLE = ("free", "low")
+
+
+def baked_state_at(rig, problem: Problem, frame: int):
+    """The physics state the last bake recorded at ``frame``, read back from the rig's baked
+    channels: ``(qpos, qvel, time_s, holding_hand, holding_holder)``.  The shoulder's velocity
+    is rebuilt from the angular rates (the holding palm is at rest).  BrachiationError names
+    what is missing (no bake, the frame outside it, no hand holding there)."""
+    from ..physics import kinematics as kin
+
+    def channel(path, index):
+        fc = compat.find_fcurve(rig, path, index)
+        if fc is None or not len(fc.keyframe_points) or not is_baked_channel(rig, path, index):
+            raise BrachiationError(
+                f"rig '{rig.name}' has no baked {path}[{index}] to resume from: bake first, "
+                "then re-simulate from a frame of that bake")
+        f = fc.keyframe_points[0].co[0], fc.keyframe_points[len(fc.keyframe_points) - 1].co[0]
+        if not f[0] <= frame <= f[1]:
+            raise BrachiationError(f"resume frame {frame} is outside the last bake (frames "
+                                   f"{f[0]:.0f}..{f[1]:.0f})")
+        return float(fc.evaluate(float(frame)))
+
+    qpos = np.zeros(5)
+    qpos[0] = channel("location", 0)
+    qpos[1] = channel("location", 2)
+    qpos[2] = -channel("rotation_euler", 1)
+    for col, hand in ((3, "L"), (4, "R")):
+        bone = BONE_ARM[hand]
+        k, sign = hinge_axis(rig, bone)
+        qpos[col] = -sign * channel(f'pose.bones["{bone}"].rotation_euler', k)
+    rates = np.radians([channel(OUT_PATH + n, 0) for n in
+                        ("trunk_rate_deg_s", "shoulder_L_rate_deg_s", "shoulder_R_rate_deg_s")])
+    holder = int(round(channel(OUT_PATH + "holding_holder", 0)))
+    if not 0 <= holder < problem.holders.count:
+        raise BrachiationError(f"no hand holds a holder at frame {frame} of the last bake: "
+                               "resume from a frame where the primate hangs from a holder")
+    target = np.asarray(problem.holders.positions_m[holder], dtype=float)
+    hand = min(("L", "R"), key=lambda h: float(np.hypot(*(kin.palm_pos(qpos, problem.params, h) - target))))
+    qvel = kin.pinned_qvel(qpos, rates, problem.params, hand)
+    # a frame's sample is the physics step nearest its time: resume at that step's time, so
+    # that the torque curves line up with the state (a fraction of a step off drifts visibly)
+    dt = problem.settings.timestep_s
+    time_s = round((frame - problem.frame_start) / problem.fps / dt) * dt
+    return qpos, qvel, time_s, hand, holder
+
+
 def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] = None,
-                 source=None, progress=None, cancel=None):
+                 source=None, progress=None, cancel=None, resume_frame: Optional[int] = None):
     """:func:`simulate` plus the torque source (a MidLevelRun for "mid", a HighLevelRun for
     "high").  ``frame_end`` (optional) ends the run earlier than the rig's frame range.
     ``source``: a torque source already made (e.g. a HighLevelRun the modal operator optimised
     in the background) instead of the controller's factory; ``progress`` / ``cancel`` are handed
-    to a source that takes them (the high-level optimiser's callback and cancel flag)."""
+    to a source that takes them (the high-level optimiser's callback and cancel flag).
+    ``resume_frame``: start from the state the last bake recorded at that frame
+    (:func:`baked_state_at`) instead of the start state; the run covers that frame to the end
+    (``free`` and ``low`` only)."""
     factory = CONTROLLERS.get(controller)
     if factory is None:
         raise BrachiationError(
@@ -170,10 +220,22 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
     problem = read_problem(scene, rig)
     if frame_end is not None and problem.frame_start < frame_end < problem.frame_end:
         problem = problem._replace(frame_end=int(frame_end))
-    duration_s = (problem.frame_end - problem.frame_start) / problem.fps
+    resume = None
+    t_begin = 0.0
+    if resume_frame is not None:
+        resume_frame = int(resume_frame)
+        if controller not in RESUMABLE:
+            raise BrachiationError(f"re-simulating from a frame works with the "
+                                   f"{' and '.join(RESUMABLE)} controllers, not {controller!r}")
+        if not problem.frame_start < resume_frame < problem.frame_end:
+            raise BrachiationError(f"resume frame {resume_frame} must lie inside the frame range "
+                                   f"{problem.frame_start}..{problem.frame_end}")
+        resume = baked_state_at(rig, problem, resume_frame)
+        t_begin = resume[2]
+    duration_s = (problem.frame_end - problem.frame_start) / problem.fps - t_begin
     dt = problem.settings.timestep_s
     nsteps = int(round(duration_s / dt))
-    step_times_s = np.arange(nsteps + 1) * dt
+    step_times_s = t_begin + np.arange(nsteps + 1) * dt
     torque = source if source is not None else factory(scene, rig, problem, step_times_s)
     if progress is not None and hasattr(torque, "progress"):
         torque.progress = progress
@@ -184,7 +246,14 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
             traj = torque.run_bake(problem, duration_s, 1.0 / problem.fps)
         else:
             sim = Simulator(problem.params, problem.holders, problem.settings, problem.start)
-            traj = sim.run(torque, duration_s, sample_dt_s=1.0 / problem.fps)
+            if resume is not None:
+                try:
+                    sim.resume(*resume)
+                except ValueError as err:
+                    raise BrachiationError(f"cannot resume from frame {resume_frame}: {err} "
+                                           "(were holders moved since the bake?)") from None
+            phase = 0.0 if resume is None else (resume_frame - problem.frame_start) / problem.fps - t_begin
+            traj = sim.run(torque, duration_s, sample_dt_s=1.0 / problem.fps, sample_phase_s=phase)
     except SimulationDiverged as err:
         frame = problem.frame_start + err.time_s * problem.fps
         raise BrachiationError(f"{err} (frame {frame:.1f}); try a smaller timestep or "
@@ -197,7 +266,7 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
 
 def simulate_and_bake(scene, rig, controller: str = "low",
                       frame_end: Optional[int] = None, source=None, progress=None,
-                      cancel=None) -> BakeResult:
+                      cancel=None, resume_frame: Optional[int] = None) -> BakeResult:
     """Simulate ``rig`` in ``scene`` with ``controller`` ("free", "low", "mid" or "high") and
     bake the result (``frame_end``: stop before the rig's frame range ends; ``source``,
     ``progress``, ``cancel``: see :func:`simulate_run`).
@@ -205,20 +274,27 @@ def simulate_and_bake(scene, rig, controller: str = "low",
     Raises BrachiationError (naming the problem) for bad input; then nothing is written.  A
     cancelled high-level run raises ``physics.optimise.OptimisationCancelled``, also before
     anything is written.
+
+    ``resume_frame`` (``free`` / ``low``): re-simulate from the state the last bake recorded at
+    that frame; the bake's keys and markers before it stay, those from it on are replaced, and
+    the summary covers the re-simulated frames (``resumed_from_frame``).
     """
     from .highlevel_bake import HighLevelRun
     t0 = time.perf_counter()
     traj, problem, frames, source = simulate_run(scene, rig, controller, frame_end, source,
-                                                 progress, cancel)
+                                                 progress, cancel, resume_frame)
     mid = source if isinstance(source, MidLevelRun) else None
     high = source if isinstance(source, HighLevelRun) else None
     t1 = time.perf_counter()
-    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem, mid=mid or high)
+    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem, mid=mid or high,
+                                           keep_before_frame=resume_frame)
     t2 = time.perf_counter()
     summary = dict(traj.summary())
     summary.update(controller=controller, frame_start=problem.frame_start,
                    frame_end=int(frames[-1]), fps=problem.fps,
                    clip_frame_end=problem.frame_end)
+    if resume_frame is not None:
+        summary["resumed_from_frame"] = int(resume_frame)
     if mid is not None:
         summary.update(stop_reason=mid.stop_reason, torque_keys=mid.torque_key_count(),
                        torque_tolerance_nm=mid.torque_tolerance_nm,
@@ -329,6 +405,24 @@ def baked_channels(rig) -> List[Tuple[str, int]]:
     return [(p, int(i)) for p, i in json.loads(action.get(BAKED_CHANNELS_KEY, "[]"))]
 
 
+def _previous_bake_before(scene, rig, frame: int):
+    """The last bake's keys (per baked channel, torque curves aside) and markers before
+    ``frame``: ``({(path, index): (frames, values)}, [(name, frame)])``."""
+    from .fcurve_io import read_keys
+    torque_paths = {torque_data_path(h) for h in BONE_ARM}
+    kept = {}
+    for path, index in baked_channels(rig):
+        fc = compat.find_fcurve(rig, path, index)
+        if path in torque_paths or fc is None:
+            continue
+        f, v = read_keys(fc)
+        before = f < frame - 0.5
+        kept[(path, index)] = (f[before], v[before])
+    previous = json.loads(rig.brachiation.baked_markers or "[]")
+    markers = [(name, int(f)) for name, f in previous if int(f) < frame]
+    return kept, markers
+
+
 def _remove_previous_bake(scene, rig) -> None:
     s = rig.brachiation
     torque_paths = {f'pose.bones["{b}"].brachiation.torque_nm' for b in BONE_ARM.values()}
@@ -400,16 +494,25 @@ def _backup_torque_action(rig, action) -> None:
 
 
 def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem,
-                    mid: Optional[MidLevelRun] = None):
+                    mid: Optional[MidLevelRun] = None, keep_before_frame: Optional[int] = None):
     """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers; with ``mid``
     (a mid-level run) also its torque curves, state codes and state-transition markers.
+    ``keep_before_frame``: the previous bake's keys and markers before that frame stay (a run
+    resumed there); from it on they are replaced.
 
     Returns (markers written as (name, frame), channels whose non-bake keys were overwritten:
     those keys survive in the pre-bake stash).
     """
     sync_proportions(scene, rig, problem.params)
     _stash_action(rig)
+    kept, kept_markers = ({}, []) if keep_before_frame is None else \
+        _previous_bake_before(scene, rig, keep_before_frame)
     _remove_previous_bake(scene, rig)
+
+    def merged(key, new_frames, new_values):
+        old_f, old_v = kept.pop(key, (np.empty(0), np.empty(0)))
+        return (np.concatenate([old_f, np.asarray(new_frames, dtype=float)]),
+                np.concatenate([old_v, np.asarray(new_values, dtype=float)]), old_f.size > 0)
     rig.rotation_mode = 'XYZ'
     for bone in BONE_ARM.values():
         rig.pose.bones[bone].rotation_mode = 'XYZ'
@@ -423,21 +526,30 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
         if existing is not None and len(existing.keyframe_points):
             overwritten.append(f"{path}[{index}]")  # the animator's keys (kept in the stash)
         fc = compat.ensure_fcurve(rig, path, index, group)
-        write_keys(fc, frames, values, interpolation='LINEAR')
+        f, v, _ = merged((path, index), frames, values)
+        write_keys(fc, f, v, interpolation='LINEAR')
         written.append((path, index))
     labels = mid.sample_labels if mid is not None else None
     for name, values in output_values(traj, labels).items():
         values = np.asarray(values, dtype=float)
         ok = np.isfinite(values)
-        if not ok.any() or (name == "state_code" and not values.any()):
+        f, v, had_old = merged((OUT_PATH + name, 0), frames[ok], values[ok])
+        if not had_old and (not ok.any() or (name == "state_code" and not values.any())):
             continue
         fc = compat.ensure_fcurve(rig, OUT_PATH + name, 0, OUTPUT_GROUP)
-        write_keys(fc, frames[ok], values[ok],
-                   interpolation='CONSTANT' if name in ("holding_holder", "state_code")
+        write_keys(fc, f, v, interpolation='CONSTANT' if name in ("holding_holder", "state_code")
                    else 'LINEAR')
         written.append((OUT_PATH + name, 0))
+    for (path, index), (f, v) in kept.items():  # baked before, not written now: keep the start
+        fc = compat.ensure_fcurve(rig, path, index, OUTPUT_GROUP if path.startswith(OUT_PATH)
+                                  else MOTION_GROUP)
+        write_keys(fc, f, v, interpolation='LINEAR')
+        written.append((path, index))
 
     markers = []
+    for name, frame in kept_markers:
+        scene.timeline_markers.new(name, frame=frame)
+        markers.append((name, frame))
     for event in traj.events:
         name = event_marker_name(event)
         frame = event_frame(event, problem.frame_start, problem.fps)

@@ -286,13 +286,17 @@ class Simulator:
 
     def run(self, torque: TorqueSource = None, duration_s: float = 1.0,
             sample_dt_s: Optional[float] = None,
-            stop: Optional[Callable[["Simulator"], bool]] = None) -> Trajectory:
+            stop: Optional[Callable[["Simulator"], bool]] = None,
+            sample_phase_s: float = 0.0) -> Trajectory:
         """Simulate ``duration_s`` from the current state and return the recorded Trajectory.
 
         ``torque``: None (zero), ``f(t_s, sim) -> (tau_L, tau_R)`` called every step, a
         :class:`SampledTorque`, or an array (nsteps, 2) in N m.  Torques are clipped to the limit.
         ``sample_dt_s``: output sample spacing (default every step); samples fall on the nearest
         step.  ``stop(sim)`` is checked at each sample and ends the run early when true.
+        ``sample_phase_s`` (within half a step): the samples after the first fall on the steps
+        nearest ``start + sample_phase_s + k * sample_dt_s`` (a run resumed at a frame whose
+        time is off the step grid keeps sampling the frames' own times).
 
         Open-loop sources (None, SampledTorque, arrays) without ``stop`` run through MuJoCo's
         native ``rollout`` in chunks, with the grasp test vectorised over each chunk; callables
@@ -310,8 +314,10 @@ class Simulator:
             if not (isinstance(sample_dt_s, (int, float)) and math.isfinite(sample_dt_s) and sample_dt_s > 0):
                 raise ValueError(f"sample_dt_s must be a positive number, got {sample_dt_s!r}")
             n_samples = int(math.floor(duration_s / sample_dt_s + 1e-9)) + 1
-            sample_steps = np.unique(np.minimum(
-                np.round(np.arange(n_samples) * sample_dt_s / dt).astype(int), nsteps))
+            if not (math.isfinite(sample_phase_s) and abs(sample_phase_s) <= 0.5 * dt + 1e-12):
+                raise ValueError(f"sample_phase_s must lie within half a step, got {sample_phase_s!r}")
+            sample_steps = np.unique(np.clip(
+                np.round((sample_phase_s + np.arange(n_samples) * sample_dt_s) / dt).astype(int), 0, nsteps))
         rec = _Recorder(self, sample_steps, nsteps)
         if plan is not None:
             plan = np.clip(plan, -self.params.torque_limit_nm, self.params.torque_limit_nm)

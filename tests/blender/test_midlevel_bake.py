@@ -369,3 +369,49 @@ def test_demo_spec_is_the_mid_level_traverse_of_six_holders(mods):
     spec = mods.spec.parse_spec(data, None, mods.cli.controller_names())
     assert spec.controller == "mid" and spec.holders.count == 6
     assert spec.start.theta_h_deg != 0.0  # starts swinging
+
+
+def test_ml_resume_from_a_frame_keeps_the_start_and_follows_the_controller_on(mods, mid_scene):
+    """Re-simulating from a frame (M-L on a whole row): bake mid, then bake low from a frame
+    late in the swing on holder 1 (2 s before the controller grasps holder 2).  The keys and
+    markers before that frame stay as the mid bake wrote them; from it on the open-loop replay
+    follows the controller within 1 cm and grasps holder 2 when the controller did.  (From the
+    start, the replay stays within 1 cm for about 4 s only: the second grasp is 4.4 s later.)"""
+    scene, rig = mid_scene
+    mid = mods.bake.simulate_and_bake(scene, rig, "mid")
+    fs, fps = mid.problem.frame_start, mid.problem.fps
+    grasps = [e for e in mid.trajectory.events if e.type == "grasp"]
+    assert [e.holder for e in grasps][:2] == [1, 2]
+    resume = int(fs + math.ceil((grasps[1].time_s - 2.0) * fps))
+    assert resume > fs + grasps[0].time_s * fps  # on holder 1
+    motion = [(fc.data_path, fc.array_index) for fc in mods.compat.fcurves_of(rig)
+              if mods.bake.is_baked_channel(rig, fc.data_path, fc.array_index)]
+    before = {}
+    for path, index in motion:
+        f, v = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, path, index))
+        before[(path, index)] = (f[f < resume], v[f < resume])
+    markers_before = sorted((m.name, m.frame) for m in scene.timeline_markers if m.frame < resume)
+    end = int(mid.summary["frame_end"])
+
+    low = mods.bake.simulate_and_bake(scene, rig, "low", frame_end=end, resume_frame=resume)
+    assert low.summary["resumed_from_frame"] == resume and low.frames[0] == resume
+    for key, (f_old, v_old) in before.items():
+        f, v = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, *key))
+        np.testing.assert_array_equal(f[f < resume], f_old)
+        np.testing.assert_array_equal(v[f < resume], v_old)
+        if not key[0].startswith(("brachiation.out.d_gt", "brachiation.out.alpha")):
+            assert f[-1] == end, key  # keyed on to the end (no D_gt, alpha at the last holder)
+    assert sorted((m.name, m.frame) for m in scene.timeline_markers if m.frame < resume) == markers_before
+    # from the resume frame on: within 1 cm of the controller's palms for a whole swing
+    g2 = next(e for e in low.trajectory.events if e.type == "grasp")
+    assert g2.holder == 2 and abs(g2.time_s - grasps[1].time_s) < 0.1
+    on = np.arange(resume, int(fs + math.floor(grasps[1].time_s * fps)) + 1)
+    err = np.linalg.norm(_palm_paths(scene, rig, on) - mid.trajectory.palm_pos_m[on - fs], axis=2).max()
+    print(f"\nresumed at frame {resume}: palms within {100 * err:.3f} cm of the mid-level run up to "
+          f"its grasp of holder 2 at {grasps[1].time_s:.2f} s (resumed run: {g2.time_s:.2f} s)")
+    assert err < 0.01
+    # bad resumes name the problem
+    with pytest.raises(mods.errors.BrachiationError, match="with the free and low controllers"):
+        mods.bake.simulate_and_bake(scene, rig, "mid", resume_frame=resume)
+    with pytest.raises(mods.errors.BrachiationError, match="must lie inside the frame range"):
+        mods.bake.simulate_and_bake(scene, rig, "low", resume_frame=10 ** 6)
