@@ -82,3 +82,19 @@ def test_resume_refuses_a_state_that_does_not_fit(reference):
     bad = q.copy(); bad[4] = np.radians(300.0)
     with pytest.raises(ValueError, match="shoulder R = 300.0 deg is outside"):
         sim.resume(bad, v, t, "L", 0)
+
+
+def test_sample_phase_puts_samples_on_the_frames_own_times(reference):
+    """A run resumed at a frame whose time is off the step grid samples the frames' times."""
+    holders, torque, ref = reference
+    fps = 30.0                              # (frame times in thirds of a step: no rounding ties)
+    frame_t = 10 / fps                      # 0.33333 s: between steps 166 and 167
+    t0 = round(frame_t / DT) * DT           # the resumed state's step
+    k = int(round(t0 / DT))
+    sim = physics.Simulator(PARAMS, holders)
+    sim.resume(ref.qpos[k], ref.qvel[k], t0, ref.holding_hand[k], ref.holding_holder[k])
+    tail = sim.run(torque, 0.5, sample_dt_s=1 / fps, sample_phase_s=frame_t - t0)
+    want = np.round((frame_t + np.arange(tail.time_s.size) / fps) / DT) * DT
+    np.testing.assert_allclose(tail.time_s, want, atol=1e-9)
+    with pytest.raises(ValueError, match="sample_phase_s must lie within half a step"):
+        sim.run(torque, 0.1, sample_dt_s=1 / fps, sample_phase_s=0.01)
