@@ -1,4 +1,4 @@
-"""Simulate and Bake, Restore Pre-Bake Action."""
+"""Simulate and Bake, Re-simulate Curves from Here, Restore Pre-Bake Action."""
 from __future__ import annotations
 
 from typing import Set
@@ -95,7 +95,8 @@ def report_bake(self, rig, result) -> Set[str]:
                     f"{s['frame_end']} ({s['stop_reason']}); {s['torque_keys']} torque keys "
                     f"within {s['torque_fit_error_nm']:.2f} N m")
         return {'FINISHED'}
-    self.report({'INFO'}, f"Baked {len(result.frames)} frames ({result.controller}): "
+    since = f" from frame {s['resumed_from_frame']}" if "resumed_from_frame" in s else ""
+    self.report({'INFO'}, f"Baked {len(result.frames)} frames{since} ({result.controller}): "
                 f"{'grasp' if s['grasp_success'] else 'no grasp'}, {d_text}")
     return {'FINISHED'}
 
@@ -182,6 +183,35 @@ def modal_step(op, context, event) -> Set[str]:
     return report_bake(op, rig, result)
 
 
+class BRACHIATION_OT_resimulate_from_frame(Operator):
+    bl_idname = "brachiation.resimulate_from_frame"
+    bl_label = "Re-simulate Curves from Here"
+    bl_description = ("Re-simulate the torque curves (low level) from the current frame, starting "
+                      "from the state the last bake recorded there: the bake's keys and markers "
+                      "before the frame stay, the rest is replaced. After editing the torque keys "
+                      "of a swing, re-simulate from shortly before it")
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        rig = _rig_or_none(context)
+        if rig is None or not rig.brachiation.results.has_results:
+            cls.poll_message_set("Bake first: it re-simulates from a frame of the last bake")
+            return False
+        return True
+
+    def execute(self, context: Context) -> Set[str]:
+        scene = context.scene
+        frame = int(scene.frame_current)
+        try:
+            rig = find_rig(scene, prefer=context.active_object)
+            result = simulate_and_bake(scene, rig, controller="low", resume_frame=frame)
+        except BrachiationError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        return report_bake(self, rig, result)
+
+
 class BRACHIATION_OT_restore_bake(Operator):
     bl_idname = "brachiation.restore_bake"
     bl_label = "Restore Pre-Bake Action"
@@ -207,6 +237,7 @@ class BRACHIATION_OT_restore_bake(Operator):
         return {'FINISHED'}
 
 
-CLASSES = (BRACHIATION_OT_simulate_bake, BRACHIATION_OT_restore_bake)
+CLASSES = (BRACHIATION_OT_simulate_bake, BRACHIATION_OT_resimulate_from_frame,
+           BRACHIATION_OT_restore_bake)
 
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -415,3 +415,25 @@ def test_ml_resume_from_a_frame_keeps_the_start_and_follows_the_controller_on(mo
         mods.bake.simulate_and_bake(scene, rig, "mid", resume_frame=resume)
     with pytest.raises(mods.errors.BrachiationError, match="must lie inside the frame range"):
         mods.bake.simulate_and_bake(scene, rig, "low", resume_frame=10 ** 6)
+
+
+def test_resimulate_from_here_operator(mods, mid_scene):
+    """The sidebar's *Re-simulate Curves from Here*: refused before a bake; after one, the low
+    level from the current frame, one undo step, keys before the frame kept."""
+    scene, rig = mid_scene
+    bpy.context.view_layer.objects.active = rig
+    op = bpy.ops.brachiation.resimulate_from_frame
+    assert not op.poll()
+    mid = mods.bake.simulate_and_bake(scene, rig, "mid")
+    fc = mods.compat.find_fcurve(rig, "location", 0)
+    f0, v0 = mods.fcurve_io.read_keys(fc)
+    scene.frame_set(40)
+    assert op() == {'FINISHED'}
+    s = rig.brachiation.results
+    assert s.has_results and s.controller == "low"
+    f1, v1 = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    np.testing.assert_array_equal(v1[f1 < 40], v0[f0 < 40])
+    assert f1[-1] == mods.problem.frame_range(scene, rig)[1]  # on to the end of the range
+    assert f1[f1 >= 40].size and not np.array_equal(v1[f1 >= 40][-5:], v0[-5:])
+    assert 'UNDO' in bpy.types.BRACHIATION_OT_resimulate_from_frame.bl_options
+    assert mid.summary["frame_end"] < f1[-1]  # (mid stopped early: settle time at the last holder)

@@ -53,6 +53,7 @@ def test_panels_draw_empty_and_baked(mods, grasp_scene):
     log = _draw_all(bpy.context)
     assert ("label", "Not baked yet") in log
     assert ("operator", "brachiation.simulate_bake") in log
+    assert ("operator", "brachiation.resimulate_from_frame") in log
     mods.bake.simulate_and_bake(scene, rig, "free")
     log = _draw_all(bpy.context)
     assert any(kind == "label" and text.startswith("Smallest D_gt") for kind, text in log)
