@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--refine", metavar="REFINE.json",
                       help="mid-low and high-low only: torque-key edits applied to the baked "
                       "mid-level (high-level) curves before the low-level re-simulation (see README)")
+    bake.add_argument("--from-frame", type=int, default=None, metavar="N",
+                      help="low (or free) with a baked .blend: re-simulate from frame N, starting "
+                      "from the state that bake recorded there; its keys before N stay")
     bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked .blend to write")
     bake.add_argument("--report", required=True, metavar="REPORT.json", help="the report to write")
     bake.add_argument("--render", metavar="PREVIEW.png",
@@ -191,6 +194,11 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
 
     if args.refine is not None and args.controller not in ("mid-low", "high-low"):
         raise UsageError("--refine: only with --controller mid-low or high-low")
+    if args.from_frame is not None:
+        if spec_path is not None:
+            raise UsageError("--from-frame: re-simulates a baked .blend; give the .blend, not --spec")
+        if args.controller not in (None, "low", "free"):
+            raise UsageError(f"--from-frame: only with --controller low or free, not {args.controller}")
     refine_path = _abs(args.refine)
     # Validate the spec (and the refinement file) before touching the Blender file.
     spec = load_spec(spec_path, args.controller, controller_names()) if spec_path else None
@@ -214,7 +222,8 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         controller = spec.controller
     else:
         rig = find_rig(scene, prefer=bpy.context.view_layer.objects.active)
-        controller = args.controller or rig.brachiation.controller
+        controller = args.controller or ("low" if args.from_frame is not None
+                                         else rig.brachiation.controller)
     t_built = time.perf_counter()
 
     extra: Dict[str, object] = {}
@@ -222,7 +231,8 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     if controller in COMBINATIONS:
         result = _bake_combination(scene, rig, controller, edits, extra, progress)
     else:
-        result = simulate_and_bake(scene, rig, controller=controller, progress=progress)
+        result = simulate_and_bake(scene, rig, controller=controller, progress=progress,
+                                   resume_frame=args.from_frame)
         if result.mid is not None:
             extra.update(_mid_sections(rig, result))
         if result.high is not None:
@@ -264,7 +274,8 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
             controller=controller, timings_s=timings,
             inputs={"spec": spec_path, "blend": blend, "out": out_path, "render": render_path,
                     "rig": rig.name, "blender_version": bpy.app.version_string,
-                    **({"refine": refine_path} if refine_path else {})})
+                    **({"refine": refine_path} if refine_path else {})},
+            first_frame=result.summary.get("resumed_from_frame"))
         _add_mid_sections(report, result, extra)
         tmp_report = _temp_path(report_path, ".json")
         temps.append(tmp_report)

@@ -255,8 +255,11 @@ def table_markdown(table: Dict[str, object]) -> str:
 
 # -- running the rows ----------------------------------------------------------------------------
 def _bake_args(**kw) -> Namespace:
-    base = dict(action="bake", blend_positional=None, blend=None, spec=None, controller=None,
-                refine=None, out=None, report=None, render=None, preview_samples=None)
+    """The ``bake`` action's arguments: its parser's defaults (so that a new option cannot be
+    missing here) with ``kw`` over them."""
+    from .cli import build_parser
+    base = vars(build_parser().parse_args(["bake", "--out", "-", "--report", "-"]))
+    base.update(out=None, report=None)
     base.update(kw)
     return Namespace(**base)
 

@@ -117,14 +117,16 @@ def events_section(traj, fps: float, frame_start: int) -> List[Dict[str, Any]]:
     return out
 
 
-def frames_section(traj, fps: float, frame_start: int, frame_end: int) -> Dict[str, Any]:
-    """Per-frame arrays, one value per frame ``frame_start..frame_end``.
+def frames_section(traj, fps: float, frame_start: int, frame_end: int,
+                   first_frame: Optional[int] = None) -> Dict[str, Any]:
+    """Per-frame arrays, one value per frame ``first_frame..frame_end`` (``first_frame``
+    defaults to ``frame_start``, the clip's start; later for a run resumed at a frame).
 
     A frame's values are those of the physics sample the bake keys on that frame (the physics
     samples on its own step grid, so within half a timestep of the frame's time); ``time_s`` is
     that sample's time.
     """
-    frames = np.arange(frame_start, frame_end + 1)
+    frames = np.arange(frame_start if first_frame is None else first_frame, frame_end + 1)
     t = np.asarray(traj.time_s, dtype=float)
     idx = frame_sample_indices(t, frames, frame_start, fps)
     out: Dict[str, Any] = {"frame": frames, "time_s": t[idx]}
@@ -159,16 +161,19 @@ def model_section(params, holders, settings) -> Dict[str, Any]:
 
 def build_report(traj, params, holders, settings, *, fps: float, frame_start: int,
                  frame_end: int, controller: str, timings_s: Dict[str, float],
-                 inputs: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
-    """The whole REPORT.json as a JSON-ready dict."""
+                 inputs: Optional[Dict[str, Any]] = None,
+                 first_frame: Optional[int] = None) -> Dict[str, Any]:
+    """The whole REPORT.json as a JSON-ready dict (``first_frame``: see :func:`frames_section`;
+    a resumed run's summary also says ``resumed_from_frame``)."""
     report = {
         "report_version": REPORT_VERSION,
         "controller": controller,
         "inputs": inputs or {},
         "fps": fps, "frame_start": frame_start, "frame_end": frame_end,
-        "summary": summarize(traj, holders),
+        "summary": {**summarize(traj, holders),
+                    **({} if first_frame is None else {"resumed_from_frame": int(first_frame)})},
         "events": events_section(traj, fps, frame_start),
-        "frames": frames_section(traj, fps, frame_start, frame_end),
+        "frames": frames_section(traj, fps, frame_start, frame_end, first_frame),
         "model": model_section(params, holders, settings),
         "timings_s": dict(timings_s),
     }

@@ -326,3 +326,40 @@ def test_spec_body_mass_splits_into_link_masses(mods):
     p = mods.spec.parse_spec({**base, "primate": {"mass_kg": 8.0, "trunk_mass_kg": 5.0}}).primate
     assert (p.trunk_mass_kg, p.arm_mass_kg) == pytest.approx((5.0, 1.5))
     assert p.arm.inertia_kgm2 == pytest.approx(1.5 * 0.6 ** 2 / 12.0)  # derived from the new mass
+
+
+def test_from_frame_resimulates_a_baked_blend(mods, tmp_path, short_spec, write_json, run_cli,
+                                              error_line):
+    """``bake FILE.blend --from-frame N``: the low level from the state the file's bake recorded
+    at frame N; the keys before N are the file's, the report covers N on."""
+    spec = write_json("spec.json", short_spec)
+    first = tmp_path / "first.blend"
+    rc, _, err = run_cli("bake", "--spec", spec, "--out", first, "--report", tmp_path / "first.json")
+    assert rc == 0, err
+    rc, out, err = run_cli("bake", first, "--from-frame", 12, "--out", tmp_path / "second.blend",
+                           "--report", tmp_path / "second.json")
+    assert rc == 0, err
+    a = json.loads((tmp_path / "first.json").read_text())
+    b = json.loads((tmp_path / "second.json").read_text())
+    assert b["summary"]["resumed_from_frame"] == 12
+    assert b["frames"]["frame"][0] == 12 and b["frames"]["frame"][-1] == a["frames"]["frame"][-1]
+    # the same curves from the same state: the same motion (within 0.1 mm) and the same grasp
+    k = a["frames"]["frame"].index(12)
+    assert b["frames"]["shoulder_x_m"] == pytest.approx(a["frames"]["shoulder_x_m"][k:], abs=1e-4)
+    assert [e["holder"] for e in b["events"] if e["type"] == "grasp"] == \
+        [e["holder"] for e in a["events"] if e["type"] == "grasp" and e["frame"] >= 12]
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "second.blend"))
+    rig = mods.rig.find_rig(bpy.context.scene)
+    f2, v2 = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    bpy.ops.wm.open_mainfile(filepath=str(first))
+    rig = mods.rig.find_rig(bpy.context.scene)
+    f1, v1 = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    np.testing.assert_array_equal(f2, f1)
+    np.testing.assert_array_equal(v2[f2 < 12], v1[f1 < 12])
+    for argv, words in (
+            (["--spec", spec, "--from-frame", 12], "--from-frame: re-simulates a baked .blend"),
+            ([first, "--from-frame", 12, "--controller", "mid"], "only with --controller low or free"),
+            ([first, "--from-frame", 9999], "resume frame 9999 must lie inside the frame range")):
+        rc, _, err = run_cli("bake", *argv, "--out", tmp_path / "x.blend", "--report", tmp_path / "x.json")
+        assert rc != 0 and words in error_line(err), err
+    assert not (tmp_path / "x.blend").exists()
