@@ -227,11 +227,12 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
         if controller not in RESUMABLE:
             raise BrachiationError(f"re-simulating from a frame works with the "
                                    f"{' and '.join(RESUMABLE)} controllers, not {controller!r}")
-        if not problem.frame_start < resume_frame < problem.frame_end:
+        if not problem.frame_start <= resume_frame < problem.frame_end:
             raise BrachiationError(f"resume frame {resume_frame} must lie inside the frame range "
                                    f"{problem.frame_start}..{problem.frame_end}")
-        resume = baked_state_at(rig, problem, resume_frame)
-        t_begin = resume[2]
+        if resume_frame > problem.frame_start:  # (at the first frame: the start state, as a bake)
+            resume = baked_state_at(rig, problem, resume_frame)
+            t_begin = resume[2]
     duration_s = (problem.frame_end - problem.frame_start) / problem.fps - t_begin
     dt = problem.settings.timestep_s
     nsteps = int(round(duration_s / dt))

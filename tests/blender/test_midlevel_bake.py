@@ -437,3 +437,9 @@ def test_resimulate_from_here_operator(mods, mid_scene):
     assert f1[f1 >= 40].size and not np.array_equal(v1[f1 >= 40][-5:], v0[-5:])
     assert 'UNDO' in bpy.types.BRACHIATION_OT_resimulate_from_frame.bl_options
     assert mid.summary["frame_end"] < f1[-1]  # (mid stopped early: settle time at the last holder)
+    # at the first frame it is a plain low-level bake from the start state
+    scene.frame_set(scene.frame_start)
+    assert op() == {'FINISHED'}
+    plain = mods.bake.simulate(scene, rig, "low")[0]
+    f2, v2 = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    np.testing.assert_allclose(v2, plain.qpos[:, 0], atol=1e-6)
