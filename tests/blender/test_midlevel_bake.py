@@ -443,3 +443,17 @@ def test_resimulate_from_here_operator(mods, mid_scene):
     plain = mods.bake.simulate(scene, rig, "low")[0]
     f2, v2 = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
     np.testing.assert_allclose(v2, plain.qpos[:, 0], atol=1e-6)
+    # what cannot be resumed is refused by name, and nothing is written
+    g = next(e for e in plain.events if e.type == "grasp")
+    frame = int(scene.frame_start + math.ceil(g.time_s * FPS)) + 5  # hanging from holder 1
+    holder1 = mods.holders.find_holders(scene)[1]
+    holder1.location.x += 0.2
+    keys = mods.fcurve_io.keys_snapshot(mods.compat.find_fcurve(rig, "location", 0)).tobytes()
+    with pytest.raises(mods.errors.BrachiationError, match=r"cannot resume from frame .* from holder 1.*"
+                       r"were holders moved since the bake"):
+        mods.bake.simulate_and_bake(scene, rig, "low", resume_frame=frame)
+    assert mods.fcurve_io.keys_snapshot(mods.compat.find_fcurve(rig, "location", 0)).tobytes() == keys
+    holder1.location.x -= 0.2
+    mods.compat.assign_action(rig, None)  # no action: nothing baked to resume from
+    with pytest.raises(mods.errors.BrachiationError, match="has no baked location"):
+        mods.bake.simulate_and_bake(scene, rig, "low", resume_frame=frame)
