@@ -316,19 +316,23 @@ def simulate_and_bake(scene, rig, controller: str = "low",
 
 def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
                                   between: Optional[Callable] = None, progress=None,
-                                  cancel=None) -> Tuple[BakeResult, BakeResult]:
+                                  cancel=None, resume_frame: Optional[int] = None
+                                  ) -> Tuple[BakeResult, BakeResult]:
     """The M-L (H-L) combination: bake the mid-level traverse (the high-level optimisation),
     call ``between(rig, first_result)`` (the animator's edits of the torque curves, e.g.
     ``refine.apply_refine``), then re-simulate with the low-level controller over the same
     frames and bake that.  Returns both results; the rig's pre-bake stash then holds the first
-    bake (unedited curves).  ``progress`` / ``cancel`` go to the high-level optimiser."""
+    bake (unedited curves).  ``progress`` / ``cancel`` go to the high-level optimiser.
+    ``resume_frame``: the re-simulation starts there, from the first bake's state (keys before
+    it are the first bake's), instead of from the start."""
     if name not in COMBINATIONS:
         raise BrachiationError(f"unknown combination {name!r}; available: {', '.join(COMBINATIONS)}")
     first, second = COMBINATIONS[name]
     a = simulate_and_bake(scene, rig, first, progress=progress, cancel=cancel)
     if between is not None:
         between(rig, a)
-    b = simulate_and_bake(scene, rig, second, frame_end=int(a.summary["frame_end"]))
+    b = simulate_and_bake(scene, rig, second, frame_end=int(a.summary["frame_end"]),
+                          resume_frame=resume_frame)
     return a, b
 
 

@@ -80,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "mid-level (high-level) curves before the low-level re-simulation (see README)")
     bake.add_argument("--from-frame", type=int, default=None, metavar="N",
                       help="low (or free) with a baked .blend: re-simulate from frame N, starting "
-                      "from the state that bake recorded there; its keys before N stay")
+                      "from the state that bake recorded there; its keys before N stay. With "
+                      "mid-low / high-low: the re-simulation starts at N")
     bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked .blend to write")
     bake.add_argument("--report", required=True, metavar="REPORT.json", help="the report to write")
     bake.add_argument("--render", metavar="PREVIEW.png",
@@ -194,11 +195,13 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
 
     if args.refine is not None and args.controller not in ("mid-low", "high-low"):
         raise UsageError("--refine: only with --controller mid-low or high-low")
-    if args.from_frame is not None:
+    if args.from_frame is not None and args.controller not in ("mid-low", "high-low"):
         if spec_path is not None:
-            raise UsageError("--from-frame: re-simulates a baked .blend; give the .blend, not --spec")
+            raise UsageError("--from-frame: re-simulates a baked .blend; give the .blend, not --spec "
+                             "(or use --controller mid-low / high-low)")
         if args.controller not in (None, "low", "free"):
-            raise UsageError(f"--from-frame: only with --controller low or free, not {args.controller}")
+            raise UsageError(f"--from-frame: only with --controller low, free, mid-low or high-low, "
+                             f"not {args.controller}")
     refine_path = _abs(args.refine)
     # Validate the spec (and the refinement file) before touching the Blender file.
     spec = load_spec(spec_path, args.controller, controller_names()) if spec_path else None
@@ -229,7 +232,8 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     extra: Dict[str, object] = {}
     progress = _HighProgress() if controller in ("high", "high-low") else None
     if controller in COMBINATIONS:
-        result = _bake_combination(scene, rig, controller, edits, extra, progress)
+        result = _bake_combination(scene, rig, controller, edits, extra, progress,
+                                   resume_frame=args.from_frame)
     else:
         result = simulate_and_bake(scene, rig, controller=controller, progress=progress,
                                    resume_frame=args.from_frame)
@@ -367,7 +371,7 @@ def _mid_sections(rig, result) -> Dict[str, object]:
     }
 
 
-def _bake_combination(scene, rig, name, edits, extra, progress=None):
+def _bake_combination(scene, rig, name, edits, extra, progress=None, resume_frame=None):
     """mid-low (high-low): bake mid (high), apply the refinement edits, re-simulate low; fill
     ``extra``."""
     from .bake import simulate_and_bake_combination
@@ -381,7 +385,8 @@ def _bake_combination(scene, rig, name, edits, extra, progress=None):
         if edits:
             applied.extend(apply_refine(rig_, edits, first.problem.frame_start, first.problem.fps))
 
-    first, second = simulate_and_bake_combination(scene, rig, name, between, progress=progress)
+    first, second = simulate_and_bake_combination(scene, rig, name, between, progress=progress,
+                                                  resume_frame=resume_frame)
     extra["refine"] = {"edits": applied}
     replay = "hl_replay" if first.high is not None else "ml_replay"
     extra[replay] = replay_deviation(first.trajectory, second.trajectory)

@@ -207,19 +207,23 @@ def transition_markers(transitions: Sequence[Tuple[float, str]], frame_start: in
 
 def replay_deviation(reference, replay, limit_m: float = 0.01) -> Dict[str, object]:
     """How far ``replay``'s palm paths (the low-level re-simulation of the baked curves) stray
-    from ``reference``'s (the mid-level traverse), sample by sample (both sampled on the same
-    times).  ``first_swing_end_s`` is the reference's first grasp (or its end);
+    from ``reference``'s (the mid-level traverse), sample by sample (both sampled on the frames'
+    times; a replay resumed at a frame is compared from there, ``from_s``).
+    ``first_swing_end_s`` is the reference's first grasp after that (or its end);
     ``max_palm_error_first_swing_m`` the largest distance of either palm up to then;
     ``within_limit_until_s`` the time up to which both palms stay within ``limit_m``."""
-    n = min(len(reference.time_s), len(replay.time_s))
-    t = np.asarray(reference.time_s[:n], dtype=float)
-    err = np.linalg.norm(np.asarray(reference.palm_pos_m[:n]) - np.asarray(replay.palm_pos_m[:n]),
+    t_ref = np.asarray(reference.time_s, dtype=float)
+    k0 = int(np.argmin(np.abs(t_ref - float(replay.time_s[0]))))
+    n = min(len(t_ref) - k0, len(replay.time_s))
+    t = t_ref[k0:k0 + n]
+    err = np.linalg.norm(np.asarray(reference.palm_pos_m[k0:k0 + n]) - np.asarray(replay.palm_pos_m[:n]),
                          axis=2).max(axis=1)
-    grasps = [e.time_s for e in reference.events if e.type == "grasp"]
+    grasps = [e.time_s for e in reference.events if e.type == "grasp" and e.time_s > t[0]]
     end = float(grasps[0]) if grasps else float(t[-1])
     swing = t <= end + 1e-9
     over = np.flatnonzero(err > limit_m)
-    return {"first_swing_end_s": end,
+    return {"from_s": float(t[0]),
+            "first_swing_end_s": end,
             "max_palm_error_first_swing_m": float(err[swing].max()),
             "max_palm_error_m": float(err.max()),
             "within_limit_until_s": float(t[over[0]]) if over.size else float(t[-1]),

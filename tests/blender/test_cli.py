@@ -358,7 +358,7 @@ def test_from_frame_resimulates_a_baked_blend(mods, tmp_path, short_spec, write_
     np.testing.assert_array_equal(v2[f2 < 12], v1[f1 < 12])
     for argv, words in (
             (["--spec", spec, "--from-frame", 12], "--from-frame: re-simulates a baked .blend"),
-            ([first, "--from-frame", 12, "--controller", "mid"], "only with --controller low or free"),
+            ([first, "--from-frame", 12, "--controller", "mid"], "only with --controller low, free, mid-low or high-low"),
             ([first, "--from-frame", 9999], "resume frame 9999 must lie inside the frame range")):
         rc, _, err = run_cli("bake", *argv, "--out", tmp_path / "x.blend", "--report", tmp_path / "x.json")
         assert rc != 0 and words in error_line(err), err

@@ -457,3 +457,24 @@ def test_resimulate_from_here_operator(mods, mid_scene):
     mods.compat.assign_action(rig, None)  # no action: nothing baked to resume from
     with pytest.raises(mods.errors.BrachiationError, match="has no baked location"):
         mods.bake.simulate_and_bake(scene, rig, "low", resume_frame=frame)
+
+
+def test_cli_mid_low_from_a_frame_reaches_the_second_holder(mods, tmp_path, write_json, run_cli):
+    """``--controller mid-low --from-frame N``: the low-level re-simulation starts at frame N
+    from the mid-level bake's state; REPORT.json's ml_replay compares from there."""
+    spec = write_json("spec.json", _spec())
+    rc, _, err = run_cli("bake", "--spec", spec, "--controller", "mid", "--out", tmp_path / "m.blend",
+                         "--report", tmp_path / "m.json")
+    assert rc == 0, err
+    m = json.loads((tmp_path / "m.json").read_text())
+    g = [e for e in m["events"] if e["type"] == "grasp"]
+    assert [e["holder"] for e in g] == [1, 2]
+    frame = int(math.ceil(g[1]["frame"] - 2.0 * m["fps"]))  # 2 s before the grasp of holder 2
+    rc, _, err = run_cli("bake", "--spec", spec, "--controller", "mid-low", "--from-frame", frame,
+                         "--out", tmp_path / "ml.blend", "--report", tmp_path / "ml.json")
+    assert rc == 0, err
+    r = json.loads((tmp_path / "ml.json").read_text())
+    assert r["summary"]["resumed_from_frame"] == frame and r["frames"]["frame"][0] == frame
+    rep = r["ml_replay"]
+    assert rep["from_s"] == pytest.approx((frame - m["frame_start"]) / m["fps"], abs=0.002)
+    assert rep["replay_grasps"] == [2] and rep["max_palm_error_first_swing_m"] < 0.01
