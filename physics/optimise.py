@@ -810,7 +810,7 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
         prob = _Problem(params, holders, settings, cfg, ev, rng, progress, cancel, t_wall0)
         while len(grasps) < wanted and sim.target is not None:
             swing_start = snapshot(sim)
-            before = (_save_sim(sim), committed, prev_swing)
+            before = (sim.save_state(), committed, prev_swing)
             warm = warm_abs
             if use_previous and prev_swing is not None:
                 pk, pt0, phand = prev_swing
@@ -832,7 +832,7 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
                 # redo the previous swing (fresh samples: the generator has moved on)
                 backtracks += 1
                 saved, committed, prev_swing = done.pop()
-                _restore_sim(sim, saved)
+                sim.restore_state(saved)
                 grasps.pop()
                 continue
             if not ok:
@@ -874,20 +874,9 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
 
 def clone_simulator(sim: Simulator) -> Simulator:
     """An independent Simulator in the same state as ``sim`` (grips, target, time); events empty."""
-    import mujoco
     c = Simulator(sim.params, sim.holders, sim.settings)
-    d, cd = sim.data, c.data
-    cd.qpos[:] = d.qpos; cd.qvel[:] = d.qvel
-    cd.eq_active[:] = d.eq_active; cd.mocap_pos[:] = d.mocap_pos
-    cd.time = d.time
-    c.time_s = sim.time_s
-    c.holding = dict(sim.holding)
-    c.target = sim.target
-    c.primary_hand, c.last_holder = sim.primary_hand, sim.last_holder
-    c._miss_latched = dict(sim._miss_latched)
-    c.impact_loss_j = sim.impact_loss_j
+    c.restore_state(sim.save_state())
     c.events = []
-    mujoco.mj_forward(c.model, cd)
     return c
 
 
@@ -988,30 +977,12 @@ def _verify_grasp(prob: _Problem, sim: Simulator, keys: TorqueKeys, t_grasp: flo
     def grasped(s):
         return any(e.type == "grasp" for e in s.events[n_before:])
 
-    saved = _save_sim(sim)  # rewind point in case the grasp does not fire
+    saved = sim.save_state()  # rewind point in case the grasp does not fire
     sim.run(torque, duration, stop=grasped)
     ok = any(e.type == "grasp" and e.holder == target for e in sim.events[n_before:])
     if not ok:
-        _restore_sim(sim, saved)
+        sim.restore_state(saved)
     return ok
-
-
-def _save_sim(sim: Simulator) -> tuple:
-    """Everything :func:`_restore_sim` needs to put ``sim`` back in this state."""
-    d = sim.data
-    return (d.qpos.copy(), d.qvel.copy(), d.eq_active.copy(), d.mocap_pos.copy(), float(d.time),
-            dict(sim.holding), sim.target, sim.time_s, list(sim.events), sim.primary_hand, sim.last_holder,
-            dict(sim._miss_latched), sim.impact_loss_j)
-
-
-def _restore_sim(sim: Simulator, saved: tuple) -> None:
-    import mujoco
-    (qp, qv, eq, mp, t_data, holding, tgt, t, events, ph, lh, latch, loss) = saved
-    d = sim.data
-    d.qpos[:] = qp; d.qvel[:] = qv; d.eq_active[:] = eq; d.mocap_pos[:] = mp; d.time = t_data
-    sim.holding, sim.target, sim.time_s, sim.events = dict(holding), tgt, t, list(events)
-    sim.primary_hand, sim.last_holder, sim._miss_latched, sim.impact_loss_j = ph, lh, dict(latch), loss
-    mujoco.mj_forward(sim.model, d)
 
 
 __all__ = ["clone_simulator", "midlevel_curve", "SingleSwingSetup", "single_swing_setup", "constraint_report", "OptimiserConfig", "OptimiseResult", "StateRecord", "TorqueKeys", "CMAES", "eval_keys", "optimise",

@@ -79,33 +79,13 @@ class Simulator:
     # -- state --------------------------------------------------------------------------------
     def reset(self, start: Optional[StartState] = None, hand: Optional[str] = None,
               holder: Optional[int] = None) -> None:
-        m, d = self.model, self.data
         hand = hand or self.holders.start_hand
         holder = self.holders.start_holder if holder is None else holder
         start = start or hanging_start(hand)
-        mujoco.mj_resetData(m, d)
-        self.time_s = 0.0
-        self.events: List[Event] = []
-        self.holding: Dict[str, Optional[int]] = {h: None for h in HANDS}
-        self.target: Optional[int] = self.holders.target if holder == self.holders.start_holder else (
-            holder + 1 if holder + 1 < self.holders.count else None)
-        self._miss_latched = {h: False for h in HANDS}
-        self.impact_loss_j = 0.0
+        target = self.holders.target if holder == self.holders.start_holder else None
         qpos, qvel = start_qpos_qvel(self.params, self.holder_xz[holder], hand, start)
-        d.qpos[:] = qpos
-        d.qvel[:] = qvel
-        for h in HANDS:
-            d.eq_active[self.index.grip_eq[h]] = 0
-        self._close_grip(hand, holder, anchor_xz=self.holder_xz[holder])
-        self.primary_hand = hand
-        self.last_holder = holder
-        mujoco.mj_forward(m, d)
-        lo, hi = self.params.shoulder_range_rad
-        for h, qv in zip(HANDS, qpos[3:5]):
-            if not lo - 1e-9 <= qv <= hi + 1e-9:
-                raise ValueError(
-                    f"start shoulder angle (StartState.shoulder_deg) {h} = {math.degrees(qv):.1f} deg is outside the shoulder range "
-                    f"{self.params.shoulder_min_deg:.0f}..{self.params.shoulder_max_deg:.0f} deg")
+        self._begin(qpos, qvel, 0.0, hand, holder, self.holder_xz[holder], target,
+                    "start shoulder angle (StartState.shoulder_deg)", 1e-9)
 
     def resume(self, qpos, qvel, time_s: float, holding_hand: str, holding_holder: int) -> None:
         """Continue from a recorded mid-run state instead of a start state: ``qpos``, ``qvel``
@@ -130,29 +110,54 @@ class Simulator:
         if gap > self.settings.grasp_tolerance_m + 1e-3:
             raise ValueError(f"resume: the {holding_hand} palm is {gap:.3f} m from holder {holder}, "
                              f"beyond the grasp tolerance {self.settings.grasp_tolerance_m:g} m")
+        self._begin(qpos, qvel, float(time_s), holding_hand, holder, palm, None, "resume: shoulder", 1e-6)
+
+    def _begin(self, qpos, qvel, time_s: float, hand: str, holder: int, anchor_xz,
+               target: Optional[int], what: str, range_tol: float) -> None:
+        """The one way a run starts (``reset`` and ``resume``): ``hand`` holds ``holder`` with its
+        grip anchored at ``anchor_xz``; ``target`` None means the holder after ``holder``."""
         lo, hi = self.params.shoulder_range_rad
         for h, qv in zip(HANDS, qpos[3:5]):
-            if not lo - 1e-6 <= qv <= hi + 1e-6:
-                raise ValueError(f"resume: shoulder {h} = {math.degrees(qv):.1f} deg is outside the "
-                                 f"shoulder range {self.params.shoulder_min_deg:.0f}.."
-                                 f"{self.params.shoulder_max_deg:.0f} deg")
+            if not lo - range_tol <= qv <= hi + range_tol:
+                raise ValueError(
+                    f"{what} {h} = {math.degrees(qv):.1f} deg is outside the shoulder range "
+                    f"{self.params.shoulder_min_deg:.0f}..{self.params.shoulder_max_deg:.0f} deg")
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self.time_s = float(time_s)
         d.time = self.time_s
-        self.events = []
-        self.holding = {h: None for h in HANDS}
-        self.target = holder + 1 if holder + 1 < self.holders.count else None
+        self.events: List[Event] = []
+        self.holding: Dict[str, Optional[int]] = {h: None for h in HANDS}
+        self.target: Optional[int] = target if target is not None else (
+            holder + 1 if holder + 1 < self.holders.count else None)
         self._miss_latched = {h: False for h in HANDS}
         self.impact_loss_j = 0.0
         d.qpos[:] = qpos
         d.qvel[:] = qvel
         for h in HANDS:
             d.eq_active[self.index.grip_eq[h]] = 0
-        self._close_grip(holding_hand, holder, anchor_xz=palm)
-        self.primary_hand = holding_hand
+        self._close_grip(hand, holder, anchor_xz=anchor_xz)
+        self.primary_hand = hand
         self.last_holder = holder
         mujoco.mj_forward(m, d)
+
+    def save_state(self) -> tuple:
+        """Everything :meth:`restore_state` needs to put this simulator back where it is now
+        (physics state, grips, target, time, events, losses)."""
+        d = self.data
+        return (d.qpos.copy(), d.qvel.copy(), d.eq_active.copy(), d.mocap_pos.copy(), float(d.time),
+                dict(self.holding), self.target, self.time_s, list(self.events), self.primary_hand,
+                self.last_holder, dict(self._miss_latched), self.impact_loss_j)
+
+    def restore_state(self, saved: tuple) -> None:
+        """Back to a :meth:`save_state` (of this simulator or one with the same model)."""
+        (qp, qv, eq, mp, t_data, holding, target, t, events, ph, lh, latch, loss) = saved
+        d = self.data
+        d.qpos[:] = qp; d.qvel[:] = qv; d.eq_active[:] = eq; d.mocap_pos[:] = mp; d.time = t_data
+        self.holding, self.target, self.time_s, self.events = dict(holding), target, t, list(events)
+        self.primary_hand, self.last_holder, self._miss_latched = ph, lh, dict(latch)
+        self.impact_loss_j = loss
+        mujoco.mj_forward(self.model, d)
 
     def _close_grip(self, hand: str, holder: int, anchor_xz) -> None:
         self.data.mocap_pos[self.index.grip_mocap[hand]] = (anchor_xz[0], 0.0, anchor_xz[1])
