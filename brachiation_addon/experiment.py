@@ -34,7 +34,6 @@ Any failure raises :class:`BrachiationError` (the command prints one line, exits
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -43,7 +42,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from .errors import BrachiationError
+from .errors import BrachiationError, read_json_file
 
 #: Table 2's rows, in the paper's order.
 ROWS = ("FS", "L", "M", "H", "H-L", "M-L")
@@ -268,11 +267,7 @@ def _write_high_spec(spec_path: str, path: str, controller: str) -> None:
     """``path``: the spec at ``spec_path`` with the controller section ``{"type": controller,
     **H_SETTINGS}`` (the scene itself unchanged)."""
     from .report import write_json_atomic
-    try:
-        with open(spec_path, encoding="utf-8") as handle:
-            data = json.load(handle)
-    except (OSError, json.JSONDecodeError) as err:
-        raise BrachiationError(f"spec: cannot read {spec_path}: {err}") from None
+    data = read_json_file(spec_path, "spec")
     if not isinstance(data, dict):
         raise BrachiationError(f"spec: {spec_path}: expected an object")
     data["controller"] = {"type": controller, **H_SETTINGS}
@@ -326,8 +321,7 @@ def run_row(name: str, spec_path: str, out_dir: str, refine_path: Optional[str],
                report_summary={k: report["summary"].get(k) for k in (
                    "grasp_success", "holders_reached", "min_d_gt_m", "max_kinetic_energy_j")})
     if edits is not None:
-        with open(refine_path, encoding="utf-8") as handle:
-            description = json.load(handle).get("description", "")
+        description = read_json_file(refine_path, "refine").get("description", "")
         row["refine"] = {"file": os.path.relpath(refine_path), "description": description,
                          "edits": report.get("refine", {}).get("edits", [])}
     if "high" in report:

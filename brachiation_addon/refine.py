@@ -20,7 +20,7 @@ import json
 import math
 from typing import Any, Dict, List
 
-from .errors import BrachiationError
+from .errors import BrachiationError, read_json_file
 from .fcurve_io import read_keys
 
 _EDIT_FIELDS = ("hand", "key", "time_s", "set_nm", "add_nm")
@@ -79,15 +79,7 @@ def parse_refine(data: Any) -> List[Dict[str, Any]]:
 
 def load_refine(path: str) -> List[Dict[str, Any]]:
     """Read and validate REFINE.json at ``path``."""
-    try:
-        with open(path, encoding="utf-8") as handle:
-            data = json.load(handle)
-    except OSError as error:
-        raise RefineError(f"refine: cannot read {path}: {error.strerror or error}") from None
-    except json.JSONDecodeError as error:
-        raise RefineError(f"refine: {path} is not valid JSON: {error.msg} at line "
-                          f"{error.lineno} column {error.colno}") from None
-    return parse_refine(data)
+    return parse_refine(read_json_file(path, "refine", RefineError))
 
 
 def apply_refine(rig, edits: List[Dict[str, Any]], frame_start: int, fps: float) -> List[Dict[str, Any]]:

@@ -21,7 +21,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
 from ..physics.midlevel import MidLevelParams
-from .errors import BrachiationError
+from .errors import BrachiationError, read_json_file
 from .highlevel_bake import BAKE_FIELDS as HIGH_BAKE_FIELDS, CONFIG_FIELDS as HIGH_CONFIG_FIELDS
 
 
@@ -129,6 +129,18 @@ def _object(path: str, value: Any, known: Sequence[str]) -> Dict[str, Any]:
         if key not in known:
             raise SpecError(f"{path}.{key}: unknown field; known fields: {', '.join(known)}")
     return value
+
+
+def _like(path: str, value: Any, default: Any) -> Any:
+    """``value`` checked as the type of the field's ``default``: true/false, an integer or a
+    number."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise SpecError(f"{path}: expected true or false, got {_show(value)}")
+        return value
+    if isinstance(default, int):
+        return _integer(path, value)
+    return _number(path, value)
 
 
 def _list(path: str, value: Any, length: Optional[int] = None) -> List[Any]:
@@ -335,15 +347,7 @@ def _parse_mid(value: Any, params: PrimateParams) -> Dict[str, Any]:
             if name == "settle_s" and clean[name] < 0:
                 raise SpecError(f"{path}: expected a number >= 0, got {_show(item)}")
             continue
-        default = defaults[name]
-        if isinstance(default, bool):
-            if not isinstance(item, bool):
-                raise SpecError(f"{path}: expected true or false, got {_show(item)}")
-            clean[name] = item
-        elif isinstance(default, int):
-            clean[name] = _integer(path, item)
-        else:
-            clean[name] = _number(path, item)
+        clean[name] = _like(path, item, defaults[name])
         try:
             MidLevelParams(**{name: clean[name]})
         except ValueError as error:
@@ -380,19 +384,10 @@ def _parse_high(value: Any) -> Dict[str, Any]:
                 raise SpecError(f"{path}: expected an integer >= 0, got {_show(item)}")
             clean[name] = n
             continue
-        default = defaults[name]
-        if isinstance(default, bool):
-            if not isinstance(item, bool):
-                raise SpecError(f"{path}: expected true or false, got {_show(item)}")
-            clean[name] = item
-        elif isinstance(default, int):
-            clean[name] = _integer(path, item)
-            if clean[name] < 0:
-                raise SpecError(f"{path}: expected an integer >= 0, got {_show(item)}")
-        else:
-            clean[name] = _number(path, item)
-            if clean[name] < 0:
-                raise SpecError(f"{path}: expected a number >= 0, got {_show(item)}")
+        clean[name] = _like(path, item, defaults[name])
+        if not isinstance(clean[name], bool) and clean[name] < 0:
+            kind = "an integer" if isinstance(clean[name], int) else "a number"
+            raise SpecError(f"{path}: expected {kind} >= 0, got {_show(item)}")
         try:
             OptimiserConfig(**{name: clean[name]})
         except ValueError as error:
@@ -441,15 +436,7 @@ def parse_spec(data: Any, controller: Optional[str] = None,
 def load_spec(path: str, controller: Optional[str] = None,
               controllers: Sequence[str] = DEFAULT_CONTROLLERS) -> Spec:
     """Read and validate SPEC.json at ``path``."""
-    try:
-        with open(path, encoding="utf-8") as handle:
-            data = json.load(handle)
-    except OSError as error:
-        raise SpecError(f"spec: cannot read {path}: {error.strerror or error}") from None
-    except json.JSONDecodeError as error:
-        raise SpecError(f"spec: {path} is not valid JSON: {error.msg} at line {error.lineno} "
-                        f"column {error.colno}") from None
-    return parse_spec(data, controller, controllers)
+    return parse_spec(read_json_file(path, "spec", SpecError), controller, controllers)
 
 
 def build_scene(scene, spec: Spec):
