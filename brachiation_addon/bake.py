@@ -410,15 +410,18 @@ def baked_channels(rig) -> List[Tuple[str, int]]:
     return [(p, int(i)) for p, i in json.loads(action.get(BAKED_CHANNELS_KEY, "[]"))]
 
 
+#: The torque F-curves' data paths: never removed or replaced as a bake's channels.
+TORQUE_PATHS = frozenset(torque_data_path(h) for h in BONE_ARM)
+
+
 def _previous_bake_before(scene, rig, frame: int):
     """The last bake's keys (per baked channel, torque curves aside) and markers before
     ``frame``: ``({(path, index): (frames, values)}, [(name, frame)])``."""
     from .fcurve_io import read_keys
-    torque_paths = {torque_data_path(h) for h in BONE_ARM}
     kept = {}
     for path, index in baked_channels(rig):
         fc = compat.find_fcurve(rig, path, index)
-        if path in torque_paths or fc is None:
+        if path in TORQUE_PATHS or fc is None:
             continue
         f, v = read_keys(fc)
         before = f < frame - 0.5
@@ -430,9 +433,8 @@ def _previous_bake_before(scene, rig, frame: int):
 
 def _remove_previous_bake(scene, rig) -> None:
     s = rig.brachiation
-    torque_paths = {f'pose.bones["{b}"].brachiation.torque_nm' for b in BONE_ARM.values()}
     for path, index in baked_channels(rig):
-        if path in torque_paths:
+        if path in TORQUE_PATHS:
             continue  # never, whatever the bookkeeping says
         fc = compat.find_fcurve(rig, path, index)
         if fc is not None:
