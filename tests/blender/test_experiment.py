@@ -136,16 +136,20 @@ def test_experiment_missing_spec(mods, tmp_path, capsys):
     assert rc == 2 and len(err) == 1 and "no such file" in err[0]
 
 
+def _table_rows(mods, out, capsys, rows):
+    """``brachiation experiment --rows ROWS`` in-process; table2.json's rows by name."""
+    rc = mods.cli.handle(["experiment", "--spec", str(SPEC), "--out", str(out), "--rows", rows])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    return {r["row"]: r for r in json.loads((out / "table2.json").read_text())["rows"]}
+
+
 def test_ml_refinement_softens_the_catch(mods, tmp_path, capsys):
     """The M-L row (mid-level curves + demo/experiment_refine_ml.json, low-level re-simulation)
     still grasps, and its stated intent holds: a softer catch than M's (slower palm, less
     kinetic energy lost).  Fails when a change to the mid-level controller or its key fit moves
     the key the refinement names: then re-do the refinement (README, the paper's experiment)."""
-    out = tmp_path / "ml"
-    rc = mods.cli.handle(["experiment", "--spec", str(SPEC), "--out", str(out), "--rows", "M,M-L"])
-    captured = capsys.readouterr()
-    assert rc == 0, captured.err
-    rows = {r["row"]: r for r in json.loads((out / "table2.json").read_text())["rows"]}
+    rows = _table_rows(mods, tmp_path / "ml", capsys, "M,M-L")
     m, ml = rows["M"], rows["M-L"]
     assert m["grasp"] and ml["grasp"]
     assert ml["palm_speed_m_s"] < m["palm_speed_m_s"]
@@ -158,11 +162,7 @@ def test_hl_refinement_makes_the_grasping_posture_more_upright(mods, tmp_path, c
     demo/experiment_refine_hl.json, low-level re-simulation) still grasps with its stated
     intent: the trunk nearer the vertical at the grasp (Table 1's GRP posture).  Fails when a
     change to the optimiser moves the key the refinement names: then re-do the refinement."""
-    out = tmp_path / "hl"
-    rc = mods.cli.handle(["experiment", "--spec", str(SPEC), "--out", str(out), "--rows", "H,H-L"])
-    captured = capsys.readouterr()
-    assert rc == 0, captured.err
-    rows = {r["row"]: r for r in json.loads((out / "table2.json").read_text())["rows"]}
+    rows = _table_rows(mods, tmp_path / "hl", capsys, "H,H-L")
     h, hl = rows["H"], rows["H-L"]
     assert h["grasp"] and hl["grasp"]
     assert abs(hl["gamma_at_grasp_deg"]) < abs(h["gamma_at_grasp_deg"]) - 3.0
