@@ -166,10 +166,11 @@ def baked_state_at(rig, problem: Problem, frame: int):
     is rebuilt from the angular rates (the holding palm is at rest).  BrachiationError names
     what is missing (no bake, the frame outside it, no hand holding there)."""
     from ..physics import kinematics as kin
+    baked = set(baked_channels(rig))
 
     def channel(path, index):
         fc = compat.find_fcurve(rig, path, index)
-        if fc is None or not len(fc.keyframe_points) or not is_baked_channel(rig, path, index):
+        if fc is None or not len(fc.keyframe_points) or (path, index) not in baked:
             raise BrachiationError(
                 f"rig '{rig.name}' has no baked {path}[{index}] to resume from: bake first, "
                 "then re-simulate from a frame of that bake")
