@@ -46,18 +46,38 @@ def test_small_budget_single_swing_grasps(solved):
     assert all(len(h["history"]) == h["generations"] for h in hist)
 
 
-def test_deterministic_across_threads():
-    runs = [op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, seed=3, nthread=k)
-            for k in (1, 2, 1)]
+def test_deterministic_across_threads(monkeypatch):
+    """The seed alone fixes the search: every candidate CMA-ES asks for, and the result, are the same
+    with 1 and 2 threads; another seed asks for other candidates.  (Comparing candidates, not only
+    the best: with this tiny budget the warm start may stay the best for every seed.)"""
+    asked = []
+    ask = op.CMAES.ask
+
+    def recording_ask(self):
+        x = ask(self)
+        asked[-1].append(x.copy())
+        return x
+
+    monkeypatch.setattr(op.CMAES, "ask", recording_ask)
+
+    def run(seed, k):
+        asked.append([])
+        return op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, seed=seed, nthread=k)
+
+    runs = [run(3, k) for k in (1, 2, 1)]
     ref = runs[0]
     trace = lambda r: [(s.state, s.history, s.key_values_nm, s.metric_value) for s in r.states]
     assert len(ref.states) >= 3
-    for r in runs[1:]:
+    for i, r in enumerate(runs[1:], start=1):
         np.testing.assert_array_equal(r.keys.times_s, ref.keys.times_s)
         np.testing.assert_array_equal(r.keys.values_nm, ref.keys.values_nm)
         assert trace(r) == trace(ref)
-    other = op.optimise(SETUP.params, SETUP.holders, start=SETUP.start, config=TINY, seed=4, nthread=2)
-    assert trace(other) != trace(ref)
+        assert len(asked[i]) == len(asked[0]) > 0
+        for a, b in zip(asked[i], asked[0]):
+            np.testing.assert_array_equal(a, b)
+    run(4, 2)
+    first = lambda xs: np.concatenate([x.ravel() for x in xs[:2]])
+    assert not np.array_equal(first(asked[-1]), first(asked[0]))
 
 
 def test_constraint_violation_is_infeasible_even_when_grasping(solved):
