@@ -1,6 +1,7 @@
 """High-level controller (physics/optimise.py): candidate evaluations per second with 1 and 2
 threads (native mujoco.rollout), and the wall time to the first grasping solution in the
 single-swing setup (physics.optimise.single_swing_setup)."""
+import multiprocessing
 import os
 import statistics
 import sys
@@ -14,7 +15,7 @@ from physics import optimise as op
 
 CANDIDATES = 32          # one batch = 2 CMA-ES generations of 16
 STEPS = 400              # 0.8 s of swing at 2 ms (a typical state interval plus horizon)
-REPEATS = 5
+REPEATS = 15          # paired repeats; 5 left the median ratio +-0.07 between runs on a shared VM
 
 
 def _candidates(rng):
@@ -56,6 +57,38 @@ def evals_per_second():
             {k: statistics.median(v) for k, v in cores.items()})
 
 
+def _one_thread_worker(seconds, out):
+    setup = op.single_swing_setup()
+    sim = physics.Simulator(setup.params, setup.holders, start=setup.start)
+    snap = be.snapshot(sim)
+    u = _candidates(np.random.default_rng(0))
+    with be.BatchEvaluator(sim.model, 1) as ev:
+        ev.run(snap, u[:4])
+        t0, done = time.perf_counter(), 0
+        while time.perf_counter() - t0 < seconds:
+            ev.run(snap, u)
+            done += CANDIDATES
+        out.put(done / (time.perf_counter() - t0))
+
+
+def machine_ceiling(seconds=3.0):
+    """The machine's own 2-core scaling: one single-thread evaluator process alone, then two at
+    once (no shared pool, no shared memory).  Their summed rate over the lone one is the most a
+    2-thread rollout can reach here (noisy neighbours and shared caches included)."""
+    ctx = multiprocessing.get_context("spawn")
+    rates = []
+    for n in (1, 2):
+        q = ctx.Queue()
+        procs = [ctx.Process(target=_one_thread_worker, args=(seconds, q)) for _ in range(n)]
+        for p in procs:
+            p.start()
+        got = [q.get() for _ in procs]
+        for p in procs:
+            p.join()
+        rates.append(sum(got))
+    return rates[0], rates[1]
+
+
 def main():
     rates, ratio, cores = evals_per_second()
     ncpu = os.cpu_count()
@@ -69,6 +102,9 @@ def main():
     print(f"  2 threads: {rates[2]:7.1f} evals/s  ({rates[2] * STEPS:9.0f} steps/s), CPU cores used {cores[2]:.2f}")
     print(f"  speed-up 2 vs 1 threads: {ratio:.2f}x (paired median; target >= 1.7x on 2 idle cores; "
           f"the 2-thread run got {cores[2]:.2f} cores of CPU time per wall second)")
+    alone, two = machine_ceiling()
+    print(f"  machine ceiling: two separate 1-thread processes at once {two:.1f} evals/s vs one alone "
+          f"{alone:.1f} = {two / alone:.2f}x (what 2 threads could reach on this machine now)")
     setup = op.single_swing_setup()
     fs = physics.Simulator(setup.params, setup.holders, start=setup.start).run(None, 4.0)
     print(f"single-swing setup: {setup.description}")

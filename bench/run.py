@@ -8,6 +8,7 @@ import time
 
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(1, str(HERE))
 
 
 def main(argv):
@@ -18,6 +19,7 @@ def main(argv):
             continue
         spec = importlib.util.spec_from_file_location(name, path)
         mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod  # importable by name (multiprocessing workers)
         spec.loader.exec_module(mod)
         print(f"== {name}", flush=True)
         t0 = time.perf_counter()
