@@ -1,6 +1,6 @@
 """Simulate and Bake: run the physics over the frame range, then key the result on the rig.
 
-What a bake writes, all on the rig object's action (and nothing else):
+What a bake writes: 1 and 2 on the rig object's action, 3 in the scene's timeline, 4 as one object:
 
 1. the motion, keyed per frame with bulk writes: ``location[0]``, ``location[2]`` (the shoulder
    x, z) and ``rotation_euler[1]`` (the trunk angle) of the rig object, and the hinge rotation
@@ -8,13 +8,14 @@ What a bake writes, all on the rig object's action (and nothing else):
    root, so the motion stays continuous as the grip passes from holder to holder;
 2. the state outputs as F-curves ``brachiation.out.<channel>`` (properties.OUTPUT_CHANNELS:
    E_K, E_P, D_gt, theta_h, alpha, gamma, joint angles, velocities, accelerations, torques);
-3. timeline markers ``"grasp R->2"``, ``"release L->1"``, ``"miss R->2"`` at the event frames.
+3. timeline markers ``"grasp R->2"``, ``"release L->1"``, ``"miss R->2"`` at the event frames;
+4. outside the action, the COM path curve (:mod:`.com_path`), redrawn from the baked motion.
 
-The mid-level controller (``"mid"``, :mod:`.midlevel_bake`) also writes 4. the controller's
+The mid-level controller (``"mid"``, :mod:`.midlevel_bake`) also writes 5. the controller's
 torques as the rig's torque F-curves (sparse Bezier keys with FREE handles, within the rig's
 ``mid.torque_tolerance_nm``), REPLACING the torque keys that were there (they stay in the
-pre-bake stash, below), 5. the per-frame state as ``brachiation.out.state_code`` (legend
-``properties.STATE_LEGEND``, shown by name as ``brachiation.out.state``) and 6. a timeline marker
+pre-bake stash, below), 6. the per-frame state as ``brachiation.out.state_code`` (legend
+``properties.STATE_LEGEND``, shown by name as ``brachiation.out.state``) and 7. a timeline marker
 per state transition (``SFD-U``, ``SFD-L``, ``SFU``, ``SBD``, ``SBU``, ``GRP``, ``HANG``).  Its
 run stops at the last holder plus the settle time or at the end of the frame range, whichever
 comes first; keys end at the frame it stopped at.  Only the mid-level bake writes torque keys.
@@ -46,12 +47,13 @@ import numpy as np
 from ..physics.simulator import SimulationDiverged, Simulator
 from ..physics.trajectory import Event, Trajectory
 from . import compat
+from .com_path import update_com_path
 from .errors import BrachiationError
 from .fcurve_io import keys_snapshot, write_bezier_keys, write_keys
 from .midlevel_bake import MidLevelRun, curve_in_frames, transition_markers
-from .problem import Problem, read_problem
+from .problem import Problem, read_params, read_problem
 from .properties import OUTPUT_CHANNELS, STATE_CODES, read_mid_params
-from .rig import BONE_ARM, hinge_axis, sync_proportions, torque_data_path
+from .rig import BONE_ARM, motion_map, sync_proportions, torque_data_path
 from .torque import TORQUE_GROUP, sample_torque
 
 MOTION_GROUP = "Brachiation Motion"
@@ -181,13 +183,8 @@ def baked_state_at(rig, problem: Problem, frame: int):
         return float(fc.evaluate(float(frame)))
 
     qpos = np.zeros(5)
-    qpos[0] = channel("location", 0)
-    qpos[1] = channel("location", 2)
-    qpos[2] = -channel("rotation_euler", 1)
-    for col, hand in ((3, "L"), (4, "R")):
-        bone = BONE_ARM[hand]
-        k, sign = hinge_axis(rig, bone)
-        qpos[col] = -sign * channel(f'pose.bones["{bone}"].rotation_euler', k)
+    for path, index, col, sign in motion_map(rig):
+        qpos[col] = sign * channel(path, index)
     rates = np.radians([channel(OUT_PATH + n, 0) for n in
                         ("trunk_rate_deg_s", "shoulder_L_rate_deg_s", "shoulder_R_rate_deg_s")])
     holder = int(round(channel(OUT_PATH + "holding_holder", 0)))
@@ -339,16 +336,9 @@ def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
 
 # -- writing -----------------------------------------------------------------------------------
 def motion_channels(rig, traj: Trajectory) -> List[Tuple[str, int, str, np.ndarray]]:
-    """(data_path, index, group, values per sample) for the rig's motion."""
-    q = traj.qpos
-    out = [("location", 0, MOTION_GROUP, q[:, 0]),
-           ("location", 2, MOTION_GROUP, q[:, 1]),
-           ("rotation_euler", 1, MOTION_GROUP, -q[:, 2])]
-    for col, hand in ((3, "L"), (4, "R")):
-        bone = BONE_ARM[hand]
-        k, sign = hinge_axis(rig, bone)
-        out.append((f'pose.bones["{bone}"].rotation_euler', k, bone, -sign * q[:, col]))
-    return out
+    """(data_path, index, group, values per sample) for the rig's motion (:func:`rig.motion_map`)."""
+    return [(path, index, path.split('"')[1] if path.startswith("pose.bones") else MOTION_GROUP,
+             sign * traj.qpos[:, col]) for path, index, col, sign in motion_map(rig)]
 
 
 def output_values(traj: Trajectory, labels=None) -> Dict[str, np.ndarray]:
@@ -569,6 +559,7 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
             markers.append((name, frame))
     compat.action_of(rig)[BAKED_CHANNELS_KEY] = json.dumps(written)
     rig.brachiation.baked_markers = json.dumps(markers)
+    update_com_path(rig, problem.params)
     rig.update_tag()
     return markers, overwritten
 
@@ -617,4 +608,5 @@ def restore_previous_bake(rig) -> None:
     s.previous_action = current
     if current is not None:
         current.use_fake_user = True
+    update_com_path(rig, read_params(rig))
     # The restored action carries its own channel bookkeeping; markers stay as they are.

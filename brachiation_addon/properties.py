@@ -423,6 +423,12 @@ class BrachiationRigSettings(bpy.types.PropertyGroup):
     previous_action: PointerProperty(
         name="Before Last Bake", type=bpy.types.Action,
         description="A copy of the rig's action taken just before the last bake overwrote it")
+    show_com_path: BoolProperty(
+        name="Show COM Path", default=True,
+        description="Draw the baked centre of mass as a curve beside the rig (redrawn by each bake)")
+    com_path: PointerProperty(
+        name="COM Path", type=bpy.types.Object,
+        description="The curve object the last bake drew through the baked centre of mass")
     torque_backup: PointerProperty(
         name="Torque Keys Before Mid Level", type=bpy.types.Action,
         description="A copy of the rig's action taken when a mid-level bake last replaced torque "

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from typing import Tuple
+from typing import List, Tuple
 
 import bpy
 import numpy as np
@@ -237,6 +237,18 @@ def hinge_axis(rig, bone_name: str) -> Tuple[int, float]:
     m = np.array(rig.data.bones[bone_name].matrix_local, dtype=np.float64)[:3, :3]
     k = int(np.argmax(np.abs(m[1, :])))
     return k, float(np.sign(m[1, k]))
+
+
+def motion_map(rig) -> List[Tuple[str, int, int, float]]:
+    """How the baked motion channels hold the generalised position ``qpos`` = [x_m, z_m, phi,
+    q_L, q_R]: ``(data_path, index, qpos column, sign)`` with channel value = sign * qpos[col].
+    The one place for the mapping (the bake writes it, a resume and the COM path read it back)."""
+    out = [("location", 0, 0, 1.0), ("location", 2, 1, 1.0), ("rotation_euler", 1, 2, -1.0)]
+    for col, hand in ((3, "L"), (4, "R")):
+        bone = BONE_ARM[hand]
+        k, sign = hinge_axis(rig, bone)
+        out.append((f'pose.bones["{bone}"].rotation_euler', k, col, -sign))
+    return out
 
 
 def set_pose(rig, qpos) -> None:

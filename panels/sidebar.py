@@ -147,6 +147,7 @@ class BRACHIATION_PT_bake(_RigPanel, Panel):
         col.enabled = not s.use_scene_range
         col.prop(s, "frame_start")
         col.prop(s, "frame_end")
+        layout.prop(s, "show_com_path")
         layout.operator("brachiation.simulate_bake", icon='PHYSICS')
         layout.operator("brachiation.resimulate_from_frame", icon='PLAY')
         layout.operator("brachiation.restore_bake", icon='LOOP_BACK')

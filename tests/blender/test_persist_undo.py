@@ -53,6 +53,8 @@ def test_save_reload_keeps_settings_and_curves(mods, grasp_scene, tmp_blend):
     assert rig.brachiation.primate.arm_mass_kg == pytest.approx(0.85)
     assert len(mods.torque.torque_fcurve(rig, "R").keyframe_points) >= 2
     assert mods.bake.baked_channels(rig)
+    path = rig.brachiation.com_path  # the COM path object, still referenced, one point per frame
+    assert path is not None and len(path.data.splines[0].points) == len(result.frames)
     # The reloaded scene reproduces the same simulation.
     again = mods.bake.simulate(scene, rig, "low")[0]
     assert np.allclose(again.qpos, result.trajectory.qpos, atol=1e-6)
