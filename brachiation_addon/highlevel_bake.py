@@ -320,6 +320,14 @@ class HighLevelJob:
                 f"Esc to cancel)")
 
     def finish(self, scene, rig):
-        """Bake the optimised result (main thread); returns the BakeResult."""
+        """Bake the optimised result (main thread); returns the BakeResult.  The animator may
+        have gone on working while the optimiser ran: if the scene's problem is no longer the
+        one optimised (a holder moved, a parameter or the frame range changed), nothing is
+        baked and BrachiationError says what changed (the curves would not fit the scene)."""
         from .bake import simulate_and_bake
+        from .problem import problem_changes, read_problem
+        changed = problem_changes(self.problem, read_problem(scene, rig))
+        if changed:
+            raise BrachiationError(f"the scene changed while the high-level bake ran "
+                                   f"({'; '.join(changed)}); nothing was baked: bake again")
         return simulate_and_bake(scene, rig, "high", source=self.run)

@@ -6,7 +6,7 @@ zero or negative size, an empty frame range, ...).
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import List, NamedTuple
 
 from ..physics.params import HolderLayout, PrimateParams, SimSettings, StartState
 from .errors import BrachiationError
@@ -148,3 +148,27 @@ def pose_at_start(scene, rig) -> bool:
         return False
     set_pose(rig, start_qpos(problem))
     return True
+
+
+def problem_changes(before: Problem, after: Problem) -> List[str]:
+    """What differs between two readings of the scene, in words for a message (empty: the same
+    problem).  Holders are named by index: ``holder 2 moved``, ``holders added or removed``."""
+    out = []
+    hb, ha = before.holders, after.holders
+    if len(hb.positions_m) != len(ha.positions_m):
+        out.append(f"holders added or removed ({len(hb.positions_m)} -> {len(ha.positions_m)})")
+    else:
+        moved = [i for i, (a, b) in enumerate(zip(hb.positions_m, ha.positions_m)) if a != b]
+        if moved:
+            out.append(f"holder{'s' if len(moved) > 1 else ''} {', '.join(map(str, moved))} moved")
+        if (hb.radius_m, hb.start_holder, hb.start_hand, hb.target_holder) != \
+                (ha.radius_m, ha.start_holder, ha.start_hand, ha.target_holder):
+            out.append("the holder radius or the start holder / hand")
+    for field, words in (("params", "the primate's parameters"), ("settings", "the simulation settings"),
+                         ("start", "the start state")):
+        if getattr(before, field) != getattr(after, field):
+            out.append(words)
+    if (before.frame_start, before.frame_end, before.fps) != (after.frame_start, after.frame_end, after.fps):
+        out.append(f"the frame range or rate ({before.frame_start}..{before.frame_end} at "
+                   f"{before.fps:g} fps -> {after.frame_start}..{after.frame_end} at {after.fps:g} fps)")
+    return out

@@ -169,6 +169,38 @@ def test_modal_high_bake_finishes_and_bakes(mods, high_scene):
     assert rig.brachiation.results.holders_reached == 1
 
 
+def test_modal_high_bake_refuses_a_scene_changed_meanwhile(mods, high_scene):
+    """The sidebar stays usable while the optimiser runs; if the animator moves a holder (or
+    changes a parameter) meanwhile, the result no longer fits the scene: nothing is baked and
+    the error names the change."""
+    from bl_ext.dev.brachiation.operators import bake as op_bake
+    scene, rig = high_scene
+    before = _scene_state(mods, scene, rig)
+    job = mods.highlevel_bake.HighLevelJob(scene, rig)
+    op, reports = _stub_operator()
+    op_bake.modal_start(op, bpy.context, job)
+    holder = mods.holders.find_holders(scene)[1]
+    holder.location.x += 0.05
+    status = {'RUNNING_MODAL'}
+    deadline = time.time() + 60
+    while status == {'RUNNING_MODAL'} and time.time() < deadline:
+        time.sleep(0.1)
+        status = op_bake.modal_step(op, bpy.context, _event('TIMER'))
+    assert status == {'CANCELLED'}, reports
+    errors = [t for level, t in reports if 'ERROR' in level]
+    assert errors and "holder 1 moved" in errors[0] and "nothing was baked" in errors[0], reports
+    assert _scene_state(mods, scene, rig) == before
+    # what else is named: parameters, frame range, holders added
+    p0 = mods.problem.read_problem(scene, rig)
+    rig.brachiation.primate.arm_mass_kg += 0.1
+    scene.frame_end += 10
+    mods.holders.add_holder(scene, 2.0, 0.0, 0.02)
+    changed = mods.problem.problem_changes(p0, mods.problem.read_problem(scene, rig))
+    assert changed[0].startswith("holders added or removed (2 -> 3)")
+    assert "the primate's parameters" in changed and any(c.startswith("the frame range") for c in changed)
+    assert mods.problem.problem_changes(p0, p0) == []
+
+
 def _run_cli(mods, argv):
     lines = []
     code = mods.cli.handle(argv, log=lines.append)
