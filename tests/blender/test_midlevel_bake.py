@@ -402,6 +402,9 @@ def test_ml_resume_from_a_frame_keeps_the_start_and_follows_the_controller_on(mo
         if not key[0].startswith(("brachiation.out.d_gt", "brachiation.out.alpha")):
             assert f[-1] == end, key  # keyed on to the end (no D_gt, alpha at the last holder)
     assert sorted((m.name, m.frame) for m in scene.timeline_markers if m.frame < resume) == markers_before
+    # the COM path covers the whole bake: the kept frames and the re-simulated ones
+    path = rig.brachiation.com_path
+    assert len(path.data.splines[0].points) == end - fs + 1
     # from the resume frame on: within 1 cm of the controller's palms for a whole swing
     g2 = next(e for e in low.trajectory.events if e.type == "grasp")
     assert g2.holder == 2 and abs(g2.time_s - grasps[1].time_s) < 0.1
