@@ -104,6 +104,14 @@ def _check_output(option: str, path: str, suffix: str) -> None:
         raise UsageError(f"{option} {path}: expected a {suffix} file name")
     if os.path.isdir(path):
         raise UsageError(f"{option} {path}: is a directory")
+    # before the (maybe long) run: can the file be written there at all?
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", dir=os.path.dirname(path))
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise UsageError(f"{option} {path}: cannot write there ({err.strerror or err})") from None
 
 
 def _temp_path(path: str, suffix: str) -> str:

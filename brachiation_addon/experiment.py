@@ -364,7 +364,10 @@ def run_experiment(args, log=print) -> Dict[str, object]:
         if name in rows and not os.path.isfile(path):
             raise UsageError(f"the {name} refinement file {path}: no such file")
         refine[name] = path if name in rows else None
-    os.makedirs(out_dir, exist_ok=True)
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out {out_dir}: cannot create the folder ({err.strerror or err})") from None
     measured: Dict[str, Dict[str, object]] = {}
     cache: Dict[str, object] = {}
     for name in rows:

@@ -227,11 +227,19 @@ def test_bad_arguments_and_files_fail_cleanly(tmp_path, short_spec, write_json,
     (tmp_path / "broken.json").write_text('{"holders": [[0, 2], [0.9, 2]],}')
     cases.append((["bake", "--spec", tmp_path / "broken.json", "--out", tmp_path / "o.blend",
                    "--report", tmp_path / "r.json"], "is not valid JSON"))
+    # an output that cannot be written (its folder is a file) fails before the run, by option
+    (tmp_path / "afile").write_text("")
+    for option in ("--out", "--report", "--render"):
+        paths = {"--out": tmp_path / "o.blend", "--report": tmp_path / "r.json"}
+        paths[option] = tmp_path / "afile" / {"--out": "o.blend", "--report": "r.json",
+                                              "--render": "p.png"}[option]
+        argv = ["bake", "--spec", spec] + [a for kv in paths.items() for a in kv]
+        cases.append((argv, f"{option} {paths[option]}: cannot write there"))
     for argv, needle in cases:
         rc, _, err = run_cli(*argv)
         assert rc == 2, (argv, err)
         assert needle in error_line(err), err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.json", "spec.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "broken.json", "spec.json"]
 
 
 def test_deleted_holder_in_blend_fails_cleanly(mods, tmp_path, short_spec, write_json,

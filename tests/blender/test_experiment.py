@@ -130,6 +130,14 @@ def test_experiment_bad_input_one_line(mods, tmp_path, capsys, argv, words):
     assert not (tmp_path / "o" / "table2.json").exists()
 
 
+def test_experiment_unwritable_out_folder(mods, tmp_path, capsys):
+    (tmp_path / "afile").write_text("")
+    out = tmp_path / "afile" / "exp"  # its parent is a file
+    rc = mods.cli.handle(["experiment", "--spec", str(SPEC), "--out", str(out), "--rows", "FS"])
+    err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+    assert rc == 2 and len(err) == 1 and f"--out {out}: cannot create the folder" in err[0], err
+
+
 def test_experiment_missing_spec(mods, tmp_path, capsys):
     rc = mods.cli.handle(["experiment", "--spec", str(tmp_path / "none.json"), "--out", str(tmp_path)])
     err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
