@@ -229,6 +229,25 @@ def check_rig(rig) -> None:
         raise BrachiationError(f"rig '{rig.name}' is missing bone(s) {', '.join(missing)}")
 
 
+def check_rig_transform(rig) -> None:
+    """Raise BrachiationError when the rig's object transform would not show the physics: the
+    bake keys its world X/Z location and Y rotation, so it must have no parent, unit scale (the
+    sizes are the primate's parameters) and no X/Z rotation (the swing plane is world X-Z)."""
+    if rig.parent is not None:
+        raise BrachiationError(f"rig '{rig.name}' is parented to '{rig.parent.name}': the bake keys "
+                               "its world position; clear the parent (Alt+P, Keep Transform) first")
+    scale = tuple(float(v) for v in rig.scale)
+    if any(abs(v - 1.0) > 1e-6 for v in scale):
+        raise BrachiationError(
+            f"rig '{rig.name}' is scaled ({', '.join(f'{v:g}' for v in scale)}): set the trunk and "
+            "arm lengths under Brachiation > Parameters instead, and reset the scale to 1")
+    y_axis = rig.matrix_basis.to_3x3().col[1]
+    if abs(float(y_axis[1]) - 1.0) > 1e-6:
+        raise BrachiationError(
+            f"rig '{rig.name}' is rotated out of the swing plane (about X or Z): the swing plane is "
+            "world X-Z; clear those rotations (the bake keys the Y rotation)")
+
+
 def hinge_axis(rig, bone_name: str) -> Tuple[int, float]:
     """(euler index, sign) of the bone-local axis that points along armature +/-Y.
 

@@ -115,3 +115,35 @@ def test_renamed_bone_is_named(mods, grasp_scene):
     rig.data.bones["arm.R"].name = "hand.R"
     with pytest.raises(mods.errors.BrachiationError, match="missing bone.*arm.R"):
         mods.bake.simulate_and_bake(scene, rig, "free")
+
+
+def test_rig_transform_outside_the_physics_is_named(mods, grasp_scene):
+    """The bake keys the rig's world X/Z location and Y rotation: a scaled, parented or tilted
+    rig would not show the simulated motion, so the bake refuses it by name and writes nothing;
+    a Y rotation (the swing) and a Y offset (depth) are fine."""
+    scene, rig, hs = grasp_scene
+    err = mods.errors.BrachiationError
+    rig.scale = (2.0, 2.0, 2.0)
+    with pytest.raises(err, match=r"rig 'Brachiator' is scaled \(2, 2, 2\).*lengths under"):
+        mods.bake.simulate_and_bake(scene, rig, "free")
+    rig.scale = (1.0, 1.0, 1.0)
+    rig.rotation_euler = (0.0, 0.0, 1.5707963)
+    with pytest.raises(err, match="rotated out of the swing plane"):
+        mods.bake.simulate_and_bake(scene, rig, "free")
+    rig.rotation_mode = 'QUATERNION'
+    rig.rotation_quaternion = (0.92388, 0.38268, 0.0, 0.0)  # 45 deg about X
+    with pytest.raises(err, match="rotated out of the swing plane"):
+        mods.bake.simulate_and_bake(scene, rig, "free")
+    rig.rotation_mode = 'XYZ'
+    rig.rotation_euler = (0.0, 0.0, 0.0)
+    holder_empty = bpy.data.objects.new("Mount", None)
+    scene.collection.objects.link(holder_empty)
+    rig.parent = holder_empty
+    with pytest.raises(err, match="parented to 'Mount'.*clear the parent"):
+        mods.bake.simulate_and_bake(scene, rig, "free")
+    assert not mods.bake.baked_channels(rig) and not rig.brachiation.results.has_results
+    rig.parent = None
+    rig.location.y = 0.4
+    rig.rotation_euler = (0.0, 0.3, 0.0)
+    result = mods.bake.simulate_and_bake(scene, rig, "free")
+    assert result.summary["holders_reached"] == [1]
