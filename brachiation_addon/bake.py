@@ -9,7 +9,8 @@ What a bake writes: 1 and 2 on the rig object's action, 3 in the scene's timelin
 2. the state outputs as F-curves ``brachiation.out.<channel>`` (properties.OUTPUT_CHANNELS:
    E_K, E_P, D_gt, theta_h, alpha, gamma, joint angles, velocities, accelerations, torques);
 3. timeline markers ``"grasp R->2"``, ``"release L->1"``, ``"miss R->2"`` at the event frames;
-4. outside the action, the COM path curve (:mod:`.com_path`), redrawn from the baked motion.
+4. outside the action, the COM path curve (:mod:`.com_path`), redrawn from the baked motion
+   (the one before stays as the previous COM path).
 
 The mid-level controller (``"mid"``, :mod:`.midlevel_bake`) also writes 5. the controller's
 torques as the rig's torque F-curves (sparse Bezier keys with FREE handles, within the rig's
@@ -559,7 +560,7 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
             markers.append((name, frame))
     compat.action_of(rig)[BAKED_CHANNELS_KEY] = json.dumps(written)
     rig.brachiation.baked_markers = json.dumps(markers)
-    update_com_path(rig, problem.params)
+    update_com_path(rig, problem.params, previous="shift")
     rig.update_tag()
     return markers, overwritten
 
@@ -608,5 +609,5 @@ def restore_previous_bake(rig) -> None:
     s.previous_action = current
     if current is not None:
         current.use_fake_user = True
-    update_com_path(rig, read_params(rig))
+    update_com_path(rig, read_params(rig), previous="swap")
     # The restored action carries its own channel bookkeeping; markers stay as they are.

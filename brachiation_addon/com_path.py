@@ -1,10 +1,14 @@
-"""The centre-of-mass path: a poly curve through the baked centre of mass, one point per frame.
+"""The centre-of-mass paths: poly curves through the baked centre of mass, one point per frame.
 
-A bake (and *Restore Pre-Bake Action*) redraws it from the rig's baked motion channels, so it
-always shows the motion the rig plays, whichever controller made it and whatever was restored.
-It is an ordinary curve object (``<rig> COM Path``) beside the rig, referenced by
-``rig.brachiation.com_path``, hidden from renders; ``rig.brachiation.show_com_path`` turns it
-off (the next bake then removes it).  Only this module creates, changes or removes it.
+A bake (and *Restore Pre-Bake Action*) redraws the rig's COM path from its baked motion
+channels, so it always shows the motion the rig plays, whichever controller made it and
+whatever was restored.  The path of the bake before stays beside it as the *previous* COM path
+(thinner, grey): after editing a torque key and re-simulating, the two show what the edit
+changed; *Restore Pre-Bake Action* swaps them, as it swaps the actions.  Both are ordinary
+curve objects (``<rig> COM Path``, ``<rig> COM Path (previous)``) in the rig's collections,
+referenced by ``rig.brachiation.com_path`` / ``com_path_previous``, hidden from renders;
+``show_com_path`` / ``show_previous_com_path`` turn them off (the next bake removes them).
+Only this module creates, changes or removes them.
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from . import compat
 from .fcurve_io import read_keys
 from .rig import motion_map
 
-PATH_TAG = "brachiation_com_path_of"   # custom property on the path object: its rig's name
+PATH_TAG = "brachiation_com_path_of"   # custom property on the path objects: their rig's name
 BEVEL_DEPTH_M = 0.004                  # a thin tube, visible in solid shading
 
 
@@ -53,10 +57,14 @@ def com_path_points(rig, params: PrimateParams) -> Optional[np.ndarray]:
     return np.stack([com[:, 0], np.full(len(com), y), com[:, 1]], axis=1)
 
 
-def remove_com_path(rig) -> None:
+CURRENT = ("com_path", " COM Path", BEVEL_DEPTH_M, (0.9, 0.75, 0.1, 1.0))
+PREVIOUS = ("com_path_previous", " COM Path (previous)", 0.5 * BEVEL_DEPTH_M, (0.55, 0.55, 0.55, 1.0))
+
+
+def _remove(rig, which) -> None:
     s = rig.brachiation
-    obj = s.com_path
-    s.com_path = None
+    obj = getattr(s, which[0])
+    setattr(s, which[0], None)
     if obj is not None:
         curve = obj.data
         bpy.data.objects.remove(obj)
@@ -64,27 +72,31 @@ def remove_com_path(rig) -> None:
             bpy.data.curves.remove(curve)
 
 
-def update_com_path(rig, params: PrimateParams):
-    """Redraw (create, or remove) the rig's COM path from its baked motion; returns the object
-    or None."""
+def remove_com_path(rig) -> None:
+    """Remove both paths."""
+    _remove(rig, CURRENT)
+    _remove(rig, PREVIOUS)
+
+
+def _style(rig, obj, which) -> None:
+    obj.name = obj.data.name = f"{rig.name}{which[1]}"
+    obj.data.bevel_depth = which[2]
+    obj.color = which[3]
+    obj[PATH_TAG] = rig.name
+    setattr(rig.brachiation, which[0], obj)
+
+
+def _draw(rig, points: np.ndarray):
     s = rig.brachiation
-    points = com_path_points(rig, params) if s.show_com_path else None
-    if points is None or len(points) < 2:
-        remove_com_path(rig)
-        return None
     obj = s.com_path
     if obj is None or obj.type != 'CURVE':
-        name = f"{rig.name} COM Path"
-        curve = bpy.data.curves.new(name, 'CURVE')
+        curve = bpy.data.curves.new(f"{rig.name}{CURRENT[1]}", 'CURVE')
         curve.dimensions = '3D'
-        curve.bevel_depth = BEVEL_DEPTH_M
-        obj = bpy.data.objects.new(name, curve)
+        obj = bpy.data.objects.new(curve.name, curve)
         obj.hide_render = True
-        obj.color = (0.9, 0.75, 0.1, 1.0)
         for coll in rig.users_collection:
             coll.objects.link(obj)
-        s.com_path = obj
-    obj[PATH_TAG] = rig.name
+    _style(rig, obj, CURRENT)
     obj.location = (0.0, 0.0, 0.0)
     obj.rotation_euler = (0.0, 0.0, 0.0)
     obj.scale = (1.0, 1.0, 1.0)
@@ -97,3 +109,35 @@ def update_com_path(rig, params: PrimateParams):
     spline.points.foreach_set("co", co.ravel())
     curve.update_tag()
     return obj
+
+
+def update_com_path(rig, params: PrimateParams, previous: str = "keep"):
+    """Redraw the rig's COM path from its baked motion; returns the object or None.
+
+    ``previous``: ``"keep"`` leaves the previous path alone, ``"shift"`` (a new bake) first turns
+    the current path into the previous one, ``"swap"`` (Restore Pre-Bake Action) exchanges them
+    before the current one is redrawn from the restored keys."""
+    s = rig.brachiation
+    if not s.show_com_path:
+        remove_com_path(rig)
+        return None
+    if previous == "shift" and s.com_path is not None:
+        _remove(rig, PREVIOUS)
+        _style(rig, s.com_path, PREVIOUS)
+        s.com_path = None
+    elif previous == "swap":
+        cur, prev = s.com_path, s.com_path_previous
+        s.com_path = s.com_path_previous = None
+        if cur is not None:
+            cur.name = f"{cur.name}.swap"  # free the name for the other one
+        if prev is not None:
+            _style(rig, prev, CURRENT)
+        if cur is not None:
+            _style(rig, cur, PREVIOUS)
+    if not s.show_previous_com_path:
+        _remove(rig, PREVIOUS)
+    points = com_path_points(rig, params)
+    if points is None or len(points) < 2:
+        _remove(rig, CURRENT)
+        return None
+    return _draw(rig, points)

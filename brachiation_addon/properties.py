@@ -429,6 +429,13 @@ class BrachiationRigSettings(bpy.types.PropertyGroup):
     com_path: PointerProperty(
         name="COM Path", type=bpy.types.Object,
         description="The curve object the last bake drew through the baked centre of mass")
+    show_previous_com_path: BoolProperty(
+        name="Show Previous COM Path", default=True,
+        description="Keep the previous bake's COM path beside the new one (thinner, grey), to see "
+                    "what an edit changed")
+    com_path_previous: PointerProperty(
+        name="Previous COM Path", type=bpy.types.Object,
+        description="The COM path of the bake before the last one")
     torque_backup: PointerProperty(
         name="Torque Keys Before Mid Level", type=bpy.types.Action,
         description="A copy of the rig's action taken when a mid-level bake last replaced torque "

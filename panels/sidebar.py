@@ -147,7 +147,11 @@ class BRACHIATION_PT_bake(_RigPanel, Panel):
         col.enabled = not s.use_scene_range
         col.prop(s, "frame_start")
         col.prop(s, "frame_end")
-        layout.prop(s, "show_com_path")
+        row = layout.row(heading="COM Path")
+        row.prop(s, "show_com_path", text="Show")
+        sub = row.row()
+        sub.enabled = s.show_com_path
+        sub.prop(s, "show_previous_com_path", text="Previous")
         layout.operator("brachiation.simulate_bake", icon='PHYSICS')
         layout.operator("brachiation.resimulate_from_frame", icon='PLAY')
         layout.operator("brachiation.restore_bake", icon='LOOP_BACK')

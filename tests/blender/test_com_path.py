@@ -43,23 +43,39 @@ def test_bake_draws_the_com_path_through_the_grasp(mods, grasp_scene):
     assert np.ptp(pts[:, 2]) > 0.1 and np.ptp(pts[:, 0]) > 0.3
 
 
-def test_rebake_reuses_the_path_and_restore_redraws_it(mods, grasp_scene):
+def test_rebake_keeps_the_previous_path_and_restore_swaps_them(mods, grasp_scene):
+    """The bake before stays as the previous path (to compare an edit with); a third bake
+    replaces it, so there are never more than two; Restore Pre-Bake Action swaps them."""
     scene, rig, hs = grasp_scene
+    s = rig.brachiation
     mods.bake.simulate_and_bake(scene, rig, controller="free")
-    obj = rig.brachiation.com_path
-    first = _points(obj)
-    n_objects, n_curves = len(bpy.data.objects), len(bpy.data.curves)
+    first = _points(s.com_path)
+    assert s.com_path_previous is None
     # a different clip: 25 frames
-    rig.brachiation.use_scene_range = False
-    rig.brachiation.frame_start, rig.brachiation.frame_end = 1, 25
+    s.use_scene_range = False
+    s.frame_start, s.frame_end = 1, 25
     mods.bake.simulate_and_bake(scene, rig, controller="free")
-    assert rig.brachiation.com_path == obj
+    assert len(_points(s.com_path)) == 25
+    assert _points(s.com_path) == pytest.approx(first[:25], abs=1e-6)
+    prev = s.com_path_previous
+    assert prev is not None and prev.name == "Brachiator COM Path (previous)" and prev.hide_render
+    np.testing.assert_array_equal(_points(prev), first)
+    assert s.com_path.name == "Brachiator COM Path"
+    n_objects, n_curves = len(bpy.data.objects), len(bpy.data.curves)
+    s.frame_end = 37
+    mods.bake.simulate_and_bake(scene, rig, controller="free")
     assert (len(bpy.data.objects), len(bpy.data.curves)) == (n_objects, n_curves)
-    assert len(_points(obj)) == 25
-    assert _points(obj) == pytest.approx(first[:25], abs=1e-6)
-    # Restore Pre-Bake Action brings the 49-frame bake back, and its path
+    assert (len(_points(s.com_path)), len(_points(s.com_path_previous))) == (37, 25)
+    # Restore Pre-Bake Action brings the 25-frame bake back, and its path; the 37-frame one
+    # becomes the previous
     mods.bake.restore_previous_bake(rig)
-    assert len(_points(rig.brachiation.com_path)) == 49
+    assert (len(_points(s.com_path)), len(_points(s.com_path_previous))) == (25, 37)
+    assert (s.com_path.name, s.com_path_previous.name) == ("Brachiator COM Path",
+                                                           "Brachiator COM Path (previous)")
+    # and the previous path can be turned off
+    s.show_previous_com_path = False
+    mods.bake.simulate_and_bake(scene, rig, controller="free")
+    assert s.com_path_previous is None and "Brachiator COM Path (previous)" not in bpy.data.objects
 
 
 def test_show_com_path_off_removes_it(mods, grasp_scene):
@@ -69,6 +85,7 @@ def test_show_com_path_off_removes_it(mods, grasp_scene):
     rig.brachiation.show_com_path = False
     mods.bake.simulate_and_bake(scene, rig, controller="free")
     assert rig.brachiation.com_path is None and name not in bpy.data.objects
+    assert rig.brachiation.com_path_previous is None
     # nothing baked to draw from (the motion channels deleted by hand): no path, no error
     rig.brachiation.show_com_path = True
     fc = mods.compat.find_fcurve(rig, "location", 0)
