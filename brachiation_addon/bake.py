@@ -149,6 +149,10 @@ def event_frame(event: Event, frame_start: int, fps: float) -> int:
     return int(frame_start + round(event.time_s * fps))
 
 
+#: The fields of a stored event (properties.BrachiationEvent).
+EVENT_FIELDS = ("frame", "time_s", "kind", "hand", "holder", "palm_speed_m_s", "kinetic_energy_lost_j")
+
+
 def event_marker_name(event: Event) -> str:
     return f"{event.type} {event.hand}->{event.holder}"
 
@@ -307,7 +311,7 @@ def simulate_and_bake(scene, rig, controller: str = "low",
                        all_holders_reached=bool(r.success), optimiser_success=bool(r.success),
                        optimiser_message=r.message, optimiser_wall_time_s=r.wall_time_s,
                        optimiser_evaluations=int(r.evaluations))
-    _store_results(rig, summary, len(traj.events))
+    _store_results(rig, summary, traj.events, problem, resume_frame)
     return BakeResult(trajectory=traj, summary=summary, frames=frames, problem=problem,
                       controller=controller, markers=markers, overwritten=overwritten,
                       timings_s={"physics": t1 - t0, "write": t2 - t1}, mid=mid, high=high)
@@ -565,8 +569,21 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
     return markers, overwritten
 
 
-def _store_results(rig, summary: Dict[str, object], event_count: int) -> None:
+def _store_results(rig, summary: Dict[str, object], events: List[Event], problem: Problem,
+                   resume_frame: Optional[int] = None) -> None:
     r = rig.brachiation.results
+    kept = [] if resume_frame is None else [  # a resumed bake keeps the events before its frame
+        {k: getattr(e, k) for k in EVENT_FIELDS} for e in r.events if e.frame < resume_frame]
+    r.events.clear()
+    for row in kept + [{"frame": event_frame(e, problem.frame_start, problem.fps),
+                        "time_s": e.time_s, "kind": e.type, "hand": e.hand, "holder": e.holder,
+                        "palm_speed_m_s": e.palm_speed_m_s,
+                        "kinetic_energy_lost_j": e.kinetic_energy_lost_j} for e in events]:
+        item = r.events.add()
+        for k, v in row.items():
+            setattr(item, k, v)
+    r.active_event = -1
+    event_count = len(r.events)
     r.has_results = True
     r.controller = str(summary.get("controller", ""))
     r.grasp_success = bool(summary["grasp_success"])

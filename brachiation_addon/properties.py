@@ -14,8 +14,8 @@ from __future__ import annotations
 from dataclasses import fields
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
 
 from ..physics.midlevel import MidLevelParams
 from ..physics.params import PrimateParams, SimSettings, StartState
@@ -338,8 +338,32 @@ def _state_from_code(self):
     return int(round(self.state_code)) if 0 <= round(self.state_code) < len(STATE_LEGEND) else 0
 
 
+class BrachiationEvent(bpy.types.PropertyGroup):
+    """One event of the last bake (grasp, release, miss), as listed in the Results panel."""
+
+    frame: IntProperty(name="Frame", description="The (nearest) frame of the event")
+    time_s: FloatProperty(name="Time (s)", precision=3, description="Simulation time from the start frame")
+    kind: StringProperty(name="Type", description="grasp, release or miss")
+    hand: StringProperty(name="Hand", description="L or R")
+    holder: IntProperty(name="Holder", description="Holder index along +x")
+    palm_speed_m_s: FloatProperty(name="Palm Speed (m/s)", precision=2,
+                                  description="The palm's speed relative to the holder")
+    kinetic_energy_lost_j: FloatProperty(name="E_K Lost (J)", precision=2,
+                                         description="Kinetic energy the grasp's impact took")
+
+
+def _jump_to_event(self, context) -> None:
+    """Selecting an event in the Results list moves the timeline to its frame."""
+    if 0 <= self.active_event < len(self.events) and context.scene is not None:
+        context.scene.frame_current = self.events[self.active_event].frame
+
+
 class BrachiationResults(bpy.types.PropertyGroup):
     has_results: BoolProperty(name="Has Results", default=False)
+    events: CollectionProperty(type=BrachiationEvent, name="Events",
+                               description="The last bake's grasp, release and miss events")
+    active_event: IntProperty(name="Event", default=-1, update=_jump_to_event,
+                              description="Select an event to jump to its frame")
     controller: StringProperty(name="Controller", default="")
     grasp_success: BoolProperty(name="Grasp Success", default=False)
     holders_reached: IntProperty(name="Holders Reached", default=0)
@@ -450,6 +474,7 @@ CLASSES = (
     BrachiationStartSettings,
     BrachiationMidLevelSettings,
     BrachiationHighLevelSettings,
+    BrachiationEvent,
     BrachiationResults,
     BrachiationOutputs,
     BrachiationRigSettings,

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import bpy
-from bpy.types import Context, Panel
+from bpy.types import Context, Panel, UIList
 
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.rig import find_rig
@@ -176,7 +176,10 @@ class BRACHIATION_PT_results(_RigPanel, Panel):
         col.label(text=f"Smallest D_gt: {r.min_d_gt_m:.3f} m")
         col.label(text=f"Largest E_K: {r.max_kinetic_energy_j:.2f} J")
         col.label(text=f"Largest E_P: {r.max_potential_energy_j:.2f} J")
-        col.label(text=f"Events: {r.event_count} (timeline markers)")
+        col.label(text=f"Events: {r.event_count} (timeline markers; select one to jump to it)")
+        if len(r.events):
+            layout.template_list("BRACHIATION_UL_events", "", r, "events", r, "active_event",
+                                 rows=3, maxrows=8)
         if r.controller == "mid":
             col.label(text=f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}")
             col.label(text=f"Torque keys: {r.torque_key_count} (within {r.torque_fit_error_nm:.3f} N m)")
@@ -195,7 +198,25 @@ class BRACHIATION_PT_results(_RigPanel, Panel):
             box.prop(out, "state")
 
 
-CLASSES = (BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_midlevel,
+_EVENT_ICONS = {"grasp": 'CHECKMARK', "release": 'UNLINKED', "miss": 'X'}
+
+
+class BRACHIATION_UL_events(UIList):
+    """The last bake's events: frame, what happened, and for a grasp its palm speed and cost."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.label(text=f"{item.frame}", icon=_EVENT_ICONS.get(item.kind, 'DOT'))
+        row.label(text=f"{item.kind} {item.hand}->{item.holder}")
+        if item.kind == "grasp":
+            row.label(text=f"{item.palm_speed_m_s:.2f} m/s, {item.kinetic_energy_lost_j:.2f} J")
+        elif item.kind == "miss":
+            row.label(text=f"{item.palm_speed_m_s:.2f} m/s")
+        else:
+            row.label(text="")
+
+
+CLASSES = (BRACHIATION_UL_events, BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_midlevel,
            BRACHIATION_PT_highlevel, BRACHIATION_PT_torque,
            BRACHIATION_PT_bake, BRACHIATION_PT_results)
 

@@ -148,3 +148,67 @@ def toggle():
     yield enable, disable, MODULE
     if not hasattr(bpy.types.Object, "brachiation"):
         enable()
+
+
+ICONS = frozenset(bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys())
+
+
+class RecordingLayout:
+    """Stands in for UILayout (background bpy has no editor areas to draw in): records what a
+    ``draw()`` asks for (property names, operator ids, label texts, list properties) and checks
+    that each resolves, icons included, in this Blender version."""
+
+    def __init__(self, log=None):
+        self.log = [] if log is None else log
+        self.use_property_split = False
+        self.enabled = True
+
+    def _sub(self, *args, **kwargs):
+        return RecordingLayout(self.log)
+
+    column = row = box = split = _sub
+
+    @staticmethod
+    def _icon(kwargs):
+        icon = kwargs.get("icon")
+        assert icon is None or icon in ICONS, f"no icon {icon!r} in this Blender"
+
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties, f"{data} has no property {name!r}"
+        self._icon(kwargs)
+        self.log.append(name)
+
+    def operator(self, idname, **kwargs):
+        module, op = idname.split(".")
+        assert hasattr(getattr(bpy.ops, module), op), idname
+        self._icon(kwargs)
+        self.log.append(idname)
+
+    def label(self, text="", **kwargs):
+        self._icon(kwargs)
+        self.log.append(text)
+
+    def separator(self, **kwargs):
+        pass
+
+    def template_list(self, list_type, list_id, data, prop, active_data, active_prop, **kwargs):
+        assert hasattr(bpy.types, list_type), list_type
+        assert prop in data.bl_rna.properties and active_prop in active_data.bl_rna.properties
+        self.log.append(prop)
+
+
+@pytest.fixture
+def draw_panel():
+    """``draw_panel(name)``: the record of panel ``bpy.types.<name>`` drawn in the current
+    context, or None when its poll hides it.  ``draw_panel.Layout`` is :class:`RecordingLayout`."""
+    def draw(name, context=None):
+        context = context or bpy.context
+        cls = getattr(bpy.types, name)
+        if hasattr(cls, "poll") and not cls.poll(context):
+            return None
+        panel = type("PanelStandIn", (), {})()  # draw() only uses self.layout
+        panel.layout = RecordingLayout()
+        cls.draw(panel, context)
+        return panel.layout.log
+    draw.Layout = RecordingLayout
+    return draw

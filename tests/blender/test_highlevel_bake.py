@@ -276,48 +276,17 @@ def test_spec_high_fields_are_validated_by_name(mods, tmp_path):
         parse({**base, "controller": {"type": "high", "warm_start": "curves"}}, None, names)
 
 
-class _Layout:
-    """Stands in for UILayout: records prop names and labels, checks that props resolve."""
-
-    def __init__(self, log):
-        self.log, self.use_property_split, self.enabled = log, False, True
-
-    def _sub(self, *args, **kwargs):
-        return _Layout(self.log)
-
-    column = row = box = split = _sub
-
-    def prop(self, data, name, **kwargs):
-        assert name in data.bl_rna.properties, f"{data} has no property {name!r}"
-        self.log.append(name)
-
-    def label(self, text="", **kwargs):
-        self.log.append(text)
-
-    def operator(self, *args, **kwargs):
-        pass
-
-
-def _draw(name):
-    panel = type("P", (), {})()
-    panel.layout = _Layout([])
-    cls = getattr(bpy.types, name)
-    assert cls.poll(bpy.context)
-    cls.draw(panel, bpy.context)
-    return panel.layout.log
-
-
-def test_operator_headless_runs_synchronously_and_panels_draw(mods, high_scene):
+def test_operator_headless_runs_synchronously_and_panels_draw(mods, high_scene, draw_panel):
     """Invoked without an event loop (background), the bake operator runs the optimiser
     synchronously.  A budget too small to grasp still bakes what it found, with a warning."""
     scene, rig = high_scene
     bpy.context.view_layer.objects.active = rig
     _configure(rig, max_generations=1, grp_max_generations=1, swing_retries=0, population=8)
-    log = _draw("BRACHIATION_PT_highlevel")
+    log = draw_panel("BRACHIATION_PT_highlevel")
     assert set(mods.highlevel_bake.CONFIG_FIELDS) | {"seed", "warm_start", "threads", "max_grasps"} <= set(log)
     assert bpy.ops.brachiation.simulate_bake('INVOKE_DEFAULT') == {'FINISHED'}
     r = rig.brachiation.results
     assert r.controller == "high" and r.optimiser_evaluations > 0
     assert len(mods.torque.torque_fcurve(rig, "L").keyframe_points) >= 2
-    log = _draw("BRACHIATION_PT_results")
+    log = draw_panel("BRACHIATION_PT_results")
     assert "state" in log and any(str(t).startswith("Optimiser:") for t in log)

@@ -192,7 +192,7 @@ def test_operator_bakes_mid_level_and_cancels_on_an_unreachable_holder(mods, mid
     assert sorted((m.name, m.frame) for m in scene.timeline_markers) == markers
 
 
-def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene):
+def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene, draw_panel):
     from dataclasses import fields
     scene, rig = mid_scene
     import importlib
@@ -209,37 +209,12 @@ def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene):
     m.grp_d_gt_m = 0.2
     assert mods.properties.read_mid_params(m).grp_d_gt_m == pytest.approx(0.2)
 
-    class Layout:
-        def __init__(self, log):
-            self.log, self.use_property_split, self.enabled = log, False, True
-
-        def column(self, **kw):
-            return Layout(self.log)
-
-        box = row = column
-
-        def prop(self, data, name, **kw):
-            assert name in data.bl_rna.properties, name
-            self.log.append(name)
-
-        def label(self, text="", **kw):
-            self.log.append(text)
-
-        def operator(self, *a, **kw):
-            pass
-
     bpy.context.view_layer.objects.active = rig
-    cls = bpy.types.BRACHIATION_PT_midlevel
-    assert cls.poll(bpy.context)
-    panel = type("P", (), {})()
-    panel.layout = Layout([])
-    cls.draw(panel, bpy.context)
-    assert set(mods.properties.MID_FIELDS) | {"torque_tolerance_nm", "settle_s"} == set(panel.layout.log)
+    log = draw_panel("BRACHIATION_PT_midlevel")
+    assert set(mods.properties.MID_FIELDS) | {"torque_tolerance_nm", "settle_s"} == set(log)
     # after a mid-level bake the Results panel shows where it stopped, the keys and the state
     mods.bake.simulate_and_bake(scene, rig, "mid")
-    panel.layout = Layout([])
-    bpy.types.BRACHIATION_PT_results.draw(panel, bpy.context)
-    log = panel.layout.log
+    log = draw_panel("BRACHIATION_PT_results")
     assert "state" in log and any(str(t).startswith("Stopped at frame") for t in log)
     assert any(str(t).startswith("Torque keys:") for t in log)
 
@@ -391,6 +366,8 @@ def test_ml_resume_from_a_frame_keeps_the_start_and_follows_the_controller_on(mo
         f, v = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, path, index))
         before[(path, index)] = (f[f < resume], v[f < resume])
     markers_before = sorted((m.name, m.frame) for m in scene.timeline_markers if m.frame < resume)
+    ev = lambda: [(e.frame, e.kind, e.hand, e.holder) for e in rig.brachiation.results.events]
+    events_before = [e for e in ev() if e[0] < resume]
     end = int(mid.summary["frame_end"])
 
     low = mods.bake.simulate_and_bake(scene, rig, "low", frame_end=end, resume_frame=resume)
@@ -402,6 +379,8 @@ def test_ml_resume_from_a_frame_keeps_the_start_and_follows_the_controller_on(mo
         if not key[0].startswith(("brachiation.out.d_gt", "brachiation.out.alpha")):
             assert f[-1] == end, key  # keyed on to the end (no D_gt, alpha at the last holder)
     assert sorted((m.name, m.frame) for m in scene.timeline_markers if m.frame < resume) == markers_before
+    # the Results list keeps the events before the frame and adds the re-simulated ones
+    assert [e for e in ev() if e[0] < resume] == events_before and len(ev()) > len(events_before)
     # the COM path covers the whole bake: the kept frames and the re-simulated ones
     path = rig.brachiation.com_path
     assert len(path.data.splines[0].points) == end - fs + 1
