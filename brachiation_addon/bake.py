@@ -54,7 +54,7 @@ from .fcurve_io import keys_snapshot, write_bezier_keys, write_keys
 from .midlevel_bake import MidLevelRun, curve_in_frames, transition_markers
 from .problem import Problem, read_params, read_problem
 from .properties import OUTPUT_CHANNELS, STATE_CODES, read_mid_params
-from .rig import BONE_ARM, motion_map, sync_proportions, torque_data_path
+from .rig import BONE_ARM, face, facing, motion_map, sync_proportions, torque_data_path
 from .torque import TORQUE_GROUP, sample_torque
 
 MOTION_GROUP = "Brachiation Motion"
@@ -516,7 +516,7 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
         old_f, old_v = kept.pop(key, (np.empty(0), np.empty(0)))
         return (np.concatenate([old_f, np.asarray(new_frames, dtype=float)]),
                 np.concatenate([old_v, np.asarray(new_values, dtype=float)]), old_f.size > 0)
-    rig.rotation_mode = 'XYZ'
+    face(rig, facing(rig))
     for bone in BONE_ARM.values():
         rig.pose.bones[bone].rotation_mode = 'XYZ'
 

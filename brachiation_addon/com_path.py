@@ -21,7 +21,7 @@ from ..physics import kinematics as kin
 from ..physics.params import PrimateParams
 from . import compat
 from .fcurve_io import read_keys
-from .rig import motion_map
+from .rig import facing, motion_map
 
 PATH_TAG = "brachiation_com_path_of"   # custom property on the path objects: their rig's name
 BEVEL_DEPTH_M = 0.004                  # a thin tube, visible in solid shading
@@ -54,7 +54,7 @@ def com_path_points(rig, params: PrimateParams) -> Optional[np.ndarray]:
         return None
     com = kin.com_pos(baked[1], params)
     y = float(rig.location[1])
-    return np.stack([com[:, 0], np.full(len(com), y), com[:, 1]], axis=1)
+    return np.stack([facing(rig) * com[:, 0], np.full(len(com), y), com[:, 1]], axis=1)
 
 
 CURRENT = ("com_path", " COM Path", BEVEL_DEPTH_M, (0.9, 0.75, 0.1, 1.0))

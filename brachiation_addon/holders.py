@@ -59,10 +59,15 @@ def add_holder(scene, x_m: float, z_m: float, radius_m: float) -> "bpy.types.Obj
     obj.brachiation_holder.radius_m = float(radius_m)
     obj.color = HOLDER_COLOR
     _holder_collection(scene).objects.link(obj)
-    # Rigs without a start holder get the first holder along +x.
+    # Rigs without a start holder get the first holder along the way they face.
     for rig in scene.objects:
         if rig.type == 'ARMATURE' and rig.brachiation.is_rig and rig.brachiation.start.holder is None:
-            rig.brachiation.start.holder = find_holders(scene)[0]
+            from .rig import facing
+            try:
+                direction = facing(rig)
+            except BrachiationError:
+                direction = 1.0
+            rig.brachiation.start.holder = find_holders(scene, direction)[0]
     return obj
 
 
@@ -103,7 +108,12 @@ def holder_position_m(obj):
     return float(t.x), float(t.z)
 
 
-def find_holders(scene) -> List["bpy.types.Object"]:
-    """All holder objects in ``scene``, sorted along +x (then by z, then by name for ties)."""
+def find_holders(scene, direction: float = 1.0) -> List["bpy.types.Object"]:
+    """All holder objects in ``scene``, sorted along +x (``direction`` -1: along -x), then by z,
+    then by name for ties."""
     holders = [o for o in scene.objects if is_holder(o)]
-    return sorted(holders, key=lambda o: (*holder_position_m(o), o.name))
+
+    def key(o):
+        x, z = holder_position_m(o)
+        return direction * x, z, o.name
+    return sorted(holders, key=key)

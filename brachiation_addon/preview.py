@@ -19,6 +19,7 @@ import numpy as np
 
 from ..physics import kinematics as kin
 from .errors import BrachiationError
+from .rig import facing
 
 PREVIEW_COLLECTION = "Brachiation Preview (temporary)"
 BACKGROUND_RGB = (0.96, 0.96, 0.94)
@@ -121,6 +122,8 @@ def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: fl
     ``traj`` is the baked trajectory (for the paths and the framing).  Returns the frames drawn.
     Raises BrachiationError when the rig has no meshes or Workbench cannot render.
     """
+    # the trajectory is in the physics frame; the scene's x is facing * physics x
+    mirror = np.array([facing(rig), 1.0])
     parts = _rig_parts(rig)
     if not parts:
         raise BrachiationError(f"rig '{rig.name}' has no mesh parts to draw in the preview")
@@ -168,16 +171,17 @@ def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: fl
         # Paths behind the ghosts: centre of mass and both palms.
         q = np.asarray(traj.qpos, dtype=float)
         y_back = 0.5
-        com = kin.com_pos(q, traj.params)
+        com = kin.com_pos(q, traj.params) * mirror
         obj = _path_object("COM path", com, y_back, 0.006, COM_PATH_RGB, coll)
         created_ids += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
         for hand, rgb in PALM_PATH_RGB.items():
-            palm = kin.palm_pos(q, traj.params, hand)
+            palm = kin.palm_pos(q, traj.params, hand) * mirror
             obj = _path_object(f"palm {hand} path", palm, y_back, 0.004, rgb, coll)
             created_ids += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
 
         # Holders: a disc behind each bar (bars are seen end-on) and its index above it.
-        for index, (x_m, z_m) in enumerate(traj.holders.positions_m):
+        for index, (x_m, z_m) in enumerate(np.asarray(traj.holders.positions_m) * mirror):
+            x_m, z_m = float(x_m), float(z_m)
             disc = _disc_object(f"holder {index} marker", x_m, z_m, 0.3,
                                 max(0.035, 1.8 * traj.holders.radius_m), HOLDER_RGB, coll)
             label = _label_object(f"holder {index} label", str(index), x_m, z_m + 0.07, 0.3,
@@ -188,6 +192,8 @@ def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: fl
         # Orthographic camera along +Y, framing holders, paths and poses.
         holders_xz = np.asarray(traj.holders.positions_m, dtype=float)
         x0, x1, z0, z1 = _bounds_xz(traj, holders_xz)
+        if mirror[0] < 0:
+            x0, x1 = -x1, -x0
         width, height = x1 - x0, z1 - z0
         aspect = float(np.clip(width / height, 1.0, 2.4))
         cam_data = bpy.data.cameras.new("Brachiation Preview Camera")

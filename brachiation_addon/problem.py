@@ -11,7 +11,7 @@ from typing import List, NamedTuple
 from ..physics.params import HolderLayout, PrimateParams, SimSettings, StartState
 from .errors import BrachiationError
 from .holders import find_holders, holder_position_m
-from .rig import check_rig, check_rig_transform, is_rig
+from .rig import check_rig, check_rig_transform, facing, is_rig
 
 
 class Problem(NamedTuple):
@@ -52,9 +52,11 @@ def read_params(rig) -> PrimateParams:
 def read_problem(scene, rig) -> Problem:
     """(params, holders, settings, start, frame_start, frame_end, fps) for ``rig`` in ``scene``.
 
-    The start holder is ``rig.brachiation.start.holder``; the target is the next holder along +x
-    (set explicitly, so that the summary's ``grasp_success`` means "the target or the last holder
-    was grasped"; after a grasp the simulator moves on to the following holder).
+    The start holder is ``rig.brachiation.start.holder``; the target is the next holder along the
+    way the rig faces, +x, or -x when it is turned round (then the positions are mirrored:
+    physics x = -world x).  The target is set explicitly, so that the summary's
+    ``grasp_success`` means "the target or the last holder was grasped"; after a grasp the
+    simulator moves on to the following holder.
     The physics takes one radius for all holders: the largest holder radius is used.
     """
     if rig is None or not is_rig(rig):
@@ -66,7 +68,8 @@ def read_problem(scene, rig) -> Problem:
     s = rig.brachiation
     params = read_params(rig)
 
-    holder_objs = find_holders(scene)
+    direction = facing(rig)  # the physics runs toward its +x: world x = direction * x
+    holder_objs = find_holders(scene, direction)
     start_obj = s.start.holder
     if start_obj is None:
         raise BrachiationError(
@@ -83,14 +86,17 @@ def read_problem(scene, rig) -> Problem:
     start_index = holder_objs.index(start_obj)
     if start_index == len(holder_objs) - 1:
         raise BrachiationError(
-            f"start holder '{start_obj.name}' is the last one along +x: there is nothing to grasp")
+            f"start holder '{start_obj.name}' is the last one along {'+' if direction > 0 else '-'}x, "
+            "the way the rig faces: there is nothing to grasp (turn the rig round, 180 deg about "
+            "Z, to swing the other way)")
     for obj in holder_objs:
         r = obj.brachiation_holder.radius_m
         if not r > 0.0:
             raise BrachiationError(f"holder '{obj.name}' has radius {r!r} m; it must be positive")
     radius_m = max(o.brachiation_holder.radius_m for o in holder_objs)
     try:
-        layout = HolderLayout(positions_m=tuple(holder_position_m(o) for o in holder_objs),
+        positions = tuple((direction * x, z) for x, z in map(holder_position_m, holder_objs))
+        layout = HolderLayout(positions_m=positions,
                               radius_m=radius_m, start_holder=start_index,
                               start_hand=s.start.holding_hand, target_holder=start_index + 1)
     except ValueError as err:

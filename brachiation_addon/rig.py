@@ -3,7 +3,8 @@
 Layout (armature space; the paper's model lives in the x-z plane, Blender's X-Z, depth Y):
 
 * The armature object's origin is the shoulder point; its location and its rotation about Y
-  carry the shoulder position and the trunk angle phi (paper section 3; ``qpos[0:3]``).
+  carry the shoulder position and the trunk angle phi (paper section 3; ``qpos[0:3]``).  Turned
+  round (180 deg about Z) it swings toward -X: world x = -physics x (:func:`facing`).
 * All three bones start at the shoulder and hang down (-Z) in the rest pose: the trunk to the
   hip, each arm to its palm.  An arm bone's pose rotation about the depth axis is the shoulder
   angle q (arm relative to the trunk; 0 along the trunk, pi overhead).
@@ -129,7 +130,7 @@ def build_primate(scene, params: PrimateParams, name: str = "Brachiator",
         part["brachiation_part"] = bone_name
         coll.objects.link(part)
 
-    holders = find_holders(scene)
+    holders = find_holders(scene)  # (built facing +X)
     if holders:
         settings.start.holder = holders[0]
     return rig
@@ -232,7 +233,7 @@ def check_rig(rig) -> None:
 def check_rig_transform(rig) -> None:
     """Raise BrachiationError when the rig's object transform would not show the physics: the
     bake keys its world X/Z location and Y rotation, so it must have no parent, unit scale (the
-    sizes are the primate's parameters) and no X/Z rotation (the swing plane is world X-Z)."""
+    sizes are the primate's parameters) and no rotation out of the X-Z plane (:func:`facing`)."""
     if rig.parent is not None:
         raise BrachiationError(f"rig '{rig.name}' is parented to '{rig.parent.name}': the bake keys "
                                "its world position; clear the parent (Alt+P, Keep Transform) first")
@@ -241,11 +242,27 @@ def check_rig_transform(rig) -> None:
         raise BrachiationError(
             f"rig '{rig.name}' is scaled ({', '.join(f'{v:g}' for v in scale)}): set the trunk and "
             "arm lengths under Brachiation > Parameters instead, and reset the scale to 1")
-    y_axis = rig.matrix_basis.to_3x3().col[1]
-    if abs(float(y_axis[1]) - 1.0) > 1e-6:
+    facing(rig)
+
+
+def facing(rig) -> float:
+    """+1.0 when the rig swings toward world +X (as built), -1.0 when it is turned round
+    (rotated 180 deg about Z) and swings toward -X.  The physics always runs toward its own +x:
+    world x = facing * physics x, and the holders are taken in the order the rig faces.  Any
+    other rotation out of the X-Z swing plane raises BrachiationError."""
+    y = float(rig.matrix_basis.to_3x3().normalized().col[1][1])
+    if abs(abs(y) - 1.0) > 1e-6:
         raise BrachiationError(
-            f"rig '{rig.name}' is rotated out of the swing plane (about X or Z): the swing plane is "
-            "world X-Z; clear those rotations (the bake keys the Y rotation)")
+            f"rig '{rig.name}' is rotated out of the swing plane: the swing plane is world X-Z; "
+            "clear the X rotation and set Z to 0 (swing toward +X) or 180 deg (toward -X)")
+    return 1.0 if y > 0.0 else -1.0
+
+
+def face(rig, direction: float) -> None:
+    """Euler XYZ with the rig's turn about Z (0 or 180 deg) and no X rotation, keeping Y."""
+    y = float(rig.rotation_euler[1]) if rig.rotation_mode == 'XYZ' else 0.0
+    rig.rotation_mode = 'XYZ'
+    rig.rotation_euler = (0.0, y, 0.0 if direction > 0 else math.pi)
 
 
 def hinge_axis(rig, bone_name: str) -> Tuple[int, float]:
@@ -262,7 +279,7 @@ def motion_map(rig) -> List[Tuple[str, int, int, float]]:
     """How the baked motion channels hold the generalised position ``qpos`` = [x_m, z_m, phi,
     q_L, q_R]: ``(data_path, index, qpos column, sign)`` with channel value = sign * qpos[col].
     The one place for the mapping (the bake writes it, a resume and the COM path read it back)."""
-    out = [("location", 0, 0, 1.0), ("location", 2, 1, 1.0), ("rotation_euler", 1, 2, -1.0)]
+    out = [("location", 0, 0, facing(rig)), ("location", 2, 1, 1.0), ("rotation_euler", 1, 2, -1.0)]
     for col, hand in ((3, "L"), (4, "R")):
         bone = BONE_ARM[hand]
         k, sign = hinge_axis(rig, bone)
@@ -272,10 +289,11 @@ def motion_map(rig) -> List[Tuple[str, int, int, float]]:
 
 def set_pose(rig, qpos) -> None:
     """Pose ``rig`` (unkeyed) at generalised position ``qpos`` = [x_m, z_m, phi, q_L, q_R]."""
-    rig.rotation_mode = 'XYZ'
-    rig.location.x = float(qpos[0])
+    direction = facing(rig)
+    face(rig, direction)
+    rig.location.x = direction * float(qpos[0])
     rig.location.z = float(qpos[1])
-    rig.rotation_euler = (0.0, -float(qpos[2]), 0.0)
+    rig.rotation_euler[1] = -float(qpos[2])
     for col, hand in ((3, "L"), (4, "R")):
         pb = rig.pose.bones[BONE_ARM[hand]]
         pb.rotation_mode = 'XYZ'

@@ -161,3 +161,46 @@ def test_bake_from_pose_mode_with_edited_lengths(mods, grasp_scene):
     rig.brachiation.primate.trunk_length_m = 0.5
     assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
     assert rig.mode == 'POSE' and rig.data.bones["trunk"].length == pytest.approx(0.5, abs=1e-6)
+
+
+def test_turned_round_rig_swings_toward_minus_x(mods, grasp_scene, tmp_path):
+    """Turned round (180 deg about Z) the rig swings toward -X: the same physics in the rig's own
+    frame (mirrored holders give the identical trajectory), keyed and drawn mirrored in the
+    scene (world x = -physics x), the holders taken in the order the rig faces."""
+    scene, rig, hs = grasp_scene
+    ref = mods.bake.simulate_and_bake(scene, rig, "free")
+    q_ref = ref.trajectory.qpos.copy()
+    for h in hs:
+        h.location.x = -h.location.x
+    rig.rotation_euler[2] = math.pi
+    assert mods.rig.facing(rig) == -1.0
+    result = mods.bake.simulate_and_bake(scene, rig, "free")
+    traj, frames = result.trajectory, result.frames
+    np.testing.assert_allclose(traj.qpos, q_ref, atol=1e-9)
+    assert [(e.type, e.hand, e.holder) for e in traj.events] == \
+        [(e.type, e.hand, e.holder) for e in ref.trajectory.events]
+    assert result.summary["holders_reached"] == [1]
+    assert _eval(rig, mods, "location", 0, frames) == pytest.approx(-traj.qpos[:, 0], abs=1e-5)
+    assert rig.rotation_euler[2] == pytest.approx(math.pi) and rig.rotation_euler[0] == 0.0
+    palms = traj.palm_pos_m
+    for i in range(0, len(frames), 4):
+        scene.frame_set(int(frames[i]))
+        for h, bone in enumerate(("arm.L", "arm.R")):
+            tail = rig.matrix_world @ rig.pose.bones[bone].tail
+            assert (tail.x, tail.z) == pytest.approx((-palms[i, h, 0], palms[i, h, 1]), abs=2e-4), (frames[i], bone)
+        holder = traj.holding_holder[i]
+        if holder >= 0:
+            tail = rig.matrix_world @ rig.pose.bones[f"arm.{traj.holding_hand[i]}"].tail
+            assert math.hypot(tail.x - hs[holder].location.x, tail.z - hs[holder].location.z) < 0.031
+    # the COM path is mirrored too; the preview renders
+    co = np.empty(4 * len(frames), dtype=np.float32)
+    rig.brachiation.com_path.data.splines[0].points.foreach_get("co", co)
+    com = mods.physics.kinematics.com_pos(traj.qpos, traj.params)
+    assert co[0::4] == pytest.approx(-com[:, 0], abs=2e-5)
+    png = tmp_path / "turned.png"  # (looked at by hand: the swing toward -X, holders 0..2 right to left)
+    mods.preview.render_preview(scene, rig, traj, str(png), frame_start=1, fps=24.0)
+    assert png.stat().st_size > 10_000
+    # a turned-round rig whose start holder is the last one along -x has nothing to grasp
+    rig.brachiation.start.holder = hs[2]
+    with pytest.raises(mods.errors.BrachiationError, match="last one along -x.*turn the rig round"):
+        mods.problem.read_problem(scene, rig)
