@@ -90,6 +90,9 @@ class Spec:
     mid: Dict[str, Any] = field(default_factory=dict)
     #: high / high-low: the high-level bake's settings (HIGH_BAKE_FIELDS, HIGH_CONFIG_FIELDS)
     high: Dict[str, Any] = field(default_factory=dict)
+    #: +1.0 for holders listed along +x, -1.0 along -x (the rig is built turned round);
+    #: ``holders`` is in the physics frame, x mirrored for -1 (world x = direction * x)
+    direction: float = 1.0
 
     @property
     def duration_s(self) -> float:
@@ -208,7 +211,9 @@ def _split_body_mass(clean: Dict[str, Any]) -> Dict[str, float]:
     return {"arm_mass_kg": rest}
 
 
-def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> HolderLayout:
+def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> Tuple[HolderLayout, float]:
+    """The holders in the physics frame and the direction they are listed in (+1 along +x,
+    -1 along -x: then the x are mirrored)."""
     if "holders" not in data:
         raise SpecError("spec.holders: required field is missing (a list of [x_m, z_m])")
     items = _list("spec.holders", data["holders"])
@@ -218,12 +223,15 @@ def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> Ho
     positions = [_pair(f"spec.holders[{i}]", item) for i, item in enumerate(items)]
     radius_m = _number("spec.holder_radius_m", data.get("holder_radius_m", 0.02), positive=True)
     reach_m = params.reach_m
+    direction = -1.0 if positions[1][0] < positions[0][0] else 1.0
+    sign = "+" if direction > 0 else "-"
     for i in range(1, len(positions)):
         (x0, z0), (x1, z1) = positions[i - 1], positions[i]
-        if not x1 > x0:
-            # The scene orders holders along +x and targets the next one along +x.
-            raise SpecError(f"spec.holders[{i}][0]: holders must be listed along +x, "
-                            f"x = {x1:g} m does not exceed holders[{i - 1}] x = {x0:g} m")
+        if not direction * (x1 - x0) > 0:
+            # The scene orders holders the way the rig faces and targets the next one.
+            raise SpecError(f"spec.holders[{i}][0]: holders must be listed in one direction, along "
+                            f"{sign}x as holders[0] -> holders[1]; x = {x1:g} m is not "
+                            f"{'beyond' if direction > 0 else 'before'} holders[{i - 1}] x = {x0:g} m")
         gap_m = math.hypot(x1 - x0, z1 - z0)
         if gap_m > reach_m:
             raise SpecError(f"spec.holders[{i}]: {gap_m:.3f} m from holders[{i - 1}], beyond the "
@@ -231,8 +239,8 @@ def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> Ho
         if gap_m < 2 * radius_m:
             raise SpecError(f"spec.holders[{i}]: overlaps holders[{i - 1}] ({gap_m:.3f} m apart)")
     try:
-        return HolderLayout(positions_m=tuple(positions), radius_m=radius_m, start_holder=0,
-                            start_hand=hand)
+        return HolderLayout(positions_m=tuple((direction * x, z) for x, z in positions),
+                            radius_m=radius_m, start_holder=0, start_hand=hand), direction
     except ValueError as error:
         raise _wrap("spec.holders", error) from None
 
@@ -422,7 +430,7 @@ def parse_spec(data: Any, controller: Optional[str] = None,
         if not params.shoulder_min_deg <= angle_deg <= params.shoulder_max_deg:
             raise SpecError(f"spec.start.joint_angles_deg[{i}]: {angle_deg:g} deg is outside the "
                             f"shoulder range {params.shoulder_min_deg:g}..{params.shoulder_max_deg:g} deg")
-    holders = _parse_holders(top, params, hand)
+    holders, direction = _parse_holders(top, params, hand)
     settings = _parse_sim(top.get("sim", {}))
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
     mid = _parse_mid(top.get("controller", {}), params) if kind in ("mid", "mid-low") else {}
@@ -430,7 +438,7 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     return Spec(primate=params, holders=holders, start=start, settings=settings,
                 controller=kind, torque=torque, fps=fps, frame_start=frame_start,
                 frame_end=frame_end, description=description, raw=dict(top), mid=mid,
-                high=high)
+                high=high, direction=direction)
 
 
 def load_spec(path: str, controller: Optional[str] = None,
@@ -449,7 +457,7 @@ def build_scene(scene, spec: Spec):
     """
     from ..physics.simulator import start_qpos_qvel
     from .holders import add_holder
-    from .rig import build_primate
+    from .rig import build_primate, face
     from .torque import write_torque_keys
 
     scene.render.fps = spec.fps
@@ -458,11 +466,13 @@ def build_scene(scene, spec: Spec):
     scene.frame_end = spec.frame_end
     scene.frame_current = spec.frame_start
 
-    holder_objs = [add_holder(scene, x_m, z_m, spec.holders.radius_m)
+    d = spec.direction  # world x = d * physics x
+    holder_objs = [add_holder(scene, d * x_m, z_m, spec.holders.radius_m)
                    for x_m, z_m in spec.holders.positions_m]
     hand = spec.holders.start_hand
     qpos, _qvel = start_qpos_qvel(spec.primate, spec.holders.positions_m[0], hand, spec.start)
-    rig = build_primate(scene, spec.primate, location_m=(float(qpos[0]), float(qpos[1])))
+    rig = build_primate(scene, spec.primate, location_m=(d * float(qpos[0]), float(qpos[1])))
+    face(rig, d)
     s = rig.brachiation
     st = s.start
     st.holder = holder_objs[0]

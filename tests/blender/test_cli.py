@@ -188,7 +188,8 @@ BAD_SPECS = [
     (("holders",), [[0.0, 2.0]], r"spec\.holders: expected at least 2 holders"),
     (("holders",), [[0.0, 2.0], [1.5, 2.0]], r"spec\.holders\[1\]: 1\.500 m from holders\[0\], "
                                              r"beyond the primate's reach of 1\.200 m"),
-    (("holders",), [[0.0, 2.0], [-0.9, 2.0]], r"spec\.holders\[1\]\[0\]: holders must be listed along \+x"),
+    (("holders",), [[0.0, 2.0], [0.9, 2.0], [0.5, 2.0]],
+     r"spec\.holders\[2\]\[0\]: holders must be listed in one direction, along \+x"),
     (("frame_end",), 1, r"spec\.frame_end: must be after frame_start"),
     (("sim", "integrator"), "Verlet", r"spec\.sim\.integrator: expected one of"),
     (("sim", "grasp_tolerance_m"), 0.5, r"spec\.sim: grasp_tolerance_m must be at most"),
@@ -371,3 +372,42 @@ def test_from_frame_resimulates_a_baked_blend(mods, tmp_path, short_spec, write_
         rc, _, err = run_cli("bake", *argv, "--out", tmp_path / "x.blend", "--report", tmp_path / "x.json")
         assert rc != 0 and words in error_line(err), err
     assert not (tmp_path / "x.blend").exists()
+
+
+def test_spec_holders_listed_along_minus_x_bake_the_mirrored_swing(mods, tmp_path, short_spec,
+                                                                   write_json, run_cli):
+    """Holders listed along -x build the rig turned round; the bake is the +x bake mirrored: the
+    same events at the same frames, the same state outputs, the rig's x keys negated."""
+    mirrored = copy.deepcopy(short_spec)
+    mirrored["holders"] = [[-x, z] for x, z in short_spec["holders"]]
+    runs = {}
+    for name, spec in (("plus", short_spec), ("minus", mirrored)):
+        rc, _, err = run_cli("bake", "--spec", write_json(f"{name}.json", spec), "--controller", "low",
+                             "--out", tmp_path / f"{name}.blend", "--report", tmp_path / f"{name}.json")
+        assert rc == 0, err
+        with open(tmp_path / f"{name}.json", encoding="utf-8") as handle:
+            runs[name] = json.load(handle)
+    plus, minus = runs["plus"], runs["minus"]
+    assert minus["summary"]["holders_reached"] == plus["summary"]["holders_reached"] == [1]
+    assert [(e["frame"], e["type"], e["hand"], e["holder"]) for e in minus["events"]] == \
+        [(e["frame"], e["type"], e["hand"], e["holder"]) for e in plus["events"]]
+    for key in ("d_gt_m", "theta_h_deg", "kinetic_energy_j"):
+        np.testing.assert_allclose(np.array(minus["frames"][key], dtype=float),
+                                   np.array(plus["frames"][key], dtype=float), atol=1e-9, equal_nan=True)
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "minus.blend"))
+    rig = mods.rig.find_rig(bpy.context.scene)
+    assert mods.rig.facing(rig) == -1.0
+    xs = [h.location.x for h in mods.holders.find_holders(bpy.context.scene, -1.0)]
+    assert xs == pytest.approx([x for x, _ in mirrored["holders"]])
+    f, v = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "plus.blend"))
+    rig = mods.rig.find_rig(bpy.context.scene)
+    f0, v0 = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    np.testing.assert_array_equal(f, f0)
+    assert v == pytest.approx(-v0, abs=1e-6)
+    # a list that turns back is refused by name
+    zigzag = copy.deepcopy(mirrored)
+    zigzag["holders"] = [[0.0, 2.0], [-0.9, 2.0], [-0.5, 2.0]]
+    rc, _, err = run_cli("bake", "--spec", write_json("zig.json", zigzag), "--out", tmp_path / "z.blend",
+                         "--report", tmp_path / "z.json")
+    assert rc == 2 and "spec.holders[2][0]: holders must be listed in one direction, along -x" in err
