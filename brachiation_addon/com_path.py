@@ -20,6 +20,7 @@ import numpy as np
 from ..physics import kinematics as kin
 from ..physics.params import PrimateParams
 from . import compat
+from .errors import BrachiationError
 from .fcurve_io import read_keys
 from .rig import facing, motion_map
 
@@ -136,7 +137,10 @@ def update_com_path(rig, params: PrimateParams, previous: str = "keep"):
             _style(rig, cur, PREVIOUS)
     if not s.show_previous_com_path:
         _remove(rig, PREVIOUS)
-    points = com_path_points(rig, params)
+    try:
+        points = com_path_points(rig, params)
+    except BrachiationError:  # turned out of the swing plane: nothing meaningful to draw
+        points = None
     if points is None or len(points) < 2:
         _remove(rig, CURRENT)
         return None
