@@ -73,8 +73,9 @@ def add_holder(scene, x_m: float, z_m: float, radius_m: float) -> "bpy.types.Obj
 
 def add_holder_row(scene, count: int, spacing_m: float, height_m: float,
                    height_variation_m: float = 0.0, radius_m: float = 0.02, seed: int = 0,
-                   start_x_m: float = 0.0) -> List["bpy.types.Object"]:
-    """Add ``count`` holders along +x from ``start_x_m``, ``spacing_m`` apart, at ``height_m``.
+                   start_x_m: float = 0.0, direction: float = 1.0) -> List["bpy.types.Object"]:
+    """Add ``count`` holders along +x (``direction`` -1: along -x) from ``start_x_m``,
+    ``spacing_m`` apart, at ``height_m``.
 
     Each height is offset by a uniform random amount in +-``height_variation_m`` (reproducible
     with ``seed``; the first holder keeps ``height_m``).
@@ -90,7 +91,8 @@ def add_holder_row(scene, count: int, spacing_m: float, height_m: float,
     for i in range(int(count)):
         dz = 0.0 if i == 0 or height_variation_m == 0.0 else rng.uniform(-height_variation_m,
                                                                          height_variation_m)
-        out.append(add_holder(scene, start_x_m + i * spacing_m, height_m + dz, radius_m))
+        out.append(add_holder(scene, start_x_m + (1.0 if direction >= 0 else -1.0) * i * spacing_m,
+                              height_m + dz, radius_m))
     return out
 
 

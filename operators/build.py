@@ -4,13 +4,13 @@ from __future__ import annotations
 from typing import Set
 
 import bpy
-from bpy.props import FloatProperty, IntProperty
+from bpy.props import EnumProperty, FloatProperty, IntProperty
 from bpy.types import Context, Operator
 
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.holders import add_holder_row
 from ..brachiation_addon.problem import pose_at_start
-from ..brachiation_addon.rig import build_primate, is_rig
+from ..brachiation_addon.rig import build_primate, facing, find_rig, is_rig
 from ..physics.params import PrimateParams
 
 _D = PrimateParams()
@@ -54,9 +54,14 @@ class BRACHIATION_OT_add_primate(Operator):
 class BRACHIATION_OT_add_holders(Operator):
     bl_idname = "brachiation.add_holders"
     bl_label = "Add Brachiation Holders"
-    bl_description = "Add a row of holders (bars) along +X for the primate to swing between"
+    bl_description = ("Add a row of holders (bars) from the 3D cursor along +X (or -X) for the "
+                      "primate to swing between")
     bl_options = {'REGISTER', 'UNDO'}
 
+    direction: EnumProperty(
+        name="Direction", default='POS_X', options={'SKIP_SAVE'},
+        items=[('POS_X', "+X", "The row runs along +X (the rig as built swings that way)"),
+               ('NEG_X', "-X", "The row runs along -X: for a rig turned round (180 deg about Z)")])
     count: IntProperty(name="Count", default=4, min=1, max=100)
     spacing_m: FloatProperty(name="Spacing (m)", default=0.9, min=0.05, max=10.0)
     height_m: FloatProperty(name="Height (m)", default=0.0, soft_min=-10.0, soft_max=10.0)
@@ -72,10 +77,18 @@ class BRACHIATION_OT_add_holders(Operator):
         return context.scene is not None
 
     def execute(self, context: Context) -> Set[str]:
+        if not self.properties.is_property_set("direction"):
+            # not asked for (nor remembered: SKIP_SAVE): the row runs the way the rig faces
+            try:
+                rig = find_rig(context.scene, prefer=context.active_object)
+                self.direction = 'NEG_X' if facing(rig) < 0 else 'POS_X'
+            except BrachiationError:
+                pass
         try:
             objs = add_holder_row(context.scene, self.count, self.spacing_m, self.height_m,
                                   self.height_variation_m, self.radius_m, self.seed,
-                                  start_x_m=context.scene.cursor.location.x)
+                                  start_x_m=context.scene.cursor.location.x,
+                                  direction=-1.0 if self.direction == 'NEG_X' else 1.0)
         except BrachiationError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

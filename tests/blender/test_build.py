@@ -98,6 +98,32 @@ def test_default_scene_from_operators_grasps(mods, empty_scene):
     assert any(m.name == "grasp R->1" for m in empty_scene.timeline_markers)
 
 
+def test_turned_round_default_scene_from_operators_grasps_toward_minus_x(mods, empty_scene):
+    """Add Primate, turn it round (180 deg about Z), Add Holders: the row runs along -X by
+    default (the way the rig faces), the start holder is the one at the cursor, and the default
+    scene grasps holder 1, as the +X one does."""
+    import math
+    empty_scene.frame_start, empty_scene.frame_end = 1, 49
+    assert bpy.ops.brachiation.add_primate() == {'FINISHED'}
+    rig = mods.rig.find_rig(empty_scene)
+    rig.rotation_euler[2] = math.pi
+    assert bpy.ops.brachiation.add_holders(count=3) == {'FINISHED'}
+    hs = mods.holders.find_holders(empty_scene, -1.0)
+    assert [round(h.location.x, 6) for h in hs] == [0.0, -0.9, -1.8]
+    assert rig.brachiation.start.holder == hs[0]
+    palm = rig.matrix_world @ rig.pose.bones["arm.L"].tail  # posed hanging from holder 0
+    assert math.hypot(palm.x, palm.z) < 1e-4
+    for op in (bpy.ops.brachiation.add_default_torque, bpy.ops.brachiation.simulate_bake):
+        assert op() == {'FINISHED'}
+    r = rig.brachiation.results
+    assert r.grasp_success and r.holders_reached >= 1, r.message
+    assert any(m.name == "grasp R->1" for m in empty_scene.timeline_markers)
+    # asked for explicitly, the row runs along +X whatever the rig faces
+    assert bpy.ops.brachiation.add_holders(count=2, direction='POS_X', spacing_m=0.5) == {'FINISHED'}
+    assert sorted(round(h.location.x, 6) for h in mods.holders.find_holders(empty_scene)) == \
+        [-1.8, -0.9, 0.0, 0.0, 0.5]
+
+
 def test_switching_holding_hand_mirrors_start_pose(mods, empty_scene):
     rig = mods.rig.build_primate(empty_scene, mods.physics.PrimateParams())
     st = rig.brachiation.start
