@@ -137,6 +137,9 @@ class BakeResult:
     #: Motion channels that held keys not written by a bake (the animator's); now baked over,
     #: the old keys are in ``rig.brachiation.previous_action``.
     overwritten: List[str] = field(default_factory=list)
+    #: What the bake did besides writing keys that the animator should know (a shared action
+    #: copied for the rig), for the operator's report.
+    notes: List[str] = field(default_factory=list)
     #: The mid-level run (torque curves, state labels, traverse statistics), else None.
     mid: Optional[MidLevelRun] = None
     #: The high-level run (``highlevel_bake.HighLevelRun``: ``.result`` is the OptimiseResult,
@@ -290,7 +293,7 @@ def simulate_and_bake(scene, rig, controller: str = "low",
     mid = source if isinstance(source, MidLevelRun) else None
     high = source if isinstance(source, HighLevelRun) else None
     t1 = time.perf_counter()
-    markers, overwritten = bake_trajectory(scene, rig, traj, frames, problem, mid=mid or high,
+    markers, overwritten, notes = bake_trajectory(scene, rig, traj, frames, problem, mid=mid or high,
                                            keep_before_frame=resume_frame)
     t2 = time.perf_counter()
     summary = dict(traj.summary())
@@ -313,7 +316,7 @@ def simulate_and_bake(scene, rig, controller: str = "low",
                        optimiser_evaluations=int(r.evaluations))
     _store_results(rig, summary, traj.events, problem, resume_frame)
     return BakeResult(trajectory=traj, summary=summary, frames=frames, problem=problem,
-                      controller=controller, markers=markers, overwritten=overwritten,
+                      controller=controller, markers=markers, overwritten=overwritten, notes=notes,
                       timings_s={"physics": t1 - t0, "write": t2 - t1}, mid=mid, high=high)
 
 
@@ -376,6 +379,25 @@ def output_values(traj: Trajectory, labels=None) -> Dict[str, np.ndarray]:
     }
     assert set(values) == {name for name, _ in OUTPUT_CHANNELS}
     return values
+
+
+def _own_action(rig) -> Optional[str]:
+    """Make the rig's action its own before a bake writes into it.  An action shared with other
+    users (a linked duplicate of the rig, an NLA strip, another object) would take the bake's
+    keys for all of them: the rig gets a copy to write into instead, and the shared one is left
+    as it was.  Returns a note for the operator's report, or None."""
+    action = compat.action_of(rig)
+    if action is None:
+        return None
+    users = action.users - int(action.use_fake_user)
+    if users <= 1:
+        return None
+    copy = action.copy()
+    copy.name = f"{action.name}.{rig.name}"
+    copy.use_fake_user = False
+    compat.assign_action(rig, copy)
+    return (f"the rig's action '{action.name}' was shared ({users} users); the bake wrote into "
+            f"'{copy.name}', a copy for '{rig.name}', and left '{action.name}' as it was")
 
 
 def _stash_action(rig) -> None:
@@ -504,9 +526,10 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
     resumed there); from it on they are replaced.
 
     Returns (markers written as (name, frame), channels whose non-bake keys were overwritten:
-    those keys survive in the pre-bake stash).
+    those keys survive in the pre-bake stash, notes for the report: a shared action copied).
     """
     sync_proportions(scene, rig, problem.params)
+    shared = _own_action(rig)
     _stash_action(rig)
     kept, kept_markers = ({}, []) if keep_before_frame is None else \
         _previous_bake_before(scene, rig, keep_before_frame)
@@ -566,7 +589,7 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
     rig.brachiation.baked_markers = json.dumps(markers)
     update_com_path(rig, problem.params, previous="shift")
     rig.update_tag()
-    return markers, overwritten
+    return markers, overwritten, [shared] if shared else []
 
 
 def _store_results(rig, summary: Dict[str, object], events: List[Event], problem: Problem,

@@ -250,6 +250,8 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         if result.high is not None:
             extra.update(_high_sections(rig, result))
     t_baked = time.perf_counter()
+    for note in result.notes:
+        log(f"{COMMAND}: note: {note}")
 
     temps: List[str] = []
     try:

@@ -76,6 +76,8 @@ def report_bake(self, rig, result) -> Set[str]:
         stash = rig.brachiation.previous_action
         self.report({'WARNING'}, f"Baked over your keys on {', '.join(result.overwritten)}; "
                     f"the previous keys are in action '{stash.name if stash else '?'}'")
+    for note in result.notes:
+        self.report({'WARNING'}, note[0].upper() + note[1:])
     over_s = s.get("time_over_joint_speed_limit_s") or 0.0
     if over_s > 0.0:
         self.report({'WARNING'}, f"A shoulder turned faster than the {s['joint_speed_limit_rad_s']:.0f} rad/s "

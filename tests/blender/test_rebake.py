@@ -104,3 +104,31 @@ def stash_fcurves(mods, rig, action):
     scratch = bpy.data.objects.new("scratch", None)
     mods.compat.assign_action(scratch, action)
     return mods.compat.fcurves_of(scratch)
+
+
+def test_bake_does_not_write_into_an_action_shared_with_another_rig(mods, grasp_scene):
+    """A linked duplicate of the rig (or an NLA strip) shares its action: the bake writes into a
+    copy for the baked rig and says so; the other user's keys stay as they were."""
+    scene, rig, hs = grasp_scene
+    mods.bake.simulate_and_bake(scene, rig, "free")
+    shared = mods.compat.action_of(rig)
+    twin = rig.copy()                      # Alt+D-like: the same action
+    twin.name = "Twin"
+    scene.collection.objects.link(twin)
+    assert mods.compat.action_of(twin) == shared and shared.users >= 2
+    before = {(fc.data_path, fc.array_index): mods.fcurve_io.keys_snapshot(fc).tobytes()
+              for fc in mods.compat.fcurves_of(twin)}
+    rig.brachiation.use_scene_range = False
+    rig.brachiation.frame_start, rig.brachiation.frame_end = 1, 25
+    result = mods.bake.simulate_and_bake(scene, rig, "free")
+    own = mods.compat.action_of(rig)
+    assert own != shared and own.name == f"{shared.name}.{rig.name}"
+    assert result.notes and f"'{shared.name}' was shared" in result.notes[0]
+    assert mods.compat.action_of(twin) == shared
+    after = {(fc.data_path, fc.array_index): mods.fcurve_io.keys_snapshot(fc).tobytes()
+             for fc in mods.compat.fcurves_of(twin)}
+    assert after == before
+    assert len(mods.compat.find_fcurve(rig, "location", 0).keyframe_points) == 25
+    # the rig's own action now: the next bake writes into it, no note
+    again = mods.bake.simulate_and_bake(scene, rig, "free")
+    assert mods.compat.action_of(rig) == own and not again.notes
