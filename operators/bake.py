@@ -52,10 +52,11 @@ class BRACHIATION_OT_simulate_bake(Operator):
         if context.mode not in {'OBJECT', 'POSE'}:
             cls.poll_message_set("Switch to Object or Pose Mode first")
             return False
-        if _rig_or_none(context) is None:
+        rig = _rig_or_none(context)
+        if rig is None:
             cls.poll_message_set("Add or select a brachiation primate first")
             return False
-        return True
+        return not _poll_busy(cls, rig)
 
     def execute(self, context: Context) -> Set[str]:
         try:
@@ -106,6 +107,24 @@ def report_bake(self, rig, result) -> Set[str]:
 # -- the modal high-level bake (driven by a timer; tests call these with a stand-in operator) ----
 TIMER_S = 0.1
 
+#: High-level bakes running in the background, by rig name: while one runs, the operators that
+#: write that rig's keys are disabled (the result would bake over them when it finishes).
+RUNNING = {}
+
+
+def busy(rig) -> bool:
+    """True while a high-level bake of ``rig`` runs in the background."""
+    job = RUNNING.get(rig.name) if rig is not None else None
+    return job is not None and job.thread is not None and job.thread.is_alive()
+
+
+def _poll_busy(cls, rig) -> bool:
+    if busy(rig):
+        cls.poll_message_set(f"A high-level bake of '{rig.name}' is running: wait for it, or "
+                             "press Esc to cancel it")
+        return True
+    return False
+
 
 def _set_status(context, text) -> None:
     """Status bar and, when there is one, the area header; harmless headless (None to clear)."""
@@ -129,6 +148,7 @@ def modal_start(op, context, job) -> Set[str]:
     op._timer = None
     wm = context.window_manager
     job.start()
+    RUNNING[job.rig_name] = job
     wm.progress_begin(0, 1000)
     if context.window is not None:
         op._timer = wm.event_timer_add(TIMER_S, window=context.window)
@@ -146,6 +166,9 @@ def _modal_cleanup(op, context) -> None:
         op._timer = None
     wm.progress_end()
     _set_status(context, None)
+    job = getattr(op, "_job", None)
+    if job is not None and RUNNING.get(job.rig_name) is job:
+        del RUNNING[job.rig_name]
     op._job = None
 
 
@@ -200,7 +223,7 @@ class BRACHIATION_OT_resimulate_from_frame(Operator):
         if rig is None or not rig.brachiation.results.has_results:
             cls.poll_message_set("Bake first: it re-simulates from a frame of the last bake")
             return False
-        return True
+        return not _poll_busy(cls, rig)
 
     def execute(self, context: Context) -> Set[str]:
         scene = context.scene
@@ -226,7 +249,7 @@ class BRACHIATION_OT_restore_bake(Operator):
         if rig is None or rig.brachiation.previous_action is None:
             cls.poll_message_set("No action was stashed before a bake")
             return False
-        return True
+        return not _poll_busy(cls, rig)
 
     def execute(self, context: Context) -> Set[str]:
         try:

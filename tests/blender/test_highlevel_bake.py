@@ -136,6 +136,10 @@ def test_modal_high_bake_progress_then_cancel_leaves_the_scene_unchanged(mods, h
     assert "generation" in text and "best objective" in text and "Esc" in text
     assert job.latest[0] in ("SFD", "SFU", "GRP", "SBD", "SBU")
     assert op_bake.modal_step(op, bpy.context, _event('MOUSEMOVE')) == {'PASS_THROUGH'}
+    # while it runs, the operators that write this rig's keys are disabled
+    bpy.context.view_layer.objects.active = rig
+    assert op_bake.busy(rig)
+    assert not bpy.ops.brachiation.simulate_bake.poll()
     t_esc = time.perf_counter()
     assert op_bake.modal_step(op, bpy.context, _event('ESC', 'PRESS')) == {'CANCELLED'}
     latency = time.perf_counter() - t_esc
@@ -144,6 +148,8 @@ def test_modal_high_bake_progress_then_cancel_leaves_the_scene_unchanged(mods, h
     assert latency < 10.0  # the flag is checked once per generation
     assert not job.thread.is_alive() and job.run.result is None
     assert any("cancelled" in t for _, t in reports)
+    assert not op_bake.busy(rig) and rig.name not in op_bake.RUNNING
+    assert bpy.ops.brachiation.simulate_bake.poll()
     # nothing written: same keys, markers, actions, results as before
     assert _scene_state(mods, scene, rig) == before
     assert mods.fcurve_io.keys_snapshot(mods.torque.torque_fcurve(rig, "L")).tobytes() == default_keys
