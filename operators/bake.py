@@ -68,6 +68,11 @@ class BRACHIATION_OT_simulate_bake(Operator):
         return report_bake(self, rig, result)
 
 
+#: Energy lost at the shoulder stops (J) above which the bake warns (the bookkeeping's own
+#: residual stays under 1e-4 J off the stops).
+STOP_LOSS_WARN_J = 0.05
+
+
 def report_bake(self, rig, result) -> Set[str]:
     """The operator's messages about a finished bake."""
     s = result.summary
@@ -79,6 +84,10 @@ def report_bake(self, rig, result) -> Set[str]:
                     f"the previous keys are in action '{stash.name if stash else '?'}'")
     for note in result.notes:
         self.report({'WARNING'}, note[0].upper() + note[1:])
+    stop_j = -(s.get("energy_unaccounted_j") or 0.0)
+    if stop_j > STOP_LOSS_WARN_J:
+        self.report({'WARNING'}, f"The shoulder stops took {stop_j:.2f} J: an arm was driven into "
+                    "the end of its range (a soft, dissipative limit); ease its torque there")
     over_s = s.get("time_over_joint_speed_limit_s") or 0.0
     if over_s > 0.0:
         self.report({'WARNING'}, f"A shoulder turned faster than the {s['joint_speed_limit_rad_s']:.0f} rad/s "

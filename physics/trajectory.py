@@ -161,6 +161,17 @@ class Trajectory:
     def holders_reached(self) -> List[int]:
         return [e.holder for e in self.grasp_events()]
 
+    def energy_unaccounted_j(self) -> float:
+        """E(end) - E(start) - (actuator work - impact losses + damping work), J: the energy the
+        bookkeeping does not count.  About 0 (1e-4 J and less) while the shoulders stay off their
+        stops; a shoulder driven into a stop makes it negative (the joint limit is a soft,
+        dissipative constraint), so it tells how much a bake lost there."""
+        if len(self) < 2:
+            return 0.0
+        delta = float(self.total_energy_j[-1] - self.total_energy_j[0])
+        booked = float(self.actuator_work_j[-1] - self.impact_loss_j[-1] + self.damping_work_j[-1])
+        return delta - booked
+
     def summary(self) -> Dict[str, object]:
         d_gt = self.d_gt_m
         finite = d_gt[np.isfinite(d_gt)]
@@ -182,5 +193,7 @@ class Trajectory:
             "max_abs_torque_nm": float(np.abs(self.torque_nm).max()),
             "actuator_work_j": float(self.actuator_work_j[-1]),
             "impact_loss_j": float(self.impact_loss_j[-1]),
+            "damping_loss_j": float(-self.damping_work_j[-1]),
+            "energy_unaccounted_j": self.energy_unaccounted_j(),
             "duration_s": float(self.time_s[-1] - self.time_s[0]),
         }

@@ -130,3 +130,22 @@ def test_energy_bookkeeping_open_loop_natural_grasp(release_on_grasp):
           f"W = {traj.actuator_work_j[-1]:+.3f} J, impact -{traj.impact_loss_j[-1]:.3f} J, "
           f"max |residual| {np.abs(residual).max():.2g} J = {100 * err:.2g} % of {scale:.2f} J")
     assert err < 5e-3
+
+
+def test_summary_names_the_energy_a_shoulder_stop_took():
+    """``energy_unaccounted_j`` (summary): about zero while the shoulders stay off their stops;
+    a free arm driven into its -60 deg stop loses energy there, which no bookkeeping term counts
+    (the joint limit is a soft, dissipative constraint): the summary says how much."""
+    params = physics.PrimateParams()
+    holders = physics.HolderLayout(((0.0, 0.0), (5.0, 0.0)))
+    free = physics.Simulator(params, holders, start=physics.StartState(theta_h_deg=-30.0)).run(None, 3.0)
+    s = free.summary()
+    assert np.degrees(free.qpos[:, 4]).min() > params.shoulder_min_deg + 20
+    assert abs(s["energy_unaccounted_j"]) < 1e-4 and s["damping_loss_j"] == 0.0
+    slam = physics.StartState(theta_h_deg=-10.0, shoulder_deg=(180.0, -50.0), shoulder_rate_deg_s=(0.0, -400.0))
+    hit = physics.Simulator(params, holders, start=slam).run(None, 3.0)
+    assert np.degrees(hit.qpos[:, 4]).min() < params.shoulder_min_deg  # into the stop
+    lost = -hit.summary()["energy_unaccounted_j"]
+    print(f"\nshoulder stop: {lost:.3f} J unaccounted (free swing off the stops: "
+          f"{s['energy_unaccounted_j']:.1e} J)")
+    assert 0.1 < lost < hit.kinetic_energy_j[0]
