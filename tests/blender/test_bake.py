@@ -204,3 +204,27 @@ def test_turned_round_rig_swings_toward_minus_x(mods, grasp_scene, tmp_path):
     rig.brachiation.start.holder = hs[2]
     with pytest.raises(mods.errors.BrachiationError, match="last one along -x.*turn the rig round"):
         mods.problem.read_problem(scene, rig)
+
+
+def test_bake_warns_when_a_shoulder_stop_takes_energy(mods, grasp_scene, capfd):
+    """A free arm driven into the end of its range loses energy in the soft joint limit; the
+    bake says how much (summary energy_unaccounted_j, and a warning from the operator)."""
+    scene, rig, hs = grasp_scene
+    st = rig.brachiation.start
+    st.theta_h_deg, st.shoulder_R_deg, st.shoulder_R_rate_deg_s = -10.0, -50.0, -400.0
+    bpy.context.view_layer.objects.active = rig
+    capfd.readouterr()
+    assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
+    out = capfd.readouterr()
+    text = out.out + out.err
+    assert "The shoulder stops took" in text and "ease its torque there" in text, text
+    s = mods.bake.simulate_and_bake(scene, rig, "free").summary
+    assert s["energy_unaccounted_j"] < -0.1
+    # the default start's swing up to the grasp stays off the stops: no warning (after the
+    # grasp, with zero torque, the released arm flails into both stops: 35 J, warned)
+    st.theta_h_deg, st.shoulder_R_deg, st.shoulder_R_rate_deg_s = -40.0, 0.0, 0.0
+    rig.brachiation.use_scene_range = False
+    rig.brachiation.frame_start, rig.brachiation.frame_end = 1, 20
+    capfd.readouterr()
+    assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
+    assert "shoulder stops" not in "".join(capfd.readouterr())
