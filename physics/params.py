@@ -179,6 +179,24 @@ class PrimateParams:
                 raise ValueError(f"unknown primate parameter {key!r}; known: {sorted(names)}")
         return replace(self, **overrides)
 
+    def scaled(self, factor: float) -> "PrimateParams":
+        """The same body ``factor`` times as long (isometric scaling, geometric similarity):
+        lengths and centres of mass x factor, masses x factor^3, inertias x factor^5, the torque
+        limit x factor^3 (muscle force goes with cross-section, factor^2, times the moment arm,
+        factor: a bigger primate is relatively weaker, as in nature) and joint damping x
+        factor^3.5 (that torque at the angular speed of a dynamically similar swing, which goes
+        as factor^-1/2).  Shoulder range and joint-speed cap (animation choices) stay."""
+        _check_positive("factor", factor)
+        f = float(factor)
+        opt = lambda v, k: None if v is None else v * f ** k
+        return replace(self, trunk_mass_kg=self.trunk_mass_kg * f ** 3,
+                       trunk_length_m=self.trunk_length_m * f, trunk_com_m=opt(self.trunk_com_m, 1),
+                       trunk_inertia_kgm2=opt(self.trunk_inertia_kgm2, 5),
+                       arm_mass_kg=self.arm_mass_kg * f ** 3, arm_length_m=self.arm_length_m * f,
+                       arm_com_m=opt(self.arm_com_m, 1), arm_inertia_kgm2=opt(self.arm_inertia_kgm2, 5),
+                       torque_limit_nm=self.torque_limit_nm * f ** 3,
+                       joint_damping_nms=self.joint_damping_nms * f ** 3.5)
+
     def as_dict(self) -> Dict[str, Optional[float]]:
         return asdict(self)
 
