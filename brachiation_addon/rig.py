@@ -199,6 +199,29 @@ def write_params(rig, params: PrimateParams) -> None:
     p.arm_inertia_kgm2 = params.arm.inertia_kgm2
 
 
+def scale_primate(scene, rig, factor: float, scale_holders: bool = True) -> PrimateParams:
+    """Scale the rig's primate isometrically (:meth:`PrimateParams.scaled`: lengths x factor,
+    masses x factor^3, inertias x factor^5, torque limit x factor^3) and, with
+    ``scale_holders``, the holders' offsets from the start holder by ``factor`` too (the same
+    course for the bigger body).  The bones and meshes follow at the next bake or start pose.
+    Returns the new parameters; BrachiationError names a bad factor."""
+    from .problem import read_params
+    try:
+        params = read_params(rig).scaled(factor)
+    except ValueError as err:
+        raise BrachiationError(f"scale: {err}") from None
+    write_params(rig, params)
+    start = rig.brachiation.start.holder
+    if scale_holders and start is not None:
+        x0, z0 = start.matrix_world.translation.x, start.matrix_world.translation.z
+        for obj in find_holders(scene):
+            if obj is not start and obj.parent is None:
+                obj.location.x = x0 + factor * (obj.location.x - x0)
+                obj.location.z = z0 + factor * (obj.location.z - z0)
+    sync_proportions(scene, rig, params)
+    return params
+
+
 def is_rig(obj) -> bool:
     return obj is not None and obj.type == 'ARMATURE' and obj.brachiation.is_rig
 

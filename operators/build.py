@@ -4,13 +4,13 @@ from __future__ import annotations
 from typing import Set
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 from bpy.types import Context, Operator
 
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.holders import add_holder_row
 from ..brachiation_addon.problem import pose_at_start
-from ..brachiation_addon.rig import build_primate, facing, find_rig, is_rig
+from ..brachiation_addon.rig import build_primate, facing, find_rig, is_rig, scale_primate
 from ..physics.params import PrimateParams
 
 _D = PrimateParams()
@@ -48,6 +48,47 @@ class BRACHIATION_OT_add_primate(Operator):
         context.view_layer.objects.active = rig
         rig.select_set(True)
         self.report({'INFO'}, f"Added brachiation primate '{rig.name}'")
+        return {'FINISHED'}
+
+
+class BRACHIATION_OT_scale_primate(Operator):
+    bl_idname = "brachiation.scale_primate"
+    bl_label = "Scale Primate"
+    bl_description = ("Make the primate bigger or smaller, isometrically: lengths x factor, masses "
+                      "x factor^3, inertias x factor^5, torque limit x factor^3; optionally the "
+                      "holders' spacing from the start holder too")
+    bl_options = {'REGISTER', 'UNDO'}
+
+    factor: FloatProperty(name="Factor", default=1.2, min=0.1, max=10.0, soft_min=0.5, soft_max=3.0)
+    scale_holders: BoolProperty(name="Scale Holder Spacing", default=True,
+                                description="Move the holders so that their offsets from the start "
+                                            "holder scale with the body")
+
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        if context.mode != 'OBJECT':
+            cls.poll_message_set("Switch to Object Mode first")
+            return False
+        try:
+            find_rig(context.scene, prefer=context.active_object)
+        except BrachiationError as err:
+            cls.poll_message_set(str(err))
+            return False
+        return True
+
+    def execute(self, context: Context) -> Set[str]:
+        try:
+            rig = find_rig(context.scene, prefer=context.active_object)
+            params = scale_primate(context.scene, rig, self.factor, self.scale_holders)
+        except BrachiationError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        if rig.animation_data is None or rig.animation_data.action is None:
+            pose_at_start(context.scene, rig)
+        self.report({'INFO'}, f"Scaled '{rig.name}' x{self.factor:g}: {params.total_mass_kg:.1f} kg, "
+                    f"arms {params.arm_length_m:.2f} m, torque limit {params.torque_limit_nm:.0f} N m"
+                    + ("; holder spacing scaled" if self.scale_holders else "")
+                    + " (bake again to see it move)")
         return {'FINISHED'}
 
 
@@ -106,7 +147,7 @@ def menu_add(self, context: Context) -> None:
     layout.operator(BRACHIATION_OT_add_holders.bl_idname, icon='MESH_CYLINDER')
 
 
-CLASSES = (BRACHIATION_OT_add_primate, BRACHIATION_OT_add_holders)
+CLASSES = (BRACHIATION_OT_add_primate, BRACHIATION_OT_add_holders, BRACHIATION_OT_scale_primate)
 
 
 def register() -> None:

@@ -55,6 +55,7 @@ class BRACHIATION_PT_parameters(_RigPanel, Panel):
         layout = self.layout
         layout.use_property_split = True
         p = s.primate
+        layout.operator("brachiation.scale_primate", icon='FULLSCREEN_ENTER')
         col = layout.column(heading="Primate")
         for name in ("trunk_mass_kg", "trunk_length_m", "arm_mass_kg", "arm_length_m",
                      "derive_com_inertia"):

@@ -192,3 +192,26 @@ def test_add_default_torque_keeps_or_replaces(mods, empty_scene):
     assert len(mods.torque.torque_fcurve(rig, "R").keyframe_points) == 5
     assert bpy.ops.brachiation.add_default_torque(replace=True) == {'FINISHED'}
     assert len(mods.torque.torque_fcurve(rig, "L").keyframe_points) == 5
+
+
+def test_scale_primate_scales_body_and_course_and_the_bigger_body_crosses(mods, empty_scene):
+    """Scale Primate x1.4: a 16.5 kg body with 0.84 m arms (bones and meshes follow), the holders
+    spaced x1.4 about the start holder; the mid-level bake crosses the scaled row."""
+    empty_scene.render.fps = 24
+    empty_scene.frame_start, empty_scene.frame_end = 1, 24 * 40
+    assert bpy.ops.brachiation.add_holders(count=4) == {'FINISHED'}
+    assert bpy.ops.brachiation.add_primate() == {'FINISHED'}
+    rig = mods.rig.find_rig(empty_scene)
+    assert bpy.ops.brachiation.scale_primate(factor=1.4) == {'FINISHED'}
+    params = mods.problem.read_params(rig)
+    assert params.total_mass_kg == pytest.approx(6.0 * 1.4 ** 3)
+    assert params.arm_length_m == pytest.approx(0.84) and params.torque_limit_nm == pytest.approx(40 * 1.4 ** 3)
+    assert rig.data.bones["arm.L"].length == pytest.approx(0.84, abs=1e-5)
+    xs = [h.location.x for h in mods.holders.find_holders(empty_scene)]
+    assert xs == pytest.approx([0.0, 1.26, 2.52, 3.78], abs=1e-6)
+    rig.brachiation.controller = 'mid'
+    assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
+    r = rig.brachiation.results
+    assert r.holders_reached == 3 and r.grasp_success, r.message
+    with pytest.raises(mods.errors.BrachiationError, match="scale: factor must be a positive"):
+        mods.rig.scale_primate(empty_scene, rig, 0.0)
