@@ -157,6 +157,16 @@ def test_modal_high_bake_progress_then_cancel_leaves_the_scene_unchanged(mods, h
     assert mods.compat.find_fcurve(rig, "location", 0) is None
 
 
+def _run_to_the_end(op_bake, op, timeout_s=60.0):
+    """Send timer events until the modal bake ends; its last status."""
+    status = {'RUNNING_MODAL'}
+    deadline = time.time() + timeout_s
+    while status == {'RUNNING_MODAL'} and time.time() < deadline:
+        time.sleep(0.1)
+        status = op_bake.modal_step(op, bpy.context, _event('TIMER'))
+    return status
+
+
 def test_modal_high_bake_finishes_and_bakes(mods, high_scene):
     from bl_ext.dev.brachiation.operators import bake as op_bake
     scene, rig = high_scene
@@ -164,11 +174,7 @@ def test_modal_high_bake_finishes_and_bakes(mods, high_scene):
     op, reports = _stub_operator()
     op_bake.modal_start(op, bpy.context, job)
     assert mods.compat.find_fcurve(rig, "location", 0) is None  # nothing until it finishes
-    status = {'RUNNING_MODAL'}
-    deadline = time.time() + 60
-    while status == {'RUNNING_MODAL'} and time.time() < deadline:
-        time.sleep(0.1)
-        status = op_bake.modal_step(op, bpy.context, _event('TIMER'))
+    status = _run_to_the_end(op_bake, op)
     assert status == {'FINISHED'}, reports
     assert any("High level: holders 1 grasped" in t for _, t in reports), reports
     assert len(mods.torque.torque_fcurve(rig, "L").keyframe_points) > 3
@@ -187,11 +193,7 @@ def test_modal_high_bake_refuses_a_scene_changed_meanwhile(mods, high_scene):
     op_bake.modal_start(op, bpy.context, job)
     holder = mods.holders.find_holders(scene)[1]
     holder.location.x += 0.05
-    status = {'RUNNING_MODAL'}
-    deadline = time.time() + 60
-    while status == {'RUNNING_MODAL'} and time.time() < deadline:
-        time.sleep(0.1)
-        status = op_bake.modal_step(op, bpy.context, _event('TIMER'))
+    status = _run_to_the_end(op_bake, op)
     assert status == {'CANCELLED'}, reports
     errors = [t for level, t in reports if 'ERROR' in level]
     assert errors and "holder 1 moved" in errors[0] and "nothing was baked" in errors[0], reports
