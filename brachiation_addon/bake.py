@@ -52,7 +52,7 @@ from .com_path import update_com_path
 from .errors import BrachiationError
 from .fcurve_io import keys_snapshot, write_bezier_keys, write_keys
 from .midlevel_bake import MidLevelRun, curve_in_frames, transition_markers
-from .problem import Problem, read_params, read_problem
+from .problem import Problem, frame_range, read_params, read_problem
 from .properties import OUTPUT_CHANNELS, STATE_CODES, read_mid_params
 from .rig import BONE_ARM, face, facing, motion_map, sync_proportions, torque_data_path
 from .torque import TORQUE_GROUP, sample_torque
@@ -330,13 +330,16 @@ def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
     frames and bake that.  Returns both results; the rig's pre-bake stash then holds the first
     bake (unedited curves).  ``progress`` / ``cancel`` go to the high-level optimiser.
     ``resume_frame``: the re-simulation starts there, from the first bake's state (keys before
-    it are the first bake's), instead of from the start."""
+    it are the first bake's), instead of from the start; ``"auto"``: at
+    :func:`first_edited_frame` (the key before the first edit; no edit: from the start)."""
     if name not in COMBINATIONS:
         raise BrachiationError(f"unknown combination {name!r}; available: {', '.join(COMBINATIONS)}")
     first, second = COMBINATIONS[name]
     a = simulate_and_bake(scene, rig, first, progress=progress, cancel=cancel)
     if between is not None:
         between(rig, a)
+    if resume_frame == "auto":  # from the key before the first edit (no edit: the whole replay)
+        resume_frame = first_edited_frame(scene, rig)
     b = simulate_and_bake(scene, rig, second, frame_end=int(a.summary["frame_end"]),
                           resume_frame=resume_frame)
     return a, b
@@ -465,6 +468,49 @@ def _remove_previous_bake(scene, rig) -> None:
 
 
 MID_TORQUE_KEY = "brachiation_mid_torque"
+#: The torque keys the last mid- or high-level bake wrote, per hand: rows of (frame, value,
+#: left handle x, y, right handle x, y, interpolation), to find the first edit since.
+MID_TORQUE_KEYS = "brachiation_mid_torque_keys"
+
+
+def _key_rows(fc) -> np.ndarray:
+    """(n, 7): frame, value, left handle (x, y), right handle (x, y), interpolation per key."""
+    snap = keys_snapshot(fc).astype(np.float64)
+    n = len(fc.keyframe_points)
+    co, left, right, interp = (snap[:2 * n], snap[2 * n:4 * n], snap[4 * n:6 * n], snap[6 * n:])
+    return np.column_stack([co.reshape(n, 2), left.reshape(n, 2), right.reshape(n, 2), interp])
+
+
+def first_edited_frame(scene, rig) -> Optional[int]:
+    """The frame from which the rig's torque curves differ from what the last mid- or
+    high-level bake wrote, or None when they are as baked.  A Bezier segment depends on both
+    its keys, so the curve (and the motion) stays the bake's up to the key BEFORE the first
+    changed one: that key's frame (rounded down) is returned, or the clip's first frame when
+    the first key changed.  Added, deleted, moved keys and changed handles or interpolation all
+    count; a curve given modifiers or muted counts from its start.  BrachiationError when no
+    mid- or high-level bake wrote the curves."""
+    action = compat.action_of(rig)
+    stored = json.loads(action.get(MID_TORQUE_KEYS, "{}")) if action is not None else {}
+    if not stored:
+        raise BrachiationError(f"rig '{rig.name}': no mid- or high-level bake wrote its torque "
+                               "curves; use Re-simulate Curves from Here at a frame you choose")
+    first = int(frame_range(scene, rig)[0])
+    earliest: Optional[float] = None
+    for hand, rows in stored.items():
+        old = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
+        fc = compat.find_fcurve(rig, torque_data_path(hand), 0)
+        new = _key_rows(fc) if fc is not None else np.empty((0, 7))
+        if fc is not None and (fc.mute or len(fc.modifiers)):
+            k = 0
+        else:
+            n = min(len(old), len(new))
+            differ = np.flatnonzero(np.any(np.abs(old[:n] - new[:n]) > 1e-5, axis=1))
+            k = int(differ[0]) if differ.size else (n if len(old) != len(new) else None)
+        if k is None:
+            continue
+        frame = float(first) if k == 0 else float(old[k - 1, 0])
+        earliest = frame if earliest is None else min(earliest, frame)
+    return None if earliest is None else max(int(math.floor(earliest)), int(first))
 
 
 def _torque_digest(fc) -> str:
@@ -481,6 +527,7 @@ def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List
     action = compat.action_of(rig)
     previous = json.loads(action.get(MID_TORQUE_KEY, "{}")) if action is not None else {}
     digests = {}
+    rows = {}
     replaced = []
     for hand in mid.curves:
         path = torque_data_path(hand)
@@ -501,7 +548,9 @@ def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List
         fc.mute = False
         write_bezier_keys(fc, *curve_in_frames(keys, problem.frame_start, problem.fps))
         digests[hand] = _torque_digest(fc)
+        rows[hand] = _key_rows(fc).tolist()
     compat.action_of(rig)[MID_TORQUE_KEY] = json.dumps(digests)
+    compat.action_of(rig)[MID_TORQUE_KEYS] = json.dumps(rows)
 
 
 def _backup_torque_action(rig, action) -> None:

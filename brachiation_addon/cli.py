@@ -78,10 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--refine", metavar="REFINE.json",
                       help="mid-low and high-low only: torque-key edits applied to the baked "
                       "mid-level (high-level) curves before the low-level re-simulation (see README)")
-    bake.add_argument("--from-frame", type=int, default=None, metavar="N",
+    bake.add_argument("--from-frame", type=_frame_or_auto, default=None, metavar="N|auto",
                       help="low (or free) with a baked .blend: re-simulate from frame N, starting "
-                      "from the state that bake recorded there; its keys before N stay. With "
-                      "mid-low / high-low: the re-simulation starts at N")
+                      "from the state that bake recorded there; its keys before N stay; auto: "
+                      "from the key before the first torque key edited since the file's mid- or "
+                      "high-level bake. With mid-low / high-low: the re-simulation starts at N, "
+                      "or (auto) at the key before the first --refine edit")
     bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked .blend to write")
     bake.add_argument("--report", required=True, metavar="REPORT.json", help="the report to write")
     bake.add_argument("--render", metavar="PREVIEW.png",
@@ -92,6 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
     from .experiment import add_parser as add_experiment_parser
     add_experiment_parser(sub)  # ``experiment``: the paper's Table 2 / Figure 4 (experiment.py)
     return parser
+
+
+def _frame_or_auto(text: str):
+    if text == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a frame number or auto, got {text!r}") from None
 
 
 # -- the bake action -----------------------------------------------------------------------------
@@ -243,8 +254,16 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         result = _bake_combination(scene, rig, controller, edits, extra, progress,
                                    resume_frame=args.from_frame)
     else:
+        resume = args.from_frame
+        if resume == "auto":
+            from .bake import first_edited_frame
+            resume = first_edited_frame(scene, rig)
+            if resume is None:
+                raise BrachiationError("--from-frame auto: the torque keys are as the file's "
+                                       "mid- or high-level bake wrote them: nothing to re-simulate")
+            log(f"{COMMAND}: re-simulating from frame {resume}, the key before the first edit")
         result = simulate_and_bake(scene, rig, controller=controller, progress=progress,
-                                   resume_frame=args.from_frame)
+                                   resume_frame=resume)
         if result.mid is not None:
             extra.update(_mid_sections(rig, result))
         if result.high is not None:

@@ -6,7 +6,7 @@ from typing import Set
 import bpy
 from bpy.types import Context, Operator
 
-from ..brachiation_addon.bake import restore_previous_bake, simulate_and_bake
+from ..brachiation_addon.bake import first_edited_frame, restore_previous_bake, simulate_and_bake
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.rig import find_rig
 from .torque import _rig_or_none
@@ -246,6 +246,39 @@ class BRACHIATION_OT_resimulate_from_frame(Operator):
         return report_bake(self, rig, result)
 
 
+class BRACHIATION_OT_resimulate_from_edit(Operator):
+    bl_idname = "brachiation.resimulate_from_edit"
+    bl_label = "Re-simulate from First Edit"
+    bl_description = ("After editing the torque keys a Mid- or High-level bake wrote: re-simulate "
+                      "(low level) from the key before the first edited one; everything before "
+                      "stays the controller's motion. Undo-able")
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        rig = _rig_or_none(context)
+        if rig is None or not rig.brachiation.results.has_results:
+            cls.poll_message_set("Bake with the Mid or High level first, then edit its torque keys")
+            return False
+        return not _poll_busy(cls, rig)
+
+    def execute(self, context: Context) -> Set[str]:
+        scene = context.scene
+        try:
+            rig = find_rig(scene, prefer=context.active_object)
+            frame = first_edited_frame(scene, rig)
+            if frame is None:
+                self.report({'INFO'}, "The torque keys are as the last Mid/High-level bake wrote "
+                            "them: nothing to re-simulate")
+                return {'CANCELLED'}
+            result = simulate_and_bake(scene, rig, controller="low", resume_frame=frame)
+        except BrachiationError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        scene.frame_current = frame
+        return report_bake(self, rig, result)
+
+
 class BRACHIATION_OT_restore_bake(Operator):
     bl_idname = "brachiation.restore_bake"
     bl_label = "Restore Pre-Bake Action"
@@ -272,6 +305,7 @@ class BRACHIATION_OT_restore_bake(Operator):
 
 
 CLASSES = (BRACHIATION_OT_simulate_bake, BRACHIATION_OT_resimulate_from_frame,
+           BRACHIATION_OT_resimulate_from_edit,
            BRACHIATION_OT_restore_bake)
 
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

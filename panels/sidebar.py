@@ -155,6 +155,7 @@ class BRACHIATION_PT_bake(_RigPanel, Panel):
         sub.prop(s, "show_previous_com_path", text="Previous")
         layout.operator("brachiation.simulate_bake", icon='PHYSICS')
         layout.operator("brachiation.resimulate_from_frame", icon='PLAY')
+        layout.operator("brachiation.resimulate_from_edit", icon='FORWARD')
         layout.operator("brachiation.restore_bake", icon='LOOP_BACK')
 
 

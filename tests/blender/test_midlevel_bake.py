@@ -460,3 +460,63 @@ def test_cli_mid_low_from_a_frame_reaches_the_second_holder(mods, tmp_path, writ
     rep = r["ml_replay"]
     assert rep["from_s"] == pytest.approx((frame - m["frame_start"]) / m["fps"], abs=0.002)
     assert rep["replay_grasps"] == [2] and rep["max_palm_error_first_swing_m"] < 0.01
+
+
+def test_resimulate_from_the_first_edit(mods, mid_scene):
+    """Edit a torque key in the second swing of a mid-level bake; Re-simulate from First Edit
+    starts at the key before it: the motion up to there stays the controller's, key for key,
+    the edit changes what follows.  As baked (or edited back): nothing to re-simulate."""
+    scene, rig = mid_scene
+    mid = mods.bake.simulate_and_bake(scene, rig, "mid")
+    fs, fps = mid.problem.frame_start, mid.problem.fps
+    assert mods.bake.first_edited_frame(scene, rig) is None
+    grasps = [e.time_s for e in mid.trajectory.events if e.type == "grasp"]
+    fc = mods.torque.torque_fcurve(rig, "L")
+    frames, _ = mods.fcurve_io.read_keys(fc)
+    k = int(np.searchsorted(frames, fs + (grasps[1] - 1.5) * fps))
+    kp = fc.keyframe_points[k]
+    for attr in ("co", "handle_left", "handle_right"):
+        getattr(kp, attr)[1] += 2.0
+    expect = int(math.floor(frames[k - 1]))
+    assert mods.bake.first_edited_frame(scene, rig) == expect
+    loc_before = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    bpy.context.view_layer.objects.active = rig
+    assert bpy.ops.brachiation.resimulate_from_edit() == {'FINISHED'}
+    assert scene.frame_current == expect
+    f, v = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
+    keep = loc_before[0] < expect
+    np.testing.assert_array_equal(f[f < expect], loc_before[0][keep])
+    np.testing.assert_array_equal(v[f < expect], loc_before[1][keep])
+    after = (f > frames[k] + 12) & (f <= f[-1])
+    n = min(after.sum(), (loc_before[0] > frames[k] + 12).sum())
+    assert np.abs(v[after][:n] - loc_before[1][loc_before[0] > frames[k] + 12][:n]).max() > 1e-3
+    # the edit is still there (against the controller's keys): the same frame again
+    assert mods.bake.first_edited_frame(scene, rig) == expect
+    for attr in ("co", "handle_left", "handle_right"):
+        getattr(kp, attr)[1] -= 2.0
+    assert mods.bake.first_edited_frame(scene, rig) is None
+    assert bpy.ops.brachiation.resimulate_from_edit() == {'CANCELLED'}
+    # a key added before the first one counts from the clip's start; without a mid bake: an error
+    fc.keyframe_points.insert(float(fs), 0.0)
+    assert mods.bake.first_edited_frame(scene, rig) == fs
+    mods.compat.action_of(rig).pop(mods.bake.MID_TORQUE_KEYS)
+    with pytest.raises(mods.errors.BrachiationError, match="no mid- or high-level bake wrote"):
+        mods.bake.first_edited_frame(scene, rig)
+
+
+def test_cli_mid_low_from_the_first_edit(mods, tmp_path, write_json, run_cli):
+    """``--controller mid-low --refine R --from-frame auto`` re-simulates from the key before the
+    first edit; the report says where."""
+    spec = write_json("spec.json", _spec())
+    refine = write_json("refine.json", {"edits": [{"hand": "R", "key": 9, "add_nm": 1.0},
+                                                  {"hand": "L", "key": 7, "add_nm": -1.0}]})
+    report = tmp_path / "ml.json"
+    rc, stdout, err = run_cli("bake", "--spec", spec, "--controller", "mid-low", "--refine", refine,
+                              "--from-frame", "auto", "--out", tmp_path / "ml.blend", "--report", report)
+    assert rc == 0, err
+    r = json.loads(report.read_text())
+    keys = r["torque_keys"]
+    fs = r["frame_start"]
+    expect = math.floor(min(fs + keys["R"][8][0] * r["fps"], fs + keys["L"][6][0] * r["fps"]) + 1e-6)
+    assert r["summary"]["resumed_from_frame"] == expect > fs
+    assert r["frames"]["frame"][0] == expect
