@@ -56,10 +56,11 @@ def test_torque_free_swing_scales_as_froude(factor):
     np.testing.assert_allclose(b.time_s[:n], math.sqrt(factor) * a.time_s[:n], rtol=1e-9)
 
 
-@pytest.mark.parametrize("factor", [0.8, 1.4])
+@pytest.mark.parametrize("factor", [0.8, 1.22, 1.4])
 def test_mid_level_crosses_a_scaled_row_with_its_default_parameters(factor):
-    """The mid-level controller's defaults are not tuned to one body: a 3.1 kg (x0.8) and a
-    16.5 kg (x1.4) primate cross a demo row scaled with them (6 holders, 0.9 m x factor)."""
+    """The mid-level controller's defaults are not tuned to one body: a 3.1 kg (x0.8), a 10.9 kg
+    (x1.22, about a siamang's mass) and a 16.5 kg (x1.4) primate cross a demo row scaled with
+    them (6 holders, 0.9 m x factor)."""
     from physics.midlevel import MidLevelParams
     from physics.traverse import row_of_holders, run_traverse
     params = physics.PrimateParams().scaled(factor)
