@@ -481,6 +481,12 @@ def _key_rows(fc) -> np.ndarray:
     return np.column_stack([co.reshape(n, 2), left.reshape(n, 2), right.reshape(n, 2), interp])
 
 
+def has_controller_keys(rig) -> bool:
+    """True when a mid- or high-level bake wrote the rig's torque curves (in its current action)."""
+    action = compat.action_of(rig)
+    return action is not None and bool(action.get(MID_TORQUE_KEYS))
+
+
 def first_edited_frame(scene, rig) -> Optional[int]:
     """The frame from which the rig's torque curves differ from what the last mid- or
     high-level bake wrote, or None when they are as baked.  A Bezier segment depends on both

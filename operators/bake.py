@@ -6,7 +6,8 @@ from typing import Set
 import bpy
 from bpy.types import Context, Operator
 
-from ..brachiation_addon.bake import first_edited_frame, restore_previous_bake, simulate_and_bake
+from ..brachiation_addon.bake import (first_edited_frame, has_controller_keys, restore_previous_bake,
+                                      simulate_and_bake)
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.rig import find_rig
 from .torque import _rig_or_none
@@ -257,7 +258,7 @@ class BRACHIATION_OT_resimulate_from_edit(Operator):
     @classmethod
     def poll(cls, context: Context) -> bool:
         rig = _rig_or_none(context)
-        if rig is None or not rig.brachiation.results.has_results:
+        if rig is None or not has_controller_keys(rig):
             cls.poll_message_set("Bake with the Mid or High level first, then edit its torque keys")
             return False
         return not _poll_busy(cls, rig)

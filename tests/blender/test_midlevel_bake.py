@@ -502,6 +502,7 @@ def test_resimulate_from_the_first_edit(mods, mid_scene):
     mods.compat.action_of(rig).pop(mods.bake.MID_TORQUE_KEYS)
     with pytest.raises(mods.errors.BrachiationError, match="no mid- or high-level bake wrote"):
         mods.bake.first_edited_frame(scene, rig)
+    assert not bpy.ops.brachiation.resimulate_from_edit.poll()  # (the button is greyed out)
 
 
 def test_cli_mid_low_from_the_first_edit(mods, tmp_path, write_json, run_cli):
