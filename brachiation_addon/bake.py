@@ -57,6 +57,10 @@ from .properties import OUTPUT_CHANNELS, STATE_CODES, read_mid_params
 from .rig import BONE_ARM, face, facing, motion_map, sync_proportions, torque_data_path
 from .torque import TORQUE_GROUP, sample_torque
 
+#: Energy lost at the shoulder stops (J, the summary's -energy_unaccounted_j) above which a bake
+#: warns and the Results panel shows it (the bookkeeping's own residual stays under 1e-4 J).
+STOP_LOSS_WARN_J = 0.05
+
 MOTION_GROUP = "Brachiation Motion"
 OUTPUT_GROUP = "Brachiation Outputs"
 OUT_PATH = "brachiation.out."
@@ -670,6 +674,7 @@ def _store_results(rig, summary: Dict[str, object], events: List[Event], problem
     r.min_d_gt_m = float(d) if d is not None and math.isfinite(d) else -1.0
     r.max_kinetic_energy_j = float(summary["max_kinetic_energy_j"])
     r.max_potential_energy_j = float(summary["max_potential_energy_j"])
+    r.stop_loss_j = max(0.0, -float(summary.get("energy_unaccounted_j") or 0.0))
     r.event_count = event_count
     reached = ", ".join(str(h) for h in summary["holders_reached"]) or "none"
     r.message = (f"{'grasp success' if r.grasp_success else 'no grasp of the target'}; "

@@ -371,6 +371,9 @@ class BrachiationResults(bpy.types.PropertyGroup):
     max_kinetic_energy_j: FloatProperty(name="Largest E_K (J)", default=0.0, precision=2)
     max_potential_energy_j: FloatProperty(name="Largest E_P (J)", default=0.0, precision=2)
     event_count: IntProperty(name="Events", default=0)
+    stop_loss_j: FloatProperty(name="Lost at Shoulder Stops (J)", default=0.0, precision=2,
+                               description="Energy the shoulder stops took (an arm driven into the "
+                                           "end of its range): the bake's energy_unaccounted_j")
     message: StringProperty(name="Message", default="")
     # mid-level bakes
     baked_frame_end: IntProperty(name="Last Baked Frame", default=0,

@@ -6,8 +6,8 @@ from typing import Set
 import bpy
 from bpy.types import Context, Operator
 
-from ..brachiation_addon.bake import (first_edited_frame, has_controller_keys, restore_previous_bake,
-                                      simulate_and_bake)
+from ..brachiation_addon.bake import (STOP_LOSS_WARN_J, first_edited_frame, has_controller_keys,
+                                      restore_previous_bake, simulate_and_bake)
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.rig import find_rig
 from .torque import _rig_or_none
@@ -67,11 +67,6 @@ class BRACHIATION_OT_simulate_bake(Operator):
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         return report_bake(self, rig, result)
-
-
-#: Energy lost at the shoulder stops (J) above which the bake warns (the bookkeeping's own
-#: residual stays under 1e-4 J off the stops).
-STOP_LOSS_WARN_J = 0.05
 
 
 def report_bake(self, rig, result) -> Set[str]:

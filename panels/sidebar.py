@@ -5,6 +5,7 @@ import bpy
 from bpy.types import Context, Panel, UIList
 
 from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.bake import STOP_LOSS_WARN_J
 from ..brachiation_addon.rig import find_rig
 from ..brachiation_addon.torque import torque_fcurve
 
@@ -178,6 +179,8 @@ class BRACHIATION_PT_results(_RigPanel, Panel):
         col.label(text=f"Smallest D_gt: {r.min_d_gt_m:.3f} m")
         col.label(text=f"Largest E_K: {r.max_kinetic_energy_j:.2f} J")
         col.label(text=f"Largest E_P: {r.max_potential_energy_j:.2f} J")
+        if r.stop_loss_j > STOP_LOSS_WARN_J:
+            col.label(text=f"Lost at shoulder stops: {r.stop_loss_j:.2f} J", icon='ERROR')
         col.label(text=f"Events: {r.event_count} (timeline markers; select one to jump to it)")
         if len(r.events):
             layout.template_list("BRACHIATION_UL_events", "", r, "events", r, "active_event",

@@ -206,7 +206,7 @@ def test_turned_round_rig_swings_toward_minus_x(mods, grasp_scene, tmp_path):
         mods.problem.read_problem(scene, rig)
 
 
-def test_bake_warns_when_a_shoulder_stop_takes_energy(mods, grasp_scene, capfd):
+def test_bake_warns_when_a_shoulder_stop_takes_energy(mods, grasp_scene, capfd, draw_panel):
     """A free arm driven into the end of its range loses energy in the soft joint limit; the
     bake says how much (summary energy_unaccounted_j, and a warning from the operator)."""
     scene, rig, hs = grasp_scene
@@ -220,6 +220,8 @@ def test_bake_warns_when_a_shoulder_stop_takes_energy(mods, grasp_scene, capfd):
     assert "The shoulder stops took" in text and "ease its torque there" in text, text
     s = mods.bake.simulate_and_bake(scene, rig, "free").summary
     assert s["energy_unaccounted_j"] < -0.1
+    assert rig.brachiation.results.stop_loss_j == pytest.approx(-s["energy_unaccounted_j"])
+    assert any(str(t).startswith("Lost at shoulder stops:") for t in draw_panel("BRACHIATION_PT_results"))
     # the default start's swing up to the grasp stays off the stops: no warning (after the
     # grasp, with zero torque, the released arm flails into both stops: 35 J, warned)
     st.theta_h_deg, st.shoulder_R_deg, st.shoulder_R_rate_deg_s = -40.0, 0.0, 0.0
@@ -228,3 +230,4 @@ def test_bake_warns_when_a_shoulder_stop_takes_energy(mods, grasp_scene, capfd):
     capfd.readouterr()
     assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
     assert "shoulder stops" not in "".join(capfd.readouterr())
+    assert not any(str(t).startswith("Lost at") for t in draw_panel("BRACHIATION_PT_results"))
