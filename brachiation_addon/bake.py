@@ -53,7 +53,7 @@ from .errors import BrachiationError
 from .fcurve_io import keys_snapshot, write_bezier_keys, write_keys
 from .midlevel_bake import MidLevelRun, curve_in_frames, transition_markers
 from .problem import Problem, frame_range, read_params, read_problem
-from .properties import OUTPUT_CHANNELS, STATE_CODES, read_mid_params
+from .properties import EVENT_FIELDS, OUTPUT_CHANNELS, STATE_CODES, read_mid_params
 from .rig import BONE_ARM, face, facing, motion_map, sync_proportions, torque_data_path
 from .torque import TORQUE_GROUP, sample_torque
 
@@ -154,10 +154,6 @@ class BakeResult:
 def event_frame(event: Event, frame_start: int, fps: float) -> int:
     """The (nearest) frame of a physics event."""
     return int(frame_start + round(event.time_s * fps))
-
-
-#: The fields of a stored event (properties.BrachiationEvent).
-EVENT_FIELDS = ("frame", "time_s", "kind", "hand", "holder", "palm_speed_m_s", "kinetic_energy_lost_j")
 
 
 def event_marker_name(event: Event) -> str:
@@ -471,9 +467,8 @@ def _remove_previous_bake(scene, rig) -> None:
     s.baked_markers = "[]"
 
 
-MID_TORQUE_KEY = "brachiation_mid_torque"
 #: The torque keys the last mid- or high-level bake wrote, per hand: rows of (frame, value,
-#: left handle x, y, right handle x, y, interpolation), to find the first edit since.
+#: left handle x, y, right handle x, y, interpolation); what tells edits from the bake's keys.
 MID_TORQUE_KEYS = "brachiation_mid_torque_keys"
 
 
@@ -483,6 +478,27 @@ def _key_rows(fc) -> np.ndarray:
     n = len(fc.keyframe_points)
     co, left, right, interp = (snap[:2 * n], snap[2 * n:4 * n], snap[4 * n:6 * n], snap[6 * n:])
     return np.column_stack([co.reshape(n, 2), left.reshape(n, 2), right.reshape(n, 2), interp])
+
+
+def _controller_keys(rig) -> Dict[str, np.ndarray]:
+    """The stored rows of :data:`MID_TORQUE_KEYS` per hand ({} when no mid/high bake wrote them)."""
+    action = compat.action_of(rig)
+    stored = json.loads(action.get(MID_TORQUE_KEYS, "{}")) if action is not None else {}
+    return {hand: np.asarray(rows, dtype=np.float64).reshape(-1, 7) for hand, rows in stored.items()}
+
+
+def _first_changed_key(old: Optional[np.ndarray], fc) -> Optional[int]:
+    """Index of the first key of ``fc`` that differs from the stored rows ``old`` (a key added
+    or deleted counts at its place; modifiers or mute, and no stored rows, count from key 0);
+    None when ``fc`` holds exactly the stored keys."""
+    if old is None or (fc is not None and (fc.mute or len(fc.modifiers))):
+        return 0
+    new = _key_rows(fc) if fc is not None else np.empty((0, 7))
+    n = min(len(old), len(new))
+    differ = np.flatnonzero(np.any(np.abs(old[:n] - new[:n]) > 1e-5, axis=1))
+    if differ.size:
+        return int(differ[0])
+    return n if len(old) != len(new) else None
 
 
 def has_controller_keys(rig) -> bool:
@@ -499,33 +515,17 @@ def first_edited_frame(scene, rig) -> Optional[int]:
     the first key changed.  Added, deleted, moved keys and changed handles or interpolation all
     count; a curve given modifiers or muted counts from its start.  BrachiationError when no
     mid- or high-level bake wrote the curves."""
-    action = compat.action_of(rig)
-    stored = json.loads(action.get(MID_TORQUE_KEYS, "{}")) if action is not None else {}
+    stored = _controller_keys(rig)
     if not stored:
         raise BrachiationError(f"rig '{rig.name}': no mid- or high-level bake wrote its torque "
                                "curves; use Re-simulate Curves from Here at a frame you choose")
     first = int(frame_range(scene, rig)[0])
-    earliest: Optional[float] = None
-    for hand, rows in stored.items():
-        old = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
-        fc = compat.find_fcurve(rig, torque_data_path(hand), 0)
-        new = _key_rows(fc) if fc is not None else np.empty((0, 7))
-        if fc is not None and (fc.mute or len(fc.modifiers)):
-            k = 0
-        else:
-            n = min(len(old), len(new))
-            differ = np.flatnonzero(np.any(np.abs(old[:n] - new[:n]) > 1e-5, axis=1))
-            k = int(differ[0]) if differ.size else (n if len(old) != len(new) else None)
-        if k is None:
-            continue
-        frame = float(first) if k == 0 else float(old[k - 1, 0])
-        earliest = frame if earliest is None else min(earliest, frame)
-    return None if earliest is None else max(int(math.floor(earliest)), int(first))
-
-
-def _torque_digest(fc) -> str:
-    import hashlib
-    return hashlib.sha1(keys_snapshot(fc).tobytes()).hexdigest()
+    frames = []
+    for hand, old in stored.items():
+        k = _first_changed_key(old, compat.find_fcurve(rig, torque_data_path(hand), 0))
+        if k is not None:
+            frames.append(float(first) if k == 0 else float(old[k - 1, 0]))
+    return max(int(math.floor(min(frames))), first) if frames else None
 
 
 def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List[str]) -> None:
@@ -535,15 +535,14 @@ def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List
     reported in ``overwritten``; they are in the stash.  Modifiers are removed and the curves
     unmuted, so that the low-level re-simulation replays exactly the baked keys."""
     action = compat.action_of(rig)
-    previous = json.loads(action.get(MID_TORQUE_KEY, "{}")) if action is not None else {}
-    digests = {}
+    previous = _controller_keys(rig)
     rows = {}
     replaced = []
     for hand in mid.curves:
         path = torque_data_path(hand)
         existing = compat.find_fcurve(rig, path, 0)
         if existing is not None and len(existing.keyframe_points) and \
-                previous.get(hand) != _torque_digest(existing):
+                _first_changed_key(previous.get(hand), existing) is not None:
             replaced.append(f"{path}[0]")
     if replaced:
         # The animator's (or edited) torque keys: besides the one-deep pre-bake stash, keep a
@@ -557,9 +556,7 @@ def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List
             fc.modifiers.remove(mod)
         fc.mute = False
         write_bezier_keys(fc, *curve_in_frames(keys, problem.frame_start, problem.fps))
-        digests[hand] = _torque_digest(fc)
         rows[hand] = _key_rows(fc).tolist()
-    compat.action_of(rig)[MID_TORQUE_KEY] = json.dumps(digests)
     compat.action_of(rig)[MID_TORQUE_KEYS] = json.dumps(rows)
 
 
@@ -665,7 +662,6 @@ def _store_results(rig, summary: Dict[str, object], events: List[Event], problem
         for k, v in row.items():
             setattr(item, k, v)
     r.active_event = -1
-    event_count = len(r.events)
     r.has_results = True
     r.controller = str(summary.get("controller", ""))
     r.grasp_success = bool(summary["grasp_success"])
@@ -675,7 +671,6 @@ def _store_results(rig, summary: Dict[str, object], events: List[Event], problem
     r.max_kinetic_energy_j = float(summary["max_kinetic_energy_j"])
     r.max_potential_energy_j = float(summary["max_potential_energy_j"])
     r.stop_loss_j = max(0.0, -float(summary.get("energy_unaccounted_j") or 0.0))
-    r.event_count = event_count
     reached = ", ".join(str(h) for h in summary["holders_reached"]) or "none"
     r.message = (f"{'grasp success' if r.grasp_success else 'no grasp of the target'}; "
                  f"holders reached: {reached}")

@@ -11,7 +11,7 @@ from typing import List, NamedTuple
 from ..physics.params import HolderLayout, PrimateParams, SimSettings, StartState
 from .errors import BrachiationError
 from .holders import find_holders, holder_position_m
-from .rig import check_rig, check_rig_transform, facing, is_rig
+from .rig import check_rig, check_rig_transform, is_rig
 
 
 class Problem(NamedTuple):
@@ -64,11 +64,10 @@ def read_problem(scene, rig) -> Problem:
     if scene.objects.get(rig.name) != rig:
         raise BrachiationError(f"rig '{rig.name}' is not in scene '{scene.name}'")
     check_rig(rig)
-    check_rig_transform(rig)
+    direction = check_rig_transform(rig)  # the physics runs toward its +x: world x = direction * x
     s = rig.brachiation
     params = read_params(rig)
 
-    direction = facing(rig)  # the physics runs toward its +x: world x = direction * x
     holder_objs = find_holders(scene, direction)
     start_obj = s.start.holder
     if start_obj is None:

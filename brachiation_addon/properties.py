@@ -352,6 +352,10 @@ class BrachiationEvent(bpy.types.PropertyGroup):
                                          description="Kinetic energy the grasp's impact took")
 
 
+#: The fields of a stored event, in BrachiationEvent's order.
+EVENT_FIELDS = tuple(BrachiationEvent.__annotations__)
+
+
 def _jump_to_event(self, context) -> None:
     """Selecting an event in the Results list moves the timeline to its frame."""
     if 0 <= self.active_event < len(self.events) and context.scene is not None:
@@ -370,7 +374,8 @@ class BrachiationResults(bpy.types.PropertyGroup):
     min_d_gt_m: FloatProperty(name="Smallest D_gt (m)", default=0.0, precision=3)
     max_kinetic_energy_j: FloatProperty(name="Largest E_K (J)", default=0.0, precision=2)
     max_potential_energy_j: FloatProperty(name="Largest E_P (J)", default=0.0, precision=2)
-    event_count: IntProperty(name="Events", default=0)
+    event_count: IntProperty(name="Events", get=lambda self: len(self.events),
+                             description="How many events the last bake had (the list's length)")
     stop_loss_j: FloatProperty(name="Lost at Shoulder Stops (J)", default=0.0, precision=2,
                                description="Energy the shoulder stops took (an arm driven into the "
                                            "end of its range): the bake's energy_unaccounted_j")

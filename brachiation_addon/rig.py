@@ -25,7 +25,7 @@ import numpy as np
 
 from ..physics.params import PrimateParams
 from .errors import BrachiationError
-from .holders import find_holders
+from .holders import find_holders, holder_position_m
 
 BONE_TRUNK = "trunk"
 BONE_ARM = {"L": "arm.L", "R": "arm.R"}
@@ -213,7 +213,7 @@ def scale_primate(scene, rig, factor: float, scale_holders: bool = True) -> Prim
     write_params(rig, params)
     start = rig.brachiation.start.holder
     if scale_holders and start is not None:
-        x0, z0 = start.matrix_world.translation.x, start.matrix_world.translation.z
+        x0, z0 = holder_position_m(start)
         for obj in find_holders(scene):
             if obj is not start and obj.parent is None:
                 obj.location.x = x0 + factor * (obj.location.x - x0)
@@ -253,10 +253,11 @@ def check_rig(rig) -> None:
         raise BrachiationError(f"rig '{rig.name}' is missing bone(s) {', '.join(missing)}")
 
 
-def check_rig_transform(rig) -> None:
+def check_rig_transform(rig) -> float:
     """Raise BrachiationError when the rig's object transform would not show the physics: the
     bake keys its world X/Z location and Y rotation, so it must have no parent, unit scale (the
-    sizes are the primate's parameters) and no rotation out of the X-Z plane (:func:`facing`)."""
+    sizes are the primate's parameters) and no rotation out of the X-Z plane.  Returns
+    :func:`facing`."""
     if rig.parent is not None:
         raise BrachiationError(f"rig '{rig.name}' is parented to '{rig.parent.name}': the bake keys "
                                "its world position; clear the parent (Alt+P, Keep Transform) first")
@@ -265,7 +266,7 @@ def check_rig_transform(rig) -> None:
         raise BrachiationError(
             f"rig '{rig.name}' is scaled ({', '.join(f'{v:g}' for v in scale)}): set the trunk and "
             "arm lengths under Brachiation > Parameters instead, and reset the scale to 1")
-    facing(rig)
+    return facing(rig)
 
 
 def facing(rig) -> float:
@@ -311,16 +312,12 @@ def motion_map(rig) -> List[Tuple[str, int, int, float]]:
 
 
 def set_pose(rig, qpos) -> None:
-    """Pose ``rig`` (unkeyed) at generalised position ``qpos`` = [x_m, z_m, phi, q_L, q_R]."""
-    direction = facing(rig)
-    face(rig, direction)
-    rig.location.x = direction * float(qpos[0])
-    rig.location.z = float(qpos[1])
-    rig.rotation_euler[1] = -float(qpos[2])
-    for col, hand in ((3, "L"), (4, "R")):
-        pb = rig.pose.bones[BONE_ARM[hand]]
+    """Pose ``rig`` (unkeyed) at generalised position ``qpos`` = [x_m, z_m, phi, q_L, q_R],
+    through :func:`motion_map` (the channels a bake keys)."""
+    face(rig, facing(rig))
+    for bone in BONE_ARM.values():
+        pb = rig.pose.bones[bone]
         pb.rotation_mode = 'XYZ'
-        k, sign = hinge_axis(rig, pb.name)
-        rot = [0.0, 0.0, 0.0]
-        rot[k] = -sign * float(qpos[col])
-        pb.rotation_euler = rot
+        pb.rotation_euler = (0.0, 0.0, 0.0)
+    for path, index, col, sign in motion_map(rig):
+        rig.path_resolve(path)[index] = sign * float(qpos[col])

@@ -213,6 +213,25 @@ def modal_step(op, context, event) -> Set[str]:
     return report_bake(op, rig, result)
 
 
+def _resimulate(op, context, frame_of, go_to_frame: bool = False) -> Set[str]:
+    """The low-level re-simulation from ``frame_of(scene, rig)`` (None: nothing to do)."""
+    scene = context.scene
+    try:
+        rig = find_rig(scene, prefer=context.active_object)
+        frame = frame_of(scene, rig)
+        if frame is None:
+            op.report({'INFO'}, "The torque keys are as the last Mid/High-level bake wrote "
+                      "them: nothing to re-simulate")
+            return {'CANCELLED'}
+        result = simulate_and_bake(scene, rig, controller="low", resume_frame=frame)
+    except BrachiationError as err:
+        op.report({'ERROR'}, str(err))
+        return {'CANCELLED'}
+    if go_to_frame:
+        scene.frame_current = frame
+    return report_bake(op, rig, result)
+
+
 class BRACHIATION_OT_resimulate_from_frame(Operator):
     bl_idname = "brachiation.resimulate_from_frame"
     bl_label = "Re-simulate Curves from Here"
@@ -231,15 +250,7 @@ class BRACHIATION_OT_resimulate_from_frame(Operator):
         return not _poll_busy(cls, rig)
 
     def execute(self, context: Context) -> Set[str]:
-        scene = context.scene
-        frame = int(scene.frame_current)
-        try:
-            rig = find_rig(scene, prefer=context.active_object)
-            result = simulate_and_bake(scene, rig, controller="low", resume_frame=frame)
-        except BrachiationError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return report_bake(self, rig, result)
+        return _resimulate(self, context, lambda scene, rig: int(scene.frame_current))
 
 
 class BRACHIATION_OT_resimulate_from_edit(Operator):
@@ -259,20 +270,7 @@ class BRACHIATION_OT_resimulate_from_edit(Operator):
         return not _poll_busy(cls, rig)
 
     def execute(self, context: Context) -> Set[str]:
-        scene = context.scene
-        try:
-            rig = find_rig(scene, prefer=context.active_object)
-            frame = first_edited_frame(scene, rig)
-            if frame is None:
-                self.report({'INFO'}, "The torque keys are as the last Mid/High-level bake wrote "
-                            "them: nothing to re-simulate")
-                return {'CANCELLED'}
-            result = simulate_and_bake(scene, rig, controller="low", resume_frame=frame)
-        except BrachiationError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        scene.frame_current = frame
-        return report_bake(self, rig, result)
+        return _resimulate(self, context, first_edited_frame, go_to_frame=True)
 
 
 class BRACHIATION_OT_restore_bake(Operator):
