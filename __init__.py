@@ -7,15 +7,17 @@ panels; :func:`unregister` undoes that in reverse order.
 """
 
 
-def register() -> None:
+def _parts():
+    # Lazy on purpose: importing the package (a Dask worker, the bpy-free physics) loads no bpy.
     from . import brachiation_addon, operators, panels
-    brachiation_addon.register()
-    operators.register()
-    panels.register()
+    return brachiation_addon, operators, panels
+
+
+def register() -> None:
+    for part in _parts():
+        part.register()
 
 
 def unregister() -> None:
-    from . import brachiation_addon, operators, panels
-    panels.unregister()
-    operators.unregister()
-    brachiation_addon.unregister()
+    for part in reversed(_parts()):
+        part.unregister()

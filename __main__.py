@@ -10,16 +10,18 @@ extension registered, with the same arguments.  ``make setup`` (tools/dev_link.p
 ``brachiation`` link in the venv.
 """
 import atexit
+import importlib
 import os
 import shutil
 import sys
 import tempfile
+from typing import NoReturn
 
 REPO_MODULE = "dev"
 EXTENSION_ID = "brachiation"
 
 
-def _fail(message: str) -> "NoReturn":
+def _fail(message: str) -> NoReturn:
     print(f"{EXTENSION_ID}: error: {' '.join(message.split())}", file=sys.stderr)
     sys.exit(1)
 
@@ -49,7 +51,7 @@ def main(argv) -> int:
         os.environ["BLENDER_USER_RESOURCES"] = _temp_dir("brachiation_user_")
 
     import bpy
-    import addon_utils
+    import addon_utils  # lazy on purpose: importable only once bpy is (after the isolation above)
 
     source_dir = os.path.dirname(os.path.abspath(__file__))
     bpy.context.preferences.extensions.repos.new(
@@ -60,7 +62,6 @@ def main(argv) -> int:
     if addon_utils.enable(module, default_set=True, handle_error=errors.append) is None:
         reason = f"{type(errors[0]).__name__}: {errors[0]}" if errors else "unknown reason"
         _fail(f"could not enable the extension {module}: {reason}")
-    import importlib
     cli = importlib.import_module(f"{module}.brachiation_addon.cli")
     return cli.handle(argv)
 

@@ -1,32 +1,25 @@
 """The Blender side of the extension: scene data, reading the problem, baking, compat.
 
 Layering: ``panels`` -> ``operators`` -> ``brachiation_addon`` -> ``physics`` (docs/CONTRACT.md).
-Each module is one concept: ``rig`` (the armature), ``holders``, ``properties`` (settings),
-``problem`` (scene -> physics inputs), ``torque`` (torque F-curves), ``bake`` (simulate and
-key), ``fcurve_io`` (bulk keys), ``compat`` (Blender-version differences), ``errors``.
+Each module is one concept: ``rig`` (the armature), ``orientation`` (which way it faces),
+``holders``, ``properties`` (settings), ``controllers`` (one module per controller, and the
+registry), ``problem`` (scene -> physics inputs), ``torque`` (torque F-curves), ``bake``
+(simulate and key), ``fcurve_io`` (bulk keys), ``compat`` (Blender-version differences),
+``errors``, ``cli`` (the command line).
 """
-import importlib
-import importlib.util
 
 
-def _cli():
-    """The headless command module (``cli.py``, part B of issue 3) if it exists yet."""
-    if importlib.util.find_spec(f"{__name__}.cli") is None:
-        return None
-    return importlib.import_module(f"{__name__}.cli")
+def _parts():
+    # Lazy on purpose: bpy-free modules of this package (the batch runner) import without bpy.
+    from . import cli, properties
+    return properties, cli
 
 
 def register() -> None:
-    from . import properties
-    properties.register()
-    cli = _cli()
-    if cli is not None:
-        cli.register()
+    for part in _parts():
+        part.register()
 
 
 def unregister() -> None:
-    from . import properties
-    cli = _cli()
-    if cli is not None:
-        cli.unregister()
-    properties.unregister()
+    for part in reversed(_parts()):
+        part.unregister()

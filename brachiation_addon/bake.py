@@ -31,8 +31,9 @@ A way back: before writing, the rig's current action is copied to ``<action>.bef
 (fake user, referenced by ``rig.brachiation.previous_action``; one copy, the latest).
 :func:`restore_previous_bake` swaps it back in.  Operators add the undo step (one per bake).
 
-Controllers are looked up in :data:`CONTROLLERS` (one place): name -> factory returning a
-physics torque source for the run.
+Controllers are looked up in the registry (:mod:`.controllers`, one module each): a
+controller's ``make_source`` gives the physics torque source for the run, and one that
+``writes_torque_keys`` (mid, high) also bakes its curves.
 """
 from __future__ import annotations
 
@@ -40,22 +41,23 @@ import json
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Callable, Dict, List, Mapping, Optional, Tuple
 
 import bpy
 import numpy as np
 
+from ..physics import kinematics as kin
 from ..physics.simulator import SimulationDiverged, Simulator
 from ..physics.trajectory import Event, Trajectory
-from . import compat
+from . import compat, controllers
 from .com_path import update_com_path
 from .errors import BrachiationError
-from .fcurve_io import keys_snapshot, write_bezier_keys, write_keys
-from .midlevel_bake import MidLevelRun, curve_in_frames, transition_markers
-from .problem import Problem, frame_range, read_params, read_problem
-from .properties import EVENT_FIELDS, OUTPUT_CHANNELS, STATE_CODES, read_mid_params
-from .rig import BONE_ARM, face, facing, motion_map, sync_proportions, torque_data_path
-from .torque import TORQUE_GROUP, sample_torque
+from .fcurve_io import keys_snapshot, read_keys, write_bezier_keys, write_keys
+from .midlevel_bake import curve_in_frames, transition_markers
+from .problem import Problem, frame_range, read_problem
+from .properties import EVENT_FIELDS, OUTPUT_CHANNELS, STATE_CODES
+from .rig import BONE_ARM, face, facing, motion_map, read_params, sync_proportions, torque_data_path
+from .torque import TORQUE_GROUP
 
 #: Energy lost at the shoulder stops (J, the summary's -energy_unaccounted_j) above which a bake
 #: warns and the Results panel shows it (the bookkeeping's own residual stays under 1e-4 J).
@@ -66,60 +68,22 @@ OUTPUT_GROUP = "Brachiation Outputs"
 OUT_PATH = "brachiation.out."
 
 
-# -- controllers -------------------------------------------------------------------------------
-def _free_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
-    """Zero torque (paper Table 2, FS)."""
-    return None
+class _Factories(Mapping):
+    """name -> ``make_source`` of every registered controller (a live view of the registry)."""
+
+    def __getitem__(self, name):
+        return controllers.get(name).make_source
+
+    def __iter__(self):
+        return iter(controllers.names())
+
+    def __len__(self):
+        return len(controllers.names())
 
 
-def _low_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
-    """The animator's torque F-curves, evaluated at the physics step times (paper 4.1)."""
-    return sample_torque(rig, step_times_s, problem.frame_start, problem.fps)
-
-
-def _mid_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
-    """The mid-level controller's traverse of the holders (paper 4.2), with the rig's
-    ``brachiation.mid`` settings (:class:`.midlevel_bake.MidLevelRun`)."""
-    m = rig.brachiation.mid
-    try:
-        mid = read_mid_params(m)
-    except ValueError as err:
-        raise BrachiationError(f"rig '{rig.name}' mid-level settings: {err}") from None
-    return MidLevelRun(mid, m.torque_tolerance_nm, m.settle_s)
-
-
-def _high_controller(scene, rig, problem: Problem, step_times_s: np.ndarray):
-    """The high-level optimiser (paper 4.3) with the rig's ``brachiation.high`` settings
-    (:class:`.highlevel_bake.HighLevelRun`); warm start "curves" samples the rig's torque
-    F-curves at the physics steps."""
-    from .highlevel_bake import HighLevelRun, read_high_settings
-    from .torque import torque_fcurve
-    values = read_high_settings(rig.brachiation.high)
-    warm = None
-    if values["warm_start"] == "curves" and any(
-            torque_fcurve(rig, h) is not None and len(torque_fcurve(rig, h).keyframe_points)
-            for h in ("L", "R")):
-        warm = sample_torque(rig, step_times_s, problem.frame_start, problem.fps)
-    return HighLevelRun(values, warm_curve=warm)
-
-
-#: Controller name -> factory(scene, rig, problem, step_times_s) -> physics torque source
-#: (None, SampledTorque, or a callable controller object), or an object with
-#: ``run_bake(problem, duration_s, sample_dt_s) -> Trajectory`` that runs itself (mid, high).
-CONTROLLERS: Dict[str, Callable] = {
-    "free": _free_controller,
-    "low": _low_controller,
-    "mid": _mid_controller,
-    "high": _high_controller,
-}
-
-#: Combinations (paper: M-L, H-L): name -> the controllers baked one after the other.  The
-#: headless command runs them (``--controller mid-low`` / ``high-low``); in the sidebar: bake Mid
-#: (or High) level, edit the torque curves, bake Low level.
-COMBINATIONS: Dict[str, Tuple[str, ...]] = {
-    "mid-low": ("mid", "low"),
-    "high-low": ("high", "low"),
-}
+#: Compatibility names for the command line and the experiment (the registry is controllers/).
+CONTROLLERS = _Factories()
+COMBINATIONS = controllers.COMBINATIONS
 
 
 @dataclass
@@ -144,11 +108,19 @@ class BakeResult:
     #: What the bake did besides writing keys that the animator should know (a shared action
     #: copied for the rig), for the operator's report.
     notes: List[str] = field(default_factory=list)
-    #: The mid-level run (torque curves, state labels, traverse statistics), else None.
-    mid: Optional[MidLevelRun] = None
-    #: The high-level run (``highlevel_bake.HighLevelRun``: ``.result`` is the OptimiseResult,
-    #: torque curves, state labels), else None.
-    high: Optional[object] = None
+    #: The controller's torque source for the run (``Controller.make_source``'s result: None,
+    #: a SampledTorque, a MidLevelRun, a HighLevelRun, ...).
+    source: object = None
+
+    @property
+    def mid(self):
+        """The mid-level run (torque curves, state labels, traverse statistics), else None."""
+        return self.source if self.controller == "mid" else None
+
+    @property
+    def high(self):
+        """The high-level run (``.result`` is the OptimiseResult), else None."""
+        return self.source if self.controller == "high" else None
 
 
 def event_frame(event: Event, frame_start: int, fps: float) -> int:
@@ -166,16 +138,11 @@ def simulate(scene, rig, controller: str = "low") -> Tuple[Trajectory, Problem, 
     return simulate_run(scene, rig, controller)[:3]
 
 
-#: Controllers that can resume from a baked frame (open-loop: the curves alone decide the motion).
-RESUMABLE = ("free", "low")
-
-
 def baked_state_at(rig, problem: Problem, frame: int):
     """The physics state the last bake recorded at ``frame``, read back from the rig's baked
     channels: ``(qpos, qvel, time_s, holding_hand, holding_holder)``.  The shoulder's velocity
     is rebuilt from the angular rates (the holding palm is at rest).  BrachiationError names
     what is missing (no bake, the frame outside it, no hand holding there)."""
-    from ..physics import kinematics as kin
     baked = set(baked_channels(rig))
 
     def channel(path, index):
@@ -219,10 +186,7 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
     ``resume_frame``: start from the state the last bake recorded at that frame
     (:func:`baked_state_at`) instead of the start state; the run covers that frame to the end
     (``free`` and ``low`` only)."""
-    factory = CONTROLLERS.get(controller)
-    if factory is None:
-        raise BrachiationError(
-            f"unknown controller {controller!r}; available: {', '.join(CONTROLLERS)}")
+    ctrl = controllers.get(controller)
     problem = read_problem(scene, rig)
     if frame_end is not None and problem.frame_start < frame_end < problem.frame_end:
         problem = problem._replace(frame_end=int(frame_end))
@@ -230,9 +194,10 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
     t_begin = 0.0
     if resume_frame is not None:
         resume_frame = int(resume_frame)
-        if controller not in RESUMABLE:
+        if not ctrl.resumable:
+            resumable = [c.name for c in controllers.controllers() if c.resumable]
             raise BrachiationError(f"re-simulating from a frame works with the "
-                                   f"{' and '.join(RESUMABLE)} controllers, not {controller!r}")
+                                   f"{' and '.join(resumable)} controllers, not {controller!r}")
         if not problem.frame_start <= resume_frame < problem.frame_end:
             raise BrachiationError(f"resume frame {resume_frame} must lie inside the frame range "
                                    f"{problem.frame_start}..{problem.frame_end}")
@@ -243,7 +208,7 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
     dt = problem.settings.timestep_s
     nsteps = int(round(duration_s / dt))
     step_times_s = t_begin + np.arange(nsteps + 1) * dt
-    torque = source if source is not None else factory(scene, rig, problem, step_times_s)
+    torque = source if source is not None else ctrl.make_source(scene, rig, problem, step_times_s)
     if progress is not None and hasattr(torque, "progress"):
         torque.progress = progress
     if cancel is not None and hasattr(torque, "cancel"):
@@ -286,15 +251,14 @@ def simulate_and_bake(scene, rig, controller: str = "low",
     that frame; the bake's keys and markers before it stay, those from it on are replaced, and
     the summary covers the re-simulated frames (``resumed_from_frame``).
     """
-    from .highlevel_bake import HighLevelRun
+    ctrl = controllers.get(controller)
     t0 = time.perf_counter()
     traj, problem, frames, source = simulate_run(scene, rig, controller, frame_end, source,
                                                  progress, cancel, resume_frame)
-    mid = source if isinstance(source, MidLevelRun) else None
-    high = source if isinstance(source, HighLevelRun) else None
     t1 = time.perf_counter()
-    markers, overwritten, notes = bake_trajectory(scene, rig, traj, frames, problem, mid=mid or high,
-                                           keep_before_frame=resume_frame)
+    markers, overwritten, notes = bake_trajectory(
+        scene, rig, traj, frames, problem, mid=source if ctrl.writes_torque_keys else None,
+        keep_before_frame=resume_frame)
     t2 = time.perf_counter()
     summary = dict(traj.summary())
     summary.update(controller=controller, frame_start=problem.frame_start,
@@ -302,22 +266,11 @@ def simulate_and_bake(scene, rig, controller: str = "low",
                    clip_frame_end=problem.frame_end)
     if resume_frame is not None:
         summary["resumed_from_frame"] = int(resume_frame)
-    if mid is not None:
-        summary.update(stop_reason=mid.stop_reason, torque_keys=mid.torque_key_count(),
-                       torque_tolerance_nm=mid.torque_tolerance_nm,
-                       torque_fit_error_nm=mid.fit_error_nm(),
-                       all_holders_reached=bool(mid.stats.get("success")))
-    if high is not None:
-        r = high.result
-        summary.update(stop_reason=high.stop_reason, torque_keys=high.torque_key_count(),
-                       torque_tolerance_nm=0.0, torque_fit_error_nm=0.0,
-                       all_holders_reached=bool(r.success), optimiser_success=bool(r.success),
-                       optimiser_message=r.message, optimiser_wall_time_s=r.wall_time_s,
-                       optimiser_evaluations=int(r.evaluations))
+    summary.update(ctrl.summary(source))
     _store_results(rig, summary, traj.events, problem, resume_frame)
     return BakeResult(trajectory=traj, summary=summary, frames=frames, problem=problem,
                       controller=controller, markers=markers, overwritten=overwritten, notes=notes,
-                      timings_s={"physics": t1 - t0, "write": t2 - t1}, mid=mid, high=high)
+                      timings_s={"physics": t1 - t0, "write": t2 - t1}, source=source)
 
 
 def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
@@ -332,9 +285,10 @@ def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
     ``resume_frame``: the re-simulation starts there, from the first bake's state (keys before
     it are the first bake's), instead of from the start; ``"auto"``: at
     :func:`first_edited_frame` (the key before the first edit; no edit: from the start)."""
-    if name not in COMBINATIONS:
-        raise BrachiationError(f"unknown combination {name!r}; available: {', '.join(COMBINATIONS)}")
-    first, second = COMBINATIONS[name]
+    if name not in controllers.COMBINATIONS:
+        raise BrachiationError(f"unknown combination {name!r}; available: "
+                               f"{', '.join(controllers.COMBINATIONS)}")
+    first, second = controllers.COMBINATIONS[name]
     a = simulate_and_bake(scene, rig, first, progress=progress, cancel=cancel)
     if between is not None:
         between(rig, a)
@@ -438,7 +392,6 @@ TORQUE_PATHS = frozenset(torque_data_path(h) for h in BONE_ARM)
 def _previous_bake_before(scene, rig, frame: int):
     """The last bake's keys (per baked channel, torque curves aside) and markers before
     ``frame``: ``({(path, index): (frames, values)}, [(name, frame)])``."""
-    from .fcurve_io import read_keys
     kept = {}
     for path, index in baked_channels(rig):
         fc = compat.find_fcurve(rig, path, index)
@@ -528,7 +481,7 @@ def first_edited_frame(scene, rig) -> Optional[int]:
     return max(int(math.floor(min(frames))), first) if frames else None
 
 
-def _write_mid_torque(rig, mid: MidLevelRun, problem: Problem, overwritten: List[str]) -> None:
+def _write_mid_torque(rig, mid, problem: Problem, overwritten: List[str]) -> None:
     """Replace the torque F-curves with the mid-level run's fitted keys (after the stash).
 
     Keys that differ from what the last mid-level bake wrote (the animator's, or edited) are
@@ -575,7 +528,7 @@ def _backup_torque_action(rig, action) -> None:
 
 
 def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: Problem,
-                    mid: Optional[MidLevelRun] = None, keep_before_frame: Optional[int] = None):
+                    mid=None, keep_before_frame: Optional[int] = None):
     """Key ``traj`` (sampled at ``frames``) on ``rig`` and add event markers; with ``mid``
     (a mid-level run) also its torque curves, state codes and state-transition markers.
     ``keep_before_frame``: the previous bake's keys and markers before that frame stay (a run

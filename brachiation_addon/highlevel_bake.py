@@ -1,9 +1,9 @@
 """The high-level bake (paper section 4.3) and its torque curves for the H-L combination.
 
-:class:`HighLevelRun` is what ``bake.CONTROLLERS["high"]`` returns.  Its :meth:`optimise` runs
+:class:`HighLevelRun` is the ``high`` controller's source (``controllers/high.py``).  Its :meth:`optimise` runs
 :func:`physics.optimise.optimise` (per-state CMA-ES over the torque keys, Table 1 objectives)
 for the scene's holders from the rig's start state.  That part touches no Blender data, so the
-modal operator runs it in a worker thread (:class:`HighLevelJob`); :meth:`run_bake` then
+modal operator runs it in a worker thread (:class:`.highlevel_job.HighLevelJob`); :meth:`run_bake` then
 re-simulates the optimised curve at the frame rate on the main thread, and ``bake.py`` writes
 the keys exactly as for the mid-level bake: the torque curves (``TorqueKeys.fcurve_keys``,
 Bezier keys with FREE flat handles a third of the way to the neighbouring keys, which reproduce
@@ -24,8 +24,7 @@ row it is what lets the optimiser cross the demo row (physics/optimise.py, READM
 from __future__ import annotations
 
 import math
-import threading
-import time
+import os
 from dataclasses import asdict, fields
 from typing import Callable, Dict, List, Optional, Tuple
 
@@ -146,7 +145,6 @@ class HighLevelRun:
         threads = int(self.values.get("threads", 2))
         if threads < 0:
             raise BrachiationError(f"high-level threads must not be negative, got {threads}")
-        import os
         self.nthread = threads or max(1, os.cpu_count() or 1)
         self.max_grasps = int(self.values.get("max_grasps", 0)) or None
         self.warm_curve = warm_curve
@@ -231,103 +229,3 @@ class HighLevelRun:
                    stop_reason=self.stop_reason, config=asdict(self.config),
                    torque_keys={h: len(c) for h, c in self.curves.items()})
         return out
-
-
-# -- the modal operator's job ---------------------------------------------------------------------
-class HighLevelJob:
-    """A high-level bake split for a modal operator: :meth:`start` reads the scene and starts
-    the optimiser in a worker thread (nothing is written); :meth:`poll` (from the timer) returns
-    "RUNNING", "DONE" (then :meth:`finish` bakes on the main thread), "CANCELLED" or "ERROR"
-    (``error`` holds the message).  :meth:`request_cancel` sets the optimiser's cancel flag (it
-    is checked once per generation); :meth:`wait` joins the thread.  ``status_text()`` is the
-    progress line (state, generation, best objective, elapsed time)."""
-
-    def __init__(self, scene, rig):
-        from .bake import CONTROLLERS
-        from .problem import read_problem
-        self.rig_name = rig.name
-        self.problem = read_problem(scene, rig)
-        self.cancel_flag = threading.Event()
-        self._lock = threading.Lock()
-        self.latest: Tuple[str, int, float] = ("", -1, float("nan"))
-        self.generations = 0
-        dt = self.problem.settings.timestep_s
-        duration_s = (self.problem.frame_end - self.problem.frame_start) / self.problem.fps
-        steps = np.arange(int(round(duration_s / dt)) + 1) * dt
-        self.run: HighLevelRun = CONTROLLERS["high"](scene, rig, self.problem, steps)
-        self.run.progress = self._on_progress
-        self.run.cancel = self.cancel_flag
-        self.thread: Optional[threading.Thread] = None
-        self.error: Optional[str] = None
-        self.cancelled = False
-        self.t0 = time.perf_counter()
-        self.budget_s = float(self.run.config.time_budget_s)
-
-    def _on_progress(self, state: str, generation: int, best: float) -> None:
-        with self._lock:
-            self.latest = (state, int(generation), float(best))
-            self.generations += 1
-
-    def _work(self) -> None:
-        try:
-            self.run.optimise(self.problem)
-        except OptimisationCancelled:
-            self.cancelled = True
-        except BrachiationError as err:
-            self.error = str(err)
-        except Exception as err:  # a bug: report it rather than lose it in the thread
-            self.error = f"internal error: {type(err).__name__}: {err}"
-
-    def start(self) -> None:
-        self.t0 = time.perf_counter()
-        self.thread = threading.Thread(target=self._work, name="brachiation-high-level", daemon=True)
-        self.thread.start()
-
-    def request_cancel(self) -> None:
-        self.cancel_flag.set()
-
-    def wait(self, timeout: Optional[float] = None) -> bool:
-        if self.thread is not None:
-            self.thread.join(timeout)
-            return not self.thread.is_alive()
-        return True
-
-    def poll(self) -> str:
-        if self.thread is not None and self.thread.is_alive():
-            return "RUNNING"
-        if self.cancelled or (self.cancel_flag.is_set() and self.run.result is None):
-            return "CANCELLED"
-        if self.error is not None:
-            return "ERROR"
-        return "DONE"
-
-    @property
-    def elapsed_s(self) -> float:
-        return time.perf_counter() - self.t0
-
-    def fraction(self) -> float:
-        """Progress for the indicator: the elapsed share of the time budget (an upper bound)."""
-        return min(1.0, self.elapsed_s / self.budget_s) if self.budget_s > 0 else 0.0
-
-    def status_text(self) -> str:
-        with self._lock:
-            state, gen, best = self.latest
-            count = self.generations
-        if gen < 0:
-            return f"High-level: starting the optimiser... {self.elapsed_s:.0f} s (Esc to cancel)"
-        return (f"High-level: {state} generation {gen + 1}, best objective {best:.4g} "
-                f"({count} generations, {self.elapsed_s:.0f} s of at most {self.budget_s:.0f} s; "
-                f"Esc to cancel)")
-
-    def finish(self, scene, rig):
-        """Bake the optimised result (main thread); returns the BakeResult.  The animator may
-        have gone on working while the optimiser ran: if the scene's problem is no longer the
-        one optimised (a holder moved, a parameter or the frame range changed), nothing is
-        baked and BrachiationError says what changed (the curves would not fit the scene)."""
-        from .bake import simulate_and_bake
-        from .problem import problem_changes, read_problem
-        changed = problem_changes(self.problem, read_problem(scene, rig))
-        if changed:
-            raise BrachiationError(f"the scene changed while the high-level bake ran "
-                                   f"({'; '.join(changed)}); nothing was baked: bake again")
-        return simulate_and_bake(scene, rig, "high", source=self.run)

@@ -15,6 +15,7 @@ import bpy
 import numpy as np
 
 from .errors import BrachiationError
+from .orientation import facing
 
 HOLDER_COLLECTION = "Brachiation Holders"
 HOLDER_DEPTH_M = 0.5
@@ -62,7 +63,6 @@ def add_holder(scene, x_m: float, z_m: float, radius_m: float) -> "bpy.types.Obj
     # Rigs without a start holder get the first holder along the way they face.
     for rig in scene.objects:
         if rig.type == 'ARMATURE' and rig.brachiation.is_rig and rig.brachiation.start.holder is None:
-            from .rig import facing
             try:
                 direction = facing(rig)
             except BrachiationError:

@@ -36,6 +36,8 @@ from ..physics.curve_fit import BezierKeys, fit_bezier
 from ..physics.midlevel import MidLevelController, MidLevelParams, UnreachableHolder
 from ..physics.traverse import run_traverse
 from .errors import BrachiationError
+from .fcurve_io import read_keys
+from .torque import torque_fcurve
 
 #: A step-to-step torque change larger than this (N m) and than ``JUMP_RATIO`` times the
 #: previous steps' changes splits the fit (a discontinuity of the controller's torque).
@@ -235,8 +237,6 @@ def replay_deviation(reference, replay, limit_m: float = 0.01) -> Dict[str, obje
 def torque_keys_section(rig, frame_start: int, fps: float) -> Dict[str, object]:
     """The rig's torque keys as REPORT.json lists them (``{"L": [[time_s, torque_nm], ...]}``,
     key indices as REFINE.json counts them)."""
-    from .fcurve_io import read_keys
-    from .torque import torque_fcurve
     out: Dict[str, object] = {}
     for hand in ("L", "R"):
         fc = torque_fcurve(rig, hand)

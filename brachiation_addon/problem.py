@@ -9,9 +9,10 @@ from __future__ import annotations
 from typing import List, NamedTuple
 
 from ..physics.params import HolderLayout, PrimateParams, SimSettings, StartState
+from ..physics.simulator import start_qpos_qvel
 from .errors import BrachiationError
 from .holders import find_holders, holder_position_m
-from .rig import check_rig, check_rig_transform, is_rig
+from .rig import check_rig, check_rig_transform, is_rig, read_params, set_pose
 
 
 class Problem(NamedTuple):
@@ -33,20 +34,6 @@ def frame_range(scene, rig):
     if s.use_scene_range:
         return scene.frame_start, scene.frame_end
     return s.frame_start, s.frame_end
-
-
-def read_params(rig) -> PrimateParams:
-    p = rig.brachiation.primate
-    kw = {name: getattr(p, name) for name in (
-        "trunk_mass_kg", "trunk_length_m", "arm_mass_kg", "arm_length_m", "torque_limit_nm",
-        "shoulder_min_deg", "shoulder_max_deg", "joint_damping_nms", "max_joint_speed_rad_s")}
-    if not p.derive_com_inertia:
-        kw.update(trunk_com_m=p.trunk_com_m, trunk_inertia_kgm2=p.trunk_inertia_kgm2,
-                  arm_com_m=p.arm_com_m, arm_inertia_kgm2=p.arm_inertia_kgm2)
-    try:
-        return PrimateParams(**kw)
-    except ValueError as err:
-        raise BrachiationError(f"rig '{rig.name}' primate settings: {err}") from None
 
 
 def read_problem(scene, rig) -> Problem:
@@ -138,7 +125,6 @@ def read_problem(scene, rig) -> Problem:
 
 def start_qpos(problem: Problem):
     """The generalised position [x_m, z_m, phi, q_L, q_R] at the start of ``problem``."""
-    from ..physics.simulator import start_qpos_qvel
     h = problem.holders
     qpos, _qvel = start_qpos_qvel(problem.params, h.positions_m[h.start_holder], h.start_hand,
                                   problem.start)
@@ -147,7 +133,6 @@ def start_qpos(problem: Problem):
 
 def pose_at_start(scene, rig) -> bool:
     """Pose the rig (unkeyed) hanging from its start holder; False when the scene is incomplete."""
-    from .rig import set_pose
     try:
         problem = read_problem(scene, rig)
     except BrachiationError:

@@ -17,27 +17,13 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from ..physics.midlevel import MidLevelParams
 from ..physics.params import PrimateParams, SimSettings, StartState
+from . import controllers
+from .problem import pose_at_start
 
 _PRIMATE_DEFAULTS = {f.name: f.default for f in fields(PrimateParams)}
 _SIM_DEFAULTS = {f.name: f.default for f in fields(SimSettings)}
 _START_DEFAULTS = {f.name: f.default for f in fields(StartState)}
-
-#: Controller choices; the dispatch lives in ``bake.CONTROLLERS``.  The M-L combination is
-#: "mid" (bakes editable torque curves) then "low" (re-simulates the edited curves).
-CONTROLLER_ITEMS = [
-    ('free', "Free swing", "Zero shoulder torque: the primate just swings (paper Table 2, FS)"),
-    ('low', "Low level", "Shoulder torques from the animator's torque F-curves (paper section 4.1)"),
-    ('mid', "Mid level", "The mid-level controller traverses the holders (paper section 4.2) and "
-     "bakes its torques as editable torque F-curves (they REPLACE the torque keys; the old ones "
-     "stay in the pre-bake action)"),
-    ('high', "High level", "The high-level optimiser (paper section 4.3) finds torque curves that "
-     "grasp holder after holder (per-state objectives of the paper's Table 1, within every "
-     "constraint) and bakes them as editable torque F-curves (they REPLACE the torque keys; the "
-     "old ones stay in the pre-bake action). Runs in the background: Esc cancels"),
-]
-
 
 def _d(name, table=_PRIMATE_DEFAULTS):
     return float(table[name])
@@ -115,7 +101,6 @@ def _repose(self, context):
     rig = self.id_data
     if context is None or context.scene is None or rig.animation_data is not None:
         return
-    from .problem import pose_at_start
     pose_at_start(context.scene, rig)
 
 
@@ -163,168 +148,6 @@ class BrachiationStartSettings(bpy.types.PropertyGroup):
                                   "180 overhead")
     shoulder_L_rate_deg_s: FloatProperty(name="Left Shoulder Rate (deg/s)", default=0.0)
     shoulder_R_rate_deg_s: FloatProperty(name="Right Shoulder Rate (deg/s)", default=0.0)
-
-
-# -- mid-level controller settings (mirror physics.midlevel.MidLevelParams) -------------------
-#: Unit suffixes of the MidLevelParams field names -> label units (longest first).
-_UNIT_LABELS = (("_rad_per_j", "rad/J"), ("_kgm2_s", "kg m^2/s"), ("_rad_s", "rad/s"),
-                ("_1_s2", "1/s^2"), ("_1_s", "1/s"), ("_m_s", "m/s"), ("_deg", "deg"),
-                ("_m", "m"), ("_j", "J"), ("_s", "s"))
-_LABEL_WORDS = {"kp": "Kp", "kd": "Kd", "grp": "GRP", "com": "COM", "at": "at"}
-#: One-line descriptions (the physics/midlevel.py docstring has the full story).
-MID_DESCRIPTIONS = {
-    "trunk_kp_1_s2": "Holding-shoulder (trunk posture) PD stiffness, acceleration form",
-    "trunk_kd_1_s": "Holding-shoulder (trunk posture) PD damping, acceleration form",
-    "free_arm_kp_1_s2": "Free-arm PD stiffness, acceleration form",
-    "free_arm_kd_1_s": "Free-arm PD damping, acceleration form",
-    "extended_shoulder_deg": "Holding-shoulder angle of the extended body (Table 1: trunk parallel "
-                             "to the holding arm = 180)",
-    "upright_max_theta_deg": "The trunk is held vertical (SFU, SBU) only within this swing angle",
-    "free_arm_down_deg": "Free arm 'down' (along the trunk)",
-    "free_arm_up_deg": "Free arm 'up' (overhead; braking and the backward swing)",
-    "grp_d_gt_m": "GRP fires when the palm-to-target distance D_gt is at most this",
-    "grp_theta_h_deg": "... and the holding-arm angle theta_h is at least this",
-    "grp_kp_1_s2": "Grasp-control PD stiffness (alpha and gamma to zero)",
-    "grp_kd_1_s": "Grasp-control PD damping",
-    "energy_margin_j": "Energy target above the grasp pose's potential energy",
-    "energy_band_j": "Pump while the energy is below target minus this band",
-    "brake_band_j": "Brake while the energy is above target plus this band; neutral in between",
-    "over_top_theta_deg": "Brake at once beyond this swing angle",
-    "over_top_energy_j": "Brake at once above this energy (relative to the held holder)",
-    "miss_energy_step_j": "Energy-target step after a forward swing short of the target",
-    "max_energy_raise_j": "Largest total raise of the energy target",
-    "grasp_palm_speed_goal_m_s": "A grasp faster than this lowers the next energy targets",
-    "stop_pump_at_target": "In SFU, stop pumping as soon as the energy target is reached",
-    "torque_filter_s": "Time constant of a low-pass on the output torques (smoother curves, "
-                       "fewer keys; 0 = off)",
-    "pump_gain_rad_per_j": "Pumping lean of the trunk per joule of energy deficit",
-    "pump_lean_max_deg": "Largest pumping lean",
-    "brake_lean_max_deg": "Largest braking lean",
-    "max_joint_speed_rad_s": "Commanded joint-speed cap (at most the primate's Max Joint Speed)",
-    "joint_margin_deg": "Posture targets stay this far inside the shoulder range",
-    "hang_brake": "At the last holder, brake the swing while hanging",
-    "reach_tolerance_m": "A holder farther than two arm lengths plus this is unreachable",
-    "swing_budget": "A holder not grasped within this many forward swings is unreachable",
-    "angular_momentum_deadband_kgm2_s": "Swing-phase classifier: dead band of the angular momentum",
-    "com_offset_deadband_m": "Swing-phase classifier: dead band of the COM offset (down -> up)",
-}
-
-
-def mid_label(name: str) -> str:
-    """'trunk_kp_1_s2' -> 'Trunk Kp (1/s^2)', 'grp_d_gt_m' -> 'GRP D_gt (m)': the field's
-    words, its unit in brackets."""
-    unit = ""
-    for suffix, text in _UNIT_LABELS:
-        if name.endswith(suffix):
-            name, unit = name[: -len(suffix)], text
-            break
-    name = name.replace("d_gt", "D~gt").replace("theta_h", "theta~h")  # symbols stay whole
-    words = [_LABEL_WORDS.get(w, w if w.startswith(("theta", "D~")) else w.capitalize())
-             for w in name.split("_")]
-    return " ".join(words).replace("~", "_") + (f" ({unit})" if unit else "")
-
-
-def _mid_property(f):
-    label = mid_label(f.name)
-    desc = MID_DESCRIPTIONS.get(f.name, f"physics.midlevel.MidLevelParams.{f.name}")
-    if isinstance(f.default, bool):
-        return BoolProperty(name=label, description=desc, default=f.default)
-    if isinstance(f.default, int):
-        return IntProperty(name=label, description=desc, default=f.default, min=1)
-    return FloatProperty(name=label, description=desc, default=float(f.default), precision=3)
-
-
-#: The MidLevelParams field names, in their dataclass order (the sidebar's order).
-MID_FIELDS = tuple(f.name for f in fields(MidLevelParams))
-
-#: Bake settings of the mid-level controller that are not controller parameters.
-DEFAULT_TORQUE_TOLERANCE_NM = 0.5
-DEFAULT_SETTLE_S = 1.0
-
-BrachiationMidLevelSettings = type("BrachiationMidLevelSettings", (bpy.types.PropertyGroup,), {
-    "__doc__": "Mirrors physics.midlevel.MidLevelParams (same names, same units), plus the "
-               "bake's torque tolerance and settle time.",
-    "__annotations__": {
-        **{f.name: _mid_property(f) for f in fields(MidLevelParams)},
-        "torque_tolerance_nm": FloatProperty(
-            name="Torque Tolerance (N m)", default=DEFAULT_TORQUE_TOLERANCE_NM, min=0.001,
-            soft_max=5.0, precision=3,
-            description="The baked torque keys stay within this of the controller's torque at "
-                        "every physics step (fewer keys with a larger tolerance)"),
-        "settle_s": FloatProperty(
-            name="Settle Time (s)", default=DEFAULT_SETTLE_S, min=0.0, soft_max=10.0,
-            description="The traverse stops this long after the last holder is grasped (or at "
-                        "the end of the frame range, whichever comes first)"),
-    },
-})
-
-
-def read_mid_params(settings) -> MidLevelParams:
-    """The MidLevelParams stored in ``settings`` (a BrachiationMidLevelSettings); ValueError
-    names the field."""
-    import numpy as np
-    kw = {}
-    for f in fields(MidLevelParams):
-        value = getattr(settings, f.name)
-        if isinstance(f.default, float):
-            # Blender stores floats in single precision: take the shortest decimal that rounds
-            # to the stored value (0.2, not 0.20000000298...), as the animator typed it
-            value = float(str(np.float32(value)))
-        kw[f.name] = type(f.default)(value)
-    return MidLevelParams(**kw)
-
-
-# -- high-level optimiser settings (a curated part of physics.optimise.OptimiserConfig) --------
-def _high_settings_class():
-    from ..physics.optimise import OptimiserConfig
-    from .highlevel_bake import WARM_START_ITEMS
-    d = {f.name: f.default for f in fields(OptimiserConfig)}
-    ann = {
-        "seed": IntProperty(name="Seed", default=0, min=0,
-                            description="The optimiser's random seed: the same seed gives the same curves"),
-        "warm_start": EnumProperty(name="Warm Start", items=WARM_START_ITEMS, default='PREVIOUS',
-                                   description="The torque curve the search starts from"),
-        "threads": IntProperty(name="Threads", default=2, min=0, soft_max=64,
-                               description="Threads for the candidate rollouts (0 = every core)"),
-        "max_grasps": IntProperty(name="Grasps", default=0, min=0,
-                                  description="Stop after this many grasps (0 = every holder of "
-                                  "the row)"),
-        "time_budget_s": FloatProperty(name="Budget (s)", default=float(d["time_budget_s"]),
-                                       min=1.0, soft_max=1800.0,
-                                       description="Wall-time budget of the whole optimisation; "
-                                       "when exceeded it stops and bakes what it found"),
-        "keys_per_state": IntProperty(name="Keys per State", default=d["keys_per_state"], min=1,
-                                      soft_max=8, description="Torque keys per shoulder in each "
-                                      "swing state's interval (the search variables)"),
-        "population": IntProperty(name="Population", default=d["population"], min=4, soft_max=64,
-                                  description="Candidate curves per generation (CMA-ES)"),
-        "max_generations": IntProperty(name="Generations per State", default=d["max_generations"],
-                                       min=1, soft_max=200,
-                                       description="Most generations for SFD, SFU, SBD, SBU"),
-        "grp_max_generations": IntProperty(name="GRP Generations", default=d["grp_max_generations"],
-                                           min=1, soft_max=400,
-                                           description="Most generations per grasp attempt"),
-        "max_forward_swings": IntProperty(name="Forward Swings", default=d["max_forward_swings"],
-                                          min=1, soft_max=10,
-                                          description="Forward swings per holder before it gives up"),
-        "swing_retries": IntProperty(name="Swing Retries", default=d["swing_retries"], min=0,
-                                     soft_max=10, description="A failed swing is retried this often "
-                                     "(fresh samples)"),
-        "max_backtracks": IntProperty(name="Backtracks", default=d["max_backtracks"], min=0,
-                                      soft_max=10, description="When every try of a swing fails, "
-                                      "redo the swing before it (the grasp may be what doomed it); "
-                                      "at most this many times per bake"),
-        "midlevel_fallback": BoolProperty(name="Mid-level Fallback", default=d["midlevel_fallback"],
-                                          description="When a swing fails, retry it warm-started from "
-                                          "the mid-level controller's curve"),
-    }
-    return type("BrachiationHighLevelSettings", (bpy.types.PropertyGroup,), {
-        "__doc__": "The high-level bake's settings: seed, warm start, threads, grasps, and the "
-                   "OptimiserConfig fields an animator tunes (same names, same units).",
-        "__annotations__": ann})
-
-
-BrachiationHighLevelSettings = _high_settings_class()
 
 
 #: Controller states of the per-frame state output ``brachiation.out.state_code`` (code, label).
@@ -440,9 +263,10 @@ class BrachiationRigSettings(bpy.types.PropertyGroup):
     primate: PointerProperty(type=BrachiationPrimateSettings)
     sim: PointerProperty(type=BrachiationSimSettings)
     start: PointerProperty(type=BrachiationStartSettings)
-    controller: EnumProperty(name="Controller", items=CONTROLLER_ITEMS, default='low')
-    mid: PointerProperty(type=BrachiationMidLevelSettings)
-    high: PointerProperty(type=BrachiationHighLevelSettings)
+    # One item per registered controller (controllers/); each one's settings are at
+    # rig.brachiation.<name> (added by controllers.bind). Default: low (number 1).
+    controller: EnumProperty(name="Controller", items=controllers.enum_items, default=1,
+                             description="What drives the shoulders in Simulate and Bake")
     use_scene_range: BoolProperty(name="Use Scene Frame Range", default=True)
     frame_start: IntProperty(name="Start Frame", default=1, min=0)
     frame_end: IntProperty(name="End Frame", default=96, min=0)
@@ -480,8 +304,6 @@ CLASSES = (
     BrachiationPrimateSettings,
     BrachiationSimSettings,
     BrachiationStartSettings,
-    BrachiationMidLevelSettings,
-    BrachiationHighLevelSettings,
     BrachiationEvent,
     BrachiationResults,
     BrachiationOutputs,
@@ -492,6 +314,7 @@ CLASSES = (
 def register() -> None:
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    controllers.bind(BrachiationRigSettings)
     bpy.types.Object.brachiation = PointerProperty(type=BrachiationRigSettings)
     bpy.types.Object.brachiation_holder = PointerProperty(type=BrachiationHolderSettings)
     bpy.types.PoseBone.brachiation = PointerProperty(type=BrachiationBoneSettings)
@@ -501,5 +324,6 @@ def unregister() -> None:
     del bpy.types.PoseBone.brachiation
     del bpy.types.Object.brachiation_holder
     del bpy.types.Object.brachiation
+    controllers.unbind()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

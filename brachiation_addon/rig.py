@@ -26,6 +26,7 @@ import numpy as np
 from ..physics.params import PrimateParams
 from .errors import BrachiationError
 from .holders import find_holders, holder_position_m
+from .orientation import face, facing
 
 BONE_TRUNK = "trunk"
 BONE_ARM = {"L": "arm.L", "R": "arm.R"}
@@ -183,6 +184,20 @@ def sync_proportions(scene, rig, params: PrimateParams) -> bool:
     return True
 
 
+def read_params(rig) -> PrimateParams:
+    p = rig.brachiation.primate
+    kw = {name: getattr(p, name) for name in (
+        "trunk_mass_kg", "trunk_length_m", "arm_mass_kg", "arm_length_m", "torque_limit_nm",
+        "shoulder_min_deg", "shoulder_max_deg", "joint_damping_nms", "max_joint_speed_rad_s")}
+    if not p.derive_com_inertia:
+        kw.update(trunk_com_m=p.trunk_com_m, trunk_inertia_kgm2=p.trunk_inertia_kgm2,
+                  arm_com_m=p.arm_com_m, arm_inertia_kgm2=p.arm_inertia_kgm2)
+    try:
+        return PrimateParams(**kw)
+    except ValueError as err:
+        raise BrachiationError(f"rig '{rig.name}' primate settings: {err}") from None
+
+
 def write_params(rig, params: PrimateParams) -> None:
     """Copy ``params`` into the rig's primate settings."""
     p = rig.brachiation.primate
@@ -205,7 +220,6 @@ def scale_primate(scene, rig, factor: float, scale_holders: bool = True) -> Prim
     ``scale_holders``, the holders' offsets from the start holder by ``factor`` too (the same
     course for the bigger body).  The bones and meshes follow at the next bake or start pose.
     Returns the new parameters; BrachiationError names a bad factor."""
-    from .problem import read_params
     try:
         params = read_params(rig).scaled(factor)
     except ValueError as err:
@@ -267,26 +281,6 @@ def check_rig_transform(rig) -> float:
             f"rig '{rig.name}' is scaled ({', '.join(f'{v:g}' for v in scale)}): set the trunk and "
             "arm lengths under Brachiation > Parameters instead, and reset the scale to 1")
     return facing(rig)
-
-
-def facing(rig) -> float:
-    """+1.0 when the rig swings toward world +X (as built), -1.0 when it is turned round
-    (rotated 180 deg about Z) and swings toward -X.  The physics always runs toward its own +x:
-    world x = facing * physics x, and the holders are taken in the order the rig faces.  Any
-    other rotation out of the X-Z swing plane raises BrachiationError."""
-    y = float(rig.matrix_basis.to_3x3().normalized().col[1][1])
-    if abs(abs(y) - 1.0) > 1e-6:
-        raise BrachiationError(
-            f"rig '{rig.name}' is rotated out of the swing plane: the swing plane is world X-Z; "
-            "clear the X rotation and set Z to 0 (swing toward +X) or 180 deg (toward -X)")
-    return 1.0 if y > 0.0 else -1.0
-
-
-def face(rig, direction: float) -> None:
-    """Euler XYZ with the rig's turn about Z (0 or 180 deg) and no X rotation, keeping Y."""
-    y = float(rig.rotation_euler[1]) if rig.rotation_mode == 'XYZ' else 0.0
-    rig.rotation_mode = 'XYZ'
-    rig.rotation_euler = (0.0, y, 0.0 if direction > 0 else math.pi)
 
 
 def hinge_axis(rig, bone_name: str) -> Tuple[int, float]:

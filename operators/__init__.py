@@ -1,15 +1,14 @@
 """Operators: thin wrappers over ``brachiation_addon`` (build, torque tools, simulate and bake)."""
+from . import bake, build, torque
+
+_MODULES = (build, torque, bake)
 
 
 def register() -> None:
-    from . import build, torque, bake
-    build.register()
-    torque.register()
-    bake.register()
+    for module in _MODULES:
+        module.register()
 
 
 def unregister() -> None:
-    from . import build, torque, bake
-    bake.unregister()
-    torque.unregister()
-    build.unregister()
+    for module in reversed(_MODULES):
+        module.unregister()

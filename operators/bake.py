@@ -8,7 +8,9 @@ from bpy.types import Context, Operator
 
 from ..brachiation_addon.bake import (STOP_LOSS_WARN_J, first_edited_frame, has_controller_keys,
                                       restore_previous_bake, simulate_and_bake)
+from ..brachiation_addon import controllers
 from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.highlevel_job import HighLevelJob
 from ..brachiation_addon.rig import find_rig
 from .torque import _rig_or_none
 
@@ -25,10 +27,9 @@ class BRACHIATION_OT_simulate_bake(Operator):
     # -- High level: modal, the optimiser in a worker thread (brachiation_addon.highlevel_bake) --
     def invoke(self, context: Context, event) -> Set[str]:
         rig = _rig_or_none(context)
-        if (rig is None or rig.brachiation.controller != 'high' or context.window is None
-                or bpy.app.background):
+        if (rig is None or not controllers.get(rig.brachiation.controller).background
+                or context.window is None or bpy.app.background):
             return self.execute(context)  # synchronous (headless: no event loop for a timer)
-        from ..brachiation_addon.highlevel_bake import HighLevelJob
         try:
             job = HighLevelJob(context.scene, rig)
         except BrachiationError as err:
@@ -89,19 +90,10 @@ def report_bake(self, rig, result) -> Set[str]:
         self.report({'WARNING'}, f"A shoulder turned faster than the {s['joint_speed_limit_rad_s']:.0f} rad/s "
                     f"cap for {over_s:.2f} s (peak {s['max_joint_speed_rad_s']:.1f} rad/s): "
                     "the arm whirls; soften the torque curves")
-    if result.high is not None:
-        reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
-        level = 'INFO' if s["optimiser_success"] else 'WARNING'
-        self.report({level}, f"High level: holders {reached} grasped "
-                    f"({'every one asked for' if s['optimiser_success'] else s['optimiser_message'] or 'not all'}); "
-                    f"{s['optimiser_evaluations']} candidates in {s['optimiser_wall_time_s']:.1f} s; "
-                    f"{s['torque_keys']} torque keys, baked to frame {s['frame_end']}")
-        return {'FINISHED'}
-    if result.mid is not None:
-        reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
-        self.report({'INFO'}, f"Mid level: holders {reached} grasped, stopped at frame "
-                    f"{s['frame_end']} ({s['stop_reason']}); {s['torque_keys']} torque keys "
-                    f"within {s['torque_fit_error_nm']:.2f} N m")
+    message = controllers.get(result.controller).message
+    if message is not None:
+        level = 'WARNING' if s.get("optimiser_success") is False else 'INFO'
+        self.report({level}, message(s))
         return {'FINISHED'}
     since = f" from frame {s['resumed_from_frame']}" if "resumed_from_frame" in s else ""
     self.report({'INFO'}, f"Baked {len(result.frames)} frames{since} ({result.controller}): "

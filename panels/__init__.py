@@ -1,11 +1,10 @@
 """Panels: View3D > Sidebar > Brachiation."""
+from . import sidebar
 
 
 def register() -> None:
-    from . import sidebar
     sidebar.register()
 
 
 def unregister() -> None:
-    from . import sidebar
     sidebar.unregister()

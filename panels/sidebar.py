@@ -4,8 +4,9 @@ from __future__ import annotations
 import bpy
 from bpy.types import Context, Panel, UIList
 
-from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon import controllers
 from ..brachiation_addon.bake import STOP_LOSS_WARN_J
+from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.rig import find_rig
 from ..brachiation_addon.torque import torque_fcurve
 
@@ -78,45 +79,29 @@ class BRACHIATION_PT_parameters(_RigPanel, Panel):
             col.prop(s.start, name)
 
 
-class BRACHIATION_PT_midlevel(_RigPanel, Panel):
-    """Every MidLevelParams field (physics/midlevel.py), plus the bake's torque tolerance."""
+class BRACHIATION_PT_controller(_RigPanel, Panel):
+    """The chosen controller's settings (rig.brachiation.<controller>), as its module lists them."""
 
-    bl_label = "Mid-level"
+    bl_label = "Controller Settings"
     bl_parent_id = "BRACHIATION_PT_main"
     bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context: Context) -> None:
-        from ..brachiation_addon.properties import MID_FIELDS
-        m = _rig(context).brachiation.mid
+        s = _rig(context).brachiation
+        ctrl = controllers.get(s.controller)
         layout = self.layout
         layout.use_property_split = True
-        col = layout.column(heading="Bake")
-        col.prop(m, "torque_tolerance_nm")
-        col.prop(m, "settle_s")
-        col = layout.column(heading="Controller")
-        for name in MID_FIELDS:
-            col.prop(m, name)
-
-
-class BRACHIATION_PT_highlevel(_RigPanel, Panel):
-    """The high-level optimiser's settings an animator tunes (OptimiserConfig subset)."""
-
-    bl_label = "High-level"
-    bl_parent_id = "BRACHIATION_PT_main"
-    bl_options = {'DEFAULT_CLOSED'}
-
-    def draw(self, context: Context) -> None:
-        from ..brachiation_addon.highlevel_bake import CONFIG_FIELDS
-        h = _rig(context).brachiation.high
-        layout = self.layout
-        layout.use_property_split = True
-        col = layout.column(heading="Bake")
-        for name in ("seed", "warm_start", "max_grasps", "threads"):
-            col.prop(h, name)
-        col = layout.column(heading="Optimiser")
-        for name in CONFIG_FIELDS:
-            col.prop(h, name)
-        layout.label(text="Simulate and Bake runs it in the background; Esc cancels", icon='INFO')
+        sections = controllers.settings_sections(ctrl)
+        if not sections:
+            layout.label(text=f"{ctrl.label}: no settings", icon='INFO')
+            return
+        group = getattr(s, ctrl.name)
+        for heading, names in sections:
+            col = layout.column(heading=heading)
+            for name in names:
+                col.prop(group, name)
+        if ctrl.background:
+            layout.label(text="Simulate and Bake runs it in the background; Esc cancels", icon='INFO')
 
 
 class BRACHIATION_PT_torque(_RigPanel, Panel):
@@ -185,21 +170,16 @@ class BRACHIATION_PT_results(_RigPanel, Panel):
         if len(r.events):
             layout.template_list("BRACHIATION_UL_events", "", r, "events", r, "active_event",
                                  rows=3, maxrows=8)
-        if r.controller == "mid":
-            col.label(text=f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}")
-            col.label(text=f"Torque keys: {r.torque_key_count} (within {r.torque_fit_error_nm:.3f} N m)")
-        if r.controller == "high":
-            col.label(text=f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}")
-            col.label(text=f"Torque keys: {r.torque_key_count}")
-            col.label(text=f"Optimiser: {r.optimiser_evaluations} candidates, "
-                      f"{r.optimiser_wall_time_s:.1f} s")
+        ctrl = controllers.get(r.controller) if r.controller in controllers.names() else None
+        for line in ctrl.results_lines(r) if ctrl is not None else ():
+            col.label(text=line)
         box = layout.box()
         box.label(text="At the current frame")
         out = rig.brachiation.out
         for name in ("kinetic_energy_j", "potential_energy_j", "d_gt_m", "theta_h_deg",
                      "alpha_deg", "gamma_deg"):
             box.prop(out, name)
-        if r.controller in ("mid", "high"):
+        if ctrl is not None and ctrl.writes_torque_keys:
             box.prop(out, "state")
 
 
@@ -221,8 +201,8 @@ class BRACHIATION_UL_events(UIList):
             row.label(text="")
 
 
-CLASSES = (BRACHIATION_UL_events, BRACHIATION_PT_main, BRACHIATION_PT_parameters, BRACHIATION_PT_midlevel,
-           BRACHIATION_PT_highlevel, BRACHIATION_PT_torque,
+CLASSES = (BRACHIATION_UL_events, BRACHIATION_PT_main, BRACHIATION_PT_parameters,
+           BRACHIATION_PT_controller, BRACHIATION_PT_torque,
            BRACHIATION_PT_bake, BRACHIATION_PT_results)
 
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -5,6 +5,8 @@ tests never touch real preferences.  A temporary extensions repository "dev" hol
 ``brachiation`` -> the repository root; the extension is enabled from there, so ``__package__``
 is ``bl_ext.dev.brachiation`` as in a real install.  Every test starts from an empty scene.
 """
+import importlib
+import json
 import os
 import pathlib
 import sys
@@ -15,6 +17,7 @@ os.environ["BLENDER_USER_RESOURCES"] = _USER_DIR
 
 import bpy  # noqa: E402  (must come after BLENDER_USER_RESOURCES)
 import addon_utils  # noqa: E402
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -64,7 +67,6 @@ class _Modules:
     """The extension's modules, imported under their real ``bl_ext`` package name."""
 
     def __getattr__(self, name):
-        import importlib
         sub = {"physics": "physics", "operators": "operators"}.get(name, f"brachiation_addon.{name}")
         return importlib.import_module(f"{MODULE}.{sub}")
 
@@ -72,7 +74,6 @@ class _Modules:
 @pytest.fixture
 def write_json(tmp_path):
     """``write_json(name, data)``: ``data`` as JSON in the test's tmp_path; returns the path."""
-    import json
 
     def write(name, data):
         path = tmp_path / name
@@ -126,7 +127,6 @@ def grasp_scene(mods, empty_scene):
     start = ph.StartState(theta_h_deg=GRASP_START_THETA_H_DEG)
     probe = ph.Simulator(params, ph.HolderLayout(((0.0, 0.0), (5.0, 0.0))), ph.SimSettings(),
                          start).run(None, 2.0, sample_dt_s=1 / 24)
-    import numpy as np
     speed = np.linalg.norm(probe.palm_vel_m_s[:, 1], axis=1)
     i = int(np.argmin(np.where((probe.time_s > 0.5) & (probe.time_s < 1.5), speed, np.inf)))
     x1, z1 = probe.palm_pos_m[i, 1]

@@ -102,7 +102,6 @@ def test_turned_round_default_scene_from_operators_grasps_toward_minus_x(mods, e
     """Add Primate, turn it round (180 deg about Z), Add Holders: the row runs along -X by
     default (the way the rig faces), the start holder is the one at the cursor, and the default
     scene grasps holder 1, as the +X one does."""
-    import math
     empty_scene.frame_start, empty_scene.frame_end = 1, 49
     assert bpy.ops.brachiation.add_primate() == {'FINISHED'}
     rig = mods.rig.find_rig(empty_scene)

@@ -10,7 +10,6 @@ search otherwise; seed 0 grasps holder 1 in about 3-5 s.
 import json
 import os
 import pathlib
-import threading
 import time
 import types
 
@@ -118,13 +117,13 @@ def _event(kind, value='NOTHING'):
 def test_modal_high_bake_progress_then_cancel_leaves_the_scene_unchanged(mods, high_scene):
     """Drive the operator's modal functions (start, timer steps, Esc) as Blender would; the
     background module has no window, so no timer is registered and the test sends the events."""
-    from bl_ext.dev.brachiation.operators import bake as op_bake
+    op_bake = mods.operators.bake
     scene, rig = high_scene
     mods.torque.add_default_torque_curve(rig, scene.frame_start, FPS)
     _configure(rig, time_budget_s=60.0, max_generations=40, grp_max_generations=60)
     before = _scene_state(mods, scene, rig)
     default_keys = mods.fcurve_io.keys_snapshot(mods.torque.torque_fcurve(rig, "L")).tobytes()
-    job = mods.highlevel_bake.HighLevelJob(scene, rig)
+    job = mods.highlevel_job.HighLevelJob(scene, rig)
     op, reports = _stub_operator()
     assert op_bake.modal_start(op, bpy.context, job) == {'RUNNING_MODAL'}
     # timer events while the optimiser runs: progress with the state and objective
@@ -168,9 +167,9 @@ def _run_to_the_end(op_bake, op, timeout_s=60.0):
 
 
 def test_modal_high_bake_finishes_and_bakes(mods, high_scene):
-    from bl_ext.dev.brachiation.operators import bake as op_bake
+    op_bake = mods.operators.bake
     scene, rig = high_scene
-    job = mods.highlevel_bake.HighLevelJob(scene, rig)
+    job = mods.highlevel_job.HighLevelJob(scene, rig)
     op, reports = _stub_operator()
     op_bake.modal_start(op, bpy.context, job)
     assert mods.compat.find_fcurve(rig, "location", 0) is None  # nothing until it finishes
@@ -185,10 +184,10 @@ def test_modal_high_bake_refuses_a_scene_changed_meanwhile(mods, high_scene):
     """The sidebar stays usable while the optimiser runs; if the animator moves a holder (or
     changes a parameter) meanwhile, the result no longer fits the scene: nothing is baked and
     the error names the change."""
-    from bl_ext.dev.brachiation.operators import bake as op_bake
+    op_bake = mods.operators.bake
     scene, rig = high_scene
     before = _scene_state(mods, scene, rig)
-    job = mods.highlevel_bake.HighLevelJob(scene, rig)
+    job = mods.highlevel_job.HighLevelJob(scene, rig)
     op, reports = _stub_operator()
     op_bake.modal_start(op, bpy.context, job)
     holder = mods.holders.find_holders(scene)[1]
@@ -290,7 +289,7 @@ def test_operator_headless_runs_synchronously_and_panels_draw(mods, high_scene, 
     scene, rig = high_scene
     bpy.context.view_layer.objects.active = rig
     _configure(rig, max_generations=1, grp_max_generations=1, swing_retries=0, population=8)
-    log = draw_panel("BRACHIATION_PT_highlevel")
+    log = draw_panel("BRACHIATION_PT_controller")
     assert set(mods.highlevel_bake.CONFIG_FIELDS) | {"seed", "warm_start", "threads", "max_grasps"} <= set(log)
     assert bpy.ops.brachiation.simulate_bake('INVOKE_DEFAULT') == {'FINISHED'}
     r = rig.brachiation.results

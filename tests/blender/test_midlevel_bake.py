@@ -9,6 +9,7 @@ import json
 import math
 import os
 import pathlib
+from dataclasses import fields
 
 import bpy
 import numpy as np
@@ -193,25 +194,24 @@ def test_operator_bakes_mid_level_and_cancels_on_an_unreachable_holder(mods, mid
 
 
 def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene, draw_panel):
-    from dataclasses import fields
     scene, rig = mid_scene
-    import importlib
-    MidLevelParams = importlib.import_module(f"{mods.physics.__name__}.midlevel").MidLevelParams
+    MidLevelParams = mods.physics.MidLevelParams
     m = rig.brachiation.mid
     props = m.bl_rna.properties
     for f in fields(MidLevelParams):
         assert f.name in props, f.name
         assert getattr(m, f.name) == pytest.approx(f.default)
-    assert mods.properties.read_mid_params(m) == MidLevelParams()
+    assert mods.controllers.mid.read_mid_params(m) == MidLevelParams()
     assert props["trunk_kp_1_s2"].name == "Trunk Kp (1/s^2)"
     assert props["grp_d_gt_m"].name == "GRP D_gt (m)"
     m.swing_budget = 5
     m.grp_d_gt_m = 0.2
-    assert mods.properties.read_mid_params(m).grp_d_gt_m == pytest.approx(0.2)
+    assert mods.controllers.mid.read_mid_params(m).grp_d_gt_m == pytest.approx(0.2)
 
     bpy.context.view_layer.objects.active = rig
-    log = draw_panel("BRACHIATION_PT_midlevel")
-    assert set(mods.properties.MID_FIELDS) | {"torque_tolerance_nm", "settle_s"} == set(log)
+    rig.brachiation.controller = 'mid'
+    log = draw_panel("BRACHIATION_PT_controller")
+    assert set(mods.controllers.mid.MID_FIELDS) | {"torque_tolerance_nm", "settle_s"} == set(log)
     # after a mid-level bake the Results panel shows where it stopped, the keys and the state
     mods.bake.simulate_and_bake(scene, rig, "mid")
     log = draw_panel("BRACHIATION_PT_results")

@@ -38,7 +38,9 @@ def test_save_reload_keeps_settings_and_curves(mods, grasp_scene, tmp_blend):
     s.primate.arm_mass_kg = 0.85
     s.sim.timestep_s = 0.001
     s.sim.integrator = 'Euler'
-    s.controller = 'low'
+    s.controller = 'mid'  # the registry's enum keeps its stored number
+    s.mid.swing_budget = 7  # controller settings live at rig.brachiation.<controller>
+    s.high.seed = 3
     mods.torque.add_default_torque_curve(rig, scene.frame_start, 24.0)
     result = mods.bake.simulate_and_bake(scene, rig, controller="low")
     before = _scene_state(mods, scene)
@@ -50,6 +52,8 @@ def test_save_reload_keeps_settings_and_curves(mods, grasp_scene, tmp_blend):
     assert _scene_state(mods, scene) == before
     rig = mods.rig.find_rig(scene)
     assert rig.brachiation.sim.integrator == 'Euler'
+    assert rig.brachiation.controller == 'mid'
+    assert (rig.brachiation.mid.swing_budget, rig.brachiation.high.seed) == (7, 3)
     assert rig.brachiation.primate.arm_mass_kg == pytest.approx(0.85)
     assert len(mods.torque.torque_fcurve(rig, "R").keyframe_points) >= 2
     assert mods.bake.baked_channels(rig)

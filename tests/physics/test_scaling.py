@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 import physics
+from physics.midlevel import MidLevelParams
+from physics.traverse import row_of_holders, run_traverse
 
 
 def test_scaled_parameters_follow_the_scaling_laws():
@@ -61,8 +63,6 @@ def test_mid_level_crosses_a_scaled_row_with_its_default_parameters(factor):
     """The mid-level controller's defaults are not tuned to one body: a 3.1 kg (x0.8), a 10.9 kg
     (x1.22, about a siamang's mass) and a 16.5 kg (x1.4) primate cross a demo row scaled with
     them (6 holders, 0.9 m x factor)."""
-    from physics.midlevel import MidLevelParams
-    from physics.traverse import row_of_holders, run_traverse
     params = physics.PrimateParams().scaled(factor)
     traj, stats = run_traverse(params, row_of_holders(6, 0.9 * factor), start=None,
                                mid_params=MidLevelParams(), max_duration_s=90, sample_dt_s=0.02)
