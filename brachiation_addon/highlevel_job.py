@@ -25,6 +25,10 @@ class HighLevelJob:
     progress line (state, generation, best objective, elapsed time)."""
 
     def __init__(self, scene, rig):
+        # The rig is tracked by identity, not by name: the animator may rename it meanwhile,
+        # and another object may take the old name (ID.session_uid is kept across renames and
+        # undo steps within a session).
+        self.rig_uid = int(rig.session_uid)
         self.rig_name = rig.name
         self.problem = read_problem(scene, rig)
         self.cancel_flag = threading.Event()
@@ -80,6 +84,10 @@ class HighLevelJob:
         if self.error is not None:
             return "ERROR"
         return "DONE"
+
+    def rig_in(self, scene):
+        """The rig this job optimises for, found by identity in ``scene`` (None: deleted)."""
+        return next((o for o in scene.objects if o.session_uid == self.rig_uid), None)
 
     @property
     def elapsed_s(self) -> float:

@@ -104,14 +104,15 @@ def report_bake(self, rig, result) -> Set[str]:
 # -- the modal high-level bake (driven by a timer; tests call these with a stand-in operator) ----
 TIMER_S = 0.1
 
-#: High-level bakes running in the background, by rig name: while one runs, the operators that
-#: write that rig's keys are disabled (the result would bake over them when it finishes).
+#: High-level bakes running in the background, by the rig's ``session_uid`` (its identity, kept
+#: across renames): while one runs, the operators that write that rig's keys are disabled (the
+#: result would bake over them when it finishes).
 RUNNING = {}
 
 
 def busy(rig) -> bool:
     """True while a high-level bake of ``rig`` runs in the background."""
-    job = RUNNING.get(rig.name) if rig is not None else None
+    job = RUNNING.get(rig.session_uid) if rig is not None else None
     return job is not None and job.thread is not None and job.thread.is_alive()
 
 
@@ -145,7 +146,7 @@ def modal_start(op, context, job) -> Set[str]:
     op._timer = None
     wm = context.window_manager
     job.start()
-    RUNNING[job.rig_name] = job
+    RUNNING[job.rig_uid] = job
     wm.progress_begin(0, 1000)
     if context.window is not None:
         op._timer = wm.event_timer_add(TIMER_S, window=context.window)
@@ -164,8 +165,8 @@ def _modal_cleanup(op, context) -> None:
     wm.progress_end()
     _set_status(context, None)
     job = getattr(op, "_job", None)
-    if job is not None and RUNNING.get(job.rig_name) is job:
-        del RUNNING[job.rig_name]
+    if job is not None and RUNNING.get(job.rig_uid) is job:
+        del RUNNING[job.rig_uid]
     op._job = None
 
 
@@ -195,9 +196,10 @@ def modal_step(op, context, event) -> Set[str]:
         op.report({'ERROR'}, job.error)
         return {'CANCELLED'}
     try:
-        rig = context.scene.objects.get(job.rig_name)
+        rig = job.rig_in(context.scene)
         if rig is None:
-            raise BrachiationError(f"rig '{job.rig_name}' is gone; nothing was baked")
+            raise BrachiationError(f"rig '{job.rig_name}' was deleted while the high-level bake "
+                                   "ran; nothing was baked")
         result = job.finish(context.scene, rig)
     except BrachiationError as err:
         op.report({'ERROR'}, str(err))

@@ -147,7 +147,7 @@ def test_modal_high_bake_progress_then_cancel_leaves_the_scene_unchanged(mods, h
     assert latency < 10.0  # the flag is checked once per generation
     assert not job.thread.is_alive() and job.run.result is None
     assert any("cancelled" in t for _, t in reports)
-    assert not op_bake.busy(rig) and rig.name not in op_bake.RUNNING
+    assert not op_bake.busy(rig) and rig.session_uid not in op_bake.RUNNING
     assert bpy.ops.brachiation.simulate_bake.poll()
     # nothing written: same keys, markers, actions, results as before
     assert _scene_state(mods, scene, rig) == before
@@ -178,6 +178,42 @@ def test_modal_high_bake_finishes_and_bakes(mods, high_scene):
     assert any("High level: holders 1 grasped" in t for _, t in reports), reports
     assert len(mods.torque.torque_fcurve(rig, "L").keyframe_points) > 3
     assert rig.brachiation.results.holders_reached == 1
+
+
+def test_modal_high_bake_follows_a_renamed_rig(mods, high_scene):
+    """The rig is tracked by identity: renamed while the optimiser runs, it stays busy (no second
+    bake can start on it) and receives the result; a new rig given the old name gets nothing."""
+    op_bake = mods.operators.bake
+    scene, rig = high_scene
+    job = mods.highlevel_job.HighLevelJob(scene, rig)
+    op, reports = _stub_operator()
+    op_bake.modal_start(op, bpy.context, job)
+    rig.name = "Renamed"
+    impostor = mods.rig.build_primate(scene, mods.physics.PrimateParams(), name="Brachiator")
+    assert impostor.name == "Brachiator" and rig.name == "Renamed"
+    bpy.context.view_layer.objects.active = rig
+    assert op_bake.busy(rig) and not bpy.ops.brachiation.simulate_bake.poll()
+    assert not op_bake.busy(impostor)
+    status = _run_to_the_end(op_bake, op)
+    assert status == {'FINISHED'}, reports
+    assert rig.brachiation.results.holders_reached == 1
+    assert len(mods.torque.torque_fcurve(rig, "L").keyframe_points) > 3
+    assert not impostor.brachiation.results.has_results
+    assert mods.torque.torque_fcurve(impostor, "L") is None
+    assert not op_bake.busy(rig)
+
+
+def test_modal_high_bake_of_a_deleted_rig_bakes_nothing(mods, high_scene):
+    op_bake = mods.operators.bake
+    scene, rig = high_scene
+    job = mods.highlevel_job.HighLevelJob(scene, rig)
+    op, reports = _stub_operator()
+    op_bake.modal_start(op, bpy.context, job)
+    bpy.data.objects.remove(rig)
+    status = _run_to_the_end(op_bake, op)
+    assert status == {'CANCELLED'}
+    errors = [t for level, t in reports if 'ERROR' in level]
+    assert errors and "was deleted" in errors[0] and "nothing was baked" in errors[0], reports
 
 
 def test_modal_high_bake_refuses_a_scene_changed_meanwhile(mods, high_scene):
