@@ -6,7 +6,7 @@ What a bake writes: 1 and 2 on the rig object's action, 3 in the scene's timelin
    x, z) and ``rotation_euler[1]`` (the trunk angle) of the rig object, and the hinge rotation
    of ``pose.bones["arm.L"]`` / ``["arm.R"]`` (the shoulder angles).  The shoulder is the rig's
    root, so the motion stays continuous as the grip passes from holder to holder;
-2. the state outputs as F-curves ``brachiation.out.<channel>`` (properties.OUTPUT_CHANNELS:
+2. the state outputs as F-curves ``brachiation.out.<channel>`` (channels.CHANNELS:
    E_K, E_P, D_gt, theta_h, alpha, gamma, joint angles, velocities, accelerations, torques);
 3. timeline markers ``"grasp R->2"``, ``"release L->1"``, ``"miss R->2"`` at the event frames;
 4. outside the action, the COM path curve (:mod:`.com_path`), redrawn from the baked motion
@@ -16,7 +16,7 @@ The mid-level controller (``"mid"``, :mod:`.midlevel_bake`) also writes 5. the c
 torques as the rig's torque F-curves (sparse Bezier keys with FREE handles, within the rig's
 ``mid.torque_tolerance_nm``), REPLACING the torque keys that were there (they stay in the
 pre-bake stash, below), 6. the per-frame state as ``brachiation.out.state_code`` (legend
-``properties.STATE_LEGEND``, shown by name as ``brachiation.out.state``) and 7. a timeline marker
+``channels.STATE_LEGEND``, shown by name as ``brachiation.out.state``) and 7. a timeline marker
 per state transition (``SFD-U``, ``SFD-L``, ``SFU``, ``SBD``, ``SBU``, ``GRP``, ``HANG``).  Its
 run stops at the last holder plus the settle time or at the end of the frame range, whichever
 comes first; keys end at the frame it stopped at.  Only the mid-level bake writes torque keys.
@@ -55,7 +55,8 @@ from .errors import BrachiationError
 from .fcurve_io import keys_snapshot, read_keys, write_bezier_keys, write_keys
 from .midlevel_bake import curve_in_frames, transition_markers
 from .problem import Problem, frame_range, read_problem
-from .properties import EVENT_FIELDS, OUTPUT_CHANNELS, STATE_CODES
+from .channels import BY_NAME, output_values
+from .properties import EVENT_FIELDS
 from .rig import BONE_ARM, face, facing, motion_map, read_params, sync_proportions, torque_data_path
 from .torque import TORQUE_GROUP
 
@@ -306,38 +307,6 @@ def motion_channels(rig, traj: Trajectory) -> List[Tuple[str, int, str, np.ndarr
              sign * traj.qpos[:, col]) for path, index, col, sign in motion_map(rig)]
 
 
-def output_values(traj: Trajectory, labels=None) -> Dict[str, np.ndarray]:
-    """Per-sample values of every OUTPUT_CHANNELS entry (degrees for angles).  ``labels``
-    (per sample) refine the trajectory's controller states for ``state_code``."""
-    deg = np.degrees
-    values = {
-        "kinetic_energy_j": traj.kinetic_energy_j,
-        "potential_energy_j": traj.potential_energy_j,
-        "total_energy_j": traj.total_energy_j,
-        "com_height_m": traj.com_height_m,
-        "d_gt_m": traj.d_gt_m,
-        "theta_h_deg": deg(traj.theta_h_rad),
-        "alpha_deg": deg(traj.alpha_rad),
-        "gamma_deg": deg(traj.gamma_rad),
-        "shoulder_L_deg": deg(traj.qpos[:, 3]),
-        "shoulder_R_deg": deg(traj.qpos[:, 4]),
-        "trunk_rate_deg_s": deg(traj.qvel[:, 2]),
-        "shoulder_L_rate_deg_s": deg(traj.qvel[:, 3]),
-        "shoulder_R_rate_deg_s": deg(traj.qvel[:, 4]),
-        "trunk_acc_deg_s2": deg(traj.qacc[:, 2]),
-        "shoulder_L_acc_deg_s2": deg(traj.qacc[:, 3]),
-        "shoulder_R_acc_deg_s2": deg(traj.qacc[:, 4]),
-        "torque_L_nm": traj.torque_nm[:, 0],
-        "torque_R_nm": traj.torque_nm[:, 1],
-        "actuator_work_j": traj.actuator_work_j,
-        "holding_holder": np.asarray(traj.holding_holder, dtype=float),
-        "state_code": np.array([STATE_CODES.get(str(x), 0) for x in
-                                (traj.state if labels is None else labels)], dtype=float),
-    }
-    assert set(values) == {name for name, _ in OUTPUT_CHANNELS}
-    return values
-
-
 def _own_action(rig) -> Optional[str]:
     """Make the rig's action its own before a bake writes into it.  An action shared with other
     users (a linked duplicate of the rig, an NLA strip, another object) would take the bake's
@@ -572,8 +541,7 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
         if not had_old and (not ok.any() or (name == "state_code" and not values.any())):
             continue
         fc = compat.ensure_fcurve(rig, OUT_PATH + name, 0, OUTPUT_GROUP)
-        write_keys(fc, f, v, interpolation='CONSTANT' if name in ("holding_holder", "state_code")
-                   else 'LINEAR')
+        write_keys(fc, f, v, interpolation=BY_NAME[name].interpolation)
         written.append((OUT_PATH + name, 0))
     for (path, index), (f, v) in kept.items():  # baked before, not written now: keep the start
         fc = compat.ensure_fcurve(rig, path, index, OUTPUT_GROUP if path.startswith(OUT_PATH)

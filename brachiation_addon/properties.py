@@ -19,6 +19,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 
 from ..physics.params import PrimateParams, SimSettings, StartState
 from . import controllers
+from .channels import OUTPUT_CHANNELS, STATE_LEGEND
 from .problem import pose_at_start
 
 _PRIMATE_DEFAULTS = {f.name: f.default for f in fields(PrimateParams)}
@@ -150,13 +151,6 @@ class BrachiationStartSettings(bpy.types.PropertyGroup):
     shoulder_R_rate_deg_s: FloatProperty(name="Right Shoulder Rate (deg/s)", default=0.0)
 
 
-#: Controller states of the per-frame state output ``brachiation.out.state_code`` (code, label).
-STATE_LEGEND = [(0, "none"), (1, "SFD"), (2, "SFD-U"), (3, "SFD-L"), (4, "SFU"), (5, "SBD"),
-                (6, "SBU"), (7, "GRP"), (8, "HANG")]
-STATE_CODES = {label: code for code, label in STATE_LEGEND}
-STATE_CODES[""] = 0
-
-
 def _state_from_code(self):
     return int(round(self.state_code)) if 0 <= round(self.state_code) < len(STATE_LEGEND) else 0
 
@@ -217,31 +211,6 @@ class BrachiationResults(bpy.types.PropertyGroup):
     optimiser_wall_time_s: FloatProperty(name="Optimiser Time (s)", default=0.0, precision=1)
     optimiser_evaluations: IntProperty(name="Evaluations", default=0)
 
-
-#: The output channels a bake keys: (property name, label).  Angles in degrees.
-OUTPUT_CHANNELS = [
-    ("kinetic_energy_j", "E_K (J)"),
-    ("potential_energy_j", "E_P (J, relative to the held holder)"),
-    ("total_energy_j", "Total Energy (J)"),
-    ("com_height_m", "COM Height (m, relative to the held holder)"),
-    ("d_gt_m", "D_gt (m)"),
-    ("theta_h_deg", "theta_h (deg)"),
-    ("alpha_deg", "alpha (deg)"),
-    ("gamma_deg", "gamma (deg)"),
-    ("shoulder_L_deg", "Left Shoulder (deg)"),
-    ("shoulder_R_deg", "Right Shoulder (deg)"),
-    ("trunk_rate_deg_s", "Trunk Angular Velocity (deg/s)"),
-    ("shoulder_L_rate_deg_s", "Left Shoulder Velocity (deg/s)"),
-    ("shoulder_R_rate_deg_s", "Right Shoulder Velocity (deg/s)"),
-    ("trunk_acc_deg_s2", "Trunk Angular Acceleration (deg/s^2)"),
-    ("shoulder_L_acc_deg_s2", "Left Shoulder Acceleration (deg/s^2)"),
-    ("shoulder_R_acc_deg_s2", "Right Shoulder Acceleration (deg/s^2)"),
-    ("torque_L_nm", "Applied Left Torque (N m)"),
-    ("torque_R_nm", "Applied Right Torque (N m)"),
-    ("actuator_work_j", "Actuator Work (J, cumulative)"),
-    ("holding_holder", "Held Holder (index, -1 none)"),
-    ("state_code", "Controller State (code, see State)"),
-]
 
 BrachiationOutputs = type("BrachiationOutputs", (bpy.types.PropertyGroup,), {
     "__doc__": "Baked state outputs, one animatable float per channel (see OUTPUT_CHANNELS); "

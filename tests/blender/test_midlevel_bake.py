@@ -95,7 +95,7 @@ def test_mid_bake_writes_sparse_torque_keys_states_and_markers(mods, mid_scene):
     # the per-frame state, coded and by name
     fc = mods.compat.find_fcurve(rig, "brachiation.out.state_code", 0)
     assert fc is not None and fc.keyframe_points[0].interpolation == 'CONSTANT'
-    codes = {c for c, _ in mods.properties.STATE_LEGEND}
+    codes = {c for c, _ in mods.channels.STATE_LEGEND}
     values = set(np.rint(mods.fcurve_io.read_keys(fc)[1]).astype(int))
     assert values <= codes and {4, 7} <= values  # SFU and GRP occur
     grp_frame = next(m.frame for m in scene.timeline_markers if m.name == "GRP")
