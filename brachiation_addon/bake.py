@@ -12,20 +12,21 @@ What a bake writes: 1 and 2 on the rig object's action, 3 in the scene's timelin
 4. outside the action, the COM path curve (:mod:`.com_path`), redrawn from the baked motion
    (the one before stays as the previous COM path).
 
-The mid-level controller (``"mid"``, :mod:`.midlevel_bake`) also writes 5. the controller's
+A controller that ``writes_torque_keys`` (mid, :mod:`.midlevel_bake`; high,
+:mod:`.highlevel_bake`) also writes 5. the controller's
 torques as the rig's torque F-curves (sparse Bezier keys with FREE handles, within the rig's
 ``mid.torque_tolerance_nm``), REPLACING the torque keys that were there (they stay in the
 pre-bake stash, below), 6. the per-frame state as ``brachiation.out.state_code`` (legend
 ``channels.STATE_LEGEND``, shown by name as ``brachiation.out.state``) and 7. a timeline marker
 per state transition (``SFD-U``, ``SFD-L``, ``SFU``, ``SBD``, ``SBU``, ``GRP``, ``HANG``).  Its
 run stops at the last holder plus the settle time or at the end of the frame range, whichever
-comes first; keys end at the frame it stopped at.  Only the mid-level bake writes torque keys.
+comes first; keys end at the frame it stopped at.  Only such controllers write torque keys.
 
 Bookkeeping, so that a re-bake replaces ONLY what the previous bake wrote:
 the action's custom property ``"brachiation_baked_channels"`` (JSON) lists the (data_path,
 index) pairs the bake wrote into it (so the list travels with a stashed action), and
 ``rig.brachiation.baked_markers`` the (name, frame) markers of the last bake.  The torque
-F-curves (``torque.TORQUE_GROUP``) are written only by the mid-level bake.
+F-curves (``torque.TORQUE_GROUP``) are written only by those controllers.
 
 A way back: before writing, the rig's current action is copied to ``<action>.before_bake``
 (fake user, referenced by ``rig.brachiation.previous_action``; one copy, the latest).

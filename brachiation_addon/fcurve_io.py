@@ -1,7 +1,7 @@
 """Bulk F-curve writing and reading (``foreach_set`` / ``foreach_get``, never per-key inserts).
 
 Writing N keys with ``keyframe_points.add(N)`` plus ``foreach_set`` is one to two orders of
-magnitude faster than ``keyframe_insert`` per key (see ../shared/notes/blender-extension.md).
+magnitude faster than ``keyframe_insert`` per key (``make bench`` measures it: bench/bench_bake.py).
 """
 from __future__ import annotations
 

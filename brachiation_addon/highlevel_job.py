@@ -24,7 +24,7 @@ class HighLevelJob:
     is checked once per generation); :meth:`wait` joins the thread.  ``status_text()`` is the
     progress line (state, generation, best objective, elapsed time)."""
 
-    def __init__(self, scene, rig):
+    def __init__(self, scene, rig, controller: str = "high"):
         # The rig is tracked by identity, not by name: the animator may rename it meanwhile,
         # and another object may take the old name (ID.session_uid is kept across renames and
         # undo steps within a session).
@@ -38,7 +38,10 @@ class HighLevelJob:
         dt = self.problem.settings.timestep_s
         duration_s = (self.problem.frame_end - self.problem.frame_start) / self.problem.fps
         steps = np.arange(int(round(duration_s / dt)) + 1) * dt
-        self.run: HighLevelRun = controllers.get("high").make_source(scene, rig, self.problem, steps)
+        # a background controller's source optimises in the worker thread (``optimise(problem)``,
+        # ``progress``, ``cancel``) and bakes on the main thread (``run_bake``)
+        self.controller = controllers.get(controller).name
+        self.run: HighLevelRun = controllers.get(controller).make_source(scene, rig, self.problem, steps)
         self.run.progress = self._on_progress
         self.run.cancel = self.cancel_flag
         self.thread: Optional[threading.Thread] = None
@@ -116,4 +119,4 @@ class HighLevelJob:
         if changed:
             raise BrachiationError(f"the scene changed while the high-level bake ran "
                                    f"({'; '.join(changed)}); nothing was baked: bake again")
-        return simulate_and_bake(scene, rig, "high", source=self.run)
+        return simulate_and_bake(scene, rig, self.controller, source=self.run)

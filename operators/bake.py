@@ -31,7 +31,7 @@ class BRACHIATION_OT_simulate_bake(Operator):
                 or context.window is None or bpy.app.background):
             return self.execute(context)  # synchronous (headless: no event loop for a timer)
         try:
-            job = HighLevelJob(context.scene, rig)
+            job = HighLevelJob(context.scene, rig, rig.brachiation.controller)
         except BrachiationError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

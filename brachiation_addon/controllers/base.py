@@ -18,7 +18,9 @@ A controller declares:
   (REPORT.json's section), ``results_lines(results)`` (the Results panel's lines) and
   ``message(summary)`` (the operator's closing line);
 * ``resumable``: re-simulating from a baked frame is possible (open loop);
-  ``background``: the sidebar runs it in a worker thread (the modal bake).
+  ``background``: the sidebar runs it in a worker thread (the modal bake,
+  :class:`..highlevel_job.HighLevelJob`): its source then has ``optimise(problem)`` (run in the
+  thread, with ``progress`` and ``cancel`` set) besides ``run_bake``.
 
 The combinations (the paper's M-L and H-L) are data: :data:`COMBINATIONS`.
 
