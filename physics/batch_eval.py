@@ -7,10 +7,12 @@ a persistent thread pool), and everything the objectives need is computed afterw
 returned states with vectorised numpy over (candidate, step): palm positions and velocities,
 kinetic and potential energy, angular momentum about the holding hand.  No per-step Python.
 
-Grip pitfall (../shared/notes/mujoco-backend.md): ``rollout`` resets ``eq_active`` to the
-model's ``eq_active0`` and the mocap bodies to their model positions unless they are part of
-the control, so the control spec is ``mjSTATE_CTRL | mjSTATE_EQ_ACTIVE | mjSTATE_MOCAP_POS``
-with the grip columns held at the snapshot's values on every step.
+Grip pitfall: ``rollout`` "is designed to be computationally stateless, so all inputs of the
+stepping pipeline are set and any values already present in the given MjData instance will have
+no effect on the output" (MuJoCo documentation, Python bindings, "rollout"); inputs outside the
+control spec take the model's defaults (``eq_active0``, the mocap bodies' model positions).  So
+the control spec is ``mjSTATE_CTRL | mjSTATE_EQ_ACTIVE | mjSTATE_MOCAP_POS`` with the grip
+columns held at the snapshot's values on every step.
 
 Shapes: K candidates, n steps.  ``torques_nm`` (K, n, 2) is the torque applied over step k
 (from t0 + k dt to t0 + (k+1) dt), exactly as :meth:`physics.Simulator.run` applies a

@@ -8,7 +8,10 @@ switch), the post-impact velocity is the projection
 
 which is the velocity closest to v in the kinetic-energy metric that satisfies J v+ = 0.  It
 conserves the angular momentum about the new pivot (the impulse acts through it) and loses
-kinetic energy 1/2 (v - v+)^T M (v - v+).  See ../shared/notes/mujoco-backend.md.
+kinetic energy 1/2 (v - v+)^T M (v - v+).  M and J come from MuJoCo's ``mj_fullM`` and
+``mj_jacSite`` (MuJoCo documentation, API reference).  tests/physics/test_impact.py checks the
+result against an independent derivation (the angle momenta about the grasping palm are
+conserved) and tests/physics/test_bookkeeping.py the energy it books.
 """
 from __future__ import annotations
 

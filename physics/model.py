@@ -8,8 +8,11 @@ whose ``ctrlrange`` is the torque limit).  Each palm carries a site.  A hand's g
 pivots freely (unactuated) about the holder.  The shoulder range of motion is a joint limit
 with the same stiff solver reference as the grips, so a limit stops the arm within a fraction
 of a degree instead of MuJoCo's default soft ~7 degrees.  Contacts are off: the model is planar and the
-holders are reached only through the grips.  The stiff constraint settings and RK4 follow
-../shared/notes/mujoco-backend.md (measured there: ~1 um hand drift, < 1e-4 J energy error).
+holders are reached only through the grips.  The stiff constraint settings (``solref`` = (2 dt, 1),
+``solimp`` = (0.9999, 0.9999, 0.001, 0.5, 2); see "Solver parameters" in the MuJoCo documentation,
+Modeling chapter) and RK4 at 2 ms, measured on this model (10 s free swing, zero torque, the start
+of tests/physics/test_energy_pendulum.py): the held palm stays within 0.2 um of its grip anchor
+and the total energy within 2e-5 J.
 """
 from __future__ import annotations
 

@@ -14,9 +14,11 @@ SBU    maximise E_P at the end             trunk perpendicular to the ground (ga
 GRP    minimise D_gt (grasp)               trunk perpendicular to the ground (gamma ~ 0)
 =====  ==================================  ==========================================
 
-A whole-window "smallest D_gt" objective was tried first on a prototype and is easy to cheat
-and rarely converges from rest (../shared/notes/controller-findings.md); the per-state local
-objectives are what make this work.
+A whole-window "smallest D_gt" objective was tried first, on a prototype in development
+(cubic B-spline torques, CMA-ES): it is easy to cheat (with joint stops its best solutions leaned
+on the stops at 48 rad/s and spent 331 J of actuator work for a 30 J gain) and, with palm-speed,
+joint-range and joint-speed bounds, solved 0 of 4 runs from rest in 6,000 evaluations; the
+per-state local objectives are what make this work.
 
 **Variables.**  Each state owns ``keys_per_state`` keys per shoulder, evenly spaced over its
 (estimated) interval, the last one on the state's end.  Between keys the torque follows a

@@ -33,8 +33,10 @@ Sources:
   well past the vertical (Michilsens et al. 2009); we allow -60 .. 240 degrees of flexion in the
   plane, i.e. 60 degrees past overhead.
 * The torque limit (40 N m) and the joint-speed cap (15 rad/s) are animation choices, not
-  measurements: a prototype crossed every test row at 20-80 N m (shared notes), and without a
-  cap the light free arm whirled at 20-56 rad/s, which reads as unnatural.
+  measurements: in development, a prototype of the mid-level controller crossed 27 of 27 test
+  rows (6 holders at 0.8 / 1.0 / 1.2 m, flat and +-15 deg) at 20, 40 and 80 N m, 26 of 27 at
+  15 N m and no 1.2 m row at 10 N m; and without a cap the light free arm whirled at
+  20-56 rad/s, which reads as unnatural.
 """
 from __future__ import annotations
 
