@@ -4,8 +4,8 @@ The high-level controller (:mod:`physics.optimise`) scores dozens of torque curv
 generation.  They all start from the same simulator state and hold the same grip, so they run
 as one call of MuJoCo's native multi-threaded ``mujoco.rollout`` (one ``MjData`` per thread,
 a persistent thread pool), and everything the objectives need is computed afterwards from the
-returned states with vectorised numpy over (candidate, step): palm positions and velocities,
-kinetic and potential energy, angular momentum about the holding hand.  No per-step Python.
+returned states with vectorised numpy over (candidate, step), with the whole-body quantities of
+:mod:`physics.body` (palm distance and speed, energies).  No per-step Python.
 
 Grip pitfall: ``rollout`` "is designed to be computationally stateless, so all inputs of the
 stepping pipeline are set and any values already present in the given MjData instance will have
@@ -28,8 +28,9 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from . import body
 from . import kinematics as kin
-from .params import GRAVITY_M_S2, HANDS, PrimateParams
+from .params import HANDS, PrimateParams
 
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
 CONTROL_SPEC = (int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
@@ -147,56 +148,16 @@ class BatchEvaluator:
         return qpos, qvel, states
 
 
-# -- vectorised whole-body quantities (any leading shape) ---------------------------------------
-def _links(qpos, qvel, params: PrimateParams):
-    s, s_dot = qpos[..., 0:2], qvel[..., 0:2]
-    phi, phi_dot = qpos[..., 2], qvel[..., 2]
-    trunk, arm = params.trunk, params.arm
-    for angle, rate, link in ((phi, phi_dot, trunk),
-                              (phi + qpos[..., 3], phi_dot + qvel[..., 3], arm),
-                              (phi + qpos[..., 4], phi_dot + qvel[..., 4], arm)):
-        sin, cos = np.sin(angle), np.cos(angle)
-        r = np.stack([s[..., 0] + link.com_m * sin, s[..., 1] - link.com_m * cos], axis=-1)
-        v = np.stack([s_dot[..., 0] + link.com_m * rate * cos, s_dot[..., 1] + link.com_m * rate * sin], axis=-1)
-        yield link, r, v, rate
-
-
-def kinetic_energy_j(qpos, qvel, params: PrimateParams):
-    """E_K = sum over links of 1/2 m |v_com|^2 + 1/2 I w^2 (J)."""
-    total = 0.0
-    for link, _r, v, rate in _links(qpos, qvel, params):
-        total = total + 0.5 * link.mass_kg * np.sum(v * v, axis=-1) + 0.5 * link.inertia_kgm2 * rate * rate
-    return total
-
-
-def potential_energy_j(qpos, params: PrimateParams, ref_z_m: float):
-    """E_P = M g (z_com - ref_z_m) (J), relative to the held holder's height."""
-    return params.total_mass_kg * GRAVITY_M_S2 * (kin.com_pos(qpos, params)[..., 1] - ref_z_m)
-
-
-def angular_momentum(qpos, qvel, params: PrimateParams, pivot_xz):
-    """Whole-body angular momentum about ``pivot_xz`` (kg m^2/s), + rotating toward +x."""
-    pivot = np.asarray(pivot_xz, dtype=float)
-    total = 0.0
-    for link, r, v, rate in _links(qpos, qvel, params):
-        rel = r - pivot
-        total = total + link.mass_kg * (rel[..., 0] * v[..., 1] - rel[..., 1] * v[..., 0]) + link.inertia_kgm2 * rate
-    return total
-
-
 def grasp_scan(qpos, qvel, params: PrimateParams, hand: str, target_xz, tol_m: float, vmax_m_s: float):
-    """The simulator's grasp rule over (K, n) states: first step with the ``hand`` palm within
-    ``tol_m`` of ``target_xz`` and slower than ``vmax_m_s``.
+    """The simulator's grasp rule (:func:`physics.body.grasp_test`) over (K, n) states: the first
+    step with the ``hand`` palm within ``tol_m`` of ``target_xz`` and slower than ``vmax_m_s``.
 
     Returns ``(d_gt (K, n), palm_speed (K, n), first_index (K,) or -1)``.
     """
-    p = kin.palm_pos(qpos, params, hand)
-    d = np.hypot(p[..., 0] - target_xz[0], p[..., 1] - target_xz[1])
-    speed = np.linalg.norm(kin.palm_vel(qpos, qvel, params, hand), axis=-1)
-    ok = (d <= tol_m) & (speed <= vmax_m_s)
+    d, speed, ok = body.grasp_test(qpos, qvel, params, hand, target_xz, tol_m, vmax_m_s)
     first = np.where(ok.any(axis=-1), np.argmax(ok, axis=-1), -1)
     return d, speed, first
 
 
-__all__ = ["Snapshot", "snapshot", "BatchEvaluator", "kinetic_energy_j", "potential_energy_j",
-           "angular_momentum", "grasp_scan", "STATE_SPEC", "CONTROL_SPEC", "HANDS"]
+__all__ = ["Snapshot", "snapshot", "BatchEvaluator", "grasp_scan", "STATE_SPEC", "CONTROL_SPEC", "QPOS_ADR",
+           "HANDS"]

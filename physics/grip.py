@@ -20,6 +20,8 @@ from typing import Iterable, Tuple
 import mujoco
 import numpy as np
 
+from .body import kinetic_energy_mass_matrix_j
+
 PLANE_ROWS = (0, 2)  # x and z rows of a 3-D site Jacobian
 
 
@@ -37,10 +39,6 @@ def site_jacobian_xz(model: mujoco.MjModel, data: mujoco.MjData, site_id: int) -
     return jacp[list(PLANE_ROWS)]
 
 
-def kinetic_energy(M: np.ndarray, v: np.ndarray) -> float:
-    return 0.5 * float(v @ M @ v)
-
-
 def plastic_impact(model: mujoco.MjModel, data: mujoco.MjData,
                    site_ids: Iterable[int]) -> Tuple[np.ndarray, float, float]:
     """Velocity after a plastic impact that pins every site in ``site_ids``.
@@ -55,4 +53,4 @@ def plastic_impact(model: mujoco.MjModel, data: mujoco.MjData,
     minv_jt = np.linalg.solve(M, J.T)
     impulse = np.linalg.solve(J @ minv_jt, J @ v)
     v_after = v - minv_jt @ impulse
-    return v_after, kinetic_energy(M, v), kinetic_energy(M, v_after)
+    return v_after, kinetic_energy_mass_matrix_j(M, v), kinetic_energy_mass_matrix_j(M, v_after)

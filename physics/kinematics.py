@@ -3,9 +3,15 @@
 All functions take generalised coordinates ``qpos`` of shape (..., 5):
 ``[shoulder_x_m, shoulder_z_m, trunk_angle_rad, shoulder_L_rad, shoulder_R_rad]`` and follow
 the angle conventions of :mod:`physics.params`.  They are the independent, analytic side of the
-simulator's outputs (MuJoCo computes the same quantities internally).
+simulator's outputs (MuJoCo computes the same quantities internally).  Angle wrapping and the
+centre of mass also have a scalar form (one state, plain floats) beside the vectorised one; the
+other whole-body quantities (energies, angular momentum, the grasp rule) are in
+:mod:`physics.body`.
 """
 from __future__ import annotations
+
+import math
+from typing import Tuple
 
 import numpy as np
 
@@ -25,6 +31,11 @@ def direction(angle_rad):
 def wrap_angle(angle_rad):
     """Wrap to (-pi, pi]."""
     return np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=float), 2.0 * np.pi)
+
+
+def wrap_angle_scalar(angle_rad: float) -> float:
+    """Scalar form of :func:`wrap_angle`."""
+    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
 
 
 def vector_angle(vec):
@@ -83,6 +94,19 @@ def com_pos(qpos, params: PrimateParams):
     for hand in HANDS:
         acc = acc + arm.mass_kg * arm.com_m * direction(arm_angle(qpos, hand))
     return s + acc / params.total_mass_kg
+
+
+def com_pos_scalar(qpos, params: PrimateParams, origin_xz=(0.0, 0.0)) -> Tuple[float, float]:
+    """Scalar form of :func:`com_pos` for one state, relative to ``origin_xz``:
+    sum over links of m (link com - origin) / total mass."""
+    sx, sz = float(qpos[0]) - float(origin_xz[0]), float(qpos[1]) - float(origin_xz[1])
+    phi = float(qpos[2])
+    trunk, arm = params.trunk, params.arm
+    mx = mz = 0.0
+    for link, ang in ((trunk, phi), (arm, phi + float(qpos[3])), (arm, phi + float(qpos[4]))):
+        mx += link.mass_kg * (sx + link.com_m * math.sin(ang))
+        mz += link.mass_kg * (sz - link.com_m * math.cos(ang))
+    return mx / params.total_mass_kg, mz / params.total_mass_kg
 
 
 def theta_h(qpos, hand: str):

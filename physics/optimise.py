@@ -66,8 +66,8 @@ import numpy as np
 
 from . import kinematics as kin
 from . import swing_states as ss
-from .batch_eval import (BatchEvaluator, Snapshot, angular_momentum, grasp_scan, kinetic_energy_j,
-                         potential_energy_j, snapshot)
+from .batch_eval import BatchEvaluator, Snapshot, grasp_scan, snapshot
+from .body import kinetic_energy_j, potential_energy_j
 from .params import HANDS, HolderLayout, PrimateParams, SimSettings, StartState
 from .simulator import Simulator
 from .torque import SampledTorque

@@ -10,8 +10,11 @@ from typing import Callable, Dict, List, Optional, Union
 
 import mujoco
 import numpy as np
+from mujoco import rollout as mj_rollout
 
+from . import body
 from . import kinematics as kin
+from .batch_eval import CONTROL_SPEC, QPOS_ADR, STATE_SPEC
 from .grip import plastic_impact
 from .model import build_model
 from .params import HANDS, HolderLayout, PrimateParams, SimSettings, StartState
@@ -232,23 +235,20 @@ class Simulator:
         target = self.target
         if target is None:
             return
-        qpos = self.data.qpos.tolist()
-        tx, tz = self._holder_list[target]
-        la = self.params.arm_length_m
-        tol2 = self.settings.grasp_tolerance_m ** 2
-        for hand, qi in (("L", 3), ("R", 4)):
+        d = self.data
+        target_xz = self._holder_list[target]
+        tol = self.settings.grasp_tolerance_m
+        tol2 = tol ** 2
+        for hand in HANDS:
             if self.holding[hand] is not None:
                 continue
-            a = qpos[2] + qpos[qi]
-            dx = qpos[0] + la * math.sin(a) - tx
-            dz = qpos[1] - la * math.cos(a) - tz
-            dist2 = dx * dx + dz * dz
-            if dist2 > tol2:
+            dist2, speed, grasps = body.grasp_test_scalar(d.qpos, d.qvel, self.params, hand, target_xz, tol,
+                                                          self.settings.grasp_max_speed_m_s)
+            if speed is None:  # outside the tolerance
                 if dist2 > 4.0 * tol2:
                     self._miss_latched[hand] = False
                 continue
-            speed = float(np.linalg.norm(self.palm_vel_xz(hand)))
-            if speed <= self.settings.grasp_max_speed_m_s:
+            if grasps:
                 self.grasp(hand, target, controller)
                 return
             if not self._miss_latched[hand]:
@@ -374,16 +374,13 @@ class Simulator:
 
     def _run_rollout(self, plan, nsteps, t0, rec) -> int:
         """Open-loop run through ``mujoco.rollout`` in chunks; grasp test vectorised per chunk."""
-        from mujoco import rollout as mj_rollout
         m, d = self.model, self.data
         dt = self.settings.timestep_s
-        S = mujoco.mjtState
-        state_spec = int(S.mjSTATE_FULLPHYSICS)
-        control_spec = int(S.mjSTATE_CTRL) | int(S.mjSTATE_EQ_ACTIVE) | int(S.mjSTATE_MOCAP_POS)
+        state_spec, control_spec = STATE_SPEC, CONTROL_SPEC
         nstate = mujoco.mj_stateSize(m, state_spec)
         ncontrol = mujoco.mj_stateSize(m, control_spec)
-        qadr = 1  # FULLPHYSICS layout: time, qpos (5), qvel (5), ...
-        vadr = 1 + m.nq
+        qadr = QPOS_ADR
+        vadr = QPOS_ADR + m.nq
         scratch = mujoco.MjData(m)
         x0 = np.empty((1, nstate))
         ctl_now = np.empty(ncontrol)
@@ -453,30 +450,28 @@ class Simulator:
     def _scan_chunk(self, qpos_c, qvel_c, k, t0):
         """Vectorised grasp/miss test over a chunk of states (after steps k+1 .. k+n).
 
-        Same rule as :meth:`_check_grasp`.  Emits the misses before the first grasp; returns
+        The grasp rule is :func:`physics.body.grasp_test` (the vectorised form of what
+        :meth:`_check_grasp` applies).  Emits the misses before the first grasp; returns
         (number of steps accepted, the hand that grasps after the last accepted step, or None).
         """
         n = qpos_c.shape[0]
         target = self.target
         if target is None:
             return n, None
-        tx, tz = self.holder_xz[target]
         tol = self.settings.grasp_tolerance_m
-        vmax = self.settings.grasp_max_speed_m_s
         dt = self.settings.timestep_s
         scans = {}
         cut, grasp_hand = n, None
         for hand in HANDS:
             if self.holding[hand] is not None:
                 continue
-            p = kin.palm_pos(qpos_c, self.params, hand)
-            dist = np.hypot(p[:, 0] - tx, p[:, 1] - tz)
+            dist, speed_all, grasps = body.grasp_test(qpos_c, qvel_c, self.params, hand, self.holder_xz[target],
+                                                      tol, self.settings.grasp_max_speed_m_s)
             inside = np.flatnonzero(dist <= tol)
-            speed = np.linalg.norm(kin.palm_vel(qpos_c[inside], qvel_c[inside], self.params, hand), axis=1)
-            slow = np.flatnonzero(speed <= vmax)
-            if slow.size and inside[slow[0]] < cut:
-                cut, grasp_hand = int(inside[slow[0]]), hand
-            scans[hand] = (dist, inside, speed)
+            first = np.flatnonzero(grasps)
+            if first.size and first[0] < cut:
+                cut, grasp_hand = int(first[0]), hand
+            scans[hand] = (dist, inside, speed_all[inside])
         n_acc = cut + 1 if grasp_hand is not None else n
         for hand, (dist, inside, speed) in scans.items():
             far_cum = np.cumsum(dist > 2.0 * tol)
@@ -556,4 +551,5 @@ class _Recorder:
             target_holder=pick(self.target), state=pick_list(self.state),
             actuator_work_j=step_work[steps], damping_work_j=step_damp[steps], impact_loss_j=pick(self.impact),
             events=[e for e in events if t0 - 1e-12 <= e.time_s <= t0 + k_end * dt + 1e-12],
+            step_time_s=t0 + np.arange(k_end + 1) * dt, step_torque_nm=self.step_u[:k_end + 1].copy(),
         )

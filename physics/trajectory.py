@@ -10,8 +10,9 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from . import body
 from . import kinematics as kin
-from .params import GRAVITY_M_S2, HolderLayout, PrimateParams
+from .params import HolderLayout, PrimateParams
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,9 @@ class Trajectory:
     ``qpos``/``qvel``/``qacc`` are (n, 5): shoulder x, z, trunk angle, shoulder L, shoulder R.
     ``holding_hand`` is "L", "R" or "" (no hand holds); quantities "relative to the held holder"
     use the last held one while nothing is held.  ``d_gt_m`` and ``alpha_rad`` are NaN once no
-    target remains.
+    target remains.  ``step_time_s`` (m,) and ``step_torque_nm`` (m, 2) are the torques (L, R)
+    applied over every physics step of the run (clipped to the limit), whatever the sampling: the
+    one record of what a controller commanded.
     """
 
     params: PrimateParams
@@ -61,6 +64,8 @@ class Trajectory:
     damping_work_j: np.ndarray
     impact_loss_j: np.ndarray
     events: List[Event] = field(default_factory=list)
+    step_time_s: Optional[np.ndarray] = None
+    step_torque_nm: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return int(self.time_s.size)
@@ -109,7 +114,7 @@ class Trajectory:
     @property
     def potential_energy_j(self) -> np.ndarray:
         """E_P = m g (z_com - z_holder), relative to the held (or last held) holder."""
-        return self.params.total_mass_kg * GRAVITY_M_S2 * self.com_height_m
+        return body.potential_energy_j(self.qpos, self.params, self.holder_xz[self.reference_holder, 1])
 
     @property
     def theta_h_rad(self) -> np.ndarray:
