@@ -22,7 +22,6 @@ steps 1 .. n (time t0 + (k+1) dt for index k).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 import mujoco
 import numpy as np

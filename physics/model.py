@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from typing import Dict
 
 import mujoco
-import numpy as np
 
 from .params import HANDS, HolderLayout, PrimateParams, SimSettings
 

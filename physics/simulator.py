@@ -231,7 +231,9 @@ class Simulator:
             hook(event, self)
 
     def _check_grasp(self, controller) -> None:
-        """Grasp or miss test for the free hand(s) against the target; called every step."""
+        """Grasp or miss test for the free hand(s) against the target; called every step.  The rule
+        is :func:`physics.body.grasp_test_scalar`; the miss latch re-arms once the palm is two
+        tolerances away."""
         target = self.target
         if target is None:
             return

@@ -1,4 +1,4 @@
-"""High-level controller (physics/optimise.py): determinism, constraints, a small solve, callbacks."""
+"""High-level controller (physics/optimise/): determinism, constraints, a small solve, callbacks."""
 import threading
 
 import numpy as np
@@ -172,7 +172,7 @@ def _fake_swings(monkeypatch, fail_calls):
         sim.target = target + 1 if target + 1 < sim.holders.count else None
         return True, committed.extended([sim.time_s], np.zeros((1, 2)), "GRP"), ""
 
-    monkeypatch.setattr(op, "_optimise_one_swing", one_swing)
+    monkeypatch.setattr(op.search, "_optimise_one_swing", one_swing)
     return calls
 
 
