@@ -1,4 +1,4 @@
-"""High-level controller (physics/optimise.py): candidate evaluations per second with 1 and 2
+"""High-level controller (physics/optimise/): candidate evaluations per second with 1 and 2
 threads (native mujoco.rollout), and the wall time to the first grasping solution in the
 single-swing setup (physics.optimise.single_swing_setup)."""
 import multiprocessing

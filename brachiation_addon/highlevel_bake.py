@@ -19,7 +19,7 @@ default), ``PREVIOUS`` (each swing from the previous swing's curve, mirrored), `
 (each swing from the mid-level controller's curve from that swing's start), ``CURVES`` (the
 rig's current torque F-curves, sampled at the physics steps, e.g. an earlier bake refined).
 The bake defaults to ``PREVIOUS``: for the first swing it is the same as ``DEFAULT``, and along a
-row it is what lets the optimiser cross the demo row (physics/optimise.py, README).
+row it is what lets the optimiser cross the demo row (physics/optimise/, docs/controllers.md).
 """
 from __future__ import annotations
 
