@@ -49,6 +49,7 @@ from ..physics.simulator import SimulationDiverged, Simulator
 from ..physics.trajectory import Event, Trajectory
 from . import compat
 from .com_path import update_com_path
+from .bounds import check_run_size
 from .errors import BrachiationError
 from .fcurve_io import keys_snapshot, write_bezier_keys, write_keys
 from .midlevel_bake import MidLevelRun, curve_in_frames, transition_markers
@@ -241,6 +242,8 @@ def simulate_run(scene, rig, controller: str = "low", frame_end: Optional[int] =
             t_begin = resume[2]
     duration_s = (problem.frame_end - problem.frame_start) / problem.fps - t_begin
     dt = problem.settings.timestep_s
+    check_run_size(resume_frame or problem.frame_start, problem.frame_end, problem.fps, dt,
+                   f"rig '{rig.name}'")  # before any work (bounds.py; the spec is checked alike)
     nsteps = int(round(duration_s / dt))
     step_times_s = t_begin + np.arange(nsteps + 1) * dt
     torque = source if source is not None else factory(scene, rig, problem, step_times_s)

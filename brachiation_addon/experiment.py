@@ -3,7 +3,7 @@
 ``brachiation experiment --spec demo/experiment_spec.json --out out/experiment`` (``make
 experiment``) bakes ONE scene, the single swing-and-grasp of
 :func:`physics.optimise.single_swing_setup` (demo/experiment_spec.json), once per row of the
-paper's Table 2, each through the headless bake (:func:`.cli.bake`, the same code as
+paper's Table 2, each through the headless bake (:func:`.bake_command.bake`, the same code as
 ``brachiation bake``), and writes per row ``<ROW>.blend``, ``<ROW>_REPORT.json`` and the
 onion-skin preview ``fig4_<ROW>.png`` (Workbench), then ``table2.json`` and ``table2.md``.
 
@@ -37,12 +37,14 @@ from __future__ import annotations
 import math
 import os
 import time
-from argparse import Namespace
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from .bake_command import bake, default_args
+from .command import UsageError, abs_path
 from .errors import BrachiationError, read_json_file
+from .outputs import check_distinct
 
 #: Table 2's rows, in the paper's order.
 ROWS = ("FS", "L", "M", "H", "H-L", "M-L")
@@ -253,16 +255,6 @@ def table_markdown(table: Dict[str, object]) -> str:
 
 
 # -- running the rows ----------------------------------------------------------------------------
-def _bake_args(**kw) -> Namespace:
-    """The ``bake`` action's arguments: its parser's defaults (so that a new option cannot be
-    missing here) with ``kw`` over them."""
-    from .cli import build_parser
-    base = vars(build_parser().parse_args(["bake", "--out", "-", "--report", "-"]))
-    base.update(out=None, report=None)
-    base.update(kw)
-    return Namespace(**base)
-
-
 def _write_high_spec(spec_path: str, path: str, controller: str) -> None:
     """``path``: the spec at ``spec_path`` with the controller section ``{"type": controller,
     **H_SETTINGS}`` (the scene itself unchanged)."""
@@ -277,27 +269,32 @@ def _write_high_spec(spec_path: str, path: str, controller: str) -> None:
     write_json_atomic(path, data)
 
 
+def _row_paths(name: str, out_dir: str) -> Dict[str, str]:
+    """The files row ``name`` writes in ``out_dir`` (H and H-L: their spec too)."""
+    paths = {"blend": os.path.join(out_dir, f"{name}.blend"),
+             "report": os.path.join(out_dir, f"{name}_REPORT.json"),
+             "render": os.path.join(out_dir, f"fig4_{name}.png")}
+    if ROW_CONTROLLER[name] in ("high", "high-low"):
+        paths["spec"] = os.path.join(out_dir, f"{name}_spec.json")
+    return paths
+
+
 def run_row(name: str, spec_path: str, out_dir: str, refine_path: Optional[str], cache: Dict,
             log=print) -> Dict[str, object]:
     """Bake one row (files in ``out_dir``) and measure it; returns the row's table entry."""
     import bpy
-    from . import cli
     from .refine import load_refine
     from .rig import find_rig
     controller = ROW_CONTROLLER[name]
-    paths = {"blend": os.path.join(out_dir, f"{name}.blend"),
-             "report": os.path.join(out_dir, f"{name}_REPORT.json"),
-             "render": os.path.join(out_dir, f"fig4_{name}.png")}
+    paths = _row_paths(name, out_dir)
     edits = load_refine(refine_path) if refine_path else None
     t0 = time.perf_counter()
-    row_spec = spec_path
-    if controller in ("high", "high-low"):
-        row_spec = os.path.join(out_dir, f"{name}_spec.json")
-        paths["spec"] = row_spec
+    row_spec = paths.get("spec", spec_path)
+    if "spec" in paths:
         _write_high_spec(spec_path, row_spec, controller)
     # an empty file first: cli.bake would otherwise bake the file the previous row opened
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-    report = cli.bake(_bake_args(spec=row_spec, controller=controller, refine=refine_path,
+    report = bake(default_args(spec=row_spec, controller=controller, refine=refine_path,
                                  out=paths["blend"], report=paths["report"],
                                  render=paths["render"]), log=log)
     # M-L / H-L: the bake ends with the low-level re-simulation of the (edited) curves; H: the
@@ -335,7 +332,6 @@ def run_row(name: str, spec_path: str, out_dir: str, refine_path: Optional[str],
 
 def parse_rows(text: Optional[str]) -> List[str]:
     """``--rows FS,L,...`` -> row names (case-insensitive), in :data:`ROWS` order."""
-    from .cli import UsageError
     if not text:
         return list(ROWS)
     want = [w.strip().upper() for w in text.split(",") if w.strip()]
@@ -347,23 +343,26 @@ def parse_rows(text: Optional[str]) -> List[str]:
 
 def run_experiment(args, log=print) -> Dict[str, object]:
     """The ``experiment`` action: every requested row, then table2.json / table2.md."""
-    from .cli import UsageError, _abs
     from .report import write_json_atomic
     t0 = time.perf_counter()
-    spec_path = _abs(args.spec)
+    spec_path = abs_path(args.spec)
     if not spec_path or not os.path.isfile(spec_path):
         raise UsageError(f"--spec {args.spec}: no such file")
-    out_dir = _abs(args.out)
+    out_dir = abs_path(args.out)
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise UsageError(f"--out {args.out}: not a folder")
     rows = parse_rows(args.rows)
     refine = {"M-L": args.refine_ml, "H-L": args.refine_hl}
     for name in ("M-L", "H-L"):
-        path = _abs(refine[name]) if refine[name] else os.path.join(
+        path = abs_path(refine[name]) if refine[name] else os.path.join(
             os.path.dirname(spec_path), DEFAULT_REFINE[name])
         if name in rows and not os.path.isfile(path):
             raise UsageError(f"the {name} refinement file {path}: no such file")
         refine[name] = path if name in rows else None
+    check_distinct({"--spec": spec_path, "--refine-ml": refine["M-L"], "--refine-hl": refine["H-L"]},
+                   {f"--out (its {os.path.basename(path)})": path for path in
+                    [p for n in rows for p in _row_paths(n, out_dir).values()]
+                    + [os.path.join(out_dir, "table2.json"), os.path.join(out_dir, "table2.md")]})
     try:
         os.makedirs(out_dir, exist_ok=True)
     except OSError as err:

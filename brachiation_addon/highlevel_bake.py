@@ -35,6 +35,7 @@ from ..physics.curve_fit import BezierKeys
 from ..physics.optimise import (OptimisationCancelled, OptimiseResult, OptimiserConfig, TorqueKeys,
                                 optimise)
 from ..physics.simulator import Simulator
+from .bounds import check_optimiser_sizes
 from .errors import BrachiationError
 
 #: Warm-start choices: (identifier, label, description); the spec uses the lower-case names.
@@ -89,6 +90,7 @@ def read_high_settings(settings) -> Dict[str, object]:
 def make_config(values: Dict[str, object]) -> OptimiserConfig:
     """OptimiserConfig from the CONFIG_FIELDS in ``values``; BrachiationError names a bad one."""
     kw = {k: values[k] for k in CONFIG_FIELDS if k in values}
+    check_optimiser_sizes(values)  # bounds.py: the spec and the sidebar's bounds
     for name, value in kw.items():
         if isinstance(value, (int, float)) and not isinstance(value, bool) and value < 0:
             raise BrachiationError(f"high-level {name} must not be negative, got {value!r}")

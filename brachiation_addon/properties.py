@@ -19,6 +19,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 
 from ..physics.midlevel import MidLevelParams
 from ..physics.params import PrimateParams, SimSettings, StartState
+from .bounds import OPTIMISER_MAX
 
 _PRIMATE_DEFAULTS = {f.name: f.default for f in fields(PrimateParams)}
 _SIM_DEFAULTS = {f.name: f.default for f in fields(SimSettings)}
@@ -284,7 +285,7 @@ def _high_settings_class():
                             description="The optimiser's random seed: the same seed gives the same curves"),
         "warm_start": EnumProperty(name="Warm Start", items=WARM_START_ITEMS, default='PREVIOUS',
                                    description="The torque curve the search starts from"),
-        "threads": IntProperty(name="Threads", default=2, min=0, soft_max=64,
+        "threads": IntProperty(name="Threads", default=2, min=0, max=OPTIMISER_MAX["threads"],
                                description="Threads for the candidate rollouts (0 = every core)"),
         "max_grasps": IntProperty(name="Grasps", default=0, min=0,
                                   description="Stop after this many grasps (0 = every holder of "
@@ -294,9 +295,10 @@ def _high_settings_class():
                                        description="Wall-time budget of the whole optimisation; "
                                        "when exceeded it stops and bakes what it found"),
         "keys_per_state": IntProperty(name="Keys per State", default=d["keys_per_state"], min=1,
-                                      soft_max=8, description="Torque keys per shoulder in each "
+                                      soft_max=8, max=OPTIMISER_MAX["keys_per_state"], description="Torque keys per shoulder in each "
                                       "swing state's interval (the search variables)"),
         "population": IntProperty(name="Population", default=d["population"], min=4, soft_max=64,
+                                  max=OPTIMISER_MAX["population"],
                                   description="Candidate curves per generation (CMA-ES)"),
         "max_generations": IntProperty(name="Generations per State", default=d["max_generations"],
                                        min=1, soft_max=200,

@@ -20,6 +20,7 @@ import json
 import math
 from typing import Any, Dict, List
 
+from .bounds import FLOAT32_MAX, float32_problem, int32_problem
 from .errors import BrachiationError, read_json_file
 from .fcurve_io import read_keys
 
@@ -30,10 +31,31 @@ class RefineError(BrachiationError):
     """REFINE.json is malformed or names a missing key; the message names the edit."""
 
 
+def _show(value: Any, limit: int = 80) -> str:
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError, RecursionError):
+        text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _number(path: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise RefineError(f"{path}: expected a finite number, got {json.dumps(value)}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RefineError(f"{path}: expected a finite number, got {_show(value)}")
+    if isinstance(value, int) and abs(value) > FLOAT32_MAX:  # (float() of it may overflow)
+        raise RefineError(f"{path}: {float32_problem(math.inf)}")
+    if not math.isfinite(value):
+        raise RefineError(f"{path}: expected a finite number, got {_show(value)}")
+    problem = float32_problem(float(value))
+    if problem:
+        raise RefineError(f"{path}: {problem}")
     return float(value)
+
+
+#: An edit may move a key to at most this many times the primate's torque limit (the physics
+#: clips the torque to the limit anyway): anything larger is a typo, and Blender's float32 keys
+#: would overflow into NaN on the way (the torque channel evaluates to nan).
+TORQUE_LIMIT_FACTOR = 10.0
 
 
 def parse_refine(data: Any) -> List[Dict[str, Any]]:
@@ -51,21 +73,23 @@ def parse_refine(data: Any) -> List[Dict[str, Any]]:
     for i, edit in enumerate(edits):
         path = f"refine.edits[{i}]"
         if not isinstance(edit, dict):
-            raise RefineError(f"{path}: expected an object, got {json.dumps(edit)}")
+            raise RefineError(f"{path}: expected an object, got {_show(edit)}")
         for name in edit:
             if name not in _EDIT_FIELDS:
                 raise RefineError(f"{path}.{name}: unknown field; known fields: "
                                   f"{', '.join(_EDIT_FIELDS)}")
         if edit.get("hand") not in ("L", "R"):
             raise RefineError(f"{path}.hand: expected \"L\" or \"R\", got "
-                              f"{json.dumps(edit.get('hand'))}")
+                              f"{_show(edit.get('hand'))}")
         clean: Dict[str, Any] = {"hand": edit["hand"]}
         if ("key" in edit) == ("time_s" in edit):
             raise RefineError(f"{path}: give exactly one of key (index) or time_s")
         if "key" in edit:
             k = edit["key"]
             if isinstance(k, bool) or not isinstance(k, int) or k < 0:
-                raise RefineError(f"{path}.key: expected a key index >= 0, got {json.dumps(k)}")
+                raise RefineError(f"{path}.key: expected a key index >= 0, got {_show(k)}")
+            if int32_problem(k):
+                raise RefineError(f"{path}.key: {int32_problem(k)}")
             clean["key"] = k
         else:
             clean["time_s"] = _number(f"{path}.time_s", edit["time_s"])
@@ -109,6 +133,7 @@ def apply_refine(rig, edits: List[Dict[str, Any]], frame_start: int, fps: float)
                 raise RefineError(f"{path}.time_s: no {hand} torque key within half a frame of "
                                   f"{edit['time_s']:g} s (the nearest is key {k} at {near:.3f} s)")
         plan.append((edit, fc, k))
+    _check_magnitudes(rig, plan)
     done = []
     for edit, fc, k in plan:
         kp = fc.keyframe_points[k]
@@ -122,3 +147,22 @@ def apply_refine(rig, edits: List[Dict[str, Any]], frame_start: int, fps: float)
         done.append({"hand": edit["hand"], "key": k, "time_s": (float(kp.co[0]) - frame_start) / fps,
                      "before_nm": before, "after_nm": float(kp.co[1])})
     return done
+
+
+def _check_magnitudes(rig, plan) -> None:
+    """RefineError naming the first edit whose value, or whose key's new value, is beyond
+    :data:`TORQUE_LIMIT_FACTOR` times the rig's torque limit (the edits applied in order)."""
+    limit_nm = float(rig.brachiation.primate.torque_limit_nm)
+    bound_nm = TORQUE_LIMIT_FACTOR * limit_nm
+    values = {}
+    for i, (edit, fc, k) in enumerate(plan):
+        op = "set_nm" if "set_nm" in edit else "add_nm"
+        before = values.get((edit["hand"], k), float(fc.keyframe_points[k].co[1]))
+        after = edit["set_nm"] if op == "set_nm" else before + edit["add_nm"]
+        for what, value in ((op, edit[op]), ("the key's new value", after)):
+            if not abs(value) <= bound_nm:
+                raise RefineError(
+                    f"refine.edits[{i}].{op}: {what} {value:g} N m is beyond {TORQUE_LIMIT_FACTOR:g} x "
+                    f"the torque limit ({bound_nm:g} N m; the physics clips the torque to "
+                    f"{limit_nm:g} N m)")
+        values[(edit["hand"], k)] = after

@@ -21,6 +21,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
 from ..physics.midlevel import MidLevelParams
+from .bounds import (FLOAT32_MAX, float32_problem, frame_problem, int32_problem,
+                     optimiser_size_problem, run_size_problem)
 from .errors import BrachiationError, read_json_file
 from .highlevel_bake import BAKE_FIELDS as HIGH_BAKE_FIELDS, CONFIG_FIELDS as HIGH_CONFIG_FIELDS
 
@@ -100,29 +102,50 @@ class Spec:
 
 
 # -- small typed readers -------------------------------------------------------------------------
-def _show(value: Any) -> str:
+def _show(value: Any, limit: int = 80) -> str:
+    """``value`` as JSON for a message, cut to about ``limit`` characters."""
     try:
-        return json.dumps(value)
-    except (TypeError, ValueError):
-        return repr(value)
+        text = json.dumps(value)
+    except (TypeError, ValueError, RecursionError):
+        text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _number(path: str, value: Any, *, positive: bool = False) -> float:
+    """A finite number that a float32 property holds as given (Blender stores floats in 32
+    bits and would clamp a larger one silently)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SpecError(f"{path}: expected a number, got {_show(value)}")
+    if isinstance(value, int) and abs(value) > FLOAT32_MAX:  # (float() of it may overflow)
+        raise SpecError(f"{path}: {float32_problem(math.inf)}")
     if not math.isfinite(value):
         raise SpecError(f"{path}: expected a finite number, got {_show(value)}")
+    problem = float32_problem(float(value))
+    if problem:
+        raise SpecError(f"{path}: {problem}")
     if positive and value <= 0:
         raise SpecError(f"{path}: expected a positive number, got {_show(value)}")
     return float(value)
 
 
 def _integer(path: str, value: Any) -> int:
+    """An integer that a 32-bit integer property holds (a float with an integer value counts)."""
     if isinstance(value, bool) or not isinstance(value, int):
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        raise SpecError(f"{path}: expected an integer, got {_show(value)}")
+        if not (isinstance(value, float) and value.is_integer()):
+            raise SpecError(f"{path}: expected an integer, got {_show(value)}")
+        value = int(value)
+    problem = int32_problem(value)
+    if problem:
+        raise SpecError(f"{path}: {problem}")
     return value
+
+
+def _frame(path: str, value: Any) -> int:
+    frame = _integer(path, value)
+    problem = frame_problem(frame)
+    if problem:
+        raise SpecError(f"{path}: {problem} (Blender would clamp it, and the keys would not follow)")
+    return frame
 
 
 def _object(path: str, value: Any, known: Sequence[str]) -> Dict[str, Any]:
@@ -390,12 +413,16 @@ def _parse_high(value: Any) -> Dict[str, Any]:
             n = _integer(path, item)
             if n < 0:
                 raise SpecError(f"{path}: expected an integer >= 0, got {_show(item)}")
+            if optimiser_size_problem(name, n):
+                raise SpecError(f"{path}: {optimiser_size_problem(name, n)}")
             clean[name] = n
             continue
         clean[name] = _like(path, item, defaults[name])
         if not isinstance(clean[name], bool) and clean[name] < 0:
             kind = "an integer" if isinstance(clean[name], int) else "a number"
             raise SpecError(f"{path}: expected {kind} >= 0, got {_show(item)}")
+        if isinstance(clean[name], int) and optimiser_size_problem(name, clean[name]):
+            raise SpecError(f"{path}: {optimiser_size_problem(name, clean[name])}")
         try:
             OptimiserConfig(**{name: clean[name]})
         except ValueError as error:
@@ -420,8 +447,8 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     fps = _integer("spec.fps", top.get("fps", 24))
     if not 1 <= fps <= 1000:
         raise SpecError(f"spec.fps: expected 1..1000, got {fps}")
-    frame_start = _integer("spec.frame_start", top.get("frame_start", 1))
-    frame_end = _integer("spec.frame_end", top.get("frame_end", frame_start + 10 * fps))  # 10 s
+    frame_start = _frame("spec.frame_start", top.get("frame_start", 1))
+    frame_end = _frame("spec.frame_end", top.get("frame_end", frame_start + 10 * fps))  # 10 s
     if frame_end <= frame_start:
         raise SpecError(f"spec.frame_end: must be after frame_start ({frame_start}), got {frame_end}")
     params = _parse_primate(top.get("primate", {}))
@@ -432,6 +459,9 @@ def parse_spec(data: Any, controller: Optional[str] = None,
                             f"shoulder range {params.shoulder_min_deg:g}..{params.shoulder_max_deg:g} deg")
     holders, direction = _parse_holders(top, params, hand)
     settings = _parse_sim(top.get("sim", {}))
+    too_large = run_size_problem(frame_start, frame_end, fps, settings.timestep_s)
+    if too_large:
+        raise SpecError(f"spec (frame_start, frame_end, fps, sim.timestep_s): {too_large}")
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
     mid = _parse_mid(top.get("controller", {}), params) if kind in ("mid", "mid-low") else {}
     high = _parse_high(top.get("controller", {})) if kind in ("high", "high-low") else {}

@@ -6,8 +6,9 @@ from typing import Set
 import bpy
 from bpy.types import Context, Operator
 
-from ..brachiation_addon.bake import (STOP_LOSS_WARN_J, first_edited_frame, has_controller_keys,
+from ..brachiation_addon.bake import (first_edited_frame, has_controller_keys,
                                       restore_previous_bake, simulate_and_bake)
+from ..brachiation_addon.bake_warnings import bake_warnings
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.rig import find_rig
 from .torque import _rig_or_none
@@ -74,21 +75,8 @@ def report_bake(self, rig, result) -> Set[str]:
     s = result.summary
     d = s.get("min_d_gt_m")
     d_text = "no target" if d is None else f"smallest D_gt {d:.3f} m"
-    if result.overwritten:
-        stash = rig.brachiation.previous_action
-        self.report({'WARNING'}, f"Baked over your keys on {', '.join(result.overwritten)}; "
-                    f"the previous keys are in action '{stash.name if stash else '?'}'")
-    for note in result.notes:
-        self.report({'WARNING'}, note[0].upper() + note[1:])
-    stop_j = -(s.get("energy_unaccounted_j") or 0.0)
-    if stop_j > STOP_LOSS_WARN_J:
-        self.report({'WARNING'}, f"The shoulder stops took {stop_j:.2f} J: an arm was driven into "
-                    "the end of its range (a soft, dissipative limit); ease its torque there")
-    over_s = s.get("time_over_joint_speed_limit_s") or 0.0
-    if over_s > 0.0:
-        self.report({'WARNING'}, f"A shoulder turned faster than the {s['joint_speed_limit_rad_s']:.0f} rad/s "
-                    f"cap for {over_s:.2f} s (peak {s['max_joint_speed_rad_s']:.1f} rad/s): "
-                    "the arm whirls; soften the torque curves")
+    for warning in bake_warnings(rig, result):  # the command line prints the same
+        self.report({'WARNING'}, warning)
     if result.high is not None:
         reached = ", ".join(str(h) for h in s["holders_reached"]) or "none"
         level = 'INFO' if s["optimiser_success"] else 'WARNING'

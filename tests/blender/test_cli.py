@@ -177,8 +177,36 @@ BAD_SPECS = [
     (("start", "holding_hand"), "X", r"spec\.start\.holding_hand: expected \"L\" or \"R\""),
     (("controller", "torque_keys", "R", 1, 1), float("nan"),
      r"spec\.controller\.torque_keys\.R\[1\]\[1\]: expected a finite number"),
+    (("controller", "torque_keys", "R", 0, 1), 1e7,
+     r"spec\.controller\.torque_keys\.R\[0\]\[1\]: 1e\+07 N m is beyond any shoulder torque"),
+    # issue 14, defect 6: values Blender cannot hold are refused by name, not clamped
     (("controller", "torque_keys", "R", 0, 1), 1e39,
-     r"spec\.controller\.torque_keys\.R\[0\]\[1\]: 1e\+39 N m is beyond any shoulder torque"),
+     r"spec\.controller\.torque_keys\.R\[0\]\[1\]: 1e\+39 is beyond what Blender stores "
+     r"\(32-bit floats"),
+    (("frame_start",), -5, r"spec\.frame_start: -5 is outside Blender's frame range 0\.\.1048574"),
+    (("primate", "arm_mass_kg"), 1e308, r"spec\.primate\.arm_mass_kg: 1e\+308 is beyond what "
+                                        r"Blender stores"),
+    (("primate", "trunk_length_m"), 1e-300, r"spec\.primate\.trunk_length_m: 1e-300 is too small"),
+    (("primate", "arm_length_m"), 1e308, r"spec\.primate\.arm_length_m: 1e\+308 is beyond"),
+    (("primate", "arm_length_m"), 10 ** 400, r"spec\.primate\.arm_length_m: inf is beyond"),
+    (("frame_end",), 1e308, r"spec\.frame_end: \d+ is beyond what Blender stores \(32-bit integers"),
+    (("frame_end",), 10_000_000, r"spec\.frame_end: 10000000 is outside Blender's frame range"),
+    (("controller",), {"type": "high", "seed": 2 ** 70},
+     r"spec\.controller\.seed: 1180591620717411303424 is beyond what Blender stores"),
+    (("fps",), 2 ** 40, r"spec\.fps: 1099511627776 is beyond what Blender stores"),
+    # issue 14, defect 5: resource bounds, named with the estimate, before any work
+    (("sim", "timestep_s"), 1e-9,
+     r"spec \(frame_start, frame_end, fps, sim\.timestep_s\): 1,666,666,667 physics steps "
+     r"\(1\.66667 s at a timestep of 1e-09 s\) is beyond the bound of 2,000,000 physics steps"),
+    (("frame_end",), 200_000, r"spec \(frame_start, frame_end, fps, sim\.timestep_s\): 200,000 "
+                              r"frames to key \(frames 1\.\.200000\) is beyond the bound of "
+                              r"100,000 samples"),
+    (("controller",), {"type": "high", "population": 10 ** 6},
+     r"spec\.controller\.population: population 1000000 is beyond the bound of 1024"),
+    (("controller",), {"type": "high", "threads": 100000},
+     r"spec\.controller\.threads: threads 100000 is beyond the bound of 64"),
+    (("controller",), {"type": "high", "keys_per_state": 5000},
+     r"spec\.controller\.keys_per_state: keys_per_state 5000 is beyond the bound of 32"),
     (("controller", "torque_keys", "L", 2, 0), 0.1,
      r"spec\.controller\.torque_keys\.L\[2\]\[0\]: times must increase"),
     (("controller", "torque_keys", "L", 0, 0), -0.5,
@@ -383,9 +411,10 @@ def test_spec_holders_listed_along_minus_x_bake_the_mirrored_swing(mods, tmp_pat
     runs = {}
     for name, spec in (("plus", short_spec), ("minus", mirrored)):
         rc, _, err = run_cli("bake", "--spec", write_json(f"{name}.json", spec), "--controller", "low",
-                             "--out", tmp_path / f"{name}.blend", "--report", tmp_path / f"{name}.json")
+                             "--out", tmp_path / f"{name}.blend",
+                             "--report", tmp_path / f"{name}_report.json")
         assert rc == 0, err
-        with open(tmp_path / f"{name}.json", encoding="utf-8") as handle:
+        with open(tmp_path / f"{name}_report.json", encoding="utf-8") as handle:
             runs[name] = json.load(handle)
     plus, minus = runs["plus"], runs["minus"]
     assert minus["summary"]["holders_reached"] == plus["summary"]["holders_reached"] == [1]
