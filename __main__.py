@@ -12,6 +12,7 @@ extension registered, with the same arguments.  ``make setup`` (tools/dev_link.p
 import atexit
 import os
 import shutil
+import signal
 import sys
 import tempfile
 
@@ -40,7 +41,19 @@ def _extension_parent(source_dir: str) -> str:
     return parent
 
 
+_PENDING_SIGNALS = []
+
+
+def _hold_signal(signum, _frame) -> None:
+    """While bpy loads and the extension is enabled, SIGINT / SIGTERM are only recorded (an
+    exception inside ``import bpy`` can leave Blender half set up and crash on exit); the
+    command handler (cli.handle) installs its own afterwards."""
+    _PENDING_SIGNALS.append(signum)
+
+
 def main(argv) -> int:
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _hold_signal)
     if "bpy" in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
         # Too late to isolate this process: start a clean one.
         env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="brachiation_user_"))
@@ -62,6 +75,9 @@ def main(argv) -> int:
         _fail(f"could not enable the extension {module}: {reason}")
     import importlib
     cli = importlib.import_module(f"{module}.brachiation_addon.cli")
+    if _PENDING_SIGNALS:  # interrupted while starting: nothing was done
+        print(f"{EXTENSION_ID}: error: interrupted", file=sys.stderr)
+        return 128 + int(_PENDING_SIGNALS[0])
     return cli.handle(argv)
 
 

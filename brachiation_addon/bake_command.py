@@ -25,7 +25,7 @@ from . import preview
 from .bake import (COMBINATIONS, CONTROLLERS, first_edited_frame, simulate_and_bake,
                    simulate_and_bake_combination)
 from .bake_warnings import bake_warnings
-from .command import COMMAND, CommandParser, UsageError, abs_path
+from .command import COMMAND, CommandParser, UsageError, abs_path, check_interrupted
 from .errors import BrachiationError
 from .midlevel_bake import replay_deviation, torque_keys_section
 from .outputs import OutputSet, check_distinct, check_output
@@ -245,6 +245,7 @@ def write_outputs(scene, rig, result, extra, controller: str, args: argparse.Nam
         t0 = time.perf_counter()
         with _quiet_native_output():
             _save_blend(tmp_blend)
+        check_interrupted()
         save_s = time.perf_counter() - t0
         render_s = 0.0
         if paths.render is not None:

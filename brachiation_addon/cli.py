@@ -36,8 +36,8 @@ import bpy
 
 from .bake_command import add_parser as add_bake_parser
 from .bake_command import bake, controller_names  # noqa: F401 (the command's API)
-from .command import (COMMAND, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, CommandParser,
-                      Interrupted, UsageError, one_line)
+from .command import (COMMAND, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, RECEIVED_SIGNALS,
+                      CommandParser, Interrupted, UsageError, one_line)
 from .errors import BrachiationError
 from .experiment import add_parser as add_experiment_parser
 from .experiment import run_experiment
@@ -56,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # -- the handler ---------------------------------------------------------------------------------
 def _raise_interrupted(signum, _frame) -> None:
+    RECEIVED_SIGNALS.append(int(signum))
     raise Interrupted(signum)
 
 
@@ -86,6 +87,7 @@ def handle(argv: Sequence[str], log=print) -> int:
     Returns the exit status; prints one line on stderr on failure.  ``log`` prints the success
     summary (scripts may pass a no-op).
     """
+    RECEIVED_SIGNALS.clear()
     previous = _catch_signals()
     try:
         try:

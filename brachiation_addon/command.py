@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-from typing import Optional
+from typing import List, Optional
 
 from .errors import BrachiationError
 
@@ -33,6 +33,19 @@ class Interrupted(BaseException):
         super().__init__("interrupted")
         self.signum = int(signum)
         self.exit_status = 128 + int(signum)
+
+
+#: Signals received while a command runs (cli.handle's handler records them before raising
+#: :class:`Interrupted`): when the raise happens inside a callback that Blender calls from C (a
+#: handler or property update during a save or render), Blender prints and drops it, so the
+#: command checks this record at its next step (:func:`check_interrupted`).
+RECEIVED_SIGNALS: List[int] = []
+
+
+def check_interrupted() -> None:
+    """Raise :class:`Interrupted` when SIGINT or SIGTERM arrived (see RECEIVED_SIGNALS)."""
+    if RECEIVED_SIGNALS:
+        raise Interrupted(RECEIVED_SIGNALS[0])
 
 
 class CommandParser(argparse.ArgumentParser):

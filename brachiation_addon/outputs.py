@@ -13,12 +13,13 @@ No bpy here.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import tempfile
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, Iterator, List, Optional, Tuple
 
-from .command import UsageError
+from .command import UsageError, check_interrupted
 from .errors import BrachiationError
 
 _SIGNALS = {signal.SIGINT, signal.SIGTERM}
@@ -26,6 +27,19 @@ _SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 class OutputError(BrachiationError):
     """An output could not be put in place (then none was)."""
+
+
+@contextlib.contextmanager
+def held_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM held back (delivered on exit) for a few system calls that must not be
+    cut in two, e.g. creating a temporary file and noting its name."""
+    mask = hasattr(signal, "pthread_sigmask")
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS) if mask else None
+    try:
+        yield
+    finally:
+        if mask:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _same_file(a: str, b: str) -> bool:
@@ -62,9 +76,10 @@ def check_output(option: str, path: str, suffix: str) -> None:
         raise UsageError(f"{option} {path}: is a directory")
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", dir=os.path.dirname(path))
-        os.close(fd)
-        os.unlink(probe)
+        with held_signals():
+            fd, probe = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", dir=os.path.dirname(path))
+            os.close(fd)
+            os.unlink(probe)
     except OSError as err:
         raise UsageError(f"{option} {path}: cannot write there ({err.strerror or err})") from None
 
@@ -74,9 +89,10 @@ def temp_path(path: str, suffix: str) -> str:
     writer, e.g. Blender, creates it)."""
     folder = os.path.dirname(path)
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=suffix, dir=folder)
-    os.close(fd)
-    os.unlink(tmp)
+    with held_signals():
+        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=suffix, dir=folder)
+        os.close(fd)
+        os.unlink(tmp)
     return tmp
 
 
@@ -117,23 +133,23 @@ class OutputSet:
         self.cleanup()
 
     def cleanup(self) -> None:
-        for tmp, _final in self.pairs:
-            _remove(tmp)
-            _remove(tmp + "1")
+        with held_signals():
+            for tmp, _final in self.pairs:
+                _remove(tmp)
+                _remove(tmp + "1")
 
     def commit(self) -> None:
         """Move every temporary file to its final name: all or none.  An existing final file is
         first moved aside (a hidden name in its folder) and put back if a later move fails or a
         SIGINT / SIGTERM arrives during the commit (the signals are held back meanwhile, and
         delivered afterwards); the old files are removed only once every new one is in place."""
+        check_interrupted()  # (a signal that Blender's C code swallowed while writing)
         for tmp, final in self.pairs:
             if not os.path.isfile(tmp):
                 raise OSError(f"the output {final} was not written (no {tmp})")
-        mask = hasattr(signal, "pthread_sigmask")
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS) if mask else None
         placed: List[str] = []
         aside: List[Tuple[str, str]] = []  # (old file's hidden name, final)
-        try:
+        with held_signals():
             final = ""
             try:
                 for tmp, final in self.pairs:
@@ -157,9 +173,6 @@ class OutputSet:
             else:
                 for backup, _final in aside:
                     _remove(backup)
-        finally:
-            if mask:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
     @staticmethod
     def _roll_back(placed: List[str], aside: List[Tuple[str, str]]) -> None:

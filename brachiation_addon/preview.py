@@ -115,12 +115,157 @@ def _bounds_xz(traj, holders_xz: np.ndarray) -> Tuple[float, float, float, float
     return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
 
 
+class _RenderSettings:
+    """The scene's render settings the preview changes, saved on entry and put back on exit:
+    engine, output path and format, resolution, camera, world, colour management, Workbench
+    shading, and the post-processing the .blend may have set up (compositor, sequencer,
+    multiview), which the preview turns off so that the render writes one image, the preview,
+    and nothing else (no File Output node, no per-view files)."""
+
+    RENDER = ("engine", "filepath", "resolution_x", "resolution_y", "resolution_percentage",
+              "film_transparent", "use_compositing", "use_sequencer", "use_multiview")
+    SHADING = ("light", "color_type", "show_shadows", "show_object_outline")
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.frame = scene.frame_current
+
+    def __enter__(self) -> "_RenderSettings":
+        scene, render = self.scene, self.scene.render
+        self.render = {name: getattr(render, name) for name in self.RENDER}
+        self.file_format = render.image_settings.file_format
+        self.shading = {name: getattr(scene.display.shading, name) for name in self.SHADING}
+        self.scene_ids = {"camera": scene.camera, "world": scene.world}
+        self.view = (scene.view_settings.view_transform, scene.view_settings.look)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        scene, render = self.scene, self.scene.render
+        for name, value in self.render.items():
+            setattr(render, name, value)
+        render.image_settings.file_format = self.file_format
+        for name, value in self.shading.items():
+            setattr(scene.display.shading, name, value)
+        scene.camera = self.scene_ids["camera"]
+        scene.world = self.scene_ids["world"]
+        scene.view_settings.view_transform, scene.view_settings.look = self.view
+
+
+def _add_ghosts(scene, parts, frames: Sequence[int], coll, created: list) -> None:
+    """Copies of the evaluated rig meshes at each sample frame, older paler and farther back."""
+    n = len(frames)
+    for i, frame in enumerate(frames):
+        scene.frame_set(frame)
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        age = 1.0 if n == 1 else i / (n - 1)
+        amount = PALE_FRACTION + (1.0 - PALE_FRACTION) * age ** 1.5
+        for part in parts:
+            evaluated = part.evaluated_get(depsgraph)
+            mesh = bpy.data.meshes.new_from_object(evaluated)
+            created.append((bpy.data.meshes, mesh))
+            ghost = bpy.data.objects.new(f"{part.name}@{frame}", mesh)
+            created.append((bpy.data.objects, ghost))
+            m = evaluated.matrix_world.copy()
+            m.translation.y -= DEPTH_STEP_M * (i + 1)
+            ghost.matrix_world = m
+            rgb = PART_RGB.get(part.get("brachiation_part", ""), part.color[:3])
+            ghost.color = _mix(rgb, amount)
+            coll.objects.link(ghost)
+
+
+def _add_paths_and_holders(traj, mirror: np.ndarray, coll, created: list) -> None:
+    """Behind the ghosts: the centre of mass and palm paths, a disc behind each holder (bars
+    are seen end-on) and its index above it."""
+    q = np.asarray(traj.qpos, dtype=float)
+    y_back = 0.5
+    com = kin.com_pos(q, traj.params) * mirror
+    obj = _path_object("COM path", com, y_back, 0.006, COM_PATH_RGB, coll)
+    created += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
+    for hand, rgb in PALM_PATH_RGB.items():
+        palm = kin.palm_pos(q, traj.params, hand) * mirror
+        obj = _path_object(f"palm {hand} path", palm, y_back, 0.004, rgb, coll)
+        created += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
+    for index, (x_m, z_m) in enumerate(np.asarray(traj.holders.positions_m) * mirror):
+        x_m, z_m = float(x_m), float(z_m)
+        disc = _disc_object(f"holder {index} marker", x_m, z_m, 0.3,
+                            max(0.035, 1.8 * traj.holders.radius_m), HOLDER_RGB, coll)
+        label = _label_object(f"holder {index} label", str(index), x_m, z_m + 0.07, 0.3,
+                              0.09, HOLDER_RGB, coll)
+        created += [(bpy.data.meshes, disc.data), (bpy.data.objects, disc),
+                    (bpy.data.curves, label.data), (bpy.data.objects, label)]
+
+
+def _add_camera_and_world(scene, traj, mirror: np.ndarray, coll, created: list) -> float:
+    """An orthographic camera along +Y framing holders, paths and poses, and a plain world;
+    returns the image's aspect ratio."""
+    holders_xz = np.asarray(traj.holders.positions_m, dtype=float)
+    x0, x1, z0, z1 = _bounds_xz(traj, holders_xz)
+    if mirror[0] < 0:
+        x0, x1 = -x1, -x0
+    width, height = x1 - x0, z1 - z0
+    aspect = float(np.clip(width / height, 1.0, 2.4))
+    cam_data = bpy.data.cameras.new("Brachiation Preview Camera")
+    created.append((bpy.data.cameras, cam_data))
+    cam_data.type = 'ORTHO'
+    cam_data.ortho_scale = max(width, height * aspect)
+    cam_data.clip_start = 0.1
+    cam_data.clip_end = 100.0
+    cam = bpy.data.objects.new("Brachiation Preview Camera", cam_data)
+    created.append((bpy.data.objects, cam))
+    cam.location = ((x0 + x1) / 2.0, -20.0, (z0 + z1) / 2.0)
+    cam.rotation_euler = (math.pi / 2.0, 0.0, 0.0)
+    coll.objects.link(cam)
+    scene.camera = cam
+    world = bpy.data.worlds.new("Brachiation Preview World")
+    created.append((bpy.data.worlds, world))
+    world.color = BACKGROUND_RGB
+    scene.world = world
+    return aspect
+
+
+def _render_still(scene, filepath: str, aspect: float) -> None:
+    """One Workbench image to ``filepath`` (PNG): object colours, outlines, no shadows, true
+    colours; a single view, without the file's compositor or sequencer (nothing else written)."""
+    render = scene.render
+    render.engine = 'BLENDER_WORKBENCH'
+    scene.view_settings.view_transform = 'Standard'  # true colours, white background
+    scene.view_settings.look = 'None'
+    shading = scene.display.shading
+    shading.light = 'STUDIO'
+    shading.color_type = 'OBJECT'
+    shading.show_shadows = False
+    shading.show_object_outline = True
+    render.resolution_x = RESOLUTION_X
+    render.resolution_y = int(round(RESOLUTION_X / aspect))
+    render.resolution_percentage = 100
+    render.film_transparent = False
+    render.use_compositing = False  # a File Output node would write wherever it points
+    render.use_sequencer = False
+    render.use_multiview = False  # one image, not one per view (name_L.png, name_R.png)
+    render.image_settings.file_format = 'PNG'
+    render.filepath = filepath
+    try:
+        bpy.ops.render.render(write_still=True)
+    except RuntimeError as err:
+        raise BrachiationError(f"preview render failed: {str(err).strip()}") from None
+
+
+def _remove_created(created: list, coll) -> None:
+    for data, block in reversed(created):
+        try:
+            data.remove(block)
+        except ReferenceError:
+            pass
+    bpy.data.collections.remove(coll)
+
+
 def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: float,
                    samples: Optional[int] = None) -> List[int]:
     """Render the onion-skin preview of ``rig``'s baked motion to ``filepath`` (PNG).
 
     ``traj`` is the baked trajectory (for the paths and the framing).  Returns the frames drawn.
-    Raises BrachiationError when the rig has no meshes or Workbench cannot render.
+    Raises BrachiationError when the rig has no meshes or Workbench cannot render.  The scene
+    is as before afterwards (render settings, hidden parts, frame; the temporary objects gone).
     """
     # the trajectory is in the physics frame; the scene's x is facing * physics x
     mirror = np.array([facing(rig), 1.0])
@@ -131,133 +276,24 @@ def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: fl
     grasp_frames = [int(round(frame_start + e.time_s * fps)) for e in traj.events
                     if e.type == "grasp"]
     frames = sample_frames(frame_start, frame_end, fps, samples, grasp_frames)
-
-    render = scene.render
-    saved = {
-        "engine": render.engine, "filepath": render.filepath, "res_x": render.resolution_x,
-        "res_y": render.resolution_y, "res_pct": render.resolution_percentage,
-        "file_format": render.image_settings.file_format,
-        "film_transparent": render.film_transparent, "camera": scene.camera,
-        "frame": scene.frame_current, "world": scene.world,
-        "view_transform": scene.view_settings.view_transform, "look": scene.view_settings.look,
-    }
     hidden = {o.name: o.hide_render for o in parts}
-    created_ids = []  # (collection of bpy.data, datablock)
+    created: list = []  # (collection of bpy.data, datablock)
     coll = bpy.data.collections.new(PREVIEW_COLLECTION)
     scene.collection.children.link(coll)
+    saved = _RenderSettings(scene)
     try:
-        # Ghost copies of the evaluated rig meshes at each sample frame.
-        n = len(frames)
-        for i, frame in enumerate(frames):
-            scene.frame_set(frame)
-            depsgraph = bpy.context.evaluated_depsgraph_get()
-            age = 1.0 if n == 1 else i / (n - 1)
-            amount = PALE_FRACTION + (1.0 - PALE_FRACTION) * age ** 1.5
+        with saved:
+            _add_ghosts(scene, parts, frames, coll, created)
             for part in parts:
-                evaluated = part.evaluated_get(depsgraph)
-                mesh = bpy.data.meshes.new_from_object(evaluated)
-                created_ids.append((bpy.data.meshes, mesh))
-                ghost = bpy.data.objects.new(f"{part.name}@{frame}", mesh)
-                created_ids.append((bpy.data.objects, ghost))
-                m = evaluated.matrix_world.copy()
-                m.translation.y -= DEPTH_STEP_M * (i + 1)
-                ghost.matrix_world = m
-                rgb = PART_RGB.get(part.get("brachiation_part", ""), part.color[:3])
-                ghost.color = _mix(rgb, amount)
-                coll.objects.link(ghost)
-        for part in parts:
-            part.hide_render = True
-
-        # Paths behind the ghosts: centre of mass and both palms.
-        q = np.asarray(traj.qpos, dtype=float)
-        y_back = 0.5
-        com = kin.com_pos(q, traj.params) * mirror
-        obj = _path_object("COM path", com, y_back, 0.006, COM_PATH_RGB, coll)
-        created_ids += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
-        for hand, rgb in PALM_PATH_RGB.items():
-            palm = kin.palm_pos(q, traj.params, hand) * mirror
-            obj = _path_object(f"palm {hand} path", palm, y_back, 0.004, rgb, coll)
-            created_ids += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
-
-        # Holders: a disc behind each bar (bars are seen end-on) and its index above it.
-        for index, (x_m, z_m) in enumerate(np.asarray(traj.holders.positions_m) * mirror):
-            x_m, z_m = float(x_m), float(z_m)
-            disc = _disc_object(f"holder {index} marker", x_m, z_m, 0.3,
-                                max(0.035, 1.8 * traj.holders.radius_m), HOLDER_RGB, coll)
-            label = _label_object(f"holder {index} label", str(index), x_m, z_m + 0.07, 0.3,
-                                  0.09, HOLDER_RGB, coll)
-            created_ids += [(bpy.data.meshes, disc.data), (bpy.data.objects, disc),
-                            (bpy.data.curves, label.data), (bpy.data.objects, label)]
-
-        # Orthographic camera along +Y, framing holders, paths and poses.
-        holders_xz = np.asarray(traj.holders.positions_m, dtype=float)
-        x0, x1, z0, z1 = _bounds_xz(traj, holders_xz)
-        if mirror[0] < 0:
-            x0, x1 = -x1, -x0
-        width, height = x1 - x0, z1 - z0
-        aspect = float(np.clip(width / height, 1.0, 2.4))
-        cam_data = bpy.data.cameras.new("Brachiation Preview Camera")
-        created_ids.append((bpy.data.cameras, cam_data))
-        cam_data.type = 'ORTHO'
-        cam_data.ortho_scale = max(width, height * aspect)
-        cam_data.clip_start = 0.1
-        cam_data.clip_end = 100.0
-        cam = bpy.data.objects.new("Brachiation Preview Camera", cam_data)
-        created_ids.append((bpy.data.objects, cam))
-        cam.location = ((x0 + x1) / 2.0, -20.0, (z0 + z1) / 2.0)
-        cam.rotation_euler = (math.pi / 2.0, 0.0, 0.0)
-        coll.objects.link(cam)
-        scene.camera = cam
-
-        world = bpy.data.worlds.new("Brachiation Preview World")
-        created_ids.append((bpy.data.worlds, world))
-        world.color = BACKGROUND_RGB
-        scene.world = world
-
-        render.engine = 'BLENDER_WORKBENCH'
-        scene.view_settings.view_transform = 'Standard'  # true colours, white background
-        scene.view_settings.look = 'None'
-        shading = scene.display.shading
-        saved_shading = (shading.light, shading.color_type, shading.show_shadows,
-                         shading.show_object_outline)
-        shading.light = 'STUDIO'
-        shading.color_type = 'OBJECT'
-        shading.show_shadows = False
-        shading.show_object_outline = True
-        render.resolution_x = RESOLUTION_X
-        render.resolution_y = int(round(RESOLUTION_X / aspect))
-        render.resolution_percentage = 100
-        render.film_transparent = False
-        render.image_settings.file_format = 'PNG'
-        render.filepath = filepath
-        try:
-            bpy.ops.render.render(write_still=True)
-        except RuntimeError as err:
-            raise BrachiationError(f"preview render failed: {str(err).strip()}") from None
-        finally:
-            (shading.light, shading.color_type, shading.show_shadows,
-             shading.show_object_outline) = saved_shading
+                part.hide_render = True
+            _add_paths_and_holders(traj, mirror, coll, created)
+            aspect = _add_camera_and_world(scene, traj, mirror, coll, created)
+            _render_still(scene, filepath, aspect)
         return frames
     finally:
         for name, value in hidden.items():
             obj = bpy.data.objects.get(name)
             if obj is not None:
                 obj.hide_render = value
-        render.engine = saved["engine"]
-        render.filepath = saved["filepath"]
-        render.resolution_x = saved["res_x"]
-        render.resolution_y = saved["res_y"]
-        render.resolution_percentage = saved["res_pct"]
-        render.image_settings.file_format = saved["file_format"]
-        render.film_transparent = saved["film_transparent"]
-        scene.camera = saved["camera"]
-        scene.world = saved["world"]
-        scene.view_settings.view_transform = saved["view_transform"]
-        scene.view_settings.look = saved["look"]
-        for data, block in reversed(created_ids):
-            try:
-                data.remove(block)
-            except ReferenceError:
-                pass
-        bpy.data.collections.remove(coll)
-        scene.frame_set(saved["frame"])
+        _remove_created(created, coll)
+        scene.frame_set(saved.frame)

@@ -19,6 +19,8 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence
 
 import numpy as np
 
+from .outputs import held_signals
+
 REPORT_VERSION = 1
 
 #: Per-frame series, name in the report -> (trajectory attribute, scale).
@@ -184,7 +186,8 @@ def write_json_atomic(path: str, data: Dict[str, Any]) -> None:
     """Write ``data`` as JSON to ``path`` through a temporary file in the same folder."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".report-", suffix=".json.tmp", dir=folder)
+    with held_signals():  # (SIGINT between creating the file and the try would leave it)
+        fd, tmp = tempfile.mkstemp(prefix=".report-", suffix=".json.tmp", dir=folder)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as handle:
             json.dump(data, handle, indent=1, allow_nan=False)
