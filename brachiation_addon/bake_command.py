@@ -29,7 +29,7 @@ from .command import COMMAND, CommandParser, UsageError, abs_path, check_interru
 from .errors import BrachiationError
 from .midlevel_bake import replay_deviation, torque_keys_section
 from .outputs import OutputSet, check_distinct, check_output
-from .refine import apply_refine, load_refine
+from .refine import apply_refine, check_edit_sizes, load_refine
 from .report import _clean, build_report, frame_sample_indices, write_json_atomic
 from .rig import find_rig, is_rig
 from .spec import build_scene, load_spec
@@ -333,6 +333,8 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     spec = load_spec(paths.spec, args.controller, controller_names()) if paths.spec else None
     edits = load_refine(paths.refine) if paths.refine is not None else None
     scene, rig, controller = open_scene(args, paths, spec)
+    if edits:  # edits beyond the torque limit's order of magnitude: refused before the bake
+        check_edit_sizes(edits, rig.brachiation.primate.torque_limit_nm)
     t_built = time.perf_counter()
     result, extra = run_bake(scene, rig, controller, args, edits, log)
     warnings = bake_warnings(rig, result)

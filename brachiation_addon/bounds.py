@@ -75,7 +75,7 @@ def run_size_problem(frame_start: float, frame_end: float, fps: float,
     (the bound and the estimate), or None."""
     samples = frame_end - frame_start + 1
     if samples > MAX_SAMPLES:
-        return (f"{samples:,.0f} frames to key (frames {frame_start:g}..{frame_end:g}) is beyond "
+        return (f"{samples:,.0f} frames to key (frames {frame_start:.0f}..{frame_end:.0f}) is beyond "
                 f"the bound of {MAX_SAMPLES:,} samples per bake; use a shorter frame range")
     duration_s = (frame_end - frame_start) / fps
     steps = math.ceil(duration_s / timestep_s) if timestep_s > 0 else math.inf

@@ -149,20 +149,34 @@ def apply_refine(rig, edits: List[Dict[str, Any]], frame_start: int, fps: float)
     return done
 
 
+def check_edit_sizes(edits: List[Dict[str, Any]], torque_limit_nm: float) -> None:
+    """RefineError naming the first edit whose ``set_nm`` / ``add_nm`` is beyond
+    :data:`TORQUE_LIMIT_FACTOR` times ``torque_limit_nm``: checked before the bake runs (the
+    keys' new values are checked again when the edits apply)."""
+    bound_nm = TORQUE_LIMIT_FACTOR * float(torque_limit_nm)
+    for i, edit in enumerate(edits):
+        op = "set_nm" if "set_nm" in edit else "add_nm"
+        if not abs(edit[op]) <= bound_nm:
+            raise RefineError(
+                f"refine.edits[{i}].{op}: {edit[op]:g} N m is beyond {TORQUE_LIMIT_FACTOR:g} x the "
+                f"torque limit ({bound_nm:g} N m; the physics clips the torque to "
+                f"{float(torque_limit_nm):g} N m)")
+
+
 def _check_magnitudes(rig, plan) -> None:
     """RefineError naming the first edit whose value, or whose key's new value, is beyond
     :data:`TORQUE_LIMIT_FACTOR` times the rig's torque limit (the edits applied in order)."""
     limit_nm = float(rig.brachiation.primate.torque_limit_nm)
+    check_edit_sizes([edit for edit, _fc, _k in plan], limit_nm)
     bound_nm = TORQUE_LIMIT_FACTOR * limit_nm
     values = {}
     for i, (edit, fc, k) in enumerate(plan):
         op = "set_nm" if "set_nm" in edit else "add_nm"
         before = values.get((edit["hand"], k), float(fc.keyframe_points[k].co[1]))
         after = edit["set_nm"] if op == "set_nm" else before + edit["add_nm"]
-        for what, value in ((op, edit[op]), ("the key's new value", after)):
-            if not abs(value) <= bound_nm:
-                raise RefineError(
-                    f"refine.edits[{i}].{op}: {what} {value:g} N m is beyond {TORQUE_LIMIT_FACTOR:g} x "
-                    f"the torque limit ({bound_nm:g} N m; the physics clips the torque to "
-                    f"{limit_nm:g} N m)")
+        if not abs(after) <= bound_nm:
+            raise RefineError(
+                f"refine.edits[{i}].{op}: the key's new value {after:g} N m is beyond "
+                f"{TORQUE_LIMIT_FACTOR:g} x the torque limit ({bound_nm:g} N m; the physics clips "
+                f"the torque to {limit_nm:g} N m)")
         values[(edit["hand"], k)] = after
