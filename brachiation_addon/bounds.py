@@ -29,12 +29,13 @@ FLOAT32_MAX = 3.4028234663852886e38
 #: The smallest normal float32: a non-zero value below it is stored as 0 or loses its digits.
 FLOAT32_TINY = 1.1754943508222875e-38
 
-#: Physics steps per bake: 2,000,000 is 4,000 s of motion at the default 2 ms step; the
-#: closed-loop simulator runs about 21,600 steps/s (README, Performance), so about 1.5 min of
-#: physics, and a few hundred MB of per-step arrays for the mid level.
+#: Physics steps per bake: 2,000,000 is 4,000 s of motion at the default 2 ms step; at the
+#: closed-loop simulator's 21,600 steps/s (README, Performance) about 1.5 min of physics.
+#: (Issue 14: a 1e-9 s timestep asked for 1e10 steps and died allocating 30 GB.)
 MAX_PHYSICS_STEPS = 2_000_000
-#: Keyed frames (samples) per bake: 100,000 frames are 69 min at 24 fps; each frame is about 30
-#: F-curve keys and one REPORT.json row of about 40 numbers.
+#: Keyed frames (samples) per bake: 100,000 frames are 69 min at 24 fps, each frame a key on
+#: every baked channel and a row of REPORT.json's frames.  (Issue 14: 1,048,574 frames had
+#: grown to 1.9 GB after 90 s.)
 MAX_SAMPLES = 100_000
 
 #: Upper bounds of the high-level optimiser's sizes (spec.controller and the sidebar).
