@@ -25,8 +25,8 @@ Measures (:func:`measure`), over the swing: from the start to the grasp of the t
 whole clip when it is never grasped), from a re-run of the row's physics sampled at every step
 (the bake's REPORT.json samples once per frame; the physics is the same, only the sampling
 differs): E_K (max kinetic energy, J), E_P (max, J, relative to the holder) and the centre of
-mass's greatest height relative to the holder (m; the paper's E_p column read as a height,
-../shared/notes/anchors.md: an inference), smallest D_gt, grasp success, palm speed and kinetic
+mass's greatest height relative to the holder (m; the paper's E_p column read as a height:
+an inference from the numbers' ranges), smallest D_gt, grasp success, palm speed and kinetic
 energy lost at the grasp, time of the grasp, peak shoulder speed, peak torque, actuator work,
 and the posture at the grasp (trunk angle from the vertical gamma, shoulder angles).
 
@@ -39,12 +39,19 @@ import os
 import time
 from typing import Dict, List, Optional, Sequence
 
+import bpy
 import numpy as np
 
+from ..physics.simulator import Simulator
+from .bake import CONTROLLERS
 from .bake_command import bake, default_args
 from .command import UsageError, abs_path
 from .errors import BrachiationError, read_json_file
 from .outputs import check_distinct
+from .problem import read_problem
+from .refine import load_refine
+from .report import write_json_atomic
+from .rig import find_rig
 
 #: Table 2's rows, in the paper's order.
 ROWS = ("FS", "L", "M", "H", "H-L", "M-L")
@@ -146,9 +153,6 @@ def dense_run(scene, rig, controller: str, frame_end: Optional[int] = None):
     """Re-run the physics of ``rig``'s last bake sampled at every physics step: the same
     controller factory (:data:`.bake.CONTROLLERS`) and inputs as :func:`.bake.simulate_run`,
     only the output sampling differs."""
-    from ..physics.simulator import Simulator
-    from .bake import CONTROLLERS
-    from .problem import read_problem
     problem = read_problem(scene, rig)
     if frame_end is not None and problem.frame_start < frame_end < problem.frame_end:
         problem = problem._replace(frame_end=int(frame_end))
@@ -258,7 +262,6 @@ def table_markdown(table: Dict[str, object]) -> str:
 def _write_high_spec(spec_path: str, path: str, controller: str) -> None:
     """``path``: the spec at ``spec_path`` with the controller section ``{"type": controller,
     **H_SETTINGS}`` (the scene itself unchanged)."""
-    from .report import write_json_atomic
     data = read_json_file(spec_path, "spec")
     if not isinstance(data, dict):
         raise BrachiationError(f"spec: {spec_path}: expected an object")
@@ -282,9 +285,6 @@ def _row_paths(name: str, out_dir: str) -> Dict[str, str]:
 def run_row(name: str, spec_path: str, out_dir: str, refine_path: Optional[str], cache: Dict,
             log=print) -> Dict[str, object]:
     """Bake one row (files in ``out_dir``) and measure it; returns the row's table entry."""
-    import bpy
-    from .refine import load_refine
-    from .rig import find_rig
     controller = ROW_CONTROLLER[name]
     paths = _row_paths(name, out_dir)
     edits = load_refine(refine_path) if refine_path else None
@@ -343,7 +343,6 @@ def parse_rows(text: Optional[str]) -> List[str]:
 
 def run_experiment(args, log=print) -> Dict[str, object]:
     """The ``experiment`` action: every requested row, then table2.json / table2.md."""
-    from .report import write_json_atomic
     t0 = time.perf_counter()
     spec_path = abs_path(args.spec)
     if not spec_path or not os.path.isfile(spec_path):

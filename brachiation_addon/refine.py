@@ -23,6 +23,7 @@ from typing import Any, Dict, List
 from .bounds import FLOAT32_MAX, float32_problem, int32_problem
 from .errors import BrachiationError, read_json_file
 from .fcurve_io import read_keys
+from .torque import torque_fcurve
 
 _EDIT_FIELDS = ("hand", "key", "time_s", "set_nm", "add_nm")
 
@@ -110,7 +111,6 @@ def apply_refine(rig, edits: List[Dict[str, Any]], frame_start: int, fps: float)
     """Apply ``edits`` to ``rig``'s torque F-curves; return what was done, per edit: hand, key,
     time_s, before_nm, after_nm.  Raises RefineError (naming the edit) for a missing key; the
     curves are then unchanged."""
-    from .torque import torque_fcurve
     plan = []
     for i, edit in enumerate(edits):
         path = f"refine.edits[{i}]"

@@ -21,10 +21,12 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
 from ..physics.midlevel import MidLevelParams
+from ..physics.optimise import OptimiserConfig
 from .bounds import (FLOAT32_MAX, float32_problem, frame_problem, int32_problem,
                      optimiser_size_problem, run_size_problem)
 from .errors import BrachiationError, read_json_file
 from .highlevel_bake import BAKE_FIELDS as HIGH_BAKE_FIELDS, CONFIG_FIELDS as HIGH_CONFIG_FIELDS
+from .highlevel_bake import WARM_STARTS
 
 
 class SpecError(BrachiationError):
@@ -394,8 +396,6 @@ def _parse_mid(value: Any, params: PrimateParams) -> Dict[str, Any]:
 def _parse_high(value: Any) -> Dict[str, Any]:
     """The high-level settings of ``spec.controller``, each checked on its own (the error names
     its field): seed, warm_start, threads, max_grasps and the OptimiserConfig fields."""
-    from ..physics.optimise import OptimiserConfig
-    from .highlevel_bake import WARM_STARTS
     if not isinstance(value, dict):
         return {}
     defaults = {f: OptimiserConfig.__dataclass_fields__[f].default for f in HIGH_CONFIG_FIELDS}
