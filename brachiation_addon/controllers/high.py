@@ -14,6 +14,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from ...physics.optimise import OptimiserConfig
+from ..bounds import OPTIMISER_MAX
 from ..highlevel_bake import CONFIG_FIELDS, WARM_START_ITEMS, HighLevelRun, read_high_settings
 from ..midlevel_bake import torque_keys_section
 from ..torque import sample_torque, torque_fcurve
@@ -27,7 +28,7 @@ def _settings_group():
                             description="The optimiser's random seed: the same seed gives the same curves"),
         "warm_start": EnumProperty(name="Warm Start", items=WARM_START_ITEMS, default='PREVIOUS',
                                    description="The torque curve the search starts from"),
-        "threads": IntProperty(name="Threads", default=2, min=0, soft_max=64,
+        "threads": IntProperty(name="Threads", default=2, min=0, max=OPTIMISER_MAX["threads"],
                                description="Threads for the candidate rollouts (0 = every core)"),
         "max_grasps": IntProperty(name="Grasps", default=0, min=0,
                                   description="Stop after this many grasps (0 = every holder of "
@@ -37,9 +38,11 @@ def _settings_group():
                                        description="Wall-time budget of the whole optimisation; "
                                        "when exceeded it stops and bakes what it found"),
         "keys_per_state": IntProperty(name="Keys per State", default=d["keys_per_state"], min=1,
-                                      soft_max=8, description="Torque keys per shoulder in each "
+                                      soft_max=8, max=OPTIMISER_MAX["keys_per_state"],
+                                      description="Torque keys per shoulder in each "
                                       "swing state's interval (the search variables)"),
         "population": IntProperty(name="Population", default=d["population"], min=4, soft_max=64,
+                                  max=OPTIMISER_MAX["population"],
                                   description="Candidate curves per generation (CMA-ES)"),
         "max_generations": IntProperty(name="Generations per State", default=d["max_generations"],
                                        min=1, soft_max=200,
