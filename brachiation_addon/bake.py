@@ -42,7 +42,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Mapping, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Tuple
 
 import bpy
 import numpy as np
@@ -71,22 +71,6 @@ OUTPUT_GROUP = "Brachiation Outputs"
 OUT_PATH = "brachiation.out."
 
 
-class _Factories(Mapping):
-    """name -> ``make_source`` of every registered controller (a live view of the registry)."""
-
-    def __getitem__(self, name):
-        return controllers.get(name).make_source
-
-    def __iter__(self):
-        return iter(controllers.names())
-
-    def __len__(self):
-        return len(controllers.names())
-
-
-#: Compatibility names for the command line and the experiment (the registry is controllers/).
-CONTROLLERS = _Factories()
-COMBINATIONS = controllers.COMBINATIONS
 
 
 @dataclass

@@ -22,8 +22,8 @@ import bpy
 import numpy as np
 
 from . import preview
-from .bake import (COMBINATIONS, CONTROLLERS, first_edited_frame, simulate_and_bake,
-                   simulate_and_bake_combination)
+from . import controllers
+from .bake import first_edited_frame, simulate_and_bake, simulate_and_bake_combination
 from .bake_warnings import bake_warnings
 from .command import COMMAND, CommandParser, UsageError, abs_path, check_interrupted
 from .errors import BrachiationError
@@ -36,9 +36,15 @@ from .spec import build_scene, load_spec
 
 
 def controller_names() -> List[str]:
-    """Controllers the bake knows (``bake.CONTROLLERS``, the one registry) and their
-    combinations (``bake.COMBINATIONS``: mid-low, high-low)."""
-    return list(CONTROLLERS) + list(COMBINATIONS)
+    """Controllers the bake knows (the registry, :mod:`.controllers`) and their combinations
+    (``controllers.COMBINATIONS``: mid-low, high-low)."""
+    return controllers.choices()
+
+
+def _report_sections(rig, result) -> Dict[str, object]:
+    """The controller's own REPORT.json sections (``Controller.report``), if it has any."""
+    report = controllers.get(result.controller).report
+    return report(rig, result) if report is not None else {}
 
 
 def _frame_or_auto(text: str):
@@ -212,8 +218,9 @@ def run_bake(scene, rig, controller: str, args: argparse.Namespace, edits, log
              ) -> Tuple[object, Dict[str, object]]:
     """Simulate and bake; (the final BakeResult, the extra report sections)."""
     extra: Dict[str, object] = {}
-    progress = _HighProgress() if controller in ("high", "high-low") else None
-    if controller in COMBINATIONS:
+    background = any(controllers.get(c).background for c in controllers.stages(controller))
+    progress = _HighProgress() if background else None
+    if controller in controllers.COMBINATIONS:
         result = _bake_combination(scene, rig, controller, edits, extra, progress,
                                    resume_frame=args.from_frame)
         return result, extra
@@ -226,10 +233,7 @@ def run_bake(scene, rig, controller: str, args: argparse.Namespace, edits, log
         log(f"{COMMAND}: re-simulating from frame {resume}, the key before the first edit")
     result = simulate_and_bake(scene, rig, controller=controller, progress=progress,
                                resume_frame=resume)
-    if result.mid is not None:
-        extra.update(_mid_sections(rig, result))
-    if result.high is not None:
-        extra.update(_high_sections(rig, result))
+    extra.update(_report_sections(rig, result))
     return result, extra
 
 
@@ -269,7 +273,7 @@ def write_outputs(scene, rig, result, extra, controller: str, args: argparse.Nam
                     **({"refine": paths.refine} if paths.refine else {})},
             first_frame=result.summary.get("resumed_from_frame"))
         report["summary"]["warnings"] = list(warnings)
-        _add_mid_sections(report, result, extra)
+        _add_sections(report, result, extra)
         write_json_atomic(outputs.add(paths.report, ".json", "--report"), report)
         outputs.commit()
     return report
@@ -344,42 +348,14 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     return report
 
 
-# -- mid-level and M-L (issue 4) -----------------------------------------------------------------
-def _mid_sections(rig, result) -> Dict[str, object]:
-    """Report sections of a mid-level bake: ``midlevel`` (how the traverse went and stopped, the
-    torque keys' count and fit) and ``torque_keys`` (the baked keys, as REFINE.json indexes them)."""
-    mid, s, p = result.mid, result.summary, result.problem
-    st = mid.stats
-    return {
-        "midlevel": {
-            "all_holders_reached": bool(st.get("success")),
-            "holders_reached": list(st.get("holders_reached", [])),
-            "stop_reason": mid.stop_reason, "frame_end": int(s["frame_end"]),
-            "clip_frame_end": int(p.frame_end),
-            "torque_tolerance_nm": mid.torque_tolerance_nm,
-            "torque_fit_error_nm": mid.fit_error_nm(),
-            "torque_keys": {h: len(c) for h, c in mid.curves.items()},
-            "physics_steps": int(mid.step_times_s.size),
-            "frames": int(len(result.frames)),
-            "per_holder": st.get("per_holder", []),
-            "forward_swings_first": st.get("forward_swings_first"),
-            "forward_swings_later": st.get("forward_swings_later", []),
-            "peak_joint_speed_rad_s": st.get("peak_joint_speed_rad_s"),
-            "mid_level_params": mid.mid.as_dict(),
-            "_substates": list(mid.sample_labels),
-        },
-        "torque_keys": torque_keys_section(rig, p.frame_start, p.fps),
-    }
-
-
+# -- combinations (M-L, H-L) ------------------------------------------------------------------
 def _bake_combination(scene, rig, name, edits, extra, progress=None, resume_frame=None):
     """mid-low (high-low): bake mid (high), apply the refinement edits, re-simulate low; fill
     ``extra``."""
     applied: List[Dict[str, object]] = []
 
     def between(rig_, first):
-        extra.update(_high_sections(rig_, first) if first.high is not None
-                     else _mid_sections(rig_, first))
+        extra.update(_report_sections(rig_, first))
         if edits:
             applied.extend(apply_refine(rig_, edits, first.problem.frame_start, first.problem.fps))
 
@@ -394,12 +370,12 @@ def _bake_combination(scene, rig, name, edits, extra, progress=None, resume_fram
     return second
 
 
-def _add_mid_sections(report, result, extra) -> None:
-    """Merge the mid-level sections into ``report``; per-frame states with the SFD sub-states
-    as ``frames.substate`` (the mid-level bake's, on the frames it baked)."""
+def _add_sections(report, result, extra) -> None:
+    """Merge the controller's sections into ``report``; after a mid-level bake, per-frame
+    states with the SFD sub-states as ``frames.substate`` (on the frames it baked)."""
     if not extra:
         return
-    if "high" in extra:
+    if "midlevel" not in extra:
         report.update(_clean(extra))
         return
     mid = dict(extra["midlevel"])
@@ -433,13 +409,3 @@ class _HighProgress:
         stream = self.stream or sys.stderr
         print(f"{COMMAND}: high-level: {state} generation {generation + 1}: best objective "
               f"{best:.6g} ({now - self.t0:.1f} s)", file=stream, flush=True)
-
-
-def _high_sections(rig, result) -> Dict[str, object]:
-    """Report sections of a high-level bake: ``high`` (OptimiseResult.report(): grasps, objective
-    history per state, wall time, evaluations, constraints, keys; plus the bake's warm start,
-    config, stop reason, frame_end) and ``torque_keys`` (as REFINE.json indexes them)."""
-    p, s = result.problem, result.summary
-    high = result.high.report_section()
-    high.update(frame_end=int(s["frame_end"]), clip_frame_end=int(p.frame_end))
-    return {"high": high, "torque_keys": torque_keys_section(rig, p.frame_start, p.fps)}

@@ -43,7 +43,7 @@ import bpy
 import numpy as np
 
 from ..physics.simulator import Simulator
-from .bake import CONTROLLERS
+from . import controllers
 from .bake_command import bake, default_args
 from .command import UsageError, abs_path
 from .errors import BrachiationError, read_json_file
@@ -151,7 +151,7 @@ def measure(traj) -> Dict[str, object]:
 
 def dense_run(scene, rig, controller: str, frame_end: Optional[int] = None):
     """Re-run the physics of ``rig``'s last bake sampled at every physics step: the same
-    controller factory (:data:`.bake.CONTROLLERS`) and inputs as :func:`.bake.simulate_run`,
+    controller (:mod:`.controllers`) and inputs as :func:`.bake.simulate_run`,
     only the output sampling differs."""
     problem = read_problem(scene, rig)
     if frame_end is not None and problem.frame_start < frame_end < problem.frame_end:
@@ -159,7 +159,7 @@ def dense_run(scene, rig, controller: str, frame_end: Optional[int] = None):
     duration_s = (problem.frame_end - problem.frame_start) / problem.fps
     dt = problem.settings.timestep_s
     step_times_s = np.arange(int(round(duration_s / dt)) + 1) * dt
-    torque = CONTROLLERS[controller](scene, rig, problem, step_times_s)
+    torque = controllers.get(controller).make_source(scene, rig, problem, step_times_s)
     if hasattr(torque, "run_bake"):
         return torque.run_bake(problem, duration_s, dt)
     return Simulator(problem.params, problem.holders, problem.settings, problem.start).run(

@@ -1,6 +1,6 @@
 """The mid-level bake (paper section 4.2) and its torque curves for the M-L combination.
 
-:class:`MidLevelRun` is what ``bake.CONTROLLERS["mid"]`` returns: it runs
+:class:`MidLevelRun` is the ``mid`` controller's source (``controllers/mid.py``): it runs
 :func:`physics.traverse.run_traverse` over the scene's holders from the rig's start state and
 keeps, besides the trajectory, the controller's torque at EVERY physics step, its state labels
 and the traverse statistics.

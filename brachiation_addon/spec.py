@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import json
 import math
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
 from ..physics.midlevel import MidLevelParams
 from ..physics.optimise import OptimiserConfig
+from . import controllers as registry
 from .bounds import (FLOAT32_MAX, float32_problem, frame_problem, int32_problem,
                      optimiser_size_problem, run_size_problem)
 from .errors import BrachiationError, read_json_file
@@ -34,7 +36,7 @@ class SpecError(BrachiationError):
 
 
 # Extra fields each controller accepts in ``spec.controller`` (besides "type").  The controller
-# names themselves come from ``bake.CONTROLLERS`` (passed in as ``controllers``); a later
+# names themselves come from the registry (:mod:`.controllers`, passed in as ``controllers``); a later
 # controller (mid, mid-low, high, high-low) adds its fields here and a branch in
 # ``_parse_controller`` if it needs settings from the spec.
 #: The mid-level bake's own settings (not MidLevelParams): the torque keys' tolerance and the
@@ -52,7 +54,17 @@ CONTROLLER_FIELDS: Dict[str, Tuple[str, ...]] = {
     "high": HIGH_FIELDS,
     "high-low": HIGH_FIELDS,
 }
-DEFAULT_CONTROLLERS = tuple(CONTROLLER_FIELDS)
+def _settings_fields(name: str) -> Tuple[dataclasses.Field, ...]:
+    """The settings fields of a registered controller without a parser of its own here (its
+    ``Controller.settings`` dataclasses): a controller added to the registry is configured from
+    ``spec.controller`` by its settings' names, as the sidebar shows them."""
+    if name in CONTROLLER_FIELDS or name not in registry.names():
+        return ()
+    return tuple(f for dc in registry.get(name).settings for f in dataclasses.fields(dc))
+
+
+def _controller_fields(name: str) -> Tuple[str, ...]:
+    return CONTROLLER_FIELDS.get(name, ()) + tuple(f.name for f in _settings_fields(name))
 TORQUE_INTERPOLATIONS = ("BEZIER", "LINEAR", "CONSTANT")
 #: Torque keys are stored as float32 F-curve keys; anything this large is a typo.
 MAX_TORQUE_KEY_NM = 1e6
@@ -94,6 +106,8 @@ class Spec:
     mid: Dict[str, Any] = field(default_factory=dict)
     #: high / high-low: the high-level bake's settings (HIGH_BAKE_FIELDS, HIGH_CONFIG_FIELDS)
     high: Dict[str, Any] = field(default_factory=dict)
+    #: another registered controller: its settings (its dataclasses' fields), by name (validated)
+    controller_settings: Dict[str, Any] = field(default_factory=dict)
     #: +1.0 for holders listed along +x, -1.0 along -x (the rig is built turned round);
     #: ``holders`` is in the physics frame, x mirrored for -1 (world x = direction * x)
     direction: float = 1.0
@@ -168,6 +182,10 @@ def _like(path: str, value: Any, default: Any) -> Any:
         return value
     if isinstance(default, int):
         return _integer(path, value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise SpecError(f"{path}: expected a string, got {_show(value)}")
+        return value
     return _number(path, value)
 
 
@@ -344,8 +362,8 @@ def _parse_controller(value: Any, override: Optional[str], controllers: Sequence
             raise SpecError(f"--controller: expected one of {', '.join(controllers)}, "
                             f"got {_show(override)}")
         kind = override
-    known = ("type",) + CONTROLLER_FIELDS.get(declared, ()) + (
-        CONTROLLER_FIELDS.get(kind, ()) if kind != declared else ())
+    known = ("type",) + _controller_fields(declared) + (
+        _controller_fields(kind) if kind != declared else ())
     _object("spec.controller", value, known)
     if kind in ("high", "high-low"):
         if "torque_keys" not in value:
@@ -433,13 +451,35 @@ def _parse_high(value: Any) -> Dict[str, Any]:
     return clean
 
 
+def _parse_settings(kind: str, value: Any) -> Dict[str, Any]:
+    """A registered controller's settings from ``spec.controller`` (:func:`_settings_fields`),
+    each checked as its field's type and by its dataclass (the error names the field)."""
+    clean: Dict[str, Any] = {}
+    if not isinstance(value, dict):
+        return clean
+    for f in _settings_fields(kind):
+        if f.name not in value:
+            continue
+        path = f"spec.controller.{f.name}"
+        clean[f.name] = _like(path, value[f.name], f.default)
+    for dc in registry.get(kind).settings:
+        names = {f.name for f in dataclasses.fields(dc)}
+        try:
+            dc(**{k: v for k, v in clean.items() if k in names})
+        except (TypeError, ValueError) as error:
+            raise SpecError(f"spec.controller: {error}") from None
+    return clean
+
+
 def parse_spec(data: Any, controller: Optional[str] = None,
-               controllers: Sequence[str] = DEFAULT_CONTROLLERS) -> Spec:
+               controllers: Optional[Sequence[str]] = None) -> Spec:
     """Validate a decoded SPEC.json object.
 
     ``controller`` (the ``--controller`` option) overrides ``spec.controller.type``;
-    ``controllers`` lists the controller names the bake knows (``bake.CONTROLLERS``).
+    ``controllers`` lists the controller names the bake knows (default: the registry's
+    :func:`.controllers.choices`).
     """
+    controllers = registry.choices() if controllers is None else controllers
     top = _object("spec", data, _TOP_FIELDS)
     description = top.get("description", "")
     if not isinstance(description, str):
@@ -465,14 +505,15 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
     mid = _parse_mid(top.get("controller", {}), params) if kind in ("mid", "mid-low") else {}
     high = _parse_high(top.get("controller", {})) if kind in ("high", "high-low") else {}
+    others = _parse_settings(kind, top.get("controller", {}))
     return Spec(primate=params, holders=holders, start=start, settings=settings,
                 controller=kind, torque=torque, fps=fps, frame_start=frame_start,
                 frame_end=frame_end, description=description, raw=dict(top), mid=mid,
-                high=high, direction=direction)
+                high=high, controller_settings=others, direction=direction)
 
 
 def load_spec(path: str, controller: Optional[str] = None,
-              controllers: Sequence[str] = DEFAULT_CONTROLLERS) -> Spec:
+              controllers: Optional[Sequence[str]] = None) -> Spec:
     """Read and validate SPEC.json at ``path``."""
     return parse_spec(read_json_file(path, "spec", SpecError), controller, controllers)
 
@@ -529,6 +570,10 @@ def build_scene(scene, spec: Spec):
         s.controller = 'high'
         for name, value in spec.high.items():
             setattr(s.high, name, value.upper() if name == "warm_start" else value)
+    if spec.controller_settings:
+        group = getattr(s, spec.controller)
+        for name, value in spec.controller_settings.items():
+            setattr(group, name, value)
     if spec.torque is not None:
         for key_hand, keys in spec.torque.keys_s_nm.items():
             if not keys:

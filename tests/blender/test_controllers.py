@@ -1,6 +1,7 @@
 """The controller registry: a throw-away controller, registered from outside the extension,
 appears everywhere the four built-in ones do (the sidebar enum and its settings, the bake, the
 Results panel, the command line's choices) and goes away when unregistered."""
+import json
 from dataclasses import dataclass
 
 import bpy
@@ -81,6 +82,28 @@ def test_throwaway_controller_everywhere(mods, grasp_scene, constant_controller,
     # resumable: re-simulating from a frame of its bake works
     again = mods.bake.simulate_and_bake(scene, rig, "constant", resume_frame=20)
     assert again.summary["resumed_from_frame"] == 20
+
+
+def test_throwaway_controller_from_the_spec_and_the_command_line(mods, constant_controller, run_cli,
+                                                              write_json, tmp_path):
+    """SPEC.json configures it by its settings' names; the command line bakes it and REPORT.json
+    carries its own section; a bad setting is named."""
+    spec = {"holders": [[0.0, 0.0], [0.9, 0.0]], "fps": 24, "frame_start": 1, "frame_end": 13,
+            "start": {"holding_arm_angle_deg": -40},
+            "controller": {"type": "constant", "torque_L_nm": 2.0}}
+    parsed = mods.spec.parse_spec(spec)
+    assert parsed.controller == "constant" and parsed.controller_settings == {"torque_L_nm": 2.0}
+    with pytest.raises(mods.spec.SpecError, match="spec.controller.torque_R_nm: expected a number"):
+        mods.spec.parse_spec({**spec, "controller": {"type": "constant", "torque_R_nm": "x"}})
+    with pytest.raises(mods.spec.SpecError, match="gain"):
+        mods.spec.parse_spec({**spec, "controller": {"type": "constant", "gain": 1}})
+    out, report = tmp_path / "c.blend", tmp_path / "c.json"
+    rc, stdout, stderr = run_cli("bake", "--spec", write_json("c_spec.json", spec),
+                                 "--out", out, "--report", report)
+    assert rc == 0, stderr
+    data = json.loads(report.read_text())
+    assert data["constant"] == {"torques_nm": [2.0, -0.25]}
+    assert all(abs(t - 2.0) < 1e-9 for t in data["frames"]["torque_L_nm"])
 
 
 def test_unregistered_controller_is_gone(mods, grasp_scene, constant_controller):
