@@ -9,14 +9,30 @@ repository whose folder holds this source tree as ``brachiation``, enables the e
 extension registered, with the same arguments.  ``make setup`` (tools/dev_link.py) provides the
 ``brachiation`` link in the venv.
 """
-import atexit
-import importlib
-import os
-import shutil
 import signal
 import sys
-import tempfile
-from typing import NoReturn
+
+_PENDING_SIGNALS = []
+
+
+def _hold_signal(signum, _frame) -> None:
+    """While the interpreter, bpy and the extension load, SIGINT / SIGTERM are only recorded (an
+    exception inside ``import bpy`` can leave Blender half set up and crash on exit); the
+    command handler (cli.handle) installs its own afterwards."""
+    _PENDING_SIGNALS.append(signum)
+
+
+# First of all, before the other imports: the window in which a signal still has Python's
+# default effect is only the interpreter's own start-up.
+for _signum in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(_signum, _hold_signal)
+
+import atexit  # noqa: E402  (after the signal handlers, on purpose)
+import importlib  # noqa: E402
+import os  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+from typing import NoReturn  # noqa: E402
 
 REPO_MODULE = "dev"
 EXTENSION_ID = "brachiation"
@@ -43,19 +59,7 @@ def _extension_parent(source_dir: str) -> str:
     return parent
 
 
-_PENDING_SIGNALS = []
-
-
-def _hold_signal(signum, _frame) -> None:
-    """While bpy loads and the extension is enabled, SIGINT / SIGTERM are only recorded (an
-    exception inside ``import bpy`` can leave Blender half set up and crash on exit); the
-    command handler (cli.handle) installs its own afterwards."""
-    _PENDING_SIGNALS.append(signum)
-
-
 def main(argv) -> int:
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, _hold_signal)
     if "bpy" in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
         # Too late to isolate this process: start a clean one.
         env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="brachiation_user_"))

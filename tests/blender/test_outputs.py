@@ -216,6 +216,20 @@ def _command(tmp_path, argv):
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _wait_until_caught(pid, signum, timeout_s=30.0):
+    """Wait until process ``pid`` has a handler for ``signum`` (Linux: SigCgt in /proc)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/status") as handle:
+                caught = next(int(line.split()[1], 16) for line in handle if line.startswith("SigCgt:"))
+        except (OSError, StopIteration):
+            return
+        if caught >> (int(signum) - 1) & 1:
+            return
+        time.sleep(0.005)
+
+
 def _hidden(folder):
     return [n for n in os.listdir(folder) if n.startswith(".")]
 
@@ -236,6 +250,9 @@ def test_interrupt_leaves_old_outputs_and_no_temporary_file(tmp_path, short_spec
                                "--report", old["report"], "--render", old["render"]])
     try:
         if when == "start":
+            # in the first half second after the command's handlers are in (before them only
+            # the interpreter's own start-up runs: a loaded machine can take longer than that)
+            _wait_until_caught(proc.pid, signum)
             time.sleep(0.3)
         else:
             deadline = time.monotonic() + 60
