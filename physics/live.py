@@ -1,0 +1,198 @@
+"""A per-frame cache of an open-loop run that is, frame for frame, the run a bake makes.
+
+The Live mode (brachiation_addon/live.py) poses the rig from simulator states cached per frame.
+For the live pose to equal a bake's (``Simulator.run`` over the whole clip with a
+``SampledTorque`` sampled on the step grid, ``sample_dt_s = 1 / fps``) to the last bit, the
+cache steps the SAME arithmetic: ``Simulator.run`` feeds open-loop torques to MuJoCo's
+``rollout`` in chunks of ``simulator._ROLLOUT_CHUNK`` steps, each chunk starting with a zero
+constraint-solver warm start, and a grasp ends a chunk (the next one starts right after it).
+The warm start changes the solver's answer within its tolerance and the swing amplifies that
+(chunk boundaries 237 steps apart instead of 250 leave the 10 s clip 1e-6 m off; measured
+while writing this module).  So :class:`LiveRun` runs one chunk at a time, from a checkpoint
+(the simulator's ``save_state``) at every chunk boundary of the bake's run, and records the
+frames inside each chunk: then the states are the bake's exactly (tests/physics/test_live.py).
+
+Editing the torque from step ``p`` on (:meth:`LiveRun.set_plan`) keeps every frame at or before
+step ``p`` (a state depends only on the torques of the steps before it) and every checkpoint at
+or before it; the run continues from the last such checkpoint.
+
+The chunked run calls the simulator's own ``_run_rollout`` and ``_Recorder`` (the same code as
+``Simulator.run``, never a copy of it), one chunk per call.
+"""
+from __future__ import annotations
+
+import math
+from typing import List, Optional, Tuple
+
+import mujoco
+import numpy as np
+
+from .params import HolderLayout, PrimateParams, SimSettings, StartState
+from .simulator import _ROLLOUT_CHUNK, SimulationDiverged, Simulator, _Recorder
+
+
+def frame_steps(n_frames: int, fps: float, dt: float) -> Tuple[int, np.ndarray]:
+    """``(nsteps, steps)``: the physics steps of a clip of ``n_frames`` frame intervals at
+    ``fps`` and the step of each of its ``n_frames + 1`` frames, as ``Simulator.run`` with
+    ``sample_dt_s = 1 / fps`` picks them (the bake's samples)."""
+    duration_s = n_frames / fps
+    nsteps = int(round(duration_s / dt))
+    sample_dt = 1.0 / fps
+    n_samples = int(math.floor(duration_s / sample_dt + 1e-9)) + 1
+    steps = np.unique(np.clip(np.round((0.0 + np.arange(n_samples) * sample_dt) / dt).astype(int),
+                              0, nsteps))
+    return nsteps, steps
+
+
+class LiveRun:
+    """The states of an open-loop run at every frame of a clip, computed on demand.
+
+    ``plan`` (nsteps + 1, 2): the shoulder torques per step (N m, clipped to the torque limit
+    here, as ``Simulator.run`` clips them).  Frame ``j`` (0-based from the clip's first frame)
+    is the state at step ``steps[j]``.  Per valid frame: ``qpos``, ``qvel`` (5,), ``time_s``,
+    ``holding_hand`` ("L", "R", ""), ``holding_holder`` (-1: none), ``state`` (the controller's
+    state label; "" for open loop).  ``valid``: frames ``0 .. valid - 1`` are computed.
+    ``error``: the message of the step that failed (divergence, a bad value), else None; the
+    frames before it stay, and nothing more is computed until the plan changes.
+    """
+
+    def __init__(self, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
+                 start: StartState, n_frames: int, fps: float, plan: Optional[np.ndarray] = None):
+        self.sim = Simulator(params, holders, settings, start)
+        self.dt = self.sim.settings.timestep_s
+        self.nsteps, self.steps = frame_steps(int(n_frames), float(fps), self.dt)
+        if plan is None:
+            plan = np.zeros((self.nsteps + 1, 2))
+        self.plan = self._clip(plan)
+        n = self.steps.size
+        self.qpos = np.full((n, 5), np.nan)
+        self.qvel = np.full((n, 5), np.nan)
+        self.time_s = self.steps * self.dt
+        self.holding_hand: List[str] = [""] * n
+        self.holding_holder = np.full(n, -1, dtype=int)
+        self.state: List[str] = [""] * n
+        self.error: Optional[str] = None
+        self.error_frame: Optional[int] = None
+        # checkpoints at the chunk boundaries of the bake's run: (step, Simulator.save_state())
+        self._checkpoints: List[Tuple[int, tuple]] = [(0, self.sim.save_state())]
+        self._sim_at_frontier = True  # the simulator stands at the last checkpoint
+        d = self.sim.data
+        self._put(0, d.qpos, d.qvel, self.sim.holding_hand,
+                  self.sim.holding[self.sim.holding_hand] if self.sim.holding_hand else -1, "")
+        self.valid = 1
+        #: chunks simulated since construction (a measure of the work done)
+        self.chunks_run = 0
+
+    # -- the torque plan -----------------------------------------------------------------------
+    def _clip(self, plan) -> np.ndarray:
+        plan = np.asarray(plan, dtype=float)
+        if plan.shape != (self.nsteps + 1, 2):
+            raise ValueError(f"plan must have shape ({self.nsteps + 1}, 2), got {plan.shape}")
+        lim = self.sim.params.torque_limit_nm
+        return np.clip(plan, -lim, lim)
+
+    def set_plan(self, plan: np.ndarray, from_step: int = 0) -> Optional[int]:
+        """Replace the torques (``plan`` (nsteps + 1, 2); with ``from_step``, ``plan`` holds rows
+        ``from_step ..`` only and the rows before stay).  Frames after the first step whose
+        torque differs are invalidated; returns that step, or None when nothing changed."""
+        plan = np.asarray(plan, dtype=float)
+        new = self.plan.copy()
+        new[from_step:] = plan.reshape(-1, 2)
+        new = self._clip(new)
+        differ = np.flatnonzero(np.any(new != self.plan, axis=1))
+        if not differ.size:
+            return None
+        p = int(differ[0])
+        self.plan = new
+        self.invalidate_from_step(p)
+        return p
+
+    def invalidate_from_step(self, p: int) -> None:
+        """The torque of step ``p`` (and later) changed: states after step ``p`` are stale.
+        Frames up to the last checkpoint at or before ``p`` stay; a failed run is retried."""
+        self._checkpoints = [c for c in self._checkpoints if c[0] <= p] or self._checkpoints[:1]
+        frontier = self._checkpoints[-1][0]
+        self.valid = int(np.searchsorted(self.steps, frontier, side="right"))
+        self.error = self.error_frame = None
+        self._sim_at_frontier = False
+
+    def first_frame_after_step(self, p: int) -> int:
+        """The first frame index whose state depends on the torque of step ``p``."""
+        return int(np.searchsorted(self.steps, p, side="right"))
+
+    # -- stepping ------------------------------------------------------------------------------
+    @property
+    def complete(self) -> bool:
+        return self.valid >= self.steps.size
+
+    @property
+    def frontier_step(self) -> int:
+        return self._checkpoints[-1][0]
+
+    def ensure(self, frame: int) -> bool:
+        """Compute frames up to ``frame`` (clamped to the clip); True when it is available.
+        A failure sets :attr:`error` (and :attr:`error_frame`) and returns False."""
+        frame = min(max(int(frame), 0), self.steps.size - 1)
+        while self.valid <= frame:
+            if self.error is not None:
+                return False
+            self._advance()
+        return True
+
+    def _advance(self) -> None:
+        """One chunk of the bake's run from the last checkpoint (shorter when a grasp ends it)."""
+        a, saved = self._checkpoints[-1]
+        sim = self.sim
+        if not self._sim_at_frontier:
+            sim.restore_state(saved)
+        self._sim_at_frontier = False
+        b = min(a + _ROLLOUT_CHUNK, self.nsteps)
+        try:
+            rec = self._chunk(a, b)
+            grasp = [e for e in sim.events[len(saved[8]):] if e.type == "grasp"]
+            if grasp:
+                g = int(round(grasp[0].time_s / self.dt))
+                if a < g < b:  # the bake's chunk ends at the grasp: run exactly that far
+                    sim.restore_state(saved)
+                    b = g
+                    rec = self._chunk(a, b)
+        except (SimulationDiverged, ValueError) as err:
+            mujoco.mj_resetData(sim.model, sim.data)  # (clears MuJoCo's sticky warnings too)
+            sim.restore_state(saved)
+            self.error = str(err)
+            t = getattr(err, "time_s", a * self.dt)
+            self.error_frame = int(np.searchsorted(self.steps, round(t / self.dt), side="left"))
+            return
+        self.chunks_run += 1
+        for i in range(1, rec.i):  # (record 0 is the chunk's start, already known)
+            k = a + int(rec.step[i])
+            j = int(np.searchsorted(self.steps, k))
+            if j < self.steps.size and self.steps[j] == k:
+                self._put(j, rec.qpos[i], rec.qvel[i], rec.hold[i], int(rec.holder[i]), rec.state[i])
+        self._checkpoints.append((b, sim.save_state()))
+        self._sim_at_frontier = True
+        self.valid = int(np.searchsorted(self.steps, b, side="right"))
+
+    def _chunk(self, a: int, b: int) -> _Recorder:
+        """Steps ``a .. b`` through the simulator's rollout path, recording the frames inside."""
+        sim = self.sim
+        inside = self.steps[(self.steps > a) & (self.steps <= b)] - a
+        rec = _Recorder(sim, np.concatenate([[0], inside]).astype(int), b - a)
+        sim._run_rollout(self.plan[a:b + 1], b - a, sim.time_s, rec)
+        sim._check_finite()
+        return rec
+
+    def _put(self, j, qpos, qvel, hand, holder, state) -> None:
+        self.qpos[j] = qpos
+        self.qvel[j] = qvel
+        self.holding_hand[j] = hand
+        self.holding_holder[j] = holder
+        self.state[j] = state
+
+    def frame_state(self, frame: int) -> dict:
+        """The cached state of frame ``frame`` (it must be valid)."""
+        if not 0 <= frame < self.valid:
+            raise IndexError(f"frame {frame} is not computed (valid: 0..{self.valid - 1})")
+        return {"qpos": self.qpos[frame].copy(), "qvel": self.qvel[frame].copy(),
+                "time_s": float(self.time_s[frame]), "holding_hand": self.holding_hand[frame],
+                "holding_holder": int(self.holding_holder[frame]), "state": self.state[frame]}

@@ -1,0 +1,137 @@
+"""physics.live.LiveRun: the per-frame cache is the bake's run, bit for bit, however it is filled
+(frame by frame, by jumps, after edits), keeps what an edit cannot affect, and survives a
+failed step."""
+import numpy as np
+import pytest
+
+import physics
+from physics.live import LiveRun, frame_steps
+from physics.simulator import _ROLLOUT_CHUNK
+
+PARAMS = physics.PrimateParams()
+START = physics.StartState(theta_h_deg=-40.0)
+# holder 1 where this torque brings the right palm to rest: the run grasps at t = 2.644 s
+HOLDERS = physics.HolderLayout(((0.0, 0.0), (0.861, -0.794), (1.761, -0.794), (2.66, -0.794)))
+FPS = 24.0
+N_FRAMES = 96  # 4 s
+SETTINGS = physics.SimSettings()
+
+
+def _plan(scale=1.0):
+    nsteps, _ = frame_steps(N_FRAMES, FPS, SETTINGS.timestep_s)
+    t = np.arange(nsteps + 1) * SETTINGS.timestep_s
+    return t, scale * np.stack([1.5 * np.sin(3 * t), -1.2 * np.sin(2 * t)], axis=1)
+
+
+def _bake(plan):
+    t, _ = _plan()
+    torque = physics.SampledTorque(t, plan)
+    return physics.Simulator(PARAMS, HOLDERS, SETTINGS, START).run(
+        torque, N_FRAMES / FPS, sample_dt_s=1 / FPS)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    _t, plan = _plan()
+    ref = _bake(plan)
+    assert [e.type for e in ref.events][:1] == ["grasp"]  # the clip crosses a grasp
+    return plan, ref
+
+
+def test_frame_steps_are_the_bakes_samples(reference):
+    _plan_, ref = reference
+    nsteps, steps = frame_steps(N_FRAMES, FPS, SETTINGS.timestep_s)
+    assert steps.size == N_FRAMES + 1 == ref.time_s.size
+    np.testing.assert_array_equal(steps, np.round(ref.time_s / SETTINGS.timestep_s).astype(int))
+    assert nsteps == steps[-1]
+
+
+def test_frame_by_frame_equals_the_bake(reference):
+    plan, ref = reference
+    live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, N_FRAMES, FPS, plan)
+    for j in range(N_FRAMES + 1):
+        assert live.ensure(j)
+    assert live.complete and live.error is None
+    np.testing.assert_array_equal(live.qpos, ref.qpos)   # exactly, not approximately
+    np.testing.assert_array_equal(live.qvel, ref.qvel)
+    assert live.holding_hand == list(ref.holding_hand)
+    np.testing.assert_array_equal(live.holding_holder, ref.holding_holder)
+    # one chunk per bake chunk (plus the one the grasp cuts short), not one per frame
+    assert live.chunks_run <= N_FRAMES / FPS / SETTINGS.timestep_s / _ROLLOUT_CHUNK + 2
+
+
+def test_a_jump_simulates_only_up_to_the_frame(reference):
+    plan, ref = reference
+    live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, N_FRAMES, FPS, plan)
+    assert live.ensure(30)
+    assert 31 <= live.valid < N_FRAMES + 1
+    np.testing.assert_array_equal(live.qpos[:live.valid], ref.qpos[:live.valid])
+    assert np.isnan(live.qpos[live.valid:]).all()
+    assert live.frame_state(30)["holding_hand"] == ref.holding_hand[30]
+    with pytest.raises(IndexError):
+        live.frame_state(live.valid)
+
+
+def test_an_edit_keeps_the_frames_before_and_equals_a_fresh_bake_after(reference):
+    plan, ref = reference
+    live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, N_FRAMES, FPS, plan)
+    live.ensure(N_FRAMES)
+    edited = plan.copy()
+    m = 50                                   # frame of the edit
+    p = int(round(m / FPS / SETTINGS.timestep_s))
+    edited[p:] += 0.8
+    assert live.set_plan(edited) == p
+    first = live.first_frame_after_step(p)
+    assert first == m + 1                      # frame m's state is from before the change
+    assert live.valid <= first                 # everything after is stale ...
+    before = live.qpos[:live.valid].copy()
+    np.testing.assert_array_equal(before, ref.qpos[:live.valid])  # ... and before is kept
+    assert live.valid >= first - _ROLLOUT_CHUNK * SETTINGS.timestep_s * FPS - 1
+    live.ensure(N_FRAMES)
+    fresh = _bake(edited)
+    np.testing.assert_array_equal(live.qpos, fresh.qpos)
+    np.testing.assert_array_equal(live.qpos[:first], ref.qpos[:first])
+    assert np.abs(live.qpos[first + 5:] - ref.qpos[first + 5:]).max() > 1e-3  # it did change
+    assert live.set_plan(edited) is None       # the same torques again: nothing to redo
+
+
+def test_set_plan_from_a_step_and_an_edit_before_the_grasp(reference):
+    plan, ref = reference
+    live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, N_FRAMES, FPS, plan)
+    live.ensure(N_FRAMES)
+    p = 700                                   # 1.4 s, before the grasp at 2.644 s
+    tail = plan[p:] * 0.9
+    assert live.set_plan(tail, from_step=p) == p
+    live.ensure(N_FRAMES)
+    edited = plan.copy()
+    edited[p:] = tail
+    fresh = _bake(edited)
+    np.testing.assert_array_equal(live.qpos, fresh.qpos)
+    assert [g.hand for g in fresh.grasp_events()] == ["R"] or not fresh.grasp_events()
+
+
+def test_a_failed_step_keeps_the_good_frames(reference):
+    plan, ref = reference
+    live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, N_FRAMES, FPS, plan)
+    bad = plan.copy()
+    bad[1200:] = np.nan                        # MuJoCo refuses a NaN torque
+    live.set_plan(bad)
+    assert not live.ensure(N_FRAMES)
+    assert live.error and "torque" in live.error
+    good = live.valid
+    assert 0 < good <= live.first_frame_after_step(1200)
+    assert live.error_frame is not None and live.error_frame >= good - 1
+    np.testing.assert_array_equal(live.qpos[:good], ref.qpos[:good])
+    assert not live.ensure(N_FRAMES) and live.valid == good   # stays stopped until a change
+    live.set_plan(plan)                                          # fixed: runs on
+    assert live.ensure(N_FRAMES) and live.error is None
+    np.testing.assert_array_equal(live.qpos, ref.qpos)
+
+
+def test_free_swing_without_plan():
+    live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, 24, FPS)
+    live.ensure(24)
+    ref = physics.Simulator(PARAMS, HOLDERS, SETTINGS, START).run(None, 1.0, sample_dt_s=1 / FPS)
+    np.testing.assert_array_equal(live.qpos, ref.qpos)
+    with pytest.raises(ValueError, match="plan must have shape"):
+        LiveRun(PARAMS, HOLDERS, SETTINGS, START, 24, FPS, np.zeros((3, 2)))
