@@ -4,15 +4,15 @@ Layering: ``panels`` -> ``operators`` -> ``brachiation_addon`` -> ``physics`` (d
 Each module is one concept: ``rig`` (the armature), ``orientation`` (which way it faces),
 ``holders``, ``properties`` (settings), ``controllers`` (one module per controller, and the
 registry), ``problem`` (scene -> physics inputs), ``torque`` (torque F-curves), ``bake``
-(simulate and key), ``fcurve_io`` (bulk keys), ``compat`` (Blender-version differences),
-``errors``, ``cli`` (the command line).
+(simulate and key), ``live`` (the timeline steps the physics), ``fcurve_io`` (bulk keys),
+``compat`` (Blender-version differences), ``errors``, ``cli`` (the command line).
 """
 
 
 def _parts():
     # Lazy on purpose: bpy-free modules of this package (the batch runner) import without bpy.
-    from . import cli, properties
-    return properties, cli
+    from . import cli, live, properties
+    return properties, live, cli
 
 
 def register() -> None:

@@ -87,17 +87,20 @@ def _style(rig, obj, which) -> None:
     setattr(rig.brachiation, which[0], obj)
 
 
-def _draw(rig, points: np.ndarray):
-    s = rig.brachiation
-    obj = s.com_path
+def draw_points(rig, obj, name: str, points: np.ndarray, bevel_depth: float, color):
+    """Fill the curve object ``obj`` (None or not a curve: a new one, linked to the rig's
+    collections, hidden from renders) with one POLY spline through ``points`` (n, 3) in world
+    space; name, bevel and colour it.  Returns the object.  (The COM paths and Live's ghost.)"""
     if obj is None or obj.type != 'CURVE':
-        curve = bpy.data.curves.new(f"{rig.name}{CURRENT[1]}", 'CURVE')
+        curve = bpy.data.curves.new(name, 'CURVE')
         curve.dimensions = '3D'
         obj = bpy.data.objects.new(curve.name, curve)
         obj.hide_render = True
         for coll in rig.users_collection:
             coll.objects.link(obj)
-    _style(rig, obj, CURRENT)
+    obj.name = obj.data.name = name
+    obj.data.bevel_depth = bevel_depth
+    obj.color = color
     obj.location = (0.0, 0.0, 0.0)
     obj.rotation_euler = (0.0, 0.0, 0.0)
     obj.scale = (1.0, 1.0, 1.0)
@@ -109,6 +112,13 @@ def _draw(rig, points: np.ndarray):
     co[:, :3] = points
     spline.points.foreach_set("co", co.ravel())
     curve.update_tag()
+    return obj
+
+
+def _draw(rig, points: np.ndarray):
+    obj = draw_points(rig, rig.brachiation.com_path, f"{rig.name}{CURRENT[1]}", points,
+                      CURRENT[2], CURRENT[3])
+    _style(rig, obj, CURRENT)
     return obj
 
 

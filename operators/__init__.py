@@ -1,7 +1,7 @@
-"""Operators: thin wrappers over ``brachiation_addon`` (build, torque tools, simulate and bake)."""
-from . import bake, build, torque
+"""Operators: thin wrappers over ``brachiation_addon`` (build, torque tools, simulate and bake, live)."""
+from . import bake, build, live, torque
 
-_MODULES = (build, torque, bake)
+_MODULES = (build, torque, bake, live)
 
 
 def register() -> None:

@@ -7,6 +7,7 @@ from bpy.types import Context, Panel, UIList
 from ..brachiation_addon import controllers
 from ..brachiation_addon.bake import STOP_LOSS_WARN_J
 from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.live import status as live_status
 from ..brachiation_addon.rig import find_rig
 from ..brachiation_addon.torque import torque_fcurve
 
@@ -143,6 +144,14 @@ class BRACHIATION_PT_bake(_RigPanel, Panel):
         layout.operator("brachiation.resimulate_from_frame", icon='PLAY')
         layout.operator("brachiation.resimulate_from_edit", icon='FORWARD')
         layout.operator("brachiation.restore_bake", icon='LOOP_BACK')
+        box = layout.box()
+        box.prop(s, "live", icon='PLAY' if not s.live else 'PAUSE')
+        if s.live:
+            line, error = live_status(_rig(context))
+            box.label(text=line, icon='TIME')
+            if error:
+                box.label(text=error, icon='ERROR')
+            box.operator("brachiation.live_bake_to_keys", icon='KEYINGSET')
 
 
 class BRACHIATION_PT_results(_RigPanel, Panel):

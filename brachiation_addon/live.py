@@ -1,0 +1,453 @@
+"""Live: with ``rig.brachiation.live`` on, the timeline steps the physics and the rig's pose on
+any frame is the simulation's at that frame (like the rigid body world's point cache).
+
+* **Cache.** Per rig (by ``session_uid``) a :class:`physics.live.LiveRun`: the simulator's states
+  per frame (qpos, qvel, time, grip, controller state) and checkpoints at the bake's chunk
+  boundaries.  Playing forward fills it; scrubbing back reads it; a jump ahead simulates only
+  the missing frames.  It reproduces *Simulate and Bake* exactly (same steps, same torques), so
+  a frame's live pose is the bake's.  The ``free`` and ``low`` controllers run live (the torque
+  F-curves drive ``low``); the closed-loop ``mid`` and ``high`` do not (the panel says so).
+* **Handlers.** ``frame_change_post`` poses every live rig of the scene from its cache, after
+  checking for edits (so a frame change after an edit always shows the edited result, also
+  headless, where no timer runs).  ``depsgraph_update_post`` (and ``undo_post`` /
+  ``redo_post``) checks for edits and re-poses the current frame when something changed.
+  Nothing else invalidates: the check compares what the physics reads (the torque keys and
+  handles, ``read_problem``'s physics inputs, the controller), so the handlers' own pose writes
+  can never invalidate anything (no recursion).
+* **Invalidation from the first affected frame.** A torque key edit is located by comparing key
+  snapshots (co, handles, interpolation, easing; bulk ``foreach_get``): the curve is unchanged up
+  to the key BEFORE the first changed one and from the key after the last changed one (AUTO
+  handles reshape a key's neighbours, which then show up as changed), so only that window is
+  re-sampled; the first step whose torque differs ends the valid frames
+  (:meth:`LiveRun.set_plan`).  Muting, modifiers, extrapolation or a changed default torque
+  re-sample the whole curve (the comparison still finds the first differing step).  Any change
+  of the primate, simulation, start, frame range, controller or holders rebuilds the cache.
+* **Ghost.** While a cache is being refilled after an edit, the COM path of the cache before the
+  edit is drawn as the curve ``<rig> COM Path (live ghost)`` (:mod:`.com_path`'s drawing); it is
+  removed once the new cache covers it, and when Live goes off.
+* **Safety.** The frame and depsgraph handlers are installed only while some rig has Live on;
+  ``load_post`` (persistent, installed with the extension) re-installs them after a file load
+  only if the file has live rigs, and removes stale ghosts.  ``unregister`` removes every
+  handler.  A failed step keeps the frames before it; the error is shown in the panel
+  (:func:`status`) and nothing more is computed until the input changes.
+* **Bake to Keys** (:func:`bake_to_keys`): *Simulate and Bake* of the same controller (the same
+  keys, output channels, markers and COM path as the sidebar's bake), checked against the
+  cache; then Live turns off.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Tuple
+
+import bpy
+import numpy as np
+from bpy.app.handlers import persistent
+from bpy.props import BoolProperty
+
+from ..physics import kinematics as kin
+from ..physics.live import LiveRun, frame_steps
+from . import com_path, compat, controllers
+from .bake import simulate_and_bake
+from .errors import BrachiationError
+from .problem import Problem, read_problem
+from .properties import BrachiationRigSettings
+from .rig import BONE_ARM, facing, is_rig, set_pose, torque_data_path
+from .torque import sample_torque
+
+#: The controllers Live can run (open loop: their torque is known before the run).
+LIVE_CONTROLLERS = ("free", "low")
+GHOST_TAG = "brachiation_live_ghost_of"   # custom property on the ghost curve: its rig's name
+GHOST_SUFFIX = " COM Path (live ghost)"
+GHOST_STYLE = (0.5 * com_path.BEVEL_DEPTH_M, (0.2, 0.6, 1.0, 1.0))
+
+
+@dataclass
+class _Live:
+    """One rig's live state (not saved: rebuilt from the scene when needed)."""
+    problem: Optional[Problem] = None
+    controller: str = ""
+    run: Optional[LiveRun] = None
+    step_times_s: Optional[np.ndarray] = None
+    raw_plan: Optional[np.ndarray] = None           # torques per step before clipping
+    curves: Dict[str, tuple] = field(default_factory=dict)   # hand -> torque signature
+    error: Optional[str] = None                     # why there is no cache (bad input)
+    ghost: Optional[np.ndarray] = None              # qpos (n, 5) of the cache before an edit
+    ghost_params: object = None
+    invalidations: int = 0                          # edits seen (for tests and the bench)
+
+
+_STATES: Dict[int, _Live] = {}
+
+
+# -- torque signatures -------------------------------------------------------------------------
+def _key_rows(fc) -> np.ndarray:
+    """(n, 8) per key: frame, value, left handle (x, y), right handle (x, y), interpolation,
+    easing: everything a key contributes to the curve's evaluation between keys."""
+    kp = fc.keyframe_points
+    n = len(kp)
+    out = np.empty((n, 8), dtype=np.float64)
+    for prop, cols in (("co", slice(0, 2)), ("handle_left", slice(2, 4)),
+                       ("handle_right", slice(4, 6))):
+        buf = np.empty(2 * n, dtype=np.float32)
+        kp.foreach_get(prop, buf)
+        out[:, cols] = buf.reshape(n, 2)
+    for prop, col in (("interpolation", 6), ("easing", 7)):
+        buf = np.empty(n, dtype=np.int32)
+        kp.foreach_get(prop, buf)
+        out[:, col] = buf
+    return out
+
+
+def _modifier_signature(mod) -> tuple:
+    values = []
+    for prop in mod.bl_rna.properties:
+        if prop.type in {'BOOLEAN', 'INT', 'FLOAT', 'ENUM'} and prop.identifier != "rna_type":
+            value = getattr(mod, prop.identifier)
+            values.append(tuple(value) if getattr(prop, "is_array", False) else value)
+    return tuple(values)
+
+
+def _torque_signature(rig, hand: str) -> tuple:
+    """What the ``hand`` shoulder's torque depends on: ``(curve-wide settings, key rows)``."""
+    fc = compat.find_fcurve(rig, torque_data_path(hand), 0)
+    default = float(rig.pose.bones[BONE_ARM[hand]].brachiation.torque_nm)
+    if fc is None:
+        return (("none", default), None)
+    overall = (fc.mute, fc.extrapolation, tuple(_modifier_signature(m) for m in fc.modifiers),
+               default if fc.mute else None)
+    return (overall, _key_rows(fc))
+
+
+def _changed_window(old: tuple, new: tuple) -> Optional[Tuple[float, float]]:
+    """The frames ``(lo, hi)`` outside which the curve is unchanged (infinite ends: unbounded),
+    or None when nothing changed."""
+    if old[0] != new[0] or old[1] is None or new[1] is None:
+        return None if old[0] == new[0] and old[1] is None and new[1] is None else (-np.inf, np.inf)
+    a, b = old[1], new[1]
+    if a.shape == b.shape and np.array_equal(a, b):
+        return None
+    n = min(len(a), len(b))
+    same = np.all(a[:n] == b[:n], axis=1)
+    first = int(np.argmin(same)) if not same.all() else n
+    same_end = np.all(a[len(a) - n:][::-1] == b[len(b) - n:][::-1], axis=1)
+    tail = int(np.argmin(same_end)) if not same_end.all() else n
+    tail = min(tail, len(b) - first, len(a) - first)   # the two ends must not overlap
+    lo = -np.inf if first == 0 else float(b[first - 1, 0])       # the key before the first change
+    last_same = len(b) - tail                                     # the key after the last change
+    hi = np.inf if tail == 0 else float(b[last_same, 0])
+    return lo, hi
+
+
+# -- building and checking the cache ----------------------------------------------------------
+def _make_plan(scene, rig, problem: Problem, controller: str, step_times_s) -> np.ndarray:
+    source = controllers.get(controller).make_source(scene, rig, problem, step_times_s)
+    if source is None:
+        return np.zeros((step_times_s.size, 2))
+    return np.asarray(source.at(step_times_s), dtype=float)
+
+
+def _build(scene, rig, st: _Live, problem: Problem, controller: str) -> None:
+    _keep_ghost(st)
+    st.problem, st.controller, st.error = problem, controller, None
+    st.run = None
+    st.curves = {h: _torque_signature(rig, h) for h in BONE_ARM}
+    n_frames = problem.frame_end - problem.frame_start
+    nsteps, _ = frame_steps(n_frames, problem.fps, problem.settings.timestep_s)
+    st.step_times_s = np.arange(nsteps + 1) * problem.settings.timestep_s
+    st.raw_plan = _make_plan(scene, rig, problem, controller, st.step_times_s)
+    st.run = LiveRun(problem.params, problem.holders, problem.settings, problem.start, n_frames,
+                     problem.fps, st.raw_plan)
+
+
+def _keep_ghost(st: _Live, qpos: Optional[np.ndarray] = None) -> None:
+    """Remember the cache about to be invalidated (``qpos``: its valid frames; default: the
+    current cache's) as the ghost, unless a ghost of an earlier, fuller cache is still waiting
+    to be covered."""
+    if qpos is None:
+        if st.run is None:
+            return
+        qpos = st.run.qpos[:st.run.valid]
+    if len(qpos) < 2 or (st.ghost is not None and len(st.ghost) >= len(qpos)):
+        return
+    st.ghost = np.array(qpos, copy=True)
+    st.ghost_params = st.problem.params
+
+
+def _retorque(scene, rig, st: _Live) -> bool:
+    """Re-sample the torque where the curves changed; True when the cache was invalidated."""
+    new = {h: _torque_signature(rig, h) for h in BONE_ARM}
+    windows = [w for h in BONE_ARM if (w := _changed_window(st.curves[h], new[h])) is not None]
+    if not windows:
+        return False
+    problem = st.problem
+    lo = min(w[0] for w in windows)
+    hi = max(w[1] for w in windows)
+    frames = problem.frame_start + st.step_times_s * problem.fps
+    pick = np.flatnonzero((frames >= lo) & (frames <= hi))
+    if st.controller == "low" and pick.size:
+        part = sample_torque(rig, st.step_times_s[pick], problem.frame_start, problem.fps)
+        st.raw_plan[pick] = part.torques_nm
+    st.curves = new
+    run = st.run
+    old_valid = run.valid
+    old_qpos = run.qpos[:old_valid].copy()
+    if run.set_plan(st.raw_plan) is None:
+        return False
+    if run.valid < old_valid:
+        _keep_ghost(st, old_qpos)
+    st.invalidations += 1
+    return True
+
+
+def sync(scene, rig) -> _Live:
+    """Bring ``rig``'s live cache up to date with the scene (build it, rebuild it after a change
+    of the physics inputs, invalidate from the first changed torque step); returns the state."""
+    uid = int(rig.session_uid)
+    st = _STATES.get(uid)
+    if st is None:
+        st = _STATES[uid] = _Live()
+    controller = rig.brachiation.controller
+    try:
+        if controller not in LIVE_CONTROLLERS:
+            raise BrachiationError(
+                f"Live runs the {' and '.join(LIVE_CONTROLLERS)} controllers, not {controller!r}: "
+                "bake it, then switch to Low level to edit its torque curves live")
+        problem = read_problem(scene, rig)
+        if st.run is None or st.problem != problem or st.controller != controller:
+            if st.run is not None:
+                st.invalidations += 1
+            _build(scene, rig, st, problem, controller)
+        else:
+            _retorque(scene, rig, st)
+    except BrachiationError as err:
+        _keep_ghost(st)
+        st.run, st.problem, st.error = None, None, str(err)
+    return st
+
+
+def frame_index(st: _Live, frame: int) -> int:
+    """The cache index of scene frame ``frame`` (clamped to the clip)."""
+    n = st.run.steps.size - 1
+    return min(max(int(frame) - st.problem.frame_start, 0), n)
+
+
+def pose_frame(scene, rig, frame: Optional[int] = None) -> bool:
+    """Sync the cache, simulate what is missing up to ``frame`` (default: the current frame) and
+    pose the rig there.  False when there is no valid state for that frame (an error: the rig is
+    posed at the last good frame)."""
+    st = sync(scene, rig)
+    if st.run is None:
+        return False
+    frame = scene.frame_current if frame is None else frame
+    j = frame_index(st, frame)
+    ok = st.run.ensure(j)
+    if not ok:
+        j = st.run.valid - 1
+    set_pose(rig, st.run.qpos[j])
+    _update_ghost(rig, st)
+    return ok
+
+
+# -- the ghost ---------------------------------------------------------------------------------
+def _ghost_object(rig):
+    for obj in bpy.data.objects:
+        if obj.get(GHOST_TAG) == rig.name:
+            return obj
+    return None
+
+
+def remove_ghost(rig) -> None:
+    obj = _ghost_object(rig)
+    if obj is not None:
+        curve = obj.data
+        bpy.data.objects.remove(obj)
+        if curve is not None and curve.users == 0:
+            bpy.data.curves.remove(curve)
+    st = _STATES.get(int(rig.session_uid))
+    if st is not None:
+        st.ghost = None
+
+
+def _update_ghost(rig, st: _Live) -> None:
+    """Draw the ghost while the new cache has not caught up with it; remove it after."""
+    if st.ghost is None:
+        return
+    run = st.run
+    if run is not None and (run.valid >= len(st.ghost) or run.complete):
+        remove_ghost(rig)
+        return
+    obj = _ghost_object(rig)
+    if obj is not None and obj.get("brachiation_ghost_frames") == len(st.ghost):
+        return  # already drawn
+    com = kin.com_pos(st.ghost, st.ghost_params)
+    points = np.stack([facing(rig) * com[:, 0], np.full(len(com), float(rig.location[1])),
+                       com[:, 1]], axis=1)
+    obj = com_path.draw_points(rig, obj, f"{rig.name}{GHOST_SUFFIX}", points, *GHOST_STYLE)
+    obj[GHOST_TAG] = rig.name
+    obj["brachiation_ghost_frames"] = len(st.ghost)
+
+
+# -- status for the panel ----------------------------------------------------------------------
+def status(rig) -> Tuple[str, Optional[str]]:
+    """``(line, error)`` for the sidebar: how much is cached, and the error (None when fine)."""
+    st = _STATES.get(int(rig.session_uid))
+    if st is None:
+        return "Live: not computed yet", None
+    if st.run is None:
+        return "Live: stopped", st.error
+    run = st.run
+    line = f"Live: {run.valid} of {run.steps.size} frames cached"
+    if run.error is not None:
+        frame = st.problem.frame_start + (run.error_frame or run.valid)
+        return line, f"{run.error} (frame {frame}); the frames before stay; fix the input"
+    return line, None
+
+
+def cached_qpos(rig) -> Optional[np.ndarray]:
+    """The valid cached qpos (n, 5) of ``rig``, from the clip's first frame, or None."""
+    st = _STATES.get(int(rig.session_uid))
+    if st is None or st.run is None:
+        return None
+    return st.run.qpos[:st.run.valid].copy()
+
+
+def state_of(rig) -> Optional[_Live]:
+    return _STATES.get(int(rig.session_uid))
+
+
+# -- handlers ----------------------------------------------------------------------------------
+def _live_rigs(scene) -> List["bpy.types.Object"]:
+    return [o for o in scene.objects if is_rig(o) and o.brachiation.live]
+
+
+def _forget_dead() -> None:
+    alive = {int(o.session_uid) for o in bpy.data.objects if is_rig(o) and o.brachiation.live}
+    for uid in [u for u in _STATES if u not in alive]:
+        del _STATES[uid]
+
+
+def on_frame_change(scene, _depsgraph=None) -> None:
+    for rig in _live_rigs(scene):
+        pose_frame(scene, rig)
+
+
+def on_depsgraph_update(scene, _depsgraph=None) -> None:
+    for rig in _live_rigs(scene):
+        st = _STATES.get(int(rig.session_uid))
+        before = None if st is None else (st.invalidations, st.run is None, st.error)
+        st = sync(scene, rig)
+        if (st.invalidations, st.run is None, st.error) != before:
+            pose_frame(scene, rig)
+
+
+def on_undo_redo(scene, _depsgraph=None) -> None:
+    _forget_dead()
+    on_depsgraph_update(bpy.context.scene if scene is None else scene)
+
+
+_HANDLERS = (("frame_change_post", on_frame_change), ("depsgraph_update_post", on_depsgraph_update),
+             ("undo_post", on_undo_redo), ("redo_post", on_undo_redo))
+
+
+def handlers_installed() -> List[str]:
+    """The handler lists holding one of Live's handlers (for tests and the panel)."""
+    out = []
+    for name, fn in _HANDLERS + (("load_post", on_load_post),):
+        if any(getattr(h, "__name__", "") == fn.__name__ and getattr(h, "__module__", "") == fn.__module__
+               for h in getattr(bpy.app.handlers, name)):
+            out.append(name)
+    return out
+
+
+def install() -> None:
+    for name, fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
+        if fn not in lst:
+            lst.append(fn)
+
+
+def uninstall() -> None:
+    for name, fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
+        while fn in lst:
+            lst.remove(fn)
+
+
+def any_live() -> bool:
+    return any(is_rig(o) and o.brachiation.live for o in bpy.data.objects)
+
+
+@persistent
+def on_load_post(*_args) -> None:
+    """After a file load: forget every cache, remove saved ghosts, install the live handlers
+    only when the file has rigs with Live on."""
+    _STATES.clear()
+    for obj in [o for o in bpy.data.objects if o.get(GHOST_TAG) is not None]:
+        curve = obj.data
+        bpy.data.objects.remove(obj)
+        if curve is not None and curve.users == 0:
+            bpy.data.curves.remove(curve)
+    if any_live():
+        install()
+    else:
+        uninstall()
+
+
+def _on_toggle(self, context) -> None:
+    rig = self.id_data
+    if self.live:
+        install()
+        scene = context.scene if context is not None and context.scene is not None else None
+        if scene is not None and scene.objects.get(rig.name) == rig:
+            pose_frame(scene, rig)
+    else:
+        _STATES.pop(int(rig.session_uid), None)
+        remove_ghost(rig)
+        if not any_live():
+            uninstall()
+
+
+def set_live(rig, on: bool) -> None:
+    """Turn Live on or off for ``rig`` (as the sidebar toggle does)."""
+    rig.brachiation.live = bool(on)
+
+
+# -- Bake to Keys ------------------------------------------------------------------------------
+def bake_to_keys(scene, rig):
+    """*Simulate and Bake* the live controller (the same keys, output channels, markers and COM
+    path as the sidebar's bake), then turn Live off.  Returns ``(BakeResult, max difference)``:
+    the largest |qpos| difference between the bake and the live cache over the clip (0 when the
+    cache is the bake, as it should be).  BrachiationError (nothing written) when the input is
+    bad or the simulation fails."""
+    st = sync(scene, rig)
+    if st.run is None:
+        raise BrachiationError(st.error or f"rig '{rig.name}': nothing to bake")
+    st.run.ensure(st.run.steps.size - 1)
+    if st.run.error is not None:
+        raise BrachiationError(status(rig)[1])
+    result = simulate_and_bake(scene, rig, controller=st.controller)
+    n = min(len(result.trajectory.qpos), st.run.valid)
+    diff = float(np.abs(result.trajectory.qpos[:n] - st.run.qpos[:n]).max()) if n else 0.0
+    set_live(rig, False)
+    return result, diff
+
+
+# -- registration ------------------------------------------------------------------------------
+def register() -> None:
+    BrachiationRigSettings.live = BoolProperty(
+        name="Live", default=False, update=_on_toggle,
+        description="Step the physics with the timeline: the rig's pose on every frame is the "
+                    "simulation's (free and low level), re-simulated from the first frame an edit "
+                    "of the torque curves or the setup affects")
+    if on_load_post not in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.append(on_load_post)
+    if any_live():
+        install()
+
+
+def unregister() -> None:
+    uninstall()
+    while on_load_post in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(on_load_post)
+    _STATES.clear()
+    del BrachiationRigSettings.live
