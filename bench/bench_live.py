@@ -1,0 +1,172 @@
+"""Live mode figures (issue 10, item 6), through the bpy module with the extension enabled as
+Blender enables it, for a 10 s clip at 24 fps (frames 1..241), low level:
+
+The scene is the low-level demo (demo/low_spec.json: three holders, the right hand grasps
+holder 1 at about 1 s) with the frame range stretched to 10 s and its torque keys (LINEAR, every
+0.25 s) continued to the end of the clip with a small sway, so that there is a key to edit at
+10 %, 50 % and 90 % of the clip.  With the whole clip cached, each edit moves the key nearest
+that point (five edits per point, the current frame at the key) and measures:
+
+1. **edit -> pose**: from the edit to the updated pose at the current frame, i.e. the handler a
+   UI session runs after the edit (``live.on_depsgraph_update``: detect the edit, re-sample the
+   changed torque window, re-simulate from the last checkpoint before the first changed step to
+   the current frame, pose).  Median and 90th percentile over the 15 edits; target median
+   <= 30 ms.  Also the headless path (``scene.frame_set`` of the current frame), same work.
+2. **rest of the clip**: re-simulating from there to the clip's end (``LiveRun.ensure``); target
+   <= 100 ms.
+3. **playback**: the per-frame cost of Live's ``frame_change_post`` handler from a full cache
+   (check for edits + pose), and of the whole ``scene.frame_set``; target <= 2 ms.
+
+Wall time (``perf_counter``) and the calling thread's CPU time (``thread_time``: what the work
+costs when it has a core; the machine is shared) are both printed.  For scale, the same run
+times the bake's physics (``Simulator.run`` over the clip) and checks that the live cache
+after all the edits equals a fresh bake's trajectory.
+
+Run: ``make bench`` (all benches) or ``.venv/bin/python bench/bench_live.py``.
+"""
+from __future__ import annotations
+
+import copy
+import importlib
+import json
+import pathlib
+import statistics
+import sys
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+REPO_ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+from bench_bake import MODULE, _enable_extension  # noqa: E402
+
+FRAMES = 241
+EDITS_PER_POINT = 5
+POINTS = (0.1, 0.5, 0.9)
+TARGET_EDIT_MS, TARGET_REST_MS, TARGET_FRAME_MS = 30.0, 100.0, 2.0
+
+
+def _m(name):
+    return importlib.import_module(f"{MODULE}.brachiation_addon.{name}")
+
+
+def _scene(bpy):
+    import math
+    spec_mod = _m("spec")
+    with open(REPO_ROOT / "demo" / "low_spec.json", encoding="utf-8") as handle:
+        data = copy.deepcopy(json.load(handle))
+    data["frame_start"], data["frame_end"], data["fps"] = 1, FRAMES, 24
+    keys = data["controller"]["torque_keys"]
+    for hand, sign in (("L", 1.0), ("R", -1.0)):
+        t = 1.75
+        while t <= (FRAMES - 1) / 24.0 + 1e-9:
+            keys[hand].append([t, round(sign * 0.6 * math.sin(2.1 * t), 3)])
+            t += 0.25
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    scene = bpy.context.scene
+    rig = spec_mod.build_scene(scene, spec_mod.parse_spec(data, "low"))
+    return scene, rig
+
+
+def _ms(values):
+    return statistics.median(values) * 1e3
+
+
+def _p90(values):
+    v = sorted(values)
+    return v[min(len(v) - 1, int(round(0.9 * (len(v) - 1))))] * 1e3
+
+
+def _verdict(value, target):
+    return "met" if value <= target else "NOT met"
+
+
+def main() -> None:
+    bpy = _enable_extension()
+    import numpy as np
+    live, torque, bake = _m("live"), _m("torque"), _m("bake")
+    scene, rig = _scene(bpy)
+
+    t0 = time.perf_counter()
+    c0 = time.thread_time()
+    traj = bake.simulate(scene, rig, "low")[0]
+    bake_wall, bake_cpu = time.perf_counter() - t0, time.thread_time() - c0
+
+    rig.brachiation.live = True
+    t0, c0 = time.perf_counter(), time.thread_time()
+    scene.frame_set(FRAMES)                      # jump to the end: fill the whole cache
+    fill_wall, fill_cpu = time.perf_counter() - t0, time.thread_time() - c0
+    st = live.state_of(rig)
+    assert st.run.complete and st.run.error is None, live.status(rig)
+    np.testing.assert_array_equal(st.run.qpos, traj.qpos)
+
+    # 3. playback from the full cache
+    handler_w, handler_c, frame_w = [], [], []
+    for f in range(1, FRAMES + 1):
+        t0 = time.perf_counter()
+        scene.frame_set(f)
+        frame_w.append(time.perf_counter() - t0)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        live.on_frame_change(scene)
+        handler_w.append(time.perf_counter() - t0)
+        handler_c.append(time.thread_time() - c0)
+    assert st.run.chunks_run == live.state_of(rig).run.chunks_run  # nothing recomputed
+
+    # 1. and 2.: edits at 10 / 50 / 90 % of the clip
+    fc = torque.torque_fcurve(rig, "R")
+    edit_w, edit_c, rest_w, rest_c, headless_w = [], [], [], [], []
+    for point in POINTS:
+        target = 1 + point * (FRAMES - 1)
+        k = min(range(len(fc.keyframe_points)), key=lambda i: abs(fc.keyframe_points[i].co[0] - target))
+        frame = int(round(fc.keyframe_points[k].co[0]))
+        scene.frame_set(frame)
+        for r in range(EDITS_PER_POINT):
+            live.state_of(rig).run.ensure(FRAMES)      # (a full cache before each edit)
+            fc.keyframe_points[k].co[1] += 0.05 * (1 if r % 2 == 0 else -1) * (r + 1)
+            fc.update()
+            t0, c0 = time.perf_counter(), time.thread_time()
+            live.on_depsgraph_update(scene)            # the UI path: detect, re-simulate, pose
+            edit_w.append(time.perf_counter() - t0)
+            edit_c.append(time.thread_time() - c0)
+            run = live.state_of(rig).run
+            t0, c0 = time.perf_counter(), time.thread_time()
+            run.ensure(FRAMES)
+            rest_w.append(time.perf_counter() - t0)
+            rest_c.append(time.thread_time() - c0)
+            # the headless path of the same edit size: frame_set after a fresh edit
+            fc.keyframe_points[k].co[1] += 1e-3
+            fc.update()
+            t0 = time.perf_counter()
+            scene.frame_set(frame)
+            headless_w.append(time.perf_counter() - t0)
+    run = live.state_of(rig).run
+    run.ensure(FRAMES)
+    fresh = bake.simulate(scene, rig, "low")[0]
+    diff = float(np.abs(run.qpos - fresh.qpos).max())
+    rig.brachiation.live = False
+
+    n_edits = len(edit_w)
+    print(f"   live, 10 s clip at 24 fps ({FRAMES} frames, low level, "
+          f"{run.nsteps} steps of {run.dt * 1e3:g} ms), wall / thread CPU time:")
+    print(f"   bake physics over the clip (Simulator.run): {bake_wall * 1e3:.0f} / {bake_cpu * 1e3:.0f} ms; "
+          f"Live filling the whole cache by one jump: {fill_wall * 1e3:.0f} / {fill_cpu * 1e3:.0f} ms")
+    print(f"   edit -> updated pose at the current frame ({n_edits} edits at 10/50/90 % of the clip): "
+          f"median {_ms(edit_w):.1f} / {_ms(edit_c):.1f} ms, p90 {_p90(edit_w):.1f} / {_p90(edit_c):.1f} ms "
+          f"(target median <= {TARGET_EDIT_MS:.0f} ms: wall {_verdict(_ms(edit_w), TARGET_EDIT_MS)}, "
+          f"CPU {_verdict(_ms(edit_c), TARGET_EDIT_MS)}); headless frame_set path median "
+          f"{_ms(headless_w):.1f} ms")
+    for i, point in enumerate(POINTS):
+        part = slice(i * EDITS_PER_POINT, (i + 1) * EDITS_PER_POINT)
+        print(f"     at {point:.0%}: edit -> pose median {_ms(edit_w[part]):.1f} / {_ms(edit_c[part]):.1f} ms, "
+              f"rest of the clip {_ms(rest_w[part]):.0f} / {_ms(rest_c[part]):.0f} ms")
+    print(f"   re-simulating the rest of the clip after an edit: median {_ms(rest_w):.0f} / {_ms(rest_c):.0f} ms, "
+          f"worst {max(rest_w) * 1e3:.0f} / {max(rest_c) * 1e3:.0f} ms (target <= {TARGET_REST_MS:.0f} ms: "
+          f"wall {_verdict(_ms(rest_w), TARGET_REST_MS)}, CPU {_verdict(_ms(rest_c), TARGET_REST_MS)})")
+    print(f"   playback from the cache: Live's frame handler median {_ms(handler_w):.2f} / {_ms(handler_c):.2f} ms "
+          f"per frame, whole frame_set {_ms(frame_w):.2f} ms (target <= {TARGET_FRAME_MS:.0f} ms: "
+          f"{_verdict(_ms(handler_w), TARGET_FRAME_MS)})")
+    print(f"   after the {n_edits} edits the live cache equals a fresh bake's trajectory: "
+          f"largest |qpos| difference {diff:.1e}")
+
+
+if __name__ == "__main__":
+    main()
