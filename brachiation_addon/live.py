@@ -70,6 +70,7 @@ class _Live:
     step_times_s: Optional[np.ndarray] = None
     raw_plan: Optional[np.ndarray] = None           # torques per step before clipping
     curves: Dict[str, tuple] = field(default_factory=dict)   # hand -> torque signature
+    inputs: Optional[tuple] = None                  # _inputs_signature when problem was read
     error: Optional[str] = None                     # why there is no cache (bad input)
     ghost: Optional[np.ndarray] = None              # qpos (n, 5) of the cache before an edit
     ghost_params: object = None
@@ -136,6 +137,53 @@ def _changed_window(old: tuple, new: tuple) -> Optional[Tuple[float, float]]:
     last_same = len(b) - tail                                     # the key after the last change
     hi = np.inf if tail == 0 else float(b[last_same, 0])
     return lo, hi
+
+
+# -- the physics inputs, cheaply ---------------------------------------------------------------
+_GROUP_PROPS: Dict[type, Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...]]] = {}
+
+
+def _group_values(group) -> tuple:
+    """Every setting of a PropertyGroup (generic: a setting added later is included); arrays as
+    tuples, pointers by identity."""
+    cls = type(group)
+    names = _GROUP_PROPS.get(cls)
+    if names is None:
+        props = [p for p in group.bl_rna.properties if p.identifier != "rna_type"]
+        names = _GROUP_PROPS[cls] = (
+            tuple(p.identifier for p in props if p.type != 'POINTER' and not getattr(p, "is_array", False)),
+            tuple(p.identifier for p in props if p.type != 'POINTER' and getattr(p, "is_array", False)),
+            tuple(p.identifier for p in props if p.type == 'POINTER'))
+    plain, arrays, pointers = names
+    out = [getattr(group, n) for n in plain]
+    out += [tuple(getattr(group, n)) for n in arrays]
+    for n in pointers:
+        value = getattr(group, n)
+        out.append(("ID", value.name, int(value.session_uid)) if isinstance(value, bpy.types.ID)
+                   else None if value is None else _group_values(value))
+    return tuple(out)
+
+
+def _inputs_signature(scene, rig) -> tuple:
+    """Everything :func:`problem.read_problem` reads (a change of any of it means reading the
+    problem again), at a fraction of its cost: the rig's primate, simulation and start settings
+    (every property), frame range and rate, controller, transform checks (parent, scale, which
+    way it faces; not the location and trunk angle Live writes), bones, and every holder's
+    identity, position and radius."""
+    s = rig.brachiation
+    try:
+        facing_ = facing(rig)
+    except BrachiationError as err:
+        facing_ = str(err)
+    holders = tuple((int(o.session_uid), o.name, o.parent is None,
+                     tuple(o.matrix_basis.translation if o.parent is None else o.matrix_world.translation),
+                     o.brachiation_holder.radius_m)
+                    for o in scene.objects if o.brachiation_holder.is_holder)
+    return (scene.name, rig.name, scene.objects.get(rig.name) == rig, scene.render.fps,
+            scene.render.fps_base, scene.frame_start, scene.frame_end, s.use_scene_range,
+            s.frame_start, s.frame_end, s.controller, rig.parent is None, tuple(rig.scale),
+            facing_, tuple(rig.pose.bones.keys()), _group_values(s.primate), _group_values(s.sim),
+            _group_values(s.start), holders)
 
 
 # -- building and checking the cache ----------------------------------------------------------
@@ -212,7 +260,12 @@ def sync(scene, rig) -> _Live:
             raise BrachiationError(
                 f"Live runs the {' and '.join(LIVE_CONTROLLERS)} controllers, not {controller!r}: "
                 "bake it, then switch to Low level to edit its torque curves live")
+        inputs = _inputs_signature(scene, rig)
+        if st.run is not None and inputs == st.inputs:
+            _retorque(scene, rig, st)
+            return st
         problem = read_problem(scene, rig)
+        st.inputs = inputs
         if st.run is None or st.problem != problem or st.controller != controller:
             if st.run is not None:
                 st.invalidations += 1
@@ -221,7 +274,7 @@ def sync(scene, rig) -> _Live:
             _retorque(scene, rig, st)
     except BrachiationError as err:
         _keep_ghost(st)
-        st.run, st.problem, st.error = None, None, str(err)
+        st.run, st.problem, st.error, st.inputs = None, None, str(err), None
     return st
 
 

@@ -162,13 +162,20 @@ def test_continuous_acceleration_reshapes_the_whole_curve(mods, live_scene):
 
 
 def test_setup_changes_rebuild_the_cache(mods, live_scene):
+    """Each change of what read_problem reads rebuilds the cache at the next frame change."""
     scene, rig, hs = live_scene
     rig.brachiation.live = True
     _poses(mods, scene, rig, FRAMES)
     for change in (lambda: setattr(hs[1], "location", (hs[1].location.x + 0.05, 0.0, hs[1].location.z)),
                    lambda: setattr(rig.brachiation.primate, "arm_mass_kg", 0.9),
                    lambda: setattr(rig.brachiation.start, "theta_h_deg", -38.0),
-                   lambda: setattr(rig.brachiation, "controller", 'free')):
+                   lambda: setattr(rig.brachiation.sim, "timestep_s", 0.001),
+                   lambda: setattr(rig.brachiation.sim, "integrator", 'Euler'),
+                   lambda: setattr(rig.brachiation.primate, "torque_limit_nm", 4.0),
+                   lambda: mods.holders.add_holder(scene, 2.7, hs[2].location.z, 0.02),
+                   lambda: setattr(hs[2].brachiation_holder, "radius_m", 0.03),
+                   lambda: setattr(rig.brachiation, "controller", 'free'),
+                   lambda: setattr(scene, "frame_end", 45)):     # (frames after it: its last pose)
         st = mods.live.state_of(rig)
         n = st.invalidations
         change()
