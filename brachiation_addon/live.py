@@ -9,8 +9,10 @@ any frame is the simulation's at that frame (like the rigid body world's point c
   F-curves drive ``low``); the closed-loop ``mid`` and ``high`` do not (the panel says so).
 * **Handlers.** ``frame_change_post`` poses every live rig of the scene from its cache, after
   checking for edits (so a frame change after an edit always shows the edited result, also
-  headless, where no timer runs).  ``depsgraph_update_post`` (and ``undo_post`` /
-  ``redo_post``) checks for edits and re-poses the current frame when something changed.
+  headless, where no timer and no ``depsgraph_update_post`` runs).  ``depsgraph_update_post``
+  (and ``undo_post`` / ``redo_post``) checks for edits and re-poses the current frame when
+  something changed: at once when that is a short re-simulation, else debounced on a timer
+  (:data:`DEBOUNCE_S`) so that a drag does not queue work.
   Nothing else invalidates: the check compares what the physics reads (the torque keys and
   handles, ``read_problem``'s physics inputs, the controller), so the handlers' own pose writes
   can never invalidate anything (no recursion).
@@ -384,18 +386,57 @@ def on_frame_change(scene, _depsgraph=None) -> None:
         pose_frame(scene, rig)
 
 
+#: After an edit the depsgraph handler re-poses the current frame at once when that takes at
+#: most this many physics steps; a longer re-simulation (the current frame far after the edit)
+#: waits :data:`DEBOUNCE_S` for the edit (a drag) to pause, on a timer.  Either way a frame change
+#: re-simulates whatever is still missing, so correctness never waits for the timer.
+IMMEDIATE_STEPS = 500
+DEBOUNCE_S = 0.15
+_PENDING: Dict[int, str] = {}   # rig session_uid -> scene name, re-pose waiting for the timer
+
+
 def on_depsgraph_update(scene, _depsgraph=None) -> None:
+    _check_edits(scene, debounce=True)
+
+
+def _check_edits(scene, debounce: bool) -> None:
     for rig in _live_rigs(scene):
         st = _STATES.get(int(rig.session_uid))
         before = None if st is None else (st.invalidations, st.run is None, st.error)
         st = sync(scene, rig)
-        if (st.invalidations, st.run is None, st.error) != before:
+        if (st.invalidations, st.run is None, st.error) == before:
+            continue
+        if debounce and st.run is not None and _steps_missing(scene, st) > IMMEDIATE_STEPS:
+            _PENDING[int(rig.session_uid)] = scene.name
+            if not bpy.app.timers.is_registered(_debounced_pose):
+                bpy.app.timers.register(_debounced_pose, first_interval=DEBOUNCE_S)
+        else:
             pose_frame(scene, rig)
 
 
+def _steps_missing(scene, st: _Live) -> int:
+    """Physics steps to simulate before the current frame can be posed."""
+    run = st.run
+    j = frame_index(st, scene.frame_current)
+    return 0 if j < run.valid else int(run.steps[j] - run.frontier_step)
+
+
+def _debounced_pose() -> None:
+    """The timer: pose the rigs whose re-simulation was deferred (once; returns None)."""
+    pending = dict(_PENDING)
+    _PENDING.clear()
+    for uid, scene_name in pending.items():
+        scene = bpy.data.scenes.get(scene_name)
+        rig = next((o for o in scene.objects if int(o.session_uid) == uid), None) if scene else None
+        if rig is not None and is_rig(rig) and rig.brachiation.live:
+            pose_frame(scene, rig)
+    return None
+
+
 def on_undo_redo(scene, _depsgraph=None) -> None:
+    """Undo / redo: one discrete step, so the current frame is re-posed at once."""
     _forget_dead()
-    on_depsgraph_update(bpy.context.scene if scene is None else scene)
+    _check_edits(bpy.context.scene if scene is None else scene, debounce=False)
 
 
 _HANDLERS = (("frame_change_post", on_frame_change), ("depsgraph_update_post", on_depsgraph_update),
@@ -424,6 +465,9 @@ def uninstall() -> None:
         lst = getattr(bpy.app.handlers, name)
         while fn in lst:
             lst.remove(fn)
+    _PENDING.clear()
+    if bpy.app.timers.is_registered(_debounced_pose):
+        bpy.app.timers.unregister(_debounced_pose)
 
 
 def any_live() -> bool:

@@ -377,3 +377,40 @@ def test_the_sidebar_shows_the_toggle_the_cache_and_the_error(mods, live_scene, 
     scene.frame_set(21)
     log = draw_panel("BRACHIATION_PT_bake")
     assert any("start holder" in str(t) for t in log)
+
+
+def test_a_long_resimulation_after_an_edit_waits_for_the_debounce_timer(mods, live_scene):
+    """The depsgraph handler re-poses at once when little is missing, else on one timer (which
+    the bpy module never runs: the test calls it); a frame change never waits for it."""
+    scene, rig, _hs = live_scene
+    live = mods.live
+    fc = mods.torque.torque_fcurve(rig, "R")
+    fc.auto_smoothing = 'NONE'
+    fc.update()
+    rig.brachiation.live = True
+    scene.frame_set(49)
+    fc.keyframe_points[1].co[1] += 2.0                   # early edit, current frame at the end
+    fc.update()
+    posed = _pose(mods, rig)
+    live.on_depsgraph_update(scene)
+    assert bpy.app.timers.is_registered(live._debounced_pose)
+    assert np.array_equal(_pose(mods, rig), posed)       # not yet re-posed
+    live._debounced_pose()
+    bpy.app.timers.unregister(live._debounced_pose)
+    edited = _pose(mods, rig)
+    assert np.abs(edited - posed).max() > 1e-3
+    fc.keyframe_points[1].co[1] -= 2.0                   # again, and a frame change right away
+    fc.update()
+    live.on_depsgraph_update(scene)
+    scene.frame_set(49)
+    assert np.abs(_pose(mods, rig) - edited).max() > 1e-3
+    rig.brachiation.live = False                         # Live off: no timer left either
+    assert not bpy.app.timers.is_registered(live._debounced_pose)
+    rig.brachiation.live = True
+    scene.frame_set(20)
+    fc.keyframe_points[1].co[1] += 0.5                   # near the current frame: at once
+    fc.update()
+    before = _pose(mods, rig)
+    live.on_depsgraph_update(scene)
+    assert not bpy.app.timers.is_registered(live._debounced_pose)
+    assert np.abs(_pose(mods, rig) - before).max() > 1e-4
