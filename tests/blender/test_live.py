@@ -414,3 +414,39 @@ def test_a_long_resimulation_after_an_edit_waits_for_the_debounce_timer(mods, li
     live.on_depsgraph_update(scene)
     assert not bpy.app.timers.is_registered(live._debounced_pose)
     assert np.abs(_pose(mods, rig) - before).max() > 1e-4
+
+
+def test_render_animation_gives_the_frames_playback_and_a_bake_give(mods, live_scene, tmp_path):
+    """Rendering the animation (Workbench, tiny) with Live on gives the same images as rendering
+    the baked keys: the renderer sees the live pose of every frame."""
+    scene, rig, _hs = live_scene
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    cam.location = (0.4, -4.0, -0.6)
+    cam.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    scene.render.engine = 'BLENDER_WORKBENCH'
+    scene.render.resolution_x, scene.render.resolution_y = 48, 32
+    scene.render.image_settings.file_format = 'PNG'
+    scene.frame_step = 16                                 # frames 1, 17, 33, 49
+
+    def render(tag):
+        scene.render.filepath = str(tmp_path / f"{tag}_")
+        assert bpy.ops.render.render(animation=True) == {'FINISHED'}
+        out = {}
+        for f in (1, 17, 33, 49):
+            img = bpy.data.images.load(str(tmp_path / f"{tag}_{f:04d}.png"))
+            px = np.empty(len(img.pixels), dtype=np.float32)
+            img.pixels.foreach_get(px)
+            out[f] = px
+            bpy.data.images.remove(img)
+        return out
+    rig.brachiation.live = True
+    live_imgs = render("live")
+    assert mods.live.state_of(rig).run.valid == 49
+    rig.brachiation.live = False
+    mods.bake.simulate_and_bake(scene, rig, controller="low")
+    baked_imgs = render("baked")
+    for f in live_imgs:
+        assert np.array_equal(live_imgs[f], baked_imgs[f]), f
+    assert not np.array_equal(live_imgs[17], live_imgs[33])   # (the rig moved between them)
