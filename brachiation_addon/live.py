@@ -28,8 +28,9 @@ any frame is the simulation's at that frame (like the rigid body world's point c
   edit is drawn as the curve ``<rig> COM Path (live ghost)`` (:mod:`.com_path`'s drawing); it is
   removed once the new cache covers it, and when Live goes off.
 * **Safety.** The frame and depsgraph handlers are installed only while some rig has Live on;
-  ``load_post`` (persistent, installed with the extension) re-installs them after a file load
-  only if the file has live rigs, and removes stale ghosts.  ``unregister`` removes every
+  ``load_post``, ``undo_post`` and ``redo_post`` (persistent, installed with the extension)
+  re-install them after a file load or an undo step only if there are live rigs, and
+  ``load_post`` removes stale ghosts.  ``unregister`` removes every
   handler.  A failed step keeps the frames before it; the error is shown in the panel
   (:func:`status`) and nothing more is computed until the input changes.
 * **Bake to Keys** (:func:`bake_to_keys`): *Simulate and Bake* of the same controller (the same
@@ -433,20 +434,27 @@ def _debounced_pose() -> None:
     return None
 
 
+@persistent
 def on_undo_redo(scene, _depsgraph=None) -> None:
-    """Undo / redo: one discrete step, so the current frame is re-posed at once."""
+    """Undo / redo (installed with the extension: an undo step can turn Live on or off without
+    the toggle's update): install or remove the live handlers as the restored data says, and
+    re-pose the current frame at once (one discrete step, nothing to debounce)."""
     _forget_dead()
+    if not any_live():
+        uninstall()
+        return
+    install()
     _check_edits(bpy.context.scene if scene is None else scene, debounce=False)
 
 
-_HANDLERS = (("frame_change_post", on_frame_change), ("depsgraph_update_post", on_depsgraph_update),
-             ("undo_post", on_undo_redo), ("redo_post", on_undo_redo))
+#: Installed while some rig has Live on.
+_HANDLERS = (("frame_change_post", on_frame_change), ("depsgraph_update_post", on_depsgraph_update))
 
 
 def handlers_installed() -> List[str]:
     """The handler lists holding one of Live's handlers (for tests and the panel)."""
     out = []
-    for name, fn in _HANDLERS + (("load_post", on_load_post),):
+    for name, fn in _HANDLERS + _base_handlers():
         if any(getattr(h, "__name__", "") == fn.__name__ and getattr(h, "__module__", "") == fn.__module__
                for h in getattr(bpy.app.handlers, name)):
             out.append(name)
@@ -472,6 +480,15 @@ def uninstall() -> None:
 
 def any_live() -> bool:
     return any(is_rig(o) and o.brachiation.live for o in bpy.data.objects)
+
+
+def _base_handlers():
+    """Installed with the extension (persistent): file load, undo, redo."""
+    return (("load_post", on_load_post), ("undo_post", on_undo_redo), ("redo_post", on_undo_redo))
+
+
+#: The handler lists :func:`handlers_installed` names while no rig is live.
+BASE_HANDLERS = ["load_post", "undo_post", "redo_post"]
 
 
 @persistent
@@ -536,15 +553,19 @@ def register() -> None:
         description="Step the physics with the timeline: the rig's pose on every frame is the "
                     "simulation's (free and low level), re-simulated from the first frame an edit "
                     "of the torque curves or the setup affects")
-    if on_load_post not in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.append(on_load_post)
+    for name, fn in _base_handlers():
+        lst = getattr(bpy.app.handlers, name)
+        if fn not in lst:
+            lst.append(fn)
     if any_live():
         install()
 
 
 def unregister() -> None:
     uninstall()
-    while on_load_post in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.remove(on_load_post)
+    for name, fn in _base_handlers():
+        lst = getattr(bpy.app.handlers, name)
+        while fn in lst:
+            lst.remove(fn)
     _STATES.clear()
     del BrachiationRigSettings.live

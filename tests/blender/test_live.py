@@ -61,7 +61,7 @@ FRAMES = list(range(1, 50))
 def test_live_pose_equals_a_fresh_bake(mods, live_scene):
     scene, rig, _hs = live_scene
     live = mods.live
-    assert live.handlers_installed() == ["load_post"]
+    assert live.handlers_installed() == live.BASE_HANDLERS
     rig.brachiation.live = True
     assert set(live.handlers_installed()) >= {"frame_change_post", "depsgraph_update_post"}
     # jump ahead, scrub back, play forward, jump to the end: every order gives the same poses
@@ -203,7 +203,7 @@ def test_live_off_stops_updates_and_removes_the_handlers(mods, live_scene):
     scene.frame_set(20)
     posed = _pose(mods, rig)
     rig.brachiation.live = False
-    assert mods.live.handlers_installed() == ["load_post"]
+    assert mods.live.handlers_installed() == mods.live.BASE_HANDLERS
     assert mods.live.state_of(rig) is None
     scene.frame_set(40)
     assert np.array_equal(_pose(mods, rig), posed)
@@ -216,7 +216,7 @@ def test_handlers_follow_files_and_registration(mods, live_scene, tmp_blend, tog
     posed = _pose(mods, rig)
     bpy.ops.wm.save_as_mainfile(filepath=tmp_blend)
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)   # no live rigs
-    assert mods.live.handlers_installed() == ["load_post"]
+    assert mods.live.handlers_installed() == mods.live.BASE_HANDLERS
     bpy.ops.wm.open_mainfile(filepath=tmp_blend)                          # a live rig: back
     assert set(mods.live.handlers_installed()) >= {"frame_change_post", "depsgraph_update_post"}
     scene = bpy.context.scene
@@ -348,7 +348,7 @@ def test_bake_to_keys_writes_what_simulate_and_bake_writes(mods, live_scene, con
     bpy.context.view_layer.objects.active = rig
     assert 'UNDO' in bpy.types.BRACHIATION_OT_live_bake_to_keys.bl_options  # one undo step
     assert bpy.ops.brachiation.live_bake_to_keys() == {'FINISHED'}
-    assert not rig.brachiation.live and mods.live.handlers_installed() == ["load_post"]
+    assert not rig.brachiation.live and mods.live.handlers_installed() == mods.live.BASE_HANDLERS
 
     def written():
         curves = {(fc.data_path, fc.array_index): mods.fcurve_io.keys_snapshot(fc).tobytes()
@@ -450,3 +450,27 @@ def test_render_animation_gives_the_frames_playback_and_a_bake_give(mods, live_s
     for f in live_imgs:
         assert np.array_equal(live_imgs[f], baked_imgs[f]), f
     assert not np.array_equal(live_imgs[17], live_imgs[33])   # (the rig moved between them)
+
+
+def test_undo_redo_install_or_remove_the_handlers_as_the_restored_data_says(mods, live_scene):
+    """An undo step restores ``live`` without its update callback: undo_post (installed with the
+    extension) installs the live handlers when the restored data has a live rig and removes them
+    when it has none."""
+    scene, rig, _hs = live_scene
+    live = mods.live
+    rig.brachiation.live = True
+    scene.frame_set(30)
+    posed = _pose(mods, rig)
+    live.uninstall()                    # as after toggling Live off, then undoing that toggle
+    scene.frame_set(1)
+    live.on_undo_redo(scene)
+    assert set(live.handlers_installed()) >= {"frame_change_post", "depsgraph_update_post"}
+    scene.frame_set(30)
+    assert np.array_equal(_pose(mods, rig), posed)
+    live.install()
+    for name, fn in live._base_handlers():
+        assert fn in getattr(bpy.app.handlers, name)
+    rig.brachiation.live = False
+    live.install()                      # as after undoing "Live on": data says off
+    live.on_undo_redo(scene)
+    assert live.handlers_installed() == live.BASE_HANDLERS
