@@ -196,3 +196,117 @@ class LiveRun:
         return {"qpos": self.qpos[frame].copy(), "qvel": self.qvel[frame].copy(),
                 "time_s": float(self.time_s[frame]), "holding_hand": self.holding_hand[frame],
                 "holding_holder": int(self.holding_holder[frame]), "state": self.state[frame]}
+
+
+class _Replay:
+    """Wraps a closed-loop controller for a run paused at a frame and resumed: the simulator
+    calls its torque source again at the step it paused on; the wrapper answers that call with
+    the torque the controller gave there (so the controller sees every step exactly once, as in
+    one continuous run) and passes every other call, the ``state`` and ``on_event`` through."""
+
+    def __init__(self, controller):
+        self.controller = controller
+        self.last = None
+        self.resume = False
+
+    def __call__(self, t_s, sim):
+        if self.resume:
+            self.resume = False
+            return self.last
+        self.last = self.controller(t_s, sim)
+        return self.last
+
+    @property
+    def state(self):
+        return getattr(self.controller, "state", "")
+
+    def on_event(self, event, sim):
+        hook = getattr(self.controller, "on_event", None)
+        if hook is not None:
+            hook(event, sim)
+
+
+class LiveClosedLoop:
+    """The per-frame cache of a closed-loop run (the mid-level controller running live), filled
+    forward only: the controller object is stateful and nothing but a change of its settings or
+    the setup (which rebuilds the cache) invalidates it, so no earlier state is ever needed.
+
+    ``Simulator.run`` with the controller over one frame at a time, the pause on a frame's step
+    (its sample) and the :class:`_Replay` of the controller's torque there make the run the same
+    step for step as one continuous ``Simulator.run(controller, ..., sample_dt_s=1/fps, stop)``:
+    the samples are the same states (tests/physics/test_live.py).  ``stop(sim, time_s)`` ends
+    the run (checked at every frame, as the continuous run checks it at every sample); the frames
+    after it hold its last state (:attr:`ended`).  ``time_s`` is the continuous run's time of the
+    step (``k * dt``: the paused runs' own clock, ``sim.time_s``, sums the frames' durations and
+    differs from it in the last bits, enough to move a threshold test such as a settle time by a
+    frame).  Same reading interface as :class:`LiveRun`."""
+
+    def __init__(self, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
+                 start: StartState, n_frames: int, fps: float, controller, stop=None):
+        self.sim = Simulator(params, holders, settings, start)
+        self.dt = self.sim.settings.timestep_s
+        self.nsteps, self.steps = frame_steps(int(n_frames), float(fps), self.dt)
+        self.controller = controller
+        self._source = _Replay(controller)
+        dt = self.dt
+        self._stop = None if stop is None else (
+            lambda sim: stop(sim, 0.0 + int(round(sim.time_s / dt)) * dt))
+        n = self.steps.size
+        self.qpos = np.full((n, 5), np.nan)
+        self.qvel = np.full((n, 5), np.nan)
+        self.time_s = self.steps * self.dt
+        self.holding_hand: List[str] = [""] * n
+        self.holding_holder = np.full(n, -1, dtype=int)
+        self.state: List[str] = [""] * n
+        self.error: Optional[str] = None
+        self.error_frame: Optional[int] = None
+        self.ended = False
+        d = self.sim.data
+        self.qpos[0], self.qvel[0] = d.qpos, d.qvel
+        self.holding_hand[0] = self.sim.holding_hand
+        self.holding_holder[0] = self.sim.holding[self.sim.holding_hand] if self.sim.holding_hand else -1
+        self.valid = 1
+        self.chunks_run = 0
+
+    @property
+    def complete(self) -> bool:
+        return self.ended or self.valid >= self.steps.size
+
+    @property
+    def frontier_step(self) -> int:
+        return int(self.steps[max(self.valid - 1, 0)])
+
+    def ensure(self, frame: int) -> bool:
+        frame = min(max(int(frame), 0), self.steps.size - 1)
+        while self.valid <= frame and not self.ended:
+            if self.error is not None:
+                return False
+            self._advance()
+        return self.error is None or frame < self.valid
+
+    def _advance(self) -> None:
+        """Simulate one frame further (one ``Simulator.run`` from the last frame's step)."""
+        j = self.valid
+        a, b = int(self.steps[j - 1]), int(self.steps[j])
+        seg = (b - a) * self.dt
+        try:
+            tr = self.sim.run(self._source, seg, sample_dt_s=seg, stop=self._stop)
+        except (SimulationDiverged, ValueError) as err:
+            self.error = str(err)
+            self.error_frame = j
+            return
+        self._source.resume = True
+        self.chunks_run += 1
+        if j == 1:
+            self.state[0] = tr.state[0]
+        if tr.time_s.size < 2:      # the stop test ended the run on the frame before
+            self.ended = True
+            return
+        self.qpos[j] = tr.qpos[-1]
+        self.qvel[j] = tr.qvel[-1]
+        self.holding_hand[j] = tr.holding_hand[-1]
+        self.holding_holder[j] = int(tr.holding_holder[-1])
+        self.state[j] = tr.state[-1]
+        self.valid = j + 1
+        if int(round((tr.time_s[-1] - tr.time_s[0]) / self.dt)) < b - a:
+            self.ended = True       # (stopped inside the frame: never, samples are the frames)

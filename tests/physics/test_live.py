@@ -135,3 +135,35 @@ def test_free_swing_without_plan():
     np.testing.assert_array_equal(live.qpos, ref.qpos)
     with pytest.raises(ValueError, match="plan must have shape"):
         LiveRun(PARAMS, HOLDERS, SETTINGS, START, 24, FPS, np.zeros((3, 2)))
+
+
+def test_the_closed_loop_cache_is_the_mid_level_traverse():
+    """LiveClosedLoop fills frame by frame and gives the continuous run's states exactly."""
+    from physics.live import LiveClosedLoop
+    from physics.midlevel import MidLevelController, MidLevelParams
+    from physics.traverse import run_traverse
+    holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)))
+    n_frames, settle = 24 * 8, 1.0
+    ref, stats = run_traverse(PARAMS, holders, START, MidLevelParams(), SETTINGS,
+                              max_duration_s=n_frames / FPS, sample_dt_s=1 / FPS, settle_s=settle)
+    assert stats["success"] and ref.time_s[-1] < n_frames / FPS - 1.0   # it ends by settling
+    ctrl = MidLevelController(PARAMS, holders, MidLevelParams(), SETTINGS)
+    done_at = [None]
+
+    def stop(sim, time_s):              # run_traverse's stop test (its run's clock: time_s)
+        if ctrl.failure is not None:
+            return True
+        if ctrl.done or sim.target is None:
+            if done_at[0] is None:
+                done_at[0] = time_s
+            return time_s - done_at[0] >= settle
+        return False
+    live = LiveClosedLoop(PARAMS, holders, SETTINGS, START, n_frames, FPS, ctrl, stop)
+    assert live.ensure(40) and live.valid == 41
+    live.ensure(n_frames)
+    assert live.ended and live.complete
+    n = len(ref.time_s)
+    assert live.valid == n
+    np.testing.assert_array_equal(live.qpos[:n], ref.qpos)
+    assert live.state[:n] == list(ref.state)
+    assert live.holding_hand[:n] == list(ref.holding_hand)
