@@ -6,7 +6,12 @@ any frame is the simulation's at that frame (like the rigid body world's point c
   boundaries.  Playing forward fills it; scrubbing back reads it; a jump ahead simulates only
   the missing frames.  It reproduces *Simulate and Bake* exactly (same steps, same torques), so
   a frame's live pose is the bake's.  The ``free`` and ``low`` controllers run live (the torque
-  F-curves drive ``low``); the closed-loop ``mid`` and ``high`` do not (the panel says so).
+  F-curves drive ``low``), and so does ``mid``, the closed-loop controller, frame by frame
+  (:class:`physics.live.LiveClosedLoop`: forward only, the controller object itself is the
+  state; scrubbing back reads the cache; a change of its settings or the setup starts it over;
+  its torque curves are written by Bake to Keys, as by its bake).  ``high`` (the optimiser) is
+  not live (the panel says so); its result, baked, is edited live with ``low``.  The hand-back
+  of an edited mid-level bake to the controller (the refinement issue) is not live either.
 * **Handlers.** ``frame_change_post`` poses every live rig of the scene from its cache, after
   checking for edits (so a frame change after an edit always shows the edited result, also
   headless, where no timer and no ``depsgraph_update_post`` runs).  ``depsgraph_update_post``
@@ -48,17 +53,22 @@ from bpy.app.handlers import persistent
 from bpy.props import BoolProperty
 
 from ..physics import kinematics as kin
-from ..physics.live import LiveRun, frame_steps
+from ..physics.live import LiveClosedLoop, LiveRun, frame_steps
 from . import com_path, compat, controllers
 from .bake import simulate_and_bake
 from .errors import BrachiationError
+from .midlevel_bake import RecordingController
 from .problem import Problem, read_problem
 from .properties import BrachiationRigSettings
 from .rig import BONE_ARM, facing, is_rig, set_pose, torque_data_path
 from .torque import sample_torque
 
-#: The controllers Live can run (open loop: their torque is known before the run).
-LIVE_CONTROLLERS = ("free", "low")
+#: The controllers Live can run: open loop (the torque is known before the run; edits of the
+#: torque curves re-simulate from the first changed step) and the mid-level controller (closed
+#: loop, running live frame by frame; a change of its settings or the setup starts it over).
+OPEN_LOOP = ("free", "low")
+CLOSED_LOOP = ("mid",)
+LIVE_CONTROLLERS = OPEN_LOOP + CLOSED_LOOP
 GHOST_TAG = "brachiation_live_ghost_of"   # custom property on the ghost curve: its rig's name
 GHOST_SUFFIX = " COM Path (live ghost)"
 GHOST_STYLE = (0.5 * com_path.BEVEL_DEPTH_M, (0.2, 0.6, 1.0, 1.0))
@@ -74,6 +84,7 @@ class _Live:
     raw_plan: Optional[np.ndarray] = None           # torques per step before clipping
     curves: Dict[str, tuple] = field(default_factory=dict)   # hand -> torque signature
     inputs: Optional[tuple] = None                  # _inputs_signature when problem was read
+    controller_settings: Optional[tuple] = None     # the controller's settings group values
     error: Optional[str] = None                     # why there is no cache (bad input)
     ghost: Optional[np.ndarray] = None              # qpos (n, 5) of the cache before an edit
     ghost_params: object = None
@@ -186,7 +197,12 @@ def _inputs_signature(scene, rig) -> tuple:
             scene.render.fps_base, scene.frame_start, scene.frame_end, s.use_scene_range,
             s.frame_start, s.frame_end, s.controller, rig.parent is None, tuple(rig.scale),
             facing_, tuple(rig.pose.bones.keys()), _group_values(s.primate), _group_values(s.sim),
-            _group_values(s.start), holders)
+            _group_values(s.start), _controller_settings(rig), holders)
+
+
+def _controller_settings(rig) -> Optional[tuple]:
+    group = getattr(rig.brachiation, rig.brachiation.controller, None)
+    return _group_values(group) if isinstance(group, bpy.types.PropertyGroup) else None
 
 
 # -- building and checking the cache ----------------------------------------------------------
@@ -202,12 +218,41 @@ def _build(scene, rig, st: _Live, problem: Problem, controller: str) -> None:
     st.problem, st.controller, st.error = problem, controller, None
     st.run = None
     st.curves = {h: _torque_signature(rig, h) for h in BONE_ARM}
+    st.controller_settings = _controller_settings(rig)
     n_frames = problem.frame_end - problem.frame_start
     nsteps, _ = frame_steps(n_frames, problem.fps, problem.settings.timestep_s)
     st.step_times_s = np.arange(nsteps + 1) * problem.settings.timestep_s
+    if controller in CLOSED_LOOP:
+        st.raw_plan = None
+        st.run = _closed_loop_run(scene, rig, problem, controller, n_frames, st.step_times_s)
+        return
     st.raw_plan = _make_plan(scene, rig, problem, controller, st.step_times_s)
     st.run = LiveRun(problem.params, problem.holders, problem.settings, problem.start, n_frames,
                      problem.fps, st.raw_plan)
+
+
+def _closed_loop_run(scene, rig, problem: Problem, controller: str, n_frames: int, step_times_s):
+    """The mid-level controller live: the bake's controller (``MidLevelRun.run_bake``: the same
+    controller class, settings and stop test as ``physics.traverse.run_traverse``)."""
+    source = controllers.get(controller).make_source(scene, rig, problem, step_times_s)
+    try:
+        source.mid.check_against(problem.params)
+    except ValueError as err:
+        raise BrachiationError(f"mid-level settings: {err}") from None
+    ctrl = RecordingController(problem.params, problem.holders, source.mid, problem.settings)
+    settle_s = source.settle_s
+    done_at = [None]
+
+    def stop(sim, time_s):  # run_traverse's stop test, on the continuous run's clock
+        if ctrl.failure is not None:
+            return True
+        if ctrl.done or sim.target is None:
+            if done_at[0] is None:
+                done_at[0] = time_s
+            return time_s - done_at[0] >= settle_s
+        return False
+    return LiveClosedLoop(problem.params, problem.holders, problem.settings, problem.start,
+                          n_frames, problem.fps, ctrl, stop)
 
 
 def _keep_ghost(st: _Live, qpos: Optional[np.ndarray] = None) -> None:
@@ -261,19 +306,21 @@ def sync(scene, rig) -> _Live:
     try:
         if controller not in LIVE_CONTROLLERS:
             raise BrachiationError(
-                f"Live runs the {' and '.join(LIVE_CONTROLLERS)} controllers, not {controller!r}: "
+                f"Live runs the {', '.join(LIVE_CONTROLLERS)} controllers, not {controller!r}: "
                 "bake it, then switch to Low level to edit its torque curves live")
         inputs = _inputs_signature(scene, rig)
         if st.run is not None and inputs == st.inputs:
-            _retorque(scene, rig, st)
+            if controller in OPEN_LOOP:
+                _retorque(scene, rig, st)
             return st
         problem = read_problem(scene, rig)
         st.inputs = inputs
-        if st.run is None or st.problem != problem or st.controller != controller:
+        if st.run is None or st.problem != problem or st.controller != controller or \
+                st.controller_settings != _controller_settings(rig):
             if st.run is not None:
                 st.invalidations += 1
             _build(scene, rig, st, problem, controller)
-        else:
+        elif controller in OPEN_LOOP:
             _retorque(scene, rig, st)
     except BrachiationError as err:
         _keep_ghost(st)
@@ -297,8 +344,7 @@ def pose_frame(scene, rig, frame: Optional[int] = None) -> bool:
     frame = scene.frame_current if frame is None else frame
     j = frame_index(st, frame)
     ok = st.run.ensure(j)
-    if not ok:
-        j = st.run.valid - 1
+    j = min(j, st.run.valid - 1)   # (a failed step, or a mid-level run that ended: its last frame)
     set_pose(rig, st.run.qpos[j])
     _update_ghost(rig, st)
     return ok
@@ -551,8 +597,8 @@ def register() -> None:
     BrachiationRigSettings.live = BoolProperty(
         name="Live", default=False, update=_on_toggle,
         description="Step the physics with the timeline: the rig's pose on every frame is the "
-                    "simulation's (free and low level), re-simulated from the first frame an edit "
-                    "of the torque curves or the setup affects")
+                    "simulation's (free, low and mid level), re-simulated from the first frame an "
+                    "edit of the torque curves or the setup affects")
     for name, fn in _base_handlers():
         lst = getattr(bpy.app.handlers, name)
         if fn not in lst:

@@ -311,12 +311,42 @@ def test_a_failed_step_keeps_the_good_frames_and_shows_the_error(mods, live_scen
     assert line == "Live: stopped" and "start holder" in error
 
 
-def test_mid_level_is_not_live(mods, live_scene):
+def test_high_level_is_not_live(mods, live_scene):
+    scene, rig, _hs = live_scene
+    rig.brachiation.controller = 'high'
+    rig.brachiation.live = True
+    scene.frame_set(5)
+    assert "not 'high'" in mods.live.status(rig)[1]
+
+
+def test_mid_level_runs_live_and_equals_its_bake(mods, live_scene):
+    """The mid-level controller live: frame by frame (forward only; scrubbing back reads the
+    cache) it gives the traverse a mid-level bake keys, and a change of its settings starts it
+    over; Bake to Keys writes the mid-level bake."""
     scene, rig, _hs = live_scene
     rig.brachiation.controller = 'mid'
     rig.brachiation.live = True
-    scene.frame_set(5)
-    assert "not 'mid'" in mods.live.status(rig)[1]
+    order = [20, 3] + FRAMES
+    seen = {}
+    for f in order:
+        scene.frame_set(f)
+        seen[f] = _pose(mods, rig)
+    st = mods.live.state_of(rig)
+    assert st.run.error is None and st.run.complete
+    assert any(s for s in st.run.state[:st.run.valid])          # the controller's states
+    baked = _fresh_bake_poses(mods, scene, rig, FRAMES)
+    _assert_same(seen, baked, FRAMES)
+    st = mods.live.state_of(rig)
+    n = st.invalidations
+    rig.brachiation.mid.energy_margin_j += 0.5                  # a controller setting
+    again = _poses(mods, scene, rig, FRAMES)
+    assert mods.live.state_of(rig).invalidations == n + 1
+    _assert_same(again, _fresh_bake_poses(mods, scene, rig, FRAMES), FRAMES)
+    bpy.context.view_layer.objects.active = rig
+    assert bpy.ops.brachiation.live_bake_to_keys() == {'FINISHED'}
+    assert not rig.brachiation.live
+    assert mods.bake.has_controller_keys(rig)                   # the mid bake's torque keys
+    _assert_same(again, _poses(mods, scene, rig, FRAMES), FRAMES)
 
 
 def test_ghost_shows_the_previous_cache_until_the_new_one_covers_it(mods, live_scene):
