@@ -22,6 +22,11 @@ costs when it has a core; the machine is shared) are both printed.  For scale, t
 times the bake's physics (``Simulator.run`` over the clip) and checks that the live cache
 after all the edits equals a fresh bake's trajectory.
 
+Mid level, on the demo row (demo/demo_spec.json: six holders, frames 1..529): filling the whole
+cache frame by frame against the bake's traverse (``MidLevelRun.run_bake``: the same physics
+plus the torque-key fit), the per-frame cost of filling, and an edit of a controller setting
+(which starts the closed-loop run over) with the current frame at 10 / 50 / 90 % of the traverse.
+
 Run: ``make bench`` (all benches) or ``.venv/bin/python bench/bench_live.py``.
 """
 from __future__ import annotations
@@ -163,9 +168,55 @@ def main() -> None:
           f"wall {_verdict(_ms(rest_w), TARGET_REST_MS)}, CPU {_verdict(_ms(rest_c), TARGET_REST_MS)})")
     print(f"   playback from the cache: Live's frame handler median {_ms(handler_w):.2f} / {_ms(handler_c):.2f} ms "
           f"per frame, whole frame_set {_ms(frame_w):.2f} ms (target <= {TARGET_FRAME_MS:.0f} ms: "
-          f"{_verdict(_ms(handler_w), TARGET_FRAME_MS)})")
+          f"wall {_verdict(_ms(handler_w), TARGET_FRAME_MS)}, CPU {_verdict(_ms(handler_c), TARGET_FRAME_MS)})")
     print(f"   after the {n_edits} edits the live cache equals a fresh bake's trajectory: "
           f"largest |qpos| difference {diff:.1e}")
+    bench_mid(bpy)
+
+
+def bench_mid(bpy) -> None:
+    import numpy as np
+    live, bake, spec_mod = _m("live"), _m("bake"), _m("spec")
+    with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
+        data = json.load(handle)
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    scene = bpy.context.scene
+    rig = spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
+    t0, c0 = time.perf_counter(), time.thread_time()
+    traj, problem, frames, _src = bake.simulate_run(scene, rig, "mid")
+    bake_w, bake_c = time.perf_counter() - t0, time.thread_time() - c0
+    last = int(frames[-1])
+    rig.brachiation.live = True
+    t0, c0 = time.perf_counter(), time.thread_time()
+    for f in range(problem.frame_start, last + 1):
+        scene.frame_set(f)
+    fill_w, fill_c = time.perf_counter() - t0, time.thread_time() - c0
+    run = live.state_of(rig).run
+    n = min(run.valid, len(traj.qpos))
+    diff = float(np.abs(run.qpos[:n] - traj.qpos[:n]).max())
+    nframes = last - problem.frame_start + 1
+    edit_w, edit_c = [], []
+    for point in POINTS:
+        frame = int(round(problem.frame_start + point * (last - problem.frame_start)))
+        scene.frame_set(frame)
+        rig.brachiation.mid.energy_margin_j += 1e-3
+        t0, c0 = time.perf_counter(), time.thread_time()
+        live.on_depsgraph_update(scene)
+        live._debounced_pose()                 # (the debounce timer: the bpy module runs none)
+        edit_w.append(time.perf_counter() - t0)
+        edit_c.append(time.thread_time() - c0)
+    if bpy.app.timers.is_registered(live._debounced_pose):
+        bpy.app.timers.unregister(live._debounced_pose)
+    rig.brachiation.live = False
+    print(f"   live mid level, demo row ({nframes} frames, {traj.time_s[-1]:.1f} s simulated), wall / CPU:")
+    print(f"   the bake's traverse (physics + key fit): {bake_w * 1e3:.0f} / {bake_c * 1e3:.0f} ms; Live "
+          f"filling it frame by frame: {fill_w * 1e3:.0f} / {fill_c * 1e3:.0f} ms "
+          f"({fill_w / nframes * 1e3:.2f} / {fill_c / nframes * 1e3:.2f} ms per frame); "
+          f"largest |qpos| difference from the bake {diff:.1e}")
+    print("   a controller-setting edit restarts the run: pose at 10/50/90 % of the traverse "
+          + ", ".join(f"{w * 1e3:.0f} / {c * 1e3:.0f} ms" for w, c in zip(edit_w, edit_c))
+          + f" (target <= {TARGET_EDIT_MS:.0f} ms: NOT met: a closed-loop run has no earlier "
+          "state that an edit of the controller leaves valid)")
 
 
 if __name__ == "__main__":
