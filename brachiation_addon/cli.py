@@ -93,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "plus the grasps)")
     from .experiment import add_parser as add_experiment_parser
     add_experiment_parser(sub)  # ``experiment``: the paper's Table 2 / Figure 4 (experiment.py)
+    from .batch import add_parser as add_batch_parser
+    add_batch_parser(sub)  # ``batch``: many bakes on a Dask cluster (batch.py)
     return parser
 
 
@@ -504,6 +506,9 @@ def handle(argv: Sequence[str], log=print) -> int:
         elif args.action == "experiment":
             from .experiment import run_experiment
             run_experiment(args, log=log)
+        elif args.action == "batch":
+            from .batch import run_command
+            return run_command(args, log=log)
         return EXIT_OK
     except BrachiationError as err:
         print(f"{COMMAND}: error: {_one_line(err)}", file=sys.stderr)
