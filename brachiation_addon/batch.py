@@ -638,7 +638,6 @@ def _start_client(scheduler: Optional[str], workers: int):
     # The batch counts and retries worker deaths itself (MAX_RETRIES); the local scheduler
     # reports the first one instead of rescheduling silently.
     dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                     "distributed.worker.daemon": False,
                      "distributed.admin.tick.limit": "60s"})
     if scheduler:
         try:
@@ -647,10 +646,23 @@ def _start_client(scheduler: Optional[str], workers: int):
             raise BatchError(f"--scheduler {scheduler}: cannot connect: {err}") from None
         return client, None
     import logging
-    logging.getLogger("distributed").setLevel(logging.ERROR)
-    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, host="127.0.0.1",
-                                       silence_logs=logging.ERROR)
+    # Worker deaths are the batch's to report (retries, the results' faults), not the log's.
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    # Ctrl+C is the batch's: it closes the cluster, whose workers (and their restarts) ignore
+    # SIGINT instead of each printing a KeyboardInterrupt traceback.
+    preload_dir = tempfile.mkdtemp(prefix="brachiation_batch_")
+    preload = os.path.join(preload_dir, "ignore_sigint.py")
+    with open(preload, "w", encoding="utf-8") as handle:
+        handle.write("import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n")
+    try:
+        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                           processes=True, dashboard_address=None,
+                                           host="127.0.0.1", silence_logs=logging.CRITICAL,
+                                           preload=[preload])
+    except BaseException:
+        shutil.rmtree(preload_dir, ignore_errors=True)
+        raise
+    cluster._brachiation_tmp = preload_dir
     return distributed.Client(cluster), cluster
 
 
@@ -741,7 +753,9 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
                     try:
                         res = fut.result()
                     except KilledWorker as err:
-                        fault = f"worker died during the bake ({_one_line(err)})"
+                        where = re.search(r"was (\S+?)\.? ", str(err))
+                        fault = (f"worker {where.group(1) if where else ''} died during the "
+                                 f"bake").replace("worker  ", "worker ")
                     except Exception as err:  # noqa: BLE001 - any scheduler/worker failure
                         fault = f"{type(err).__name__}: {_one_line(err)}"
                     if res is not None and res.get("returncode") is not None \
@@ -780,6 +794,7 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
                 client.close(timeout=10)
             if cluster is not None:
                 cluster.close(timeout=10)
+                shutil.rmtree(cluster._brachiation_tmp, ignore_errors=True)
         except Exception:  # noqa: BLE001 - closing after Ctrl+C must not mask it
             pass
         shutil.rmtree(tmp_root, ignore_errors=True)
