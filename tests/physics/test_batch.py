@@ -1,0 +1,259 @@
+"""``brachiation batch`` on a real local Dask cluster (loopback, 2 worker processes), issue 15.
+
+Every bake is a real ``python -m brachiation bake`` subprocess (bpy), launched by the batch
+command, itself a subprocess: ``brachiation`` must be importable (the venv's link from ``make
+setup``, or PYTHONPATH, which the subprocesses inherit).  This file imports no bpy itself.
+
+The clips are short (1 s of the demo's mid-level traverse, 25 frames) and the high-level jobs
+use a tiny optimiser budget (population 4, 2 generations, one forward swing) so that the whole
+file stays near two minutes on an idle 2-core machine.
+"""
+import copy
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from brachiation_addon import batch
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+DEMO = json.loads((ROOT / "demo" / "demo_spec.json").read_text())
+ANGLES = (-50.0, -49.0, -48.0, -47.0, -46.0, -45.0)  # the six jobs' start angles (theta_h)
+COMPARED = ("summary", "events", "frames", "model", "midlevel", "torque_keys", "fps",
+            "frame_start", "frame_end", "controller")
+
+
+def _spec(angle: float, frame_end: int = 25) -> dict:
+    spec = copy.deepcopy(DEMO)
+    spec["start"]["holding_arm_angle_deg"] = angle
+    spec["frame_end"] = frame_end
+    return spec
+
+
+def _run(*argv, timeout=300):
+    """``python -m brachiation ARGV`` -> CompletedProcess (text)."""
+    return subprocess.run([sys.executable, "-m", "brachiation", *map(str, argv)],
+                          capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+
+
+def _batch(jobs: pathlib.Path, out: pathlib.Path, timeout=300):
+    return _run("batch", "--jobs", jobs, "--out", out, "--workers", 2, timeout=timeout)
+
+
+def _results(out: pathlib.Path) -> dict:
+    return {r["name"]: r for r in json.loads((out / "results.json").read_text())["jobs"]}
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc
+        try:
+            os.kill(pid, 0)
+            return True
+        except ProcessLookupError:
+            return False
+
+
+def _figures(report: dict) -> dict:
+    return {k: report[k] for k in COMPARED if k in report}
+
+
+def _assert_clean(out: pathlib.Path, names, render=()):
+    """DIR holds exactly the finished jobs' outputs and the results: nothing partial, no
+    temporary folder, no lock."""
+    expected = {"results.json", "results.csv"}
+    for n in names:
+        expected |= {f"{n}.blend", f"{n}_REPORT.json"} | ({f"{n}.png"} if n in render else set())
+    assert set(os.listdir(out)) == expected
+
+
+@pytest.fixture(scope="module")
+def six(tmp_path_factory):
+    """Six mid-level jobs (one rendered) and a bad spec, batched; and the same six baked one
+    by one with ``brachiation bake`` (the reference)."""
+    base = tmp_path_factory.mktemp("batch")
+    jobs = []
+    for i, angle in enumerate(ANGLES):
+        (base / f"shot{i}.json").write_text(json.dumps(_spec(angle)))
+        jobs.append({"name": f"shot{i}", "spec": f"shot{i}.json", "controller": "mid",
+                     **({"render": True} if i == 0 else {})})
+    bad = _spec(-50.0)
+    bad["holders"][1] = [0.9, "a"]
+    (base / "bad.json").write_text(json.dumps(bad))
+    jobs.append({"name": "bad", "spec": "bad.json", "controller": "mid"})
+    (base / "jobs.json").write_text(json.dumps({"jobs": jobs}))
+    out = base / "out"
+
+    ref = base / "ref"
+    refs = {}
+
+    def bake_ref(i):
+        proc = _run("bake", "--spec", base / f"shot{i}.json", "--controller", "mid",
+                    "--out", ref / f"shot{i}.blend", "--report", ref / f"shot{i}_REPORT.json")
+        assert proc.returncode == 0, proc.stderr
+        refs[f"shot{i}"] = json.loads((ref / f"shot{i}_REPORT.json").read_text())
+
+    bad_ref = _run("bake", "--spec", base / "bad.json", "--controller", "mid",
+                   "--out", ref / "bad.blend", "--report", ref / "bad_REPORT.json")
+    for pair in ((0, 1), (2, 3), (4, 5)):  # one by one, two at a time (2 cores)
+        threads = [threading.Thread(target=bake_ref, args=(i,)) for i in pair]
+        [t.start() for t in threads]
+        [t.join() for t in threads]
+    assert len(refs) == 6
+
+    t0 = time.perf_counter()
+    proc = _batch(base / "jobs.json", out)
+    wall = time.perf_counter() - t0
+    return {"base": base, "out": out, "proc": proc, "refs": refs, "wall": wall,
+            "bad_ref": bad_ref}
+
+
+def test_six_jobs_give_the_one_by_one_reports_and_a_bad_spec_fails_alone(six):
+    out, proc, refs = six["out"], six["proc"], six["refs"]
+    assert proc.returncode == batch.EXIT_JOBS_FAILED, proc.stderr  # one job failed
+    rows = _results(out)
+    assert list(rows) == [f"shot{i}" for i in range(6)] + ["bad"]
+    for name, ref in refs.items():
+        row = rows[name]
+        assert row["status"] == "ok" and row["attempts"] == 1 and row["error"] is None, row
+        got = json.loads((out / f"{name}_REPORT.json").read_text())
+        assert _figures(got) == _figures(ref), name
+        assert got["inputs"]["out"] == str(out / f"{name}.blend")
+        fig = batch.report_figures(ref)
+        for key in ("holders_reached", "grasps", "time_per_holder_s", "energy_lost_j"):
+            assert row[key] == fig[key], (name, key)
+        assert row["wall_time_s"] > 0
+    # the figures differ between the jobs (six different bakes, not one six times)
+    assert len({json.dumps(r["summary"], sort_keys=True) for r in refs.values()}) == 6
+    assert any(rows[n]["holders_reached"] for n in refs)
+    # the bad spec: failed with the single bake's one error line, the others completed
+    bad_line = six["bad_ref"].stderr.strip()
+    assert six["bad_ref"].returncode == 2 and bad_line.startswith("brachiation: error: spec.holders")
+    assert rows["bad"]["status"] == "failed" and rows["bad"]["error"] == bad_line
+    assert f"bad failed: {bad_line}" in proc.stdout
+    _assert_clean(out, [f"shot{i}" for i in range(6)], render={"shot0"})
+    png = (out / "shot0.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 1000
+    # results.csv: one row per job, the same status and error
+    import csv
+    with open(out / "results.csv", newline="") as handle:
+        csv_rows = {r["name"]: r for r in csv.DictReader(handle)}
+    assert list(csv_rows) == list(rows)
+    assert csv_rows["bad"]["status"] == "failed" and csv_rows["bad"]["error"] == bad_line
+    assert csv_rows["shot0"]["time_per_holder_s"] == (
+        "" if rows["shot0"]["time_per_holder_s"] is None else str(rows["shot0"]["time_per_holder_s"]))
+    # the progress line
+    assert "brachiation: batch: 7/7 done" not in proc.stderr  # one failed
+    assert "6/7 done, 1 failed, 0 running, 0 queued" in proc.stderr, proc.stderr
+
+
+def test_rerun_skips_finished_jobs_and_killed_workers_are_retried(six):
+    """Rerun after editing shot5's spec and deleting shot0's .blend: shot0, shot5 and the failed
+    job run again, shot1-4 are skipped (files untouched).  During the rerun the worker process
+    running shot0 is killed, and shot5's bake process: both are retried and complete with the
+    reference figures; nothing partial is left."""
+    base, out, refs = six["base"], six["out"], six["refs"]
+    before = {n: (out / f"{n}.blend").stat().st_mtime_ns for n in refs}
+    hashes = {n: r["input_hash"] for n, r in _results(out).items()}
+    (out / "shot0.blend").unlink()
+    spec5 = _spec(ANGLES[5])
+    spec5["description"] = "edited: the same motion, other bytes"
+    (base / "shot5.json").write_text(json.dumps(spec5))
+
+    proc = subprocess.Popen([sys.executable, "-m", "brachiation", "batch", "--jobs",
+                             str(base / "jobs.json"), "--out", str(out), "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            stdin=subprocess.DEVNULL)
+    tmp = out / batch.TMP_DIR
+    killed = {}
+    deadline = time.monotonic() + 120
+    while len(killed) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        for name, what in (("shot0", "worker_pid"), ("shot5", "bake_pid")):
+            if name in killed:
+                continue
+            for attempt in tmp.glob(f"{name}.a1-*/attempt.json") if tmp.is_dir() else ():
+                try:
+                    info = json.loads(attempt.read_text())
+                except ValueError:
+                    continue  # being written
+                os.kill(info[what], signal.SIGKILL)
+                killed[name] = info
+        time.sleep(0.05)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert set(killed) == {"shot0", "shot5"}, (killed, stderr)
+    assert proc.returncode == batch.EXIT_JOBS_FAILED, stderr
+    rows = _results(out)
+    assert rows["shot0"]["attempts"] == 2 and "worker" in rows["shot0"]["faults"][0]
+    assert rows["shot5"]["attempts"] == 2 and "signal 9" in rows["shot5"]["faults"][0]
+    for name in ("shot0", "shot5"):
+        assert rows[name]["status"] == "ok", rows[name]
+        got = json.loads((out / f"{name}_REPORT.json").read_text())
+        assert _figures(got) == _figures(refs[name]), name
+    assert rows["shot5"]["input_hash"] != hashes["shot5"]
+    assert rows["shot0"]["input_hash"] == hashes["shot0"]
+    for n in ("shot1", "shot2", "shot3", "shot4"):  # skipped: not baked again
+        assert (out / f"{n}.blend").stat().st_mtime_ns == before[n]
+        assert rows[n]["attempts"] == 1 and "faults" not in rows[n]
+    assert (out / "shot5.blend").stat().st_mtime_ns != before["shot5"]
+    assert "3 of 7 jobs to bake (4 unchanged and complete: skipped)" in stdout
+    assert rows["bad"]["status"] == "failed"
+    # the killed worker's bake died with it (no orphan writing on)
+    assert not _alive(killed["shot0"]["bake_pid"])
+    _assert_clean(out, [f"shot{i}" for i in range(6)], render={"shot0"})
+
+
+def test_best_of_three_high_level_seeds(tmp_path):
+    """``policy: best`` keeps the seed with the most holders grasped, then the least time per
+    holder (the first listed on a tie); ``policy: all`` keeps each (the same three bakes, for
+    the evidence)."""
+    spec = {"holders": [[0.0, 0.0], [0.861, -0.794], [1.761, -0.794]],
+            "start": {"holding_arm_angle_deg": -40.0, "joint_angles_deg": [180.0, 0.0]},
+            "controller": {"type": "high", "population": 4, "max_generations": 2,
+                           "grp_max_generations": 2, "max_forward_swings": 1, "threads": 1,
+                           "swing_retries": 0},
+            "fps": 24, "frame_start": 1, "frame_end": 49}
+    (tmp_path / "high.json").write_text(json.dumps(spec))
+    seeds = [2, 0, 1]
+    (tmp_path / "jobs.json").write_text(json.dumps({"jobs": [
+        {"name": "pick", "spec": "high.json", "controller": "high", "seeds": seeds,
+         "policy": "best"},
+        {"name": "each", "spec": "high.json", "controller": "high", "seeds": seeds,
+         "policy": "all"}]}))
+    out = tmp_path / "out"
+    proc = _batch(tmp_path / "jobs.json", out)
+    assert proc.returncode == 0, proc.stderr
+    rows = _results(out)
+    assert list(rows) == ["pick", "each_seed2", "each_seed0", "each_seed1"]
+    each = {s: rows[f"each_seed{s}"] for s in seeds}
+    for s, row in each.items():
+        report = json.loads((out / f"each_seed{s}_REPORT.json").read_text())
+        assert report["high"]["seed"] == s and row["seed"] == s
+    pick = rows["pick"]
+    # the candidates are the three seeds' bakes (the same figures as policy all's rows)
+    assert [c["seed"] for c in pick["candidates"]] == seeds
+    for c in pick["candidates"]:
+        assert c["holders_reached"] == each[c["seed"]]["holders_reached"]
+        assert c["time_per_holder_s"] == each[c["seed"]]["time_per_holder_s"]
+
+    def rank(s):
+        r = each[s]
+        tph = r["time_per_holder_s"]
+        return (-len(r["holders_reached"]), float("inf") if tph is None else tph, seeds.index(s))
+    want = min(seeds, key=rank)
+    assert pick["seed"] == want
+    chosen = json.loads((out / "pick_REPORT.json").read_text())
+    assert chosen["high"]["seed"] == want
+    assert chosen["summary"] == json.loads((out / f"each_seed{want}_REPORT.json").read_text())["summary"]
+    _assert_clean(out, ["pick"] + [f"each_seed{s}" for s in seeds])
