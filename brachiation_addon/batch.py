@@ -708,7 +708,9 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
             log(f"brachiation: batch: {len(todo)} of {len(rows)} jobs to bake"
                 f"{f' ({len(rows) - len(todo)} unchanged and complete: skipped)' if len(todo) < len(rows) else ''}"
                 f" on {scheduler or f'a local Dask cluster ({workers} workers)'}")
+            t_client = time.perf_counter()
             client, cluster = _start_client(scheduler, workers or 1)
+            meta["cluster_start_s"] = time.perf_counter() - t_client
             meta["scheduler"] = scheduler or "local"
             meta["workers"] = len(client.scheduler_info(n_workers=-1).get("workers", {}))
             from distributed import wait as dask_wait

@@ -257,3 +257,63 @@ def test_best_of_three_high_level_seeds(tmp_path):
     assert chosen["high"]["seed"] == want
     assert chosen["summary"] == json.loads((out / f"each_seed{want}_REPORT.json").read_text())["summary"]
     _assert_clean(out, ["pick"] + [f"each_seed{s}" for s in seeds])
+
+
+def _png_pixels(data: bytes):
+    """(width, height, set of RGB colours) of an 8-bit RGB PNG without interlace or filters
+    (what batch.png_bytes writes)."""
+    import struct
+    import zlib
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, idat, size = 8, b"", None
+    while pos < len(data):
+        n, tag = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + n]
+        assert zlib.crc32(tag + body) & 0xFFFFFFFF == struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0]
+        if tag == b"IHDR":
+            size = struct.unpack(">IIBBBBB", body)
+        elif tag == b"IDAT":
+            idat += body
+        pos += 12 + n
+    w, h, depth, ctype = size[:4]
+    assert (depth, ctype) == (8, 2)
+    raw = zlib.decompress(idat)
+    assert len(raw) == h * (1 + 3 * w)
+    colours = set()
+    for y in range(h):
+        row = raw[y * (1 + 3 * w) + 1:(y + 1) * (1 + 3 * w)]
+        colours |= {tuple(row[i:i + 3]) for i in range(0, len(row), 3)}
+    return w, h, colours
+
+
+def test_sweep_expands_the_grid_and_plots_success_and_time(tmp_path):
+    """body_scale x spacing_m over the short mid-level clip: one bake per grid point, the
+    derived spec in each (the scaled body, the spaced holders), and the plot's cells coloured
+    by the measured outcome."""
+    (tmp_path / "base.json").write_text(json.dumps(_spec(-50.0)))
+    (tmp_path / "sweep.json").write_text(json.dumps({
+        "name": "g", "spec": "base.json", "controller": "mid",
+        "grid": {"body_scale": [1.0, 1.15], "spacing_m": [0.85]}}))
+    out = tmp_path / "out"
+    proc = _run("batch", "--sweep", tmp_path / "sweep.json", "--out", out, "--workers", 2)
+    assert proc.returncode in (0, batch.EXIT_JOBS_FAILED), proc.stderr
+    rows = _results(out)
+    assert list(rows) == ["g-body_scale1-spacing_m0.85", "g-body_scale1.15-spacing_m0.85"]
+    for (name, row), scale in zip(rows.items(), (1.0, 1.15)):
+        assert row["status"] == "ok" and row["grid"] == {"body_scale": scale, "spacing_m": 0.85}
+        report = json.loads((out / f"{name}_REPORT.json").read_text())
+        assert report["model"]["primate"]["arm_length_m"] == pytest.approx(0.6 * scale, rel=1e-6)
+        assert report["model"]["primate"]["arm_mass_kg"] == pytest.approx(0.8 * scale ** 3, rel=1e-6)
+        xs = [p[0] for p in report["model"]["holders"]["positions_m"]]
+        assert xs == pytest.approx([0.85 * i for i in range(6)], abs=1e-6)
+        assert report["inputs"]["spec"] == str(tmp_path / "base.json")
+    w, h, colours = _png_pixels((out / "sweep.png").read_bytes())
+    assert w > 300 and h > 100
+    success = [r for r in rows.values() if r["grasp_success"]]
+    green, none = (55, 175, 55), (235, 235, 235)  # success 1/1 and 0/1 cells
+    assert (green in colours) == bool(success)
+    assert (none in colours) == (len(success) < len(rows))
+    timed = [r for r in rows.values() if r["time_per_holder_s"] is not None]
+    assert ((200, 200, 200) in colours) == (len(timed) < len(rows))  # a cell without a time
+    assert set(os.listdir(out)) == {"results.json", "results.csv", "sweep.png"} | {
+        f"{n}{ext}" for n in rows for ext in (".blend", "_REPORT.json")}

@@ -1,0 +1,117 @@
+"""Batch baking on Dask (issue 15): 8 mid-level jobs on a local cluster against the same 8 bakes
+run one after another, in one run.
+
+Each job is the demo's mid-level traverse (demo/demo_spec.json) cut to 10 s (frames 1..241), with
+a different start angle, no preview.  Sequential: eight ``python -m brachiation bake`` processes
+one after another.  Batch: ``brachiation_addon.batch.run_batch`` with a local cluster of
+:data:`WORKERS` worker processes (the time includes starting and closing the cluster).
+
+Printed: both wall times, the ratio (target at least 1.7x on 2 cores), the cluster's start time,
+and the scheduling overhead per job: the worker time per job not spent inside a bake process
+(``(WORKERS x (batch wall - cluster start) - sum of the bakes' wall times) / jobs``: submitting,
+the worker starting the process, moving the outputs, idle workers at the tail).  The machine's
+load average is printed too: other jobs on the machine lower the ratio.
+
+Run: ``make bench`` or ``.venv/bin/python bench/run.py batch``.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+REPO_ROOT = HERE.parent
+JOBS = 8
+WORKERS = 2
+FRAME_END = 241
+RATIO_TARGET = 1.7
+
+
+def _specs(folder: pathlib.Path):
+    demo = json.loads((REPO_ROOT / "demo" / "demo_spec.json").read_text())
+    paths = []
+    for i in range(JOBS):
+        spec = copy.deepcopy(demo)
+        spec["frame_end"] = FRAME_END
+        spec["start"]["holding_arm_angle_deg"] = -50.0 + i
+        path = folder / f"job{i}.json"
+        path.write_text(json.dumps(spec))
+        paths.append(path)
+    return paths
+
+
+def _bake_env():
+    env = dict(os.environ)
+    env.pop("BLENDER_USER_RESOURCES", None)  # each bake isolates itself (as the batch does)
+    return env
+
+
+def main() -> None:
+    if str(REPO_ROOT) not in sys.path:
+        sys.path.insert(0, str(REPO_ROOT))
+    from brachiation_addon import batch
+
+    folder = pathlib.Path(tempfile.mkdtemp(prefix="bench_batch_"))
+    try:
+        specs = _specs(folder)
+        # sequential: the same bakes one after another
+        t0 = time.perf_counter()
+        seq_reports = []
+        for i, spec in enumerate(specs):
+            out = folder / "seq"
+            proc = subprocess.run([sys.executable, "-m", "brachiation", "bake", "--spec", str(spec),
+                                   "--controller", "mid", "--out", str(out / f"job{i}.blend"),
+                                   "--report", str(out / f"job{i}_REPORT.json")],
+                                  capture_output=True, text=True, env=_bake_env(),
+                                  stdin=subprocess.DEVNULL)
+            if proc.returncode != 0:
+                raise RuntimeError(f"sequential bake {i} failed: {proc.stderr.strip()}")
+            seq_reports.append(json.loads((out / f"job{i}_REPORT.json").read_text()))
+        t_seq = time.perf_counter() - t0
+
+        # batch on a local Dask cluster
+        jobs = {"jobs": [{"name": f"job{i}", "spec": str(p), "controller": "mid"}
+                         for i, p in enumerate(specs)]}
+        (folder / "jobs.json").write_text(json.dumps(jobs))
+        rows = batch.load_jobs(str(folder / "jobs.json"))
+        import io
+        t0 = time.perf_counter()
+        res = batch.run_batch(rows, str(folder / "batch"), workers=WORKERS,
+                              log=lambda *a, **k: None, stream=io.StringIO())
+        t_batch = time.perf_counter() - t0
+        failed = [r for r in res["jobs"] if r["status"] != "ok"]
+        if failed:
+            raise RuntimeError(f"batch job failed: {failed[0]}")
+        for i, rep in enumerate(seq_reports):  # the same bakes, the same motion
+            got = json.loads((folder / "batch" / f"job{i}_REPORT.json").read_text())
+            if got["summary"] != rep["summary"]:
+                raise RuntimeError(f"job{i}: the batch's report differs from the sequential one")
+        start = res["meta"]["cluster_start_s"]
+        bake_sum = sum(r["wall_time_s"] for r in res["jobs"])
+        overhead = (WORKERS * (t_batch - start) - bake_sum) / JOBS
+        ratio = t_seq / t_batch
+        load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+        print(f"   {JOBS} mid-level jobs, frames 1..{FRAME_END}, {os.cpu_count()} cores, load "
+              f"average {load[0]:.2f} (1 min)")
+        print(f"   sequential (one bake process after another): {t_seq:.1f} s "
+              f"({t_seq / JOBS:.2f} s per job)")
+        print(f"   batch, local Dask cluster of {WORKERS} workers: {t_batch:.1f} s (cluster start "
+              f"{start:.2f} s; bakes inside the workers {bake_sum:.1f} s of worker time, "
+              f"{bake_sum / JOBS:.2f} s per job)")
+        print(f"   speed-up sequential / batch: {ratio:.2f}x (target >= {RATIO_TARGET}x on "
+              f"{WORKERS} cores) {'OK' if ratio >= RATIO_TARGET else 'BELOW TARGET'}")
+        print(f"   scheduling overhead per job: {overhead:.2f} s of worker time (submit, start, "
+              f"move outputs, tail idle)")
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
