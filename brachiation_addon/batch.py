@@ -1085,6 +1085,16 @@ def add_parser(sub) -> None:
                    "e.g. 'blender --background --command brachiation')")
 
 
+def default_bake_command() -> Optional[List[str]]:
+    """Inside Blender (``blender --background --command brachiation batch``): this Blender's
+    binary, ``[blender, --background, --command, brachiation]``; with the bpy module (no binary:
+    ``python -m brachiation batch``) None, i.e. each worker's ``<python> -m brachiation``.
+    Reads bpy only if it is already loaded (this module never imports it)."""
+    app = getattr(sys.modules.get("bpy"), "app", None)
+    binary = getattr(app, "binary_path", "") if app is not None else ""
+    return [binary, "--background", "--command", "brachiation"] if binary else None
+
+
 def run_command(args: argparse.Namespace, log=print) -> int:
     """``brachiation batch``: returns the exit status (0 all ok, 3 some jobs failed, 130 Ctrl+C);
     raises BatchError for bad input."""
@@ -1092,7 +1102,7 @@ def run_command(args: argparse.Namespace, log=print) -> int:
         raise BatchError(f"--workers: expected at least 1, got {args.workers}")
     if args.scheduler and not re.match(r"^(tcp|tls|inproc|ws|wss)://", args.scheduler):
         raise BatchError(f"--scheduler {args.scheduler}: expected tcp://HOST:PORT")
-    prefix = shlex.split(args.bake_command) if args.bake_command else None
+    prefix = shlex.split(args.bake_command) if args.bake_command else default_bake_command()
     axes = grid = None
     if args.jobs:
         rows = load_jobs(args.jobs)

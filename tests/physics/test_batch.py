@@ -317,3 +317,42 @@ def test_sweep_expands_the_grid_and_plots_success_and_time(tmp_path):
     assert ((200, 200, 200) in colours) == (len(timed) < len(rows))  # a cell without a time
     assert set(os.listdir(out)) == {"results.json", "results.csv", "sweep.png"} | {
         f"{n}{ext}" for n in rows for ext in (".blend", "_REPORT.json")}
+
+
+def test_scheduler_option_sends_jobs_to_a_running_cluster(six, tmp_path):
+    """The farm setup on loopback: ``dask scheduler`` and one ``dask worker`` started from the
+    command line (as the README shows), the batch with ``--scheduler``: the job is baked there,
+    with the one-by-one report."""
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dask_cli = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    procs = [subprocess.Popen(dask_cli + ["--host", "127.0.0.1", "--port", str(port),
+                                          "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", f"tcp://127.0.0.1:{port}",
+             "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        (tmp_path / "jobs.json").write_text(json.dumps({"jobs": [
+            {"name": "farm1", "spec": str(six["base"] / "shot1.json"), "controller": "mid"}]}))
+        out = tmp_path / "out"
+        proc = _run("batch", "--jobs", tmp_path / "jobs.json", "--out", out,
+                    "--scheduler", f"tcp://127.0.0.1:{port}")
+        assert proc.returncode == 0, proc.stderr
+        assert f"on tcp://127.0.0.1:{port}" in proc.stdout
+        row = _results(out)["farm1"]
+        assert row["status"] == "ok" and row["attempts"] == 1
+        got = json.loads((out / "farm1_REPORT.json").read_text())
+        assert _figures(got) == _figures(six["refs"]["shot1"])
+        _assert_clean(out, ["farm1"])
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
