@@ -212,6 +212,11 @@ def parse_jobs(data: Any, base: str, label: str = "jobs") -> List[Row]:
             raise BatchError(f"{label}: two jobs write {row.name} (names must be unique, and a "
                              f"seed job's outputs are <name>_seed<N> with policy all)")
         seen.add(row.name)
+    units = [u.name for row in rows for u in row.units]
+    clash = sorted({n for n in units if units.count(n) > 1})
+    if clash:
+        raise BatchError(f"{label}: two jobs bake {clash[0]} (a best-of-seeds job bakes "
+                         f"<name>_seed<N>: rename the other job)")
     for row in rows:
         row.input_hash = _row_hash(row)
     return rows
