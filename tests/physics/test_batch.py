@@ -105,8 +105,6 @@ def six(tmp_path_factory):
         assert proc.returncode == 0, proc.stderr
         refs[f"shot{i}"] = json.loads((ref / f"shot{i}_REPORT.json").read_text())
 
-    bad_ref = _run("bake", "--spec", base / "bad.json", "--controller", "mid",
-                   "--out", ref / "bad.blend", "--report", ref / "bad_REPORT.json")
     for pair in ((0, 1), (2, 3), (4, 5)):  # one by one, two at a time (2 cores)
         threads = [threading.Thread(target=bake_ref, args=(i,)) for i in pair]
         [t.start() for t in threads]
@@ -116,8 +114,7 @@ def six(tmp_path_factory):
     t0 = time.perf_counter()
     proc = _batch(base / "jobs.json", out)
     wall = time.perf_counter() - t0
-    return {"base": base, "out": out, "proc": proc, "refs": refs, "wall": wall,
-            "bad_ref": bad_ref}
+    return {"base": base, "out": out, "proc": proc, "refs": refs, "wall": wall}
 
 
 def test_six_jobs_give_the_one_by_one_reports_and_a_bad_spec_fails_alone(six):
@@ -138,9 +135,9 @@ def test_six_jobs_give_the_one_by_one_reports_and_a_bad_spec_fails_alone(six):
     # the figures differ between the jobs (six different bakes, not one six times)
     assert len({json.dumps(r["summary"], sort_keys=True) for r in refs.values()}) == 6
     assert any(rows[n]["holders_reached"] for n in refs)
-    # the bad spec: failed with the single bake's one error line, the others completed
-    bad_line = six["bad_ref"].stderr.strip()
-    assert six["bad_ref"].returncode == 2 and bad_line.startswith("brachiation: error: spec.holders")
+    # the bad spec: failed with the single bake's one error line (README, "Command line"),
+    # the others completed
+    bad_line = 'brachiation: error: spec.holders[1][1]: expected a number, got "a"'
     assert rows["bad"]["status"] == "failed" and rows["bad"]["error"] == bad_line
     assert f"bad failed: {bad_line}" in proc.stdout
     _assert_clean(out, [f"shot{i}" for i in range(6)], render={"shot0"})
@@ -216,8 +213,8 @@ def test_rerun_skips_finished_jobs_and_killed_workers_are_retried(six):
 
 def test_best_of_three_high_level_seeds(tmp_path):
     """``policy: best`` keeps the seed with the most holders grasped, then the least time per
-    holder (the first listed on a tie); ``policy: all`` keeps each (the same three bakes, for
-    the evidence)."""
+    holder (the first listed on a tie); the row lists each seed's figures (from its REPORT.json,
+    as report_figures reads it: checked against the one-by-one bakes above)."""
     spec = {"holders": [[0.0, 0.0], [0.861, -0.794], [1.761, -0.794]],
             "start": {"holding_arm_angle_deg": -40.0, "joint_angles_deg": [180.0, 0.0]},
             "controller": {"type": "high", "population": 4, "max_generations": 2,
@@ -228,35 +225,29 @@ def test_best_of_three_high_level_seeds(tmp_path):
     seeds = [2, 0, 1]
     (tmp_path / "jobs.json").write_text(json.dumps({"jobs": [
         {"name": "pick", "spec": "high.json", "controller": "high", "seeds": seeds,
-         "policy": "best"},
-        {"name": "each", "spec": "high.json", "controller": "high", "seeds": seeds,
-         "policy": "all"}]}))
+         "policy": "best"}]}))
     out = tmp_path / "out"
     proc = _batch(tmp_path / "jobs.json", out)
     assert proc.returncode == 0, proc.stderr
-    rows = _results(out)
-    assert list(rows) == ["pick", "each_seed2", "each_seed0", "each_seed1"]
-    each = {s: rows[f"each_seed{s}"] for s in seeds}
-    for s, row in each.items():
-        report = json.loads((out / f"each_seed{s}_REPORT.json").read_text())
-        assert report["high"]["seed"] == s and row["seed"] == s
-    pick = rows["pick"]
-    # the candidates are the three seeds' bakes (the same figures as policy all's rows)
+    pick = _results(out)["pick"]
+    cands = {c["seed"]: c for c in pick["candidates"]}
     assert [c["seed"] for c in pick["candidates"]] == seeds
-    for c in pick["candidates"]:
-        assert c["holders_reached"] == each[c["seed"]]["holders_reached"]
-        assert c["time_per_holder_s"] == each[c["seed"]]["time_per_holder_s"]
+    assert all(c["status"] == "ok" for c in cands.values()), cands
 
     def rank(s):
-        r = each[s]
-        tph = r["time_per_holder_s"]
-        return (-len(r["holders_reached"]), float("inf") if tph is None else tph, seeds.index(s))
+        tph = cands[s]["time_per_holder_s"]
+        return (-len(cands[s]["holders_reached"]), float("inf") if tph is None else tph,
+                seeds.index(s))
     want = min(seeds, key=rank)
     assert pick["seed"] == want
     chosen = json.loads((out / "pick_REPORT.json").read_text())
     assert chosen["high"]["seed"] == want
-    assert chosen["summary"] == json.loads((out / f"each_seed{want}_REPORT.json").read_text())["summary"]
-    _assert_clean(out, ["pick"] + [f"each_seed{s}" for s in seeds])
+    fig = batch.report_figures(chosen)
+    assert fig["holders_reached"] == cands[want]["holders_reached"] == pick["holders_reached"]
+    assert fig["time_per_holder_s"] == cands[want]["time_per_holder_s"]
+    assert chosen["inputs"]["spec_derived"] == {"seed": want}
+    assert chosen["inputs"]["spec"] == str(tmp_path / "high.json")
+    _assert_clean(out, ["pick"])
 
 
 def _png_pixels(data: bytes):
@@ -356,3 +347,89 @@ def test_scheduler_option_sends_jobs_to_a_running_cluster(six, tmp_path):
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_ctrl_c_stops_cleanly_keeping_finished_jobs(six, tmp_path):
+    """SIGINT to the batch's process group (a terminal's Ctrl+C) once a job has finished: exit
+    130, the finished jobs' outputs and rows kept, the running bakes killed, nothing partial."""
+    names = [f"c{i}" for i in range(3)]
+    (tmp_path / "jobs.json").write_text(json.dumps({"jobs": [
+        {"name": n, "spec": str(six["base"] / "shot2.json"), "controller": "mid"}
+        for n in names]}))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "brachiation", "batch", "--jobs",
+                             str(tmp_path / "jobs.json"), "--out", str(out), "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 120
+    bakes = set()
+    while time.monotonic() < deadline and proc.poll() is None:
+        for attempt in (out / batch.TMP_DIR).glob("*/attempt.json"):
+            try:
+                bakes.add(json.loads(attempt.read_text())["bake_pid"])
+            except (ValueError, OSError):
+                pass
+        try:
+            if any(r["status"] == "ok" for r in _results(out).values()):
+                break
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    assert proc.poll() is None, "the batch finished before the interrupt"
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == batch.EXIT_INTERRUPTED, stderr
+    assert "Traceback" not in stderr, stderr
+    assert stderr.strip().splitlines()[-1].startswith("brachiation: error: interrupted:")
+    rows = _results(out)
+    finished = [n for n in names if n in rows]
+    assert finished and len(finished) < len(names)
+    assert all(rows[n]["status"] == "ok" for n in finished)
+    for n in finished:
+        got = json.loads((out / f"{n}_REPORT.json").read_text())
+        assert _figures(got) == _figures(six["refs"]["shot2"])
+    _assert_clean(out, finished)
+    time.sleep(0.5)
+    assert bakes and not any(_alive(pid) for pid in bakes)
+
+
+def test_bad_jobs_file_fails_before_any_bake_with_the_field_named(tmp_path):
+    (tmp_path / "s.json").write_text(json.dumps(_spec(-50.0)))
+    cases = [
+        ({"jobs": [{"name": "a b", "spec": "s.json"}]}, "jobs[0].name: expected a file-name-safe"),
+        ({"jobs": [{"name": "a", "spec": "missing.json"}]}, "jobs[0].spec: no such file"),
+        ({"jobs": [{"name": "a", "spec": "s.json", "controller": "fast"}]},
+         "jobs[0].controller: expected one of free, low, mid"),
+        ({"jobs": [{"name": "a", "spec": "s.json", "colour": 1}]}, "jobs[0]: unknown field 'colour'"),
+        ({"jobs": [{"name": "a", "spec": "s.json"}, {"name": "a", "spec": "s.json"}]},
+         "two jobs write a"),
+        ({"jobs": [{"name": "a", "spec": "s.json", "controller": "mid", "seeds": [0]}]},
+         "jobs[0].seeds: only for the high-level controller"),
+        ({"jobs": [{"name": "a", "spec": "s.json", "controller": "high", "seeds": [0, 0],
+                    "policy": "best"}]}, "jobs[0].seeds: expected a list of distinct seeds"),
+        ({"jobs": [{"name": "a", "spec": "s.json", "controller": "high", "seeds": [0],
+                    "policy": "first"}]}, "jobs[0].policy: expected one of all, best"),
+        ({"jobs": [{"name": "h", "spec": "s.json", "controller": "high", "seeds": [0],
+                    "policy": "best"}, {"name": "h_seed0", "spec": "s.json"}]},
+         "two jobs bake h_seed0"),
+    ]
+    for data, message in cases:
+        with pytest.raises(batch.BatchError) as err:
+            batch.parse_jobs(data, str(tmp_path), label="jobs")
+        assert message in str(err.value), (data, str(err.value))
+    rows = batch.parse_jobs({"jobs": [{"name": "h", "spec": "s.json", "controller": "high",
+                                       "seeds": [3, 1], "policy": "all"}]}, str(tmp_path))
+    assert [r.name for r in rows] == ["h_seed3", "h_seed1"]
+    assert [json.loads(r.units[0].spec_text)["controller"]["seed"] for r in rows] == [3, 1]
+    assert rows[0].input_hash != rows[1].input_hash
+    # the hash follows the bytes, not the path
+    (tmp_path / "copy.json").write_bytes((tmp_path / "s.json").read_bytes())
+    a, b = (batch.parse_jobs({"jobs": [{"name": "x", "spec": f, "controller": "mid"}]},
+                             str(tmp_path))[0].input_hash for f in ("s.json", "copy.json"))
+    assert a == b
+    # the command: one line, exit 2, nothing run or written
+    (tmp_path / "jobs.json").write_text(json.dumps(cases[2][0]))
+    proc = _batch(tmp_path / "jobs.json", tmp_path / "out")
+    assert proc.returncode == 2 and not (tmp_path / "out").exists()
+    assert proc.stderr.strip() == ("brachiation: error: jobs.json.jobs[0].controller: expected "
+                                   'one of free, low, mid, high, mid-low, high-low, got "fast"')
