@@ -10,7 +10,8 @@ Printed: both wall times, the ratio (target at least 1.7x on 2 cores), the clust
 and the scheduling overhead per job: the worker time per job not spent inside a bake process
 (``(WORKERS x (batch wall - cluster start) - sum of the bakes' wall times) / jobs``: submitting,
 the worker starting the process, moving the outputs, idle workers at the tail).  The machine's
-load average is printed too: other jobs on the machine lower the ratio.
+load average and the CPU cores each side obtained are printed too: other jobs on the machine
+lower the ratio.
 
 Run: ``make bench`` or ``.venv/bin/python bench/run.py batch``.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import json
+import resource
 import os
 import pathlib
 import shutil
@@ -47,6 +49,12 @@ def _specs(folder: pathlib.Path):
     return paths
 
 
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of this process's finished descendants."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def _bake_env():
     env = dict(os.environ)
     env.pop("BLENDER_USER_RESOURCES", None)  # each bake isolates itself (as the batch does)
@@ -62,6 +70,7 @@ def main() -> None:
     try:
         specs = _specs(folder)
         # sequential: the same bakes one after another
+        cpu0 = _children_cpu()
         t0 = time.perf_counter()
         seq_reports = []
         for i, spec in enumerate(specs):
@@ -75,6 +84,7 @@ def main() -> None:
                 raise RuntimeError(f"sequential bake {i} failed: {proc.stderr.strip()}")
             seq_reports.append(json.loads((out / f"job{i}_REPORT.json").read_text()))
         t_seq = time.perf_counter() - t0
+        cores_seq = (_children_cpu() - cpu0) / t_seq
 
         # batch on a local Dask cluster
         jobs = {"jobs": [{"name": f"job{i}", "spec": str(p), "controller": "mid"}
@@ -82,10 +92,12 @@ def main() -> None:
         (folder / "jobs.json").write_text(json.dumps(jobs))
         rows = batch.load_jobs(str(folder / "jobs.json"))
         import io
+        cpu0 = _children_cpu()
         t0 = time.perf_counter()
         res = batch.run_batch(rows, str(folder / "batch"), workers=WORKERS,
                               log=lambda *a, **k: None, stream=io.StringIO())
         t_batch = time.perf_counter() - t0
+        cores_batch = (_children_cpu() - cpu0) / t_batch  # workers reaped at close: bakes included
         failed = [r for r in res["jobs"] if r["status"] != "ok"]
         if failed:
             raise RuntimeError(f"batch job failed: {failed[0]}")
@@ -107,6 +119,9 @@ def main() -> None:
               f"{bake_sum / JOBS:.2f} s per job)")
         print(f"   speed-up sequential / batch: {ratio:.2f}x (target >= {RATIO_TARGET}x on "
               f"{WORKERS} cores) {'OK' if ratio >= RATIO_TARGET else 'BELOW TARGET'}")
+        print(f"   CPU cores obtained (the bakes' CPU time over the wall time): sequential "
+              f"{cores_seq:.2f}, batch {cores_batch:.2f} (a shared machine gives less than "
+              f"{WORKERS}: the ratio follows)")
         print(f"   scheduling overhead per job: {overhead:.2f} s of worker time (submit, start, "
               f"move outputs, tail idle)")
     finally:

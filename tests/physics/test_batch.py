@@ -40,7 +40,15 @@ def _run(*argv, timeout=300):
     """``python -m brachiation ARGV`` -> CompletedProcess (text)."""
     return subprocess.run([sys.executable, "-m", "brachiation", *map(str, argv)],
                           capture_output=True, text=True, timeout=timeout,
-                          stdin=subprocess.DEVNULL)
+                          stdin=subprocess.DEVNULL, env=_env())
+
+
+def _env() -> dict:
+    """This process's environment (PYTHONPATH included, if set) without the bpy tests'
+    BLENDER_USER_RESOURCES (``pytest tests`` loads them first): each command isolates itself."""
+    env = dict(os.environ)
+    env.pop("BLENDER_USER_RESOURCES", None)
+    return env
 
 
 def _batch(jobs: pathlib.Path, out: pathlib.Path, timeout=300):
@@ -172,7 +180,7 @@ def test_rerun_skips_finished_jobs_and_killed_workers_are_retried(six):
     proc = subprocess.Popen([sys.executable, "-m", "brachiation", "batch", "--jobs",
                              str(base / "jobs.json"), "--out", str(out), "--workers", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL)
+                            stdin=subprocess.DEVNULL, env=_env())
     tmp = out / batch.TMP_DIR
     killed = {}
     deadline = time.monotonic() + 120
@@ -360,7 +368,7 @@ def test_ctrl_c_stops_cleanly_keeping_finished_jobs(six, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "brachiation", "batch", "--jobs",
                              str(tmp_path / "jobs.json"), "--out", str(out), "--workers", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
+                            stdin=subprocess.DEVNULL, start_new_session=True, env=_env())
     deadline = time.monotonic() + 120
     bakes = set()
     while time.monotonic() < deadline and proc.poll() is None:
