@@ -690,7 +690,7 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
             results[row.name] = previous[row.name]
         else:
             todo.append(row)
-    meta = {"out": out_dir, **(extra_meta or {})}
+    meta = {"out": out_dir, **(extra_meta or {}), "skipped": len(rows) - len(todo)}
     t_start = time.perf_counter()
 
     def ordered():  # rows of this JOBS.json in its order; unfinished ones keep their old row
@@ -710,11 +710,14 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
     interrupted = False
     try:
         if todo:
+            # no more local workers than bakes (a rerun of one job starts one)
+            bakes = sum(1 for r in todo for u in r.units if u.prep_error is None)
+            n_local = max(1, min(workers or 1, bakes))
             log(f"brachiation: batch: {len(todo)} of {len(rows)} jobs to bake"
                 f"{f' ({len(rows) - len(todo)} unchanged and complete: skipped)' if len(todo) < len(rows) else ''}"
-                f" on {scheduler or f'a local Dask cluster ({workers} workers)'}")
+                f" on {scheduler or f'a local Dask cluster ({n_local} workers)'}")
             t_client = time.perf_counter()
-            client, cluster = _start_client(scheduler, workers or 1)
+            client, cluster = _start_client(scheduler, n_local)
             meta["cluster_start_s"] = time.perf_counter() - t_client
             meta["scheduler"] = scheduler or "local"
             meta["workers"] = len(client.scheduler_info(n_workers=-1).get("workers", {}))
@@ -1130,7 +1133,9 @@ def run_command(args: argparse.Namespace, log=print) -> int:
     failed = [r for r in jobs if r.get("status") == "failed"]
     for r in failed:
         log(f"brachiation: batch: {r['name']} failed: {r.get('error')}")
-    log(f"brachiation: batch: {ok} ok, {len(failed)} failed of {len(rows)} jobs in "
+    skipped = res["meta"].get("skipped", 0)
+    log(f"brachiation: batch: {ok} ok{f' ({skipped} skipped: unchanged and complete)' if skipped else ''}, "
+        f"{len(failed)} failed of {len(rows)} jobs in "
         f"{res['meta']['wall_time_s']:.1f} s; {os.path.join(out_dir, 'results.json')}")
     if res["interrupted"]:
         print(f"brachiation: error: interrupted: {ok} finished jobs kept, the rest not baked",
