@@ -4,9 +4,9 @@ Every bake is a real ``python -m brachiation bake`` subprocess (bpy), launched b
 command, itself a subprocess: ``brachiation`` must be importable (the venv's link from ``make
 setup``, or PYTHONPATH, which the subprocesses inherit).  This file imports no bpy itself.
 
-The clips are short (1 s of the demo's mid-level traverse, 25 frames) and the high-level jobs
-use a tiny optimiser budget (population 4, 2 generations, one forward swing) so that the whole
-file stays near two minutes on an idle 2-core machine.
+The clips are short (1 s of the demo's mid-level traverse, 25 frames) and the high-level job
+searches one forward swing (a few seconds per seed), so that the file stays a few minutes even
+on a shared machine: about 30 bake processes in all.
 """
 import copy
 import json
@@ -223,11 +223,15 @@ def test_best_of_three_high_level_seeds(tmp_path):
     """``policy: best`` keeps the seed with the most holders grasped, then the least time per
     holder (the first listed on a tie); the row lists each seed's figures (from its REPORT.json,
     as report_figures reads it: checked against the one-by-one bakes above)."""
-    spec = {"holders": [[0.0, 0.0], [0.861, -0.794], [1.761, -0.794]],
+    # the paper's single swing with the optimiser's default search for one forward swing
+    # (tests/blender/test_highlevel_bake.py: every seed grasps in a few seconds; a smaller
+    # search grasps on some machines only); one rollout thread per worker (2 cores).  The seeds
+    # grasp at different times (1.000, 0.978 and 0.968 s for seeds 2, 0, 1 on the development
+    # machine), so the time rule decides; whatever they give, the rule is checked on it.
+    spec = {"holders": [[0.0, 0.0], [0.9, 0.0]],
             "start": {"holding_arm_angle_deg": -40.0, "joint_angles_deg": [180.0, 0.0]},
-            "controller": {"type": "high", "population": 4, "max_generations": 2,
-                           "grp_max_generations": 2, "max_forward_swings": 1, "threads": 1,
-                           "swing_retries": 0},
+            "controller": {"type": "high", "max_forward_swings": 1, "time_budget_s": 120.0,
+                           "swing_retries": 2, "threads": 1},
             "fps": 24, "frame_start": 1, "frame_end": 49}
     (tmp_path / "high.json").write_text(json.dumps(spec))
     seeds = [2, 0, 1]
