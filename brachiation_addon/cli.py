@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     add_bake_parser(sub)  # ``bake`` (bake_command.py)
     add_experiment_parser(sub)  # ``experiment``: the paper's Table 2 / Figure 4 (experiment.py)
+    from .batch import add_parser as add_batch_parser
+    add_batch_parser(sub)  # ``batch``: many bakes on a Dask cluster (batch.py)
     return parser
 
 
@@ -113,6 +115,9 @@ def _run(argv, log) -> int:
             bake(args, log=log)
         elif args.action == "experiment":
             run_experiment(args, log=log)
+        elif args.action == "batch":
+            from .batch import run_command
+            return run_command(args, log=log)
         return EXIT_OK
     except BrachiationError as err:
         _error(one_line(err))
