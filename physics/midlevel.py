@@ -282,6 +282,14 @@ def grasp_pose(params: PrimateParams, held_xz, target_xz):
     return theta, phi, GRAVITY_M_S2 * zc
 
 
+class _Step:
+    """What one control step reads from the body (see :meth:`MidLevelController._read_step`)."""
+
+    __slots__ = ("hand", "q_h", "q_f", "qd_h", "qd_f", "phi", "phid", "theta", "thetad", "pivot",
+                 "palm", "phase", "M", "hb", "sx", "sz", "svx", "svz", "hanging", "tx", "tz",
+                 "d_gt", "aim", "aim_rate")
+
+
 class MidLevelController:
     """The mid-level controller as a Simulator torque source (see the module docstring).
 
@@ -392,8 +400,8 @@ class MidLevelController:
 
     # -- the torque source --------------------------------------------------------------------
     def __call__(self, t_s: float, sim):
-        mid = self.mid
-        qpos, qvel = sim.data.qpos, sim.data.qvel
+        """One control step: read the body, book-keep the swing, decide the energy mode and the
+        grasp alarm, set the posture targets, turn them into torques."""
         hand = sim.holding_hand
         if not hand:
             return 0.0, 0.0
@@ -402,47 +410,72 @@ class MidLevelController:
                 self._target is not None and sim.target != self._target):
             self._pending_new_target = False
             self._new_target(sim, sim.target, held)
-        free = "R" if hand == "L" else "L"
+        s = self._read_step(sim, hand, held)
+        self._book_swing(sim, s)
+        self._decide_mode(s)
+        self._grasp_alarm(s)
+        targets = self._posture_targets(s)
+        out = self._torques(s, *targets)
+        if self.record_torques:
+            lim = self.params.torque_limit_nm
+            self._log_t.append(t_s)
+            self._log_u.append((min(max(out[0], -lim), lim), min(max(out[1], -lim), lim)))
+        return out[0], out[1]
+
+    def _read_step(self, sim, hand: str, held: int) -> "_Step":
+        """The body's state this step: joint angles and rates, theta_h, the swing phase about
+        the holding palm, the pinned dynamics, the energy and the free palm's distance to the
+        target (D_gt) with the aim S -> T."""
+        qpos, qvel = sim.data.qpos, sim.data.qvel
+        s = _Step()
+        s.hand = hand
         ih, if_ = (3, 4) if hand == "L" else (4, 3)
-        q_h, q_f = float(qpos[ih]), float(qpos[if_])
-        qd_h, qd_f = float(qvel[ih]), float(qvel[if_])
-        phi, phid = float(qpos[2]), float(qvel[2])
+        s.q_h, s.q_f = q_h, q_f = float(qpos[ih]), float(qpos[if_])
+        s.qd_h, s.qd_f = qd_h, qd_f = float(qvel[ih]), float(qvel[if_])
+        s.phi, s.phid = phi, phid = float(qpos[2]), float(qvel[2])
         sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
         if sp > self.peak_joint_speed_rad_s:
             self.peak_joint_speed_rad_s = sp
-        theta = _wrap(phi + q_h + math.pi)
-        thetad = phid + qd_h
-        pivot = self.holder_xz[held]
+        s.theta = _wrap(phi + q_h + math.pi)
+        s.thetad = phid + qd_h
+        s.pivot = pivot = self.holder_xz[held]
         # the phase is read about the holding palm (the grip's anchor, within the grasp
         # tolerance of the holder), as classify_trajectory does
-        a_h = phi + q_h
-        la_ = self.params.arm_length_m
-        palm = (float(qpos[0]) + la_ * math.sin(a_h), float(qpos[1]) - la_ * math.cos(a_h))
-        phase = self.classifier.update(qpos, qvel, hand, palm)
-        M, hb = pinned_dynamics(self.params, theta, q_h, q_f, thetad, qd_h, qd_f)
-        # energy relative to the held holder
-        ke = 0.5 * sum(M[i][j] * v_i * v_j for i, v_i in enumerate((thetad, qd_h, qd_f))
-                       for j, v_j in enumerate((thetad, qd_h, qd_f)))
-        self.energy_j = ke + self._potential(qpos, pivot)
-
         la = self.params.arm_length_m
-        sx, sz = float(qpos[0]), float(qpos[1])
-        target = self._target
-        if target is not None and self.failure is None:
-            tx, tz = self.holder_xz[target]
+        a_h = phi + q_h
+        s.palm = (float(qpos[0]) + la * math.sin(a_h), float(qpos[1]) - la * math.cos(a_h))
+        s.phase = self.classifier.update(qpos, qvel, hand, s.palm)
+        s.M, s.hb = M, _hb = pinned_dynamics(self.params, s.theta, q_h, q_f, s.thetad, qd_h, qd_f)
+        v = (s.thetad, qd_h, qd_f)
+        ke = 0.5 * sum(M[i][j] * v[i] * v[j] for i in range(3) for j in range(3))
+        self.energy_j = ke + self._potential(qpos, pivot)
+        s.sx, s.sz = sx, sz = float(qpos[0]), float(qpos[1])
+        s.svx, s.svz = float(qvel[0]), float(qvel[1])
+        s.hanging = self._target is None or self.failure is not None
+        s.tx = s.tz = None
+        s.d_gt = math.inf
+        s.aim = s.aim_rate = None
+        if not s.hanging:
+            s.tx, s.tz = tx, tz = self.holder_xz[self._target]
             a_f = phi + q_f
             px, pz = sx + la * math.sin(a_f), sz - la * math.cos(a_f)
-            d_gt = math.hypot(px - tx, pz - tz)
-            if d_gt < self._cur["min_d_gt_m"]:
-                self._cur["min_d_gt_m"] = d_gt
-            if d_gt < self._swing_min_d:
-                self._swing_min_d = d_gt
-        else:
-            tx = tz = None
-            d_gt = math.inf
+            s.d_gt = math.hypot(px - tx, pz - tz)
+            if s.d_gt < self._cur["min_d_gt_m"]:
+                self._cur["min_d_gt_m"] = s.d_gt
+            if s.d_gt < self._swing_min_d:
+                self._swing_min_d = s.d_gt
+            # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
+            rx, rz = tx - sx, tz - sz
+            s.aim = _vector_angle(rx, rz)
+            s.aim_rate = (rz * s.svx - rx * s.svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
+        return s
 
-        # swing bookkeeping: forward swings, misses and the energy target
-        state = phase.state
+    def _book_swing(self, sim, s: "_Step") -> None:
+        """Forward swings per holder, misses and the energy target (addition 4); the swing
+        budget (addition 6)."""
+        mid = self.mid
+        state = s.phase.state
+        target = self._target
         if state == SFD and self._prev_state not in (SFD, None) and target is not None:
             self._cur["forward_swings"] += 1
         if self._prev_state in (SFU,) and state == SBD and target is not None and self.failure is None:
@@ -465,26 +498,30 @@ class MidLevelController:
         self._prev_state = state
         if (target is not None and self.failure is None
                 and self._cur["forward_swings"] > mid.swing_budget):
+            la = self.params.arm_length_m
             self._fail(sim, target, self._cur["distance_m"], 2.0 * la + mid.reach_tolerance_m,
                        f"not grasped within the swing budget of {mid.swing_budget} forward swings")
+            s.hanging = True
 
-        # energy regulation (addition 3): the mode is decided when the phase changes (latched
-        # for the quarter swing, so the posture does not flip mid-swing), except that a swing
-        # past ``over_top_theta_deg`` or above ``over_top_energy_j`` brakes at once.
-        if target is None or self.failure is not None:
-            etarget = self._hang_energy(pivot, palm) if mid.hang_brake else self.energy_j
+    def _decide_mode(self, s: "_Step") -> None:
+        """Energy regulation (addition 4): pump / neutral / brake, decided when the phase
+        changes (latched for the quarter swing, so the posture does not flip mid-swing), except
+        that a swing past ``over_top_theta_deg`` or above ``over_top_energy_j`` brakes at once."""
+        mid = self.mid
+        state = s.phase.state
+        if s.hanging:
+            etarget = self._hang_energy(s.pivot, s.palm) if mid.hang_brake else self.energy_j
         else:
             etarget = self.energy_target_j
         err = etarget - self.energy_j
-        hanging_now = target is None or self.failure is not None
         if state != self._mode_state or self.mode is None:
             self._mode_state = state
+            band = mid.energy_band_j if s.hanging else mid.brake_band_j
             if err > mid.energy_band_j:
                 self.mode = PUMP
                 self.lean_rad = min(mid.pump_gain_rad_per_j * (err - mid.energy_band_j),
                                     math.radians(mid.pump_lean_max_deg))
-            elif err < -(mid.energy_band_j if hanging_now else mid.brake_band_j):
-                band = mid.energy_band_j if hanging_now else mid.brake_band_j
+            elif err < -band:
                 self.mode = BRAKE
                 self.lean_rad = -min(max(mid.pump_gain_rad_per_j * (-err - band), math.radians(5.0)),
                                      math.radians(mid.brake_lean_max_deg))
@@ -492,55 +529,52 @@ class MidLevelController:
                 self.mode = NEUTRAL
                 self.lean_rad = 0.0
         elif (mid.stop_pump_at_target and self.mode == PUMP and state == SFU
-              and target is not None and err <= 0.0):
+              and not s.hanging and err <= 0.0):
             # the forward up-swing reached the target energy: stop pumping now, not at the
             # next phase change, so the palm does not arrive with the surplus
             self.mode = NEUTRAL
             self.lean_rad = 0.0
-        if abs(theta) > math.radians(mid.over_top_theta_deg) or self.energy_j > mid.over_top_energy_j:
+        if abs(s.theta) > math.radians(mid.over_top_theta_deg) or self.energy_j > mid.over_top_energy_j:
             self.mode = BRAKE
             self.lean_rad = -math.radians(mid.brake_lean_max_deg)
-        mode, lean = self.mode, self.lean_rad
 
-        # grasp control alarms (4.2.2)
-        theta_grp = math.radians(mid.grp_theta_h_deg)
-        if target is not None and self.failure is None:
-            if phase.direction > 0 and d_gt <= mid.grp_d_gt_m and theta >= theta_grp:
-                self._in_grp = True
-            elif phase.direction < 0:
-                self._in_grp = False
-        else:
+    def _grasp_alarm(self, s: "_Step") -> None:
+        """GRP's alarms (4.2.2): D_gt and theta_h at their thresholds while swinging forward."""
+        if s.hanging:
+            self._in_grp = False
+        elif s.phase.direction > 0 and s.d_gt <= self.mid.grp_d_gt_m and s.theta >= math.radians(self.mid.grp_theta_h_deg):
+            self._in_grp = True
+        elif s.phase.direction < 0:
             self._in_grp = False
 
-        # posture targets (Table 1 + additions 1 and 3)
+    def _upright(self, s: "_Step"):
+        """Holding shoulder angle (and rate) that puts the trunk vertical; beyond
+        +-upright_max_theta_deg of swing the trunk only follows to that angle (keeping it
+        vertical through a high, fast swing pumps tens of joules into a whirl over the top)."""
+        th_max = math.radians(self.mid.upright_max_theta_deg)
+        if -th_max <= s.theta <= th_max:
+            return s.theta + math.pi, s.thetad
+        return math.copysign(th_max, s.theta) + math.pi, 0.0
+
+    def _posture_targets(self, s: "_Step"):
+        """The pumping gait's targets (Table 1 + additions 1 and 2): ``(q_hold, rate_hold,
+        q_free, rate_free, kp_free, kd_free)``; sets ``state`` and ``substate``."""
+        mid = self.mid
+        state = s.phase.state
+        mode, lean, d = self.mode, self.lean_rad, s.phase.direction
         ext = math.radians(mid.extended_shoulder_deg)
-        # holding shoulder angle that puts the trunk vertical; beyond +-upright_max_theta_deg of
-        # swing the trunk only follows to that angle (keeping it vertical through a high, fast
-        # swing pumps tens of joules into a whirl over the top)
-        th_max = math.radians(mid.upright_max_theta_deg)
-        if -th_max <= theta <= th_max:
-            upright, upright_rate = theta + math.pi, thetad
-        else:
-            upright, upright_rate = math.copysign(th_max, theta) + math.pi, 0.0
-        aim = aim_rate = None
-        if tx is not None:
-            # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
-            rx, rz = tx - sx, tz - sz
-            aim = _vector_angle(rx, rz)
-            svx, svz = float(qvel[0]), float(qvel[1])
-            aim_rate = (rz * svx - rx * svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
         down = math.radians(mid.free_arm_down_deg)
         up = math.radians(mid.free_arm_up_deg)
+        upright, upright_rate = self._upright(s)
+        aim = s.aim
         kp_f, kd_f = mid.free_arm_kp_1_s2, mid.free_arm_kd_1_s
-        d = phase.direction
-        hanging = target is None or self.failure is not None
         if self._in_grp and mode != BRAKE:
             self.state = GRP
             qh_t, ff_h = upright, upright_rate    # gamma -> 0
-            qf_t, ff_f = aim - phi, aim_rate - phid  # alpha -> 0
+            qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid  # alpha -> 0
             kp_f, kd_f = mid.grp_kp_1_s2, mid.grp_kd_1_s
         else:
-            self.state = HANG if hanging else state
+            self.state = HANG if s.hanging else state
             forward = state in (SFD, SFU)
             if mode == PUMP:
                 # Table 1 posture, leaning toward the swing; arm reaches ahead going forward
@@ -550,36 +584,41 @@ class MidLevelController:
                     qh_t, ff_h = upright, upright_rate
                 qh_t -= lean * d
                 if forward and aim is not None:
-                    qf_t, ff_f = aim - phi, aim_rate - phid
+                    qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid
                 elif forward:
                     qf_t, ff_f = up, 0.0
                 elif state == SBU:
-                    qf_t, ff_f = q_h, qd_h  # beside the holding arm
+                    qf_t, ff_f = s.q_h, s.qd_h  # beside the holding arm
                 else:
                     qf_t, ff_f = down, 0.0
             elif mode == NEUTRAL:
                 # fixed posture: body extended, free arm held toward the target
                 qh_t, ff_h = ext, 0.0
                 if aim is not None:
-                    qf_t, ff_f = aim - phi, aim_rate - phid
+                    qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid
                 else:
                     qf_t, ff_f = down, 0.0
             else:
                 # brake: body extended, leaning against the swing; the arm's schedule reversed
                 qh_t, ff_h = ext - lean * d, 0.0
-                if forward or (hanging and abs(phase.L_kgm2_s) < mid.hang_arm_brake_min_kgm2_s):
+                if forward or (s.hanging and abs(s.phase.L_kgm2_s) < mid.hang_arm_brake_min_kgm2_s):
                     qf_t, ff_f = down, 0.0
                 else:
                     qf_t, ff_f = up, 0.0
-        kp_t, kd_t = mid.trunk_kp_1_s2, mid.trunk_kd_1_s
-        self.substate = phase.substate if self.state == state else self.state
+        self.substate = s.phase.substate if self.state == state else self.state
+        return qh_t, ff_h, qf_t, ff_f, kp_f, kd_f
 
-        qh_t = self._in_range(qh_t, q_h)
-        qf_t = self._in_range(qf_t, q_f)
+    def _torques(self, s: "_Step", qh_t, ff_h, qf_t, ff_f, kp_f, kd_f):
+        """Targets -> torques (L, R): the speed-capped PD in acceleration form, collocated
+        partial feedback linearisation (theta_h passive), saturation handled per shoulder,
+        the output low-pass (additions 3 and 5)."""
+        mid = self.mid
+        M, hb = s.M, s.hb
+        qh_t = self._in_range(qh_t, s.q_h)
+        qf_t = self._in_range(qf_t, s.q_f)
         vcap = mid.max_joint_speed_rad_s
-        acc_h = self._pd(qh_t, q_h, qd_h, ff_h, kp_t, kd_t, vcap)
-        acc_f = self._pd(qf_t, q_f, qd_f, ff_f, kp_f, kd_f, vcap)
-        # collocated partial feedback linearisation: theta_h is passive
+        acc_h = self._pd(qh_t, s.q_h, s.qd_h, ff_h, mid.trunk_kp_1_s2, mid.trunk_kd_1_s, vcap)
+        acc_f = self._pd(qf_t, s.q_f, s.qd_f, ff_f, kp_f, kd_f, vcap)
         mpp = M[0][0]
         tau_h = ((M[1][1] - M[1][0] * M[0][1] / mpp) * acc_h + (M[1][2] - M[1][0] * M[0][2] / mpp) * acc_f
                  + hb[1] - M[1][0] * hb[0] / mpp)
@@ -598,7 +637,7 @@ class MidLevelController:
                 tau_h = self._other_torque(M, hb, 2, tau_f, 1, acc_h)
             tau_h = min(max(tau_h, -lim), lim)
             tau_f = min(max(tau_f, -lim), lim)
-        out = [tau_h, tau_f] if hand == "L" else [tau_f, tau_h]
+        out = [tau_h, tau_f] if s.hand == "L" else [tau_f, tau_h]
         tf = mid.torque_filter_s
         if tf > 0.0:
             # first-order low-pass on the output (smoother torque curves, fewer Bezier keys)
@@ -607,11 +646,7 @@ class MidLevelController:
                 a = self.settings.timestep_s / (tf + self.settings.timestep_s)
                 out = [prev[0] + a * (out[0] - prev[0]), prev[1] + a * (out[1] - prev[1])]
             self._tau_prev = out
-        if self.record_torques:
-            lim = self.params.torque_limit_nm
-            self._log_t.append(t_s)
-            self._log_u.append((min(max(out[0], -lim), lim), min(max(out[1], -lim), lim)))
-        return out[0], out[1]
+        return out
 
     def torque_log(self):
         """``(times_s (n,), torques_nm (n, 2))``: every physics step's torques (L, R) as applied,
