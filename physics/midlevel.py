@@ -83,10 +83,11 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from . import kinematics as kin
+from . import gait as gait_mod
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
 from .swing_states import GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams
 
-PUMP, NEUTRAL, BRAKE = "pump", "neutral", "brake"
+PUMP, NEUTRAL, BRAKE, FLOW = "pump", "neutral", "brake", "flow"
 TWO_PI = 2.0 * math.pi
 
 
@@ -119,6 +120,10 @@ class MidLevelParams:
     ``kp`` in 1/s^2, ``kd`` in 1/s.
     """
 
+    # the gait (physics/gait.py): "continuous" (one forward swing per holder once moving) or
+    # "pumping" (a fresh pumped swing for every holder, the paper's state machine alone)
+    gait: str = gait_mod.CONTINUOUS
+    flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
     trunk_kp_1_s2: float = 150.0
     trunk_kd_1_s: float = 25.0
@@ -163,9 +168,11 @@ class MidLevelParams:
     com_offset_deadband_m: float = 0.005
 
     def __post_init__(self) -> None:
+        if self.gait not in gait_mod.GAITS:
+            raise ValueError(f"gait must be one of {gait_mod.GAITS}, got {self.gait!r}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool):
+            if isinstance(v, bool) or f.name == "gait":
                 continue
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
@@ -334,6 +341,15 @@ class MidLevelController:
         self._in_grp = False
         self._last_dir = None
         self._prev_state = None
+        # continuous gait (physics/gait.py): flowing through this forward swing, its start
+        # angle theta_0 and trunk profile; a catch just happened; the last phase seen
+        self._flow = False
+        self._flow_theta0 = 0.0
+        self._flow_knots = None
+        self._after_catch = False
+        self._catch_theta = None
+        self._flow_prev_state = None
+        self.flow_swings = 0  # forward swings run with the continuous gait's profile
 
     # -- bookkeeping per target ---------------------------------------------------------------
     def _new_target(self, sim, target: Optional[int], held: int) -> None:
@@ -341,6 +357,8 @@ class MidLevelController:
         self.classifier.reset()
         self._in_grp = False
         self._prev_state = None
+        self._flow = False
+        self._flow_prev_state = None
         if target is None:
             self.done = True
             self._grasp_pe = None
@@ -372,6 +390,7 @@ class MidLevelController:
             pose = grasp_pose(self.params, hxz, hxz + (txz - hxz) * (2.0 * self.params.arm_length_m - 1e-6) / dist)
         self._grasp_pe = pose[2]
         self._grasp_theta = pose[0]
+        self._flow_knots = gait_mod.flow_knots(dist, self.params.arm_length_m)
         self._swing_min_d = math.inf
         self._swing_fast = False
         self.energy_target_j = self._grasp_pe + self.mid.energy_margin_j
@@ -395,6 +414,8 @@ class MidLevelController:
                 self._raise_j = max(self._raise_j - self.mid.miss_energy_step_j,
                                     -self.mid.energy_margin_j + self.mid.energy_band_j)
             self._pending_new_target = True
+            self._after_catch = True
+            self._catch_theta = None
         elif event.type == "miss":
             self._swing_fast = True
 
@@ -412,6 +433,7 @@ class MidLevelController:
             self._new_target(sim, sim.target, held)
         s = self._read_step(sim, hand, held)
         self._book_swing(sim, s)
+        self._update_flow(s)
         self._decide_mode(s)
         self._grasp_alarm(s)
         targets = self._posture_targets(s)
@@ -503,10 +525,63 @@ class MidLevelController:
                        f"not grasped within the swing budget of {mid.swing_budget} forward swings")
             s.hanging = True
 
+    def _update_flow(self, s: "_Step") -> None:
+        """The continuous gait (addition 7): a forward swing flows (the trunk profile of
+        :mod:`physics.gait`, the free arm aimed at the next holder) when it starts from a catch
+        with the body moving forward, or, from rest, once the pumping has brought the energy to
+        that of the grasp pose and a forward swing begins.  A flowing swing that turns back short of the
+        target (or runs over the top) hands over to the pumping gait for the rest of that
+        holder."""
+        mid = self.mid
+        state = s.phase.state
+        prev, self._flow_prev_state = self._flow_prev_state, state
+        if mid.gait != gait_mod.CONTINUOUS or s.hanging:
+            self._flow = self._after_catch = False
+            return
+        if self._after_catch:
+            # right after a catch the body hangs behind the new holder, so gravity turns even a
+            # slightly backward motion forward within milliseconds: the swing flows on if it
+            # turns forward before swinging back ``flow_turn_back_deg``
+            if self._catch_theta is None:
+                self._catch_theta = self._flow_theta_min = s.theta
+            self._flow_theta_min = min(self._flow_theta_min, s.theta)
+            if self._catch_theta - self._flow_theta_min > math.radians(mid.flow_turn_back_deg):
+                self._after_catch = False
+            elif s.phase.direction > 0:
+                self._after_catch = False
+                self._start_flow(s)
+            return
+        if self._flow:
+            # the swing may turn back just before the palm arrives (the shoulder at the top of
+            # its arc, the trunk still rotating forward): it has failed once the holding arm
+            # has swung back by ``flow_turn_back_deg`` from the farthest it reached
+            self._flow_theta_max = max(self._flow_theta_max, s.theta)
+            if ((s.phase.direction < 0
+                 and s.theta < self._flow_theta_max - math.radians(mid.flow_turn_back_deg))
+                    or abs(s.theta) > math.radians(mid.over_top_theta_deg)
+                    or self.energy_j > mid.over_top_energy_j):
+                self._flow = False
+                self.mode = None  # the energy regulation decides afresh
+            return
+        # from rest: a forward swing flows once the body has the energy of the grasp pose
+        # (below it the palm cannot reach the holder in any posture of that pose)
+        if state == SFD and prev == SBU and self.energy_j >= self._grasp_pe:
+            self._start_flow(s)
+
+    def _start_flow(self, s: "_Step") -> None:
+        self._flow = True
+        self._flow_theta0 = self._flow_theta_max = s.theta
+        self.flow_swings += 1
+        self.mode = FLOW
+        self.lean_rad = 0.0
+
     def _decide_mode(self, s: "_Step") -> None:
         """Energy regulation (addition 4): pump / neutral / brake, decided when the phase
         changes (latched for the quarter swing, so the posture does not flip mid-swing), except
-        that a swing past ``over_top_theta_deg`` or above ``over_top_energy_j`` brakes at once."""
+        that a swing past ``over_top_theta_deg`` or above ``over_top_energy_j`` brakes at once.
+        A flowing swing (addition 7) has no energy mode of its own."""
+        if self._flow:
+            return
         mid = self.mid
         state = s.phase.state
         if s.hanging:
@@ -561,6 +636,8 @@ class MidLevelController:
         q_free, rate_free, kp_free, kd_free)``; sets ``state`` and ``substate``."""
         mid = self.mid
         state = s.phase.state
+        if self._flow:
+            return self._flow_targets(s)
         mode, lean, d = self.mode, self.lean_rad, s.phase.direction
         ext = math.radians(mid.extended_shoulder_deg)
         down = math.radians(mid.free_arm_down_deg)
@@ -607,6 +684,18 @@ class MidLevelController:
                     qf_t, ff_f = up, 0.0
         self.substate = s.phase.substate if self.state == state else self.state
         return qh_t, ff_h, qf_t, ff_f, kp_f, kd_f
+
+    def _flow_targets(self, s: "_Step"):
+        """The continuous gait's targets (addition 7): the holding shoulder on the trunk
+        profile of the next holder's geometry, the free arm aimed at that holder (alpha -> 0)
+        with GRP's gains.  The state is GRP once its alarms fire, the swing phase before."""
+        mid = self.mid
+        qh_t, ff_h = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
+                                                self._grasp_theta, self._flow_knots)
+        qf_t, ff_f = s.aim - s.phi, s.aim_rate - s.phid
+        self.state = GRP if self._in_grp else s.phase.state
+        self.substate = s.phase.substate if self.state == s.phase.state else self.state
+        return qh_t, ff_h, qf_t, ff_f, mid.grp_kp_1_s2, mid.grp_kd_1_s
 
     def _torques(self, s: "_Step", qh_t, ff_h, qf_t, ff_f, kp_f, kd_f):
         """Targets -> torques (L, R): the speed-capped PD in acceleration form, collocated
