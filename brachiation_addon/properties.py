@@ -17,6 +17,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
+from ..physics.gait import GAITS
 from ..physics.midlevel import MidLevelParams
 from ..physics.params import PrimateParams, SimSettings, StartState
 
@@ -205,9 +206,16 @@ MID_DESCRIPTIONS = {
     "hang_brake": "At the last holder, brake the swing while hanging",
     "reach_tolerance_m": "A holder farther than two arm lengths plus this is unreachable",
     "swing_budget": "A holder not grasped within this many forward swings is unreachable",
+    "gait": "Continuous: one forward swing per holder once moving (physics/gait.py); Pumping: "
+            "a fresh pumped swing for every holder (the paper's state machine alone)",
+    "flow_turn_back_deg": "Continuous gait: a catch flows on unless the body swings back this far",
     "angular_momentum_deadband_kgm2_s": "Swing-phase classifier: dead band of the angular momentum",
     "com_offset_deadband_m": "Swing-phase classifier: dead band of the COM offset (down -> up)",
 }
+
+
+#: The names a string field of MidLevelParams may take (an EnumProperty).
+MID_CHOICES = {"gait": GAITS}
 
 
 def mid_label(name: str) -> str:
@@ -229,6 +237,10 @@ def _mid_property(f):
     desc = MID_DESCRIPTIONS.get(f.name, f"physics.midlevel.MidLevelParams.{f.name}")
     if isinstance(f.default, bool):
         return BoolProperty(name=label, description=desc, default=f.default)
+    if isinstance(f.default, str):  # a choice: the physics module's tuple of names
+        choices = MID_CHOICES[f.name]
+        return EnumProperty(name=label, description=desc, default=f.default,
+                            items=[(c, c.capitalize(), desc) for c in choices])
     if isinstance(f.default, int):
         return IntProperty(name=label, description=desc, default=f.default, min=1)
     return FloatProperty(name=label, description=desc, default=float(f.default), precision=3)

@@ -20,8 +20,9 @@ carries the momentum.
 The forward swing is therefore a *virtual constraint* on the trunk: the trunk's absolute angle
 phi follows a profile of the swing's progress
 ``u = (theta_h - theta_0) / (theta_c - theta_0)`` (0 at the start of the swing, 1 at the catch
-pose), where ``theta_0`` is the holding arm's angle when the swing began (the catch at the held
-holder) and ``theta_c`` that of the grasp pose for the next holder
+pose), where ``theta_0`` is the holding arm's angle at the grasp pose by which the held holder
+was caught (:func:`swing_start_angle`, from the geometry alone, so that a run resumed mid-swing
+follows the same profile) and ``theta_c`` that of the grasp pose for the next holder
 (:func:`physics.midlevel.grasp_pose`).  The holding shoulder's target is
 ``q_hold = theta_h + pi - phi_d(u)`` with its rate fed forward; the free arm is aimed at the next
 holder throughout (the paper's alpha -> 0 of GRP, from the start of the swing).  Reading the
@@ -37,6 +38,8 @@ from __future__ import annotations
 import math
 from typing import Sequence, Tuple
 
+import numpy as np
+
 GAITS = ("continuous", "pumping")
 CONTINUOUS, PUMPING = GAITS
 
@@ -48,6 +51,7 @@ FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 FLOW_TABLE: Tuple[Tuple[float, Tuple[float, ...]], ...] = (
     (1.5, (-7.7, 5.5, -19.9, 1.7, -27.6)),
     (1.6667, (-8.3, 2.9, -4.0, -3.5, -14.7)),
+    (1.8333, (-6.4, 13.0, 9.5, -7.0, -22.7)),
 )
 
 
@@ -62,6 +66,24 @@ def flow_knots(distance_m: float, arm_length_m: float,
             f = (r - r0) / (r1 - r0)
             return tuple(math.radians(a + f * (b - a)) for a, b in zip(k0, k1))
     return tuple(math.radians(v) for v in table[-1][1])
+
+
+def swing_start_angle(params, holder_xz, held: int, theta_c: float) -> float:
+    """``theta_0`` of the swing under holder ``held``: the holding arm's angle (about ``held``)
+    at the grasp pose by which it was caught from the holder before it, read from the geometry
+    alone (so that a run resumed mid-swing picks up the same profile); the mirror image of the
+    next catch (``-theta_c``) for the first holder of a row or a previous holder out of reach."""
+    from .midlevel import grasp_pose
+    if held < 1:
+        return -theta_c
+    prev, here = np.asarray(holder_xz[held - 1], float), np.asarray(holder_xz[held], float)
+    pose = grasp_pose(params, prev, here)
+    if pose is None:
+        return -theta_c
+    la = params.arm_length_m
+    sx = prev[0] + la * math.sin(pose[0]) - here[0]
+    sz = prev[1] - la * math.cos(pose[0]) - here[1]
+    return math.atan2(sx, -sz)
 
 
 def flow_trunk_target(theta: float, theta_dot: float, theta_0: float, theta_c: float,

@@ -391,6 +391,7 @@ class MidLevelController:
         self._grasp_pe = pose[2]
         self._grasp_theta = pose[0]
         self._flow_knots = gait_mod.flow_knots(dist, self.params.arm_length_m)
+        self._flow_theta0 = gait_mod.swing_start_angle(self.params, self.holder_xz, held, pose[0])
         self._swing_min_d = math.inf
         self._swing_fast = False
         self.energy_target_j = self._grasp_pe + self.mid.energy_margin_j
@@ -538,6 +539,12 @@ class MidLevelController:
         if mid.gait != gait_mod.CONTINUOUS or s.hanging:
             self._flow = self._after_catch = False
             return
+        if prev is None and not self._after_catch:
+            # the first step with this holder and not after a catch (a run started or resumed
+            # mid-swing): a forward swing with the grasp pose's energy flows
+            if s.phase.direction > 0 and self.energy_j >= self._grasp_pe:
+                self._start_flow(s)
+            return
         if self._after_catch:
             # right after a catch the body hangs behind the new holder, so gravity turns even a
             # slightly backward motion forward within milliseconds: the swing flows on if it
@@ -570,7 +577,7 @@ class MidLevelController:
 
     def _start_flow(self, s: "_Step") -> None:
         self._flow = True
-        self._flow_theta0 = self._flow_theta_max = s.theta
+        self._flow_theta_max = s.theta
         self.flow_swings += 1
         self.mode = FLOW
         self.lean_rad = 0.0
