@@ -209,6 +209,8 @@ MID_DESCRIPTIONS = {
     "gait": "Continuous: one forward swing per holder once moving (physics/gait.py); Pumping: "
             "a fresh pumped swing for every holder (the paper's state machine alone)",
     "flow_turn_back_deg": "Continuous gait: a catch flows on unless the body swings back this far",
+    "flow_energy_slack_j": "Continuous gait: from rest, a forward swing flows once the energy is "
+                           "within this of the grasp pose's",
     "angular_momentum_deadband_kgm2_s": "Swing-phase classifier: dead band of the angular momentum",
     "com_offset_deadband_m": "Swing-phase classifier: dead band of the COM offset (down -> up)",
 }

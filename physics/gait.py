@@ -36,7 +36,7 @@ what they do on the sweep's rows.
 from __future__ import annotations
 
 import math
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -47,7 +47,8 @@ CONTINUOUS, PUMPING = GAITS
 FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 #: (spacing / arm length, trunk angles phi_d at FLOW_PROGRESS in deg).  Negative: the hip
-#: trails the shoulder.  Interpolated linearly in the spacing, held beyond the ends.
+#: trails the shoulder.  Interpolated linearly in the spacing, held below the first entry;
+#: beyond the last entry plus FLOW_EXTRAPOLATION there is no profile (the pumping gait).
 FLOW_TABLE: Tuple[Tuple[float, Tuple[float, ...]], ...] = (
     (1.5, (-7.7, 5.5, -19.9, 1.7, -27.6)),
     (1.6667, (-8.3, 2.9, -4.0, -3.5, -14.7)),
@@ -55,10 +56,17 @@ FLOW_TABLE: Tuple[Tuple[float, Tuple[float, ...]], ...] = (
 )
 
 
+#: How far (in arm lengths) past the table's widest spacing its last profile still serves.
+FLOW_EXTRAPOLATION = 0.05
+
+
 def flow_knots(distance_m: float, arm_length_m: float,
-               table: Sequence[Tuple[float, Sequence[float]]] = FLOW_TABLE) -> Tuple[float, ...]:
-    """The trunk profile (radians at FLOW_PROGRESS) for a holder ``distance_m`` away."""
+               table: Sequence[Tuple[float, Sequence[float]]] = FLOW_TABLE) -> Optional[Tuple[float, ...]]:
+    """The trunk profile (radians at FLOW_PROGRESS) for a holder ``distance_m`` away, or None
+    when the holder is farther than the table covers (no one-swing profile was found there)."""
     r = distance_m / arm_length_m
+    if r > table[-1][0] + FLOW_EXTRAPOLATION:
+        return None
     if r <= table[0][0]:
         return tuple(math.radians(v) for v in table[0][1])
     for (r0, k0), (r1, k1) in zip(table[:-1], table[1:]):

@@ -124,6 +124,7 @@ class MidLevelParams:
     # "pumping" (a fresh pumped swing for every holder, the paper's state machine alone)
     gait: str = gait_mod.CONTINUOUS
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
+    flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
     # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
     trunk_kp_1_s2: float = 150.0
     trunk_kd_1_s: float = 25.0
@@ -359,6 +360,7 @@ class MidLevelController:
         self._prev_state = None
         self._flow = False
         self._flow_prev_state = None
+        self._flow_tried = False
         if target is None:
             self.done = True
             self._grasp_pe = None
@@ -536,13 +538,13 @@ class MidLevelController:
         mid = self.mid
         state = s.phase.state
         prev, self._flow_prev_state = self._flow_prev_state, state
-        if mid.gait != gait_mod.CONTINUOUS or s.hanging:
+        if mid.gait != gait_mod.CONTINUOUS or s.hanging or self._flow_knots is None:
             self._flow = self._after_catch = False
             return
         if prev is None and not self._after_catch:
             # the first step with this holder and not after a catch (a run started or resumed
             # mid-swing): a forward swing with the grasp pose's energy flows
-            if s.phase.direction > 0 and self.energy_j >= self._grasp_pe:
+            if s.phase.direction > 0 and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j:
                 self._start_flow(s)
             return
         if self._after_catch:
@@ -570,9 +572,13 @@ class MidLevelController:
                 self._flow = False
                 self.mode = None  # the energy regulation decides afresh
             return
-        # from rest: a forward swing flows once the body has the energy of the grasp pose
-        # (below it the palm cannot reach the holder in any posture of that pose)
-        if state == SFD and prev == SBU and self.energy_j >= self._grasp_pe:
+        # from rest: a forward swing flows once the body has about the energy of the grasp
+        # pose (within ``flow_energy_slack_j``: the profile's catch, with the trunk trailing,
+        # sits lower than the upright grasp pose); once per holder (a holder the profile
+        # misses is left to the pumping)
+        if (state == SFD and prev == SBU and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j
+                and not self._flow_tried):
+            self._flow_tried = True
             self._start_flow(s)
 
     def _start_flow(self, s: "_Step") -> None:

@@ -24,12 +24,17 @@ def demo():
                         sample_dt_s=0.01)
 
 
+#: The paper's gait alone: the M-L replay tests below measure the curve fit on it (the
+#: continuous gait's replay, whose catch comes one step later, is in test_gait.py).
+PUMPING = MidLevelParams(gait="pumping")
+
+
 @pytest.fixture(scope="module")
 def one_swing():
     """From a swinging start, per physics step, until just after the first grasp."""
     holders = row_of_holders(3, 0.9)
     sim = physics.Simulator(PARAMS, holders, SETTINGS, SWINGING)
-    traj = sim.run(MidLevelController(PARAMS, holders), 3.0)
+    traj = sim.run(MidLevelController(PARAMS, holders, PUMPING), 3.0)
     return holders, traj
 
 
@@ -213,7 +218,7 @@ def test_params_validation():
 
 def test_per_step_torque_log_when_sampling_per_frame():
     holders = row_of_holders(3, 0.9)
-    traj, st = run_traverse(PARAMS, holders, SWINGING, max_duration_s=3.0, sample_dt_s=1 / 24,
+    traj, st = run_traverse(PARAMS, holders, SWINGING, PUMPING, max_duration_s=3.0, sample_dt_s=1 / 24,
                             record_torques=True, raise_on_unreachable=False)
     t, u = st["step_times_s"], st["step_torques_nm"]
     assert t.size == int(round(traj.time_s[-1] / SETTINGS.timestep_s)) + 1

@@ -1,0 +1,136 @@
+"""The continuous gait of the mid level (physics/gait.py, issue 11): a holder per forward swing,
+a mid-run state resumed continues the same way, and the pumping gait still crosses its rows."""
+import math
+
+import numpy as np
+import pytest
+
+import physics
+from physics import gait
+from physics.midlevel import MidLevelController, MidLevelParams
+from physics.swing_states import angular_momentum
+from physics.traverse import row_of_holders, run_traverse
+
+PARAMS = physics.PrimateParams()
+SETTINGS = physics.SimSettings()
+
+
+@pytest.fixture(scope="module")
+def flowing():
+    """8 holders 0.9 m apart from rest with the defaults (the continuous gait), every step."""
+    holders = row_of_holders(8, 0.9)
+    ctrl = MidLevelController(PARAMS, holders)
+    traj, st = run_traverse(PARAMS, holders, None, ctrl.mid, SETTINGS, max_duration_s=60.0,
+                            sample_dt_s=SETTINGS.timestep_s, controller=ctrl)
+    return holders, traj, st, ctrl
+
+
+def test_defaults_are_the_continuous_gait():
+    assert MidLevelParams().gait == gait.CONTINUOUS
+    with pytest.raises(ValueError, match="gait must be one of"):
+        MidLevelParams(gait="ricochet")
+
+
+def test_a_row_is_crossed_a_holder_per_forward_swing(flowing):
+    holders, traj, st, ctrl = flowing
+    assert st["success"], st["failure"]
+    assert st["holders_reached"] == list(range(1, 8))
+    # from the second holder on: one forward swing each, at a gibbon's swing period
+    # (0.83-0.95 s measured, Preuschoft & Demes via Bertram et al. 1999)
+    assert st["forward_swings_later"] == [1] * 6
+    times = [e.time_s for e in traj.grasp_events()]
+    per_holder = np.diff(times)
+    assert np.all((per_holder > 0.8) & (per_holder < 1.0)), per_holder
+    # the body keeps moving forward through every catch: the angular momentum about the new
+    # holder, which the grip passes on, is positive a few steps after it
+    for e in traj.grasp_events()[1:]:
+        k = int(np.searchsorted(traj.time_s, e.time_s)) + 5
+        assert angular_momentum(traj.qpos[k], traj.qvel[k], PARAMS, traj.holder_xz[e.holder]) > 0.0
+        assert e.palm_speed_m_s < 1.0 and e.kinetic_energy_lost_j < 1.0
+    # limits held (the shoulder stop is a soft constraint: within 0.02 rad)
+    lo, hi = PARAMS.shoulder_range_rad
+    assert traj.qpos[:, 3:5].min() >= lo - 0.02 and traj.qpos[:, 3:5].max() <= hi + 0.02
+    assert ctrl.peak_joint_speed_rad_s <= PARAMS.max_joint_speed_rad_s
+    assert np.abs(traj.torque_nm).max() <= PARAMS.torque_limit_nm + 1e-9
+    # it brakes and hangs at the last holder
+    assert traj.state[-1] == "HANG" and traj.holding_holder[-1] == 7
+    assert ctrl.flow_swings >= 7
+
+
+def test_the_released_arm_is_under_control(flowing):
+    """After each release the free arm is driven (aimed at the next holder), not left limp:
+    it never runs faster than the commanded joint-speed cap allows."""
+    _holders, traj, _st, ctrl = flowing
+    first = traj.grasp_events()[0].time_s
+    after = traj.time_s > first
+    assert np.abs(traj.qvel[after, 3:5]).max() <= ctrl.mid.max_joint_speed_rad_s + 1.0
+
+
+def test_a_resumed_mid_run_state_continues_the_same_way(flowing):
+    holders, traj, st, _ctrl = flowing
+    grasps = traj.grasp_events()
+    k = int(np.searchsorted(traj.time_s, grasps[2].time_s + 0.3))  # mid-swing under holder 3
+    hand, holder = traj.holding_hand[k], int(traj.holding_holder[k])
+    assert holder == 3
+    sim = physics.Simulator(PARAMS, holders, SETTINGS)
+    sim.resume(traj.qpos[k], traj.qvel[k], traj.time_s[k], hand, holder)
+    ctrl = MidLevelController(PARAMS, holders)
+    tail = sim.run(ctrl, traj.time_s[-1] - traj.time_s[k], sample_dt_s=SETTINGS.timestep_s)
+    later = [(e.holder, e.hand) for e in grasps if e.time_s > traj.time_s[k]]
+    assert [(e.holder, e.hand) for e in tail.grasp_events()] == later
+    # the same catches at the same times (within 10 ms: the fresh controller's torque filter
+    # starts from the first torque, not from the last step's)
+    t_ref = [e.time_s for e in grasps if e.time_s > traj.time_s[k]]
+    np.testing.assert_allclose([e.time_s for e in tail.grasp_events()], t_ref, atol=0.01)
+    n = min(tail.time_s.size, traj.time_s.size - k, int(0.5 / SETTINGS.timestep_s))
+    assert np.abs(tail.qpos[:n, :2] - traj.qpos[k:k + n, :2]).max() < 0.01
+
+
+def test_the_pumping_gait_still_crosses_its_rows():
+    mid = MidLevelParams(gait=gait.PUMPING)
+    for offsets in ((), (15.0, -15.0, 15.0, -15.0, 15.0)):
+        traj, st = run_traverse(PARAMS, row_of_holders(6, 0.9, offsets), None, mid, SETTINGS,
+                                max_duration_s=90.0, sample_dt_s=0.02)
+        assert st["success"], (offsets, st["failure"])
+        assert all(n <= 7 for n in st["forward_swings_later"])
+        # the paper's catch at the top of the swing: the body swings back after most catches
+        assert max(st["forward_swings_later"]) >= 2
+
+
+def test_profiles_from_the_geometry():
+    k9 = gait.flow_knots(0.9, 0.6)
+    assert k9 == pytest.approx([math.radians(v) for v in gait.FLOW_TABLE[0][1]])
+    assert gait.flow_knots(0.8, 0.6) == k9  # held below the first entry
+    assert gait.flow_knots(1.3, 0.6) is None  # beyond the table: the pumping gait
+    mid = gait.flow_knots(0.95, 0.6)
+    assert all(min(a, b) - 1e-12 <= m <= max(a, b) + 1e-12
+               for a, b, m in zip(k9, gait.flow_knots(1.0, 0.6), mid))
+    # the swing under a holder starts where the catch pose left the holding arm: on a flat row
+    # the mirror image of the next catch
+    xz = np.array(row_of_holders(3, 0.9).positions_m)
+    th_c = physics.midlevel.grasp_pose(PARAMS, xz[1], xz[2])[0]
+    assert gait.swing_start_angle(PARAMS, xz, 1, th_c) == pytest.approx(-th_c)
+    q, rate = gait.flow_trunk_target(0.0, 1.0, -th_c, th_c, k9)
+    assert q == pytest.approx(math.pi - k9[2])
+
+
+def test_the_continuous_gaits_torque_keys_replay_its_first_swing():
+    """M-L: the torque keys fitted to the continuous gait (0.05 N m) replayed open loop follow
+    the controller's palm paths within 3 mm up to the first catch, which comes at the same
+    holder within one physics step (measured: 2.8 mm, one step late; an open-loop replay
+    drifts apart after a catch, as the pumping gait's does)."""
+    from physics.curve_fit import fit_torques, keys_to_sampled_torque
+    start = physics.StartState(theta_h_deg=-40.0, shoulder_deg=(180.0, 120.0))
+    holders = row_of_holders(3, 0.9)
+    traj, st = run_traverse(PARAMS, holders, start, max_duration_s=3.0, sample_dt_s=1 / 24,
+                            record_torques=True, raise_on_unreachable=False)
+    curves = fit_torques(st["step_times_s"], st["step_torques_nm"], 0.05)
+    replay = physics.Simulator(PARAMS, holders, SETTINGS, start).run(
+        keys_to_sampled_torque(curves, st["step_times_s"]), traj.time_s[-1], sample_dt_s=1 / 24)
+    first = traj.grasp_events()[0]
+    again = replay.grasp_events()[0]
+    assert again.holder == first.holder and abs(again.time_s - first.time_s) <= SETTINGS.timestep_s + 1e-9
+    n = min(len(traj), len(replay))
+    before = traj.time_s[:n] < first.time_s
+    err = np.linalg.norm(traj.palm_pos_m[:n] - replay.palm_pos_m[:n], axis=2).max(axis=1)
+    assert err[before].max() < 0.003
