@@ -12,8 +12,8 @@ before it, against the siamang's collision fraction 0.20 +- 0.13 (Michilsens, D'
 contact brachiation in siamangs", Biology Open 1:411-421); shoulder range, joint-speed cap and
 torque limit as held.  Then the wall time of a 20-holder row (0.9 m, flat).
 
-Run: ``nice .venv/bin/python bench/bench_gait.py [--gait pumping] [--quick]`` (or ``make
-bench``).  Two worker processes.
+Run: ``nice .venv/bin/python bench/bench_gait.py [--gait pumping] [--shoulder-max-deg 270]
+[--quick]`` (or ``make bench``, the defaults).  Two worker processes.
 """
 from __future__ import annotations
 
@@ -52,14 +52,15 @@ def offsets(pattern: str, n: int = HOLDERS - 1):
 
 
 def run_case(case):
-    """One row: (spacing_m, pattern, torque_limit_nm, gait[, holders]) -> a dict of figures."""
+    """One row: (spacing_m, pattern, torque_limit_nm, gait, shoulder_max_deg[, holders]) -> a
+    dict of figures."""
     import mujoco
     import physics as P
     from physics.midlevel import MidLevelController, MidLevelParams
     from physics.traverse import row_of_holders, run_traverse
-    spacing, pattern, limit, gait = case[:4]
-    count = case[4] if len(case) > 4 else HOLDERS
-    params = P.PrimateParams(torque_limit_nm=limit)
+    spacing, pattern, limit, gait, shoulder_max = case[:5]
+    count = case[5] if len(case) > 5 else HOLDERS
+    params = P.PrimateParams(torque_limit_nm=limit, shoulder_max_deg=shoulder_max)
     holders = row_of_holders(count, spacing, offsets(pattern, count - 1))
     mid = MidLevelParams(gait=gait)
     ctrl = MidLevelController(params, holders, mid)
@@ -101,9 +102,10 @@ def run_case(case):
     }
 
 
-def cases(gait: str, quick: bool = False):
+def cases(gait: str, shoulder_max_deg: float, quick: bool = False):
     spacings = (0.9,) if quick else SPACINGS_M
-    return [(s, p, lim, gait) for lim in TORQUE_LIMITS_NM for s in spacings for p in PATTERNS]
+    return [(s, p, lim, gait, shoulder_max_deg) for lim in TORQUE_LIMITS_NM for s in spacings
+            for p in PATTERNS]
 
 
 def sweep(case_list, workers: int = 2):
@@ -174,13 +176,13 @@ def summarise(results):
           f"(cap {results[0]['cap_rad_s']:.0f}); peak torque minus the limit {over_tau:+.2f} N m")
 
 
-def time_long_row(gait: str, count: int = 20):
+def time_long_row(gait: str, shoulder_max_deg: float, count: int = 20):
     """Wall time of a ``count``-holder mid-level row (0.9 m, flat), as the bake runs it
     (samples at 24 fps, every step's torque recorded for the curve fit)."""
     import physics as P
     from physics.midlevel import MidLevelParams
     from physics.traverse import row_of_holders, run_traverse
-    params = P.PrimateParams()
+    params = P.PrimateParams(shoulder_max_deg=shoulder_max_deg)
     t0 = time.perf_counter()
     traj, st = run_traverse(params, row_of_holders(count, 0.9), None, MidLevelParams(gait=gait),
                             max_duration_s=120.0, sample_dt_s=1.0 / 24.0, record_torques=True,
@@ -192,13 +194,17 @@ def time_long_row(gait: str, count: int = 20):
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    gait = "pumping" if "--gait" in argv and argv[argv.index("--gait") + 1] == "pumping" else "continuous"
+    import physics
+    gait = argv[argv.index("--gait") + 1] if "--gait" in argv else physics.MidLevelParams().gait
+    smax = (float(argv[argv.index("--shoulder-max-deg") + 1]) if "--shoulder-max-deg" in argv
+            else physics.PrimateParams().shoulder_max_deg)
+    print(f"gait {gait}, shoulder range up to {smax:.0f} deg")
     t0 = time.perf_counter()
-    results = sweep(cases(gait, quick="--quick" in argv), workers=2)
+    results = sweep(cases(gait, smax, quick="--quick" in argv), workers=2)
     report(results)
     summarise(results)
     print(f"sweep wall time {time.perf_counter() - t0:.1f} s")
-    time_long_row(gait)
+    time_long_row(gait, smax)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ follows the same profile) and ``theta_c`` that of the grasp pose for the next ho
 ``q_hold = theta_h + pi - phi_d(u)`` with its rate fed forward; the free arm is aimed at the next
 holder throughout (the paper's alpha -> 0 of GRP, from the start of the swing).  Reading the
 profile from the geometry of the next holder (``theta_0``, ``theta_c``) makes it adapt to the
-spacing and the height of each holder; the trunk angles themselves (``FLOW_TABLE``) depend on
+spacing and the height of each holder; the trunk angles themselves (``FLOW_TABLES``) depend on
 the spacing in arm lengths and were found by a CMA-ES search on flat rows of this body, one
 spacing at a time (each row a start at the mirrored catch pose, the score the holders caught in
 one forward swing each, the palm speed and the impact loss): see ``bench/bench_gait.py`` for
@@ -46,25 +46,39 @@ CONTINUOUS, PUMPING = GAITS
 #: Progress points of the trunk profile (u = 0 at the start of the swing, 1 at the catch pose).
 FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
-#: (spacing / arm length, trunk angles phi_d at FLOW_PROGRESS in deg).  Negative: the hip
-#: trails the shoulder.  Interpolated linearly in the spacing, held below the first entry;
-#: beyond the last entry plus FLOW_EXTRAPOLATION there is no profile (the pumping gait).
-FLOW_TABLE: Tuple[Tuple[float, Tuple[float, ...]], ...] = (
-    (1.5, (-7.7, 5.5, -19.9, 1.7, -27.6)),
-    (1.6667, (-8.3, 2.9, -4.0, -3.5, -14.7)),
-    (1.8333, (-6.4, 13.0, 9.5, -7.0, -22.7)),
+#: Per shoulder range (its upper end, deg): (spacing / arm length, trunk angles phi_d at
+#: FLOW_PROGRESS in deg), found by a CMA-ES search on flat rows of this body at that range
+#: (0.8 - 1.1 m with arms of 0.6 m).  Negative: the hip trails the shoulder.  Interpolated
+#: linearly in the spacing, held below the first entry; beyond the last entry plus
+#: FLOW_EXTRAPOLATION there is no profile (the pumping gait).  At 240 deg every one-swing
+#: profile found leans on the holding shoulder's stop just before the catch and none was found
+#: beyond 0.9 m; at 270 deg the profiles stay off the stop up to 1.1 m.  Neither range gave one
+#: at 1.2 m (two arm lengths: both arms straight at the catch).
+FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ...] = (
+    (240.0, ((1.5, (-7.7, 5.5, -19.9, 1.7, -27.6)),)),
+    (270.0, ((1.3333, (-4.9, 5.1, -5.9, -10.7, -6.7)),
+             (1.5, (1.8, 14.5, -22.2, -12.5, -10.2)),
+             (1.6667, (-8.3, 2.9, -4.0, -3.5, -14.7)),
+             (1.8333, (-6.4, 13.0, 9.5, -7.0, -22.7)))),
 )
-
 
 #: How far (in arm lengths) past the table's widest spacing its last profile still serves.
 FLOW_EXTRAPOLATION = 0.05
 
 
-def flow_knots(distance_m: float, arm_length_m: float,
-               table: Sequence[Tuple[float, Sequence[float]]] = FLOW_TABLE) -> Optional[Tuple[float, ...]]:
-    """The trunk profile (radians at FLOW_PROGRESS) for a holder ``distance_m`` away, or None
-    when the holder is farther than the table covers (no one-swing profile was found there)."""
-    r = distance_m / arm_length_m
+def flow_table(shoulder_max_deg: float):
+    """The profile table for a shoulder range up to ``shoulder_max_deg``: the one found for the
+    widest range not beyond it (the narrowest one below every range searched)."""
+    fits = [t for smax, t in FLOW_TABLES if smax <= shoulder_max_deg + 1e-9]
+    return fits[-1] if fits else FLOW_TABLES[0][1]
+
+
+def flow_knots(distance_m: float, params) -> Optional[Tuple[float, ...]]:
+    """The trunk profile (radians at FLOW_PROGRESS) for a holder ``distance_m`` away from the
+    held one, for the body ``params`` (a PrimateParams), or None when the holder is farther
+    than its table covers (no one-swing profile was found there)."""
+    table = flow_table(params.shoulder_max_deg)
+    r = distance_m / params.arm_length_m
     if r > table[-1][0] + FLOW_EXTRAPOLATION:
         return None
     if r <= table[0][0]:

@@ -73,6 +73,24 @@ Additions the body needs (not in the paper; the measured need is in
    closed, up to the grasp tolerance short of it), or not grasped within ``swing_budget`` forward swings, is reported as
    :class:`UnreachableHolder` (``ctrl.failure``); the controller then hangs and the driver
    (:mod:`physics.traverse`) stops and raises it.
+7. **The continuous gait** (``gait="continuous"``, the default; :mod:`physics.gait`).  The
+   paper's GRP turns the trunk upright and catches at the top of the swing, so the body arrives
+   at rest or moving back and pumps afresh under every holder (measured on this model: 3 to 4
+   forward swings and 4.5 s per holder at 0.9 m).  Gibbons take one handhold per swing
+   (Preuschoft & Demes 1984, via Bertram et al. 1999).  With the continuous gait a forward
+   swing *flows*: the holding shoulder keeps the trunk on a profile of the swing's progress
+   between the catch pose by which the held holder was taken and the grasp pose of the next
+   one (both from the geometry: the profile adapts to each holder's spacing and height), the
+   free arm aims at the next holder from the start of the swing (GRP's alpha -> 0 throughout;
+   the state reads GRP once the paper's alarms fire), and the energy modes are off.  The trunk
+   trails and still rotates forward when the palm arrives, so the angular momentum about the
+   new holder, which the grip passes on, is positive and the body swings on under it.  A swing
+   flows after a catch that turns forward before the body swings back ``flow_turn_back_deg``;
+   from rest (or a run resumed mid-swing) once the pumping has brought the energy within
+   ``flow_energy_slack_j`` of the grasp pose's (once per holder).  A flowing swing that turns
+   back short of the holder hands over to the states above (pumping) for the rest of that
+   holder; at the last holder the body brakes and hangs as in 6.  ``gait="pumping"`` is the
+   state machine of 1-6 alone.
 """
 from __future__ import annotations
 
@@ -392,7 +410,7 @@ class MidLevelController:
             pose = grasp_pose(self.params, hxz, hxz + (txz - hxz) * (2.0 * self.params.arm_length_m - 1e-6) / dist)
         self._grasp_pe = pose[2]
         self._grasp_theta = pose[0]
-        self._flow_knots = gait_mod.flow_knots(dist, self.params.arm_length_m)
+        self._flow_knots = gait_mod.flow_knots(dist, self.params)
         self._flow_theta0 = gait_mod.swing_start_angle(self.params, self.holder_xz, held, pose[0])
         self._swing_min_d = math.inf
         self._swing_fast = False

@@ -98,13 +98,15 @@ def test_the_pumping_gait_still_crosses_its_rows():
 
 
 def test_profiles_from_the_geometry():
-    k9 = gait.flow_knots(0.9, 0.6)
-    assert k9 == pytest.approx([math.radians(v) for v in gait.FLOW_TABLE[0][1]])
-    assert gait.flow_knots(0.8, 0.6) == k9  # held below the first entry
-    assert gait.flow_knots(1.3, 0.6) is None  # beyond the table: the pumping gait
-    mid = gait.flow_knots(0.95, 0.6)
+    k9 = gait.flow_knots(0.9, PARAMS)
+    assert k9 == pytest.approx([math.radians(v) for v in gait.flow_table(240.0)[0][1]])
+    assert gait.flow_knots(0.8, PARAMS) == k9  # held below the first entry
+    assert gait.flow_knots(1.0, PARAMS) is None  # beyond the table: the pumping gait
+    wide = PARAMS.with_overrides(shoulder_max_deg=270.0)
+    assert gait.flow_knots(1.2, wide) is None
+    mid = gait.flow_knots(0.95, wide)
     assert all(min(a, b) - 1e-12 <= m <= max(a, b) + 1e-12
-               for a, b, m in zip(k9, gait.flow_knots(1.0, 0.6), mid))
+               for a, b, m in zip(gait.flow_knots(0.9, wide), gait.flow_knots(1.0, wide), mid))
     # the swing under a holder starts where the catch pose left the holding arm: on a flat row
     # the mirror image of the next catch
     xz = np.array(row_of_holders(3, 0.9).positions_m)
