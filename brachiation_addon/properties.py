@@ -211,6 +211,8 @@ MID_DESCRIPTIONS = {
     "flow_turn_back_deg": "Continuous gait: a catch flows on unless the body swings back this far",
     "flow_energy_slack_j": "Continuous gait: from rest, a forward swing flows once the energy is "
                            "within this of the grasp pose's",
+    "flow_resume_tolerance_deg": "Continuous gait: a run started mid-swing flows if both shoulders "
+                                 "are within this of the profile's targets",
     "angular_momentum_deadband_kgm2_s": "Swing-phase classifier: dead band of the angular momentum",
     "com_offset_deadband_m": "Swing-phase classifier: dead band of the COM offset (down -> up)",
 }

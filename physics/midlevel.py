@@ -21,8 +21,8 @@ What the paper specifies, and how it is implemented
   vertical: the holding shoulder turns the trunk upright).  The Simulator closes the grip when
   the palm is within its tolerance and slower than its speed limit.
 
-Additions the body needs (not in the paper; the measured need is in
-../shared/notes/controller-findings.md, the figures here are from this model)
+Additions the body needs (not in the paper; the need was measured on a prototype of this
+body, the figures here are from this model)
 ------------------------------------------------------------------------------------------------
 1. **Free-arm schedule.**  The trunk's two targets coincide at the bottom of the swing, so the
    paper's trunk schedule alone pumps only to second order in amplitude (measured: Table 1
@@ -86,8 +86,9 @@ Additions the body needs (not in the paper; the measured need is in
    trails and still rotates forward when the palm arrives, so the angular momentum about the
    new holder, which the grip passes on, is positive and the body swings on under it.  A swing
    flows after a catch that turns forward before the body swings back ``flow_turn_back_deg``;
-   from rest (or a run resumed mid-swing) once the pumping has brought the energy within
-   ``flow_energy_slack_j`` of the grasp pose's (once per holder).  A flowing swing that turns
+   from rest once the pumping has brought the energy within ``flow_energy_slack_j`` of the
+   grasp pose's (once per holder); a run started or resumed mid-swing flows when its posture is
+   on the profile within ``flow_resume_tolerance_deg`` (a resumed flowing swing).  A flowing swing that turns
    back short of the holder hands over to the states above (pumping) for the rest of that
    holder; at the last holder the body brakes and hangs as in 6.  ``gait="pumping"`` is the
    state machine of 1-6 alone.
@@ -143,6 +144,7 @@ class MidLevelParams:
     gait: str = gait_mod.CONTINUOUS
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
+    flow_resume_tolerance_deg: float = 10.0  # a run resumed mid-swing flows if on the profile within this
     # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
     trunk_kp_1_s2: float = 150.0
     trunk_kd_1_s: float = 25.0
@@ -561,8 +563,10 @@ class MidLevelController:
             return
         if prev is None and not self._after_catch:
             # the first step with this holder and not after a catch (a run started or resumed
-            # mid-swing): a forward swing with the grasp pose's energy flows
-            if s.phase.direction > 0 and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j:
+            # mid-swing): a forward swing with the grasp pose's energy whose posture is on the
+            # profile (a resumed flowing swing) flows; any other start is the pumping's
+            if (s.phase.direction > 0 and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j
+                    and self._on_profile(s)):
                 self._start_flow(s)
             return
         if self._after_catch:
@@ -598,6 +602,15 @@ class MidLevelController:
                 and not self._flow_tried):
             self._flow_tried = True
             self._start_flow(s)
+
+    def _on_profile(self, s: "_Step") -> bool:
+        """Both shoulders within ``flow_resume_tolerance_deg`` of the flowing swing's targets."""
+        tol = math.radians(self.mid.flow_resume_tolerance_deg)
+        q_h, _ = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
+                                            self._grasp_theta, self._flow_knots)
+        q_h = self._in_range(q_h, s.q_h)
+        q_f = self._in_range(s.aim - s.phi, s.q_f)
+        return abs(q_h - s.q_h) <= tol and abs(q_f - s.q_f) <= tol
 
     def _start_flow(self, s: "_Step") -> None:
         self._flow = True

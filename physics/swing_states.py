@@ -6,9 +6,9 @@ SFD-L, "when the trunk of a primate is above and below the extending line of the
 The grasp state GRP (section 4.2.2) is entered on the controller's alarms (D_gt and theta_h),
 not on the swing's phase; see :mod:`physics.midlevel`.
 
-How the phase is read here (not specified by the paper; see
-../shared/notes/controller-findings.md, finding 1: reading the phase from the holding-arm angle
-theta_h chatters, because theta_h jerks whenever the trunk moves):
+How the phase is read here (not specified by the paper; measured on a prototype of this body:
+reading the phase from the holding-arm angle theta_h chatters, because theta_h jerks whenever
+the trunk moves):
 
 * **Direction** (forward / backward) is the sign of the whole body's angular momentum ``L``
   about the holding hand, counted positive when the body rotates toward +x.  With the hand a
