@@ -183,13 +183,17 @@ def time_long_row(gait: str, shoulder_max_deg: float, count: int = 20):
     from physics.midlevel import MidLevelParams
     from physics.traverse import row_of_holders, run_traverse
     params = P.PrimateParams(shoulder_max_deg=shoulder_max_deg)
+    c0 = time.process_time()
     t0 = time.perf_counter()
     traj, st = run_traverse(params, row_of_holders(count, 0.9), None, MidLevelParams(gait=gait),
                             max_duration_s=120.0, sample_dt_s=1.0 / 24.0, record_torques=True,
                             raise_on_unreachable=False)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     print(f"{count}-holder row (0.9 m flat, {gait}): {'crossed' if st['success'] else 'NOT crossed'}, "
-          f"{st['duration_s']:.1f} s simulated in {wall:.2f} s wall (issue 11: at most 5 s)")
+          f"forward swings per later holder {st['forward_swings_later']}, {st['duration_s']:.1f} s "
+          f"simulated in {wall:.2f} s wall, {cpu:.2f} s CPU (issue 11: at most 5 s; the wall time "
+          f"grows with the machine's load)")
 
 
 def main(argv=None):
