@@ -13,7 +13,7 @@ from typing import Dict, Mapping, Optional, Sequence
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 #: Unit suffixes of field names -> label units (longest first).
 _UNIT_LABELS = (("_rad_per_j", "rad/J"), ("_kgm2_s", "kg m^2/s"), ("_rad_s", "rad/s"),
@@ -36,9 +36,13 @@ def field_label(name: str) -> str:
     return " ".join(words).replace("~", "_") + (f" ({unit})" if unit else "")
 
 
-def field_property(f: dataclasses.Field, description: str, **limits):
-    """The bpy property for one dataclass field (bool, int, float or str default)."""
+def field_property(f: dataclasses.Field, description: str, choices: Sequence[str] = (), **limits):
+    """The bpy property for one dataclass field (bool, int, float or str default; a str with
+    ``choices`` becomes an EnumProperty of them)."""
     label = field_label(f.name)
+    if isinstance(f.default, str) and choices:
+        return EnumProperty(name=label, description=description, default=f.default,
+                            items=[(c, c.capitalize(), description) for c in choices])
     if isinstance(f.default, bool):
         return BoolProperty(name=label, description=description, default=f.default)
     if isinstance(f.default, int):
@@ -52,16 +56,19 @@ def field_property(f: dataclasses.Field, description: str, **limits):
 
 def property_group(name: str, doc: str, settings: Sequence[type],
                    descriptions: Optional[Mapping[str, str]] = None,
-                   limits: Optional[Mapping[str, Dict[str, float]]] = None):
+                   limits: Optional[Mapping[str, Dict[str, float]]] = None,
+                   choices: Optional[Mapping[str, Sequence[str]]] = None):
     """A PropertyGroup class named ``name`` with one property per field of each dataclass in
-    ``settings`` (same names, same units), in their declaration order."""
+    ``settings`` (same names, same units), in their declaration order; ``choices``: the names a
+    string field may take (an EnumProperty)."""
     descriptions = descriptions or {}
     limits = limits or {}
+    choices = choices or {}
     ann = {}
     for dc in settings:
         for f in dataclasses.fields(dc):
             ann[f.name] = field_property(f, descriptions.get(f.name, f"{dc.__name__}.{f.name}"),
-                                         **limits.get(f.name, {}))
+                                         choices.get(f.name, ()), **limits.get(f.name, {}))
     return type(name, (bpy.types.PropertyGroup,), {"__doc__": doc, "__annotations__": ann})
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Dict, List
 
+from ...physics.gait import GAITS
 from ...physics.midlevel import MidLevelParams
 from ..errors import BrachiationError
 from ..midlevel_bake import MidLevelRun, torque_keys_section
@@ -62,6 +63,13 @@ DESCRIPTIONS = {
     "swing_budget": "A holder not grasped within this many forward swings is unreachable",
     "angular_momentum_deadband_kgm2_s": "Swing-phase classifier: dead band of the angular momentum",
     "com_offset_deadband_m": "Swing-phase classifier: dead band of the COM offset (down -> up)",
+    "gait": "Continuous: one forward swing per holder once moving (physics/gait.py); Pumping: "
+            "a fresh pumped swing for every holder (the paper's state machine alone)",
+    "flow_turn_back_deg": "Continuous gait: a catch flows on unless the body swings back this far",
+    "flow_energy_slack_j": "Continuous gait: from rest, a forward swing flows once the energy is "
+                           "within this of the grasp pose's",
+    "flow_resume_tolerance_deg": "Continuous gait: a run started mid-swing flows if both shoulders "
+                                 "are within this of the profile's targets",
     "torque_tolerance_nm": "The baked torque keys stay within this of the controller's torque at "
                            "every physics step (fewer keys with a larger tolerance)",
     "settle_s": "The traverse stops this long after the last holder is grasped (or at the end of "
@@ -78,7 +86,8 @@ SettingsGroup = property_group(
     "tolerance and settle time.",
     (MidLevelParams, MidBakeSettings), DESCRIPTIONS,
     limits={"torque_tolerance_nm": {"min": 0.001, "soft_max": 5.0},
-            "settle_s": {"min": 0.0, "soft_max": 10.0}})
+            "settle_s": {"min": 0.0, "soft_max": 10.0}},
+    choices={"gait": GAITS})
 
 
 def read_mid_params(settings) -> MidLevelParams:

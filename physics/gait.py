@@ -1,0 +1,125 @@
+"""The continuous gait of the mid-level controller: one forward swing per holder (issue 11).
+
+Gibbons in slow, continuous-contact brachiation take one handhold per swing, with a swing
+period of 0.83-0.95 s (Preuschoft & Demes 1984, as cited by Bertram, Ruina, Cannon & Chang
+1999, J Exp Biol 202); point-mass and five-link models have such gaits at (nearly) zero energy
+cost, the catch coming while the body still moves forward (Bertram et al. 1999; Gomes & Ruina
+2005).  The paper's mid level (Zhang & Wong, section 4.2) pumps a fresh swing for every holder
+instead: its GRP turns the trunk upright and the catch comes at the top of the swing, so the
+body arrives at rest or moving back and swings back under the new holder.
+
+What decides whether the body flows on is the angular momentum about the NEW holder at the
+catch: the grip's impulse acts at that holder, so it passes that momentum on unchanged; positive
+(toward +x) and the body swings on under the new holder, negative and it swings back.  On this
+three-link body the swing carries its forward momentum through the catch when the trunk trails
+the holding arm and is still rotating forward as the palm arrives: the shoulder is slow near the
+top of its arc (at spacings under two arm lengths the shoulder's arc about the held holder heads
+almost straight at the new one, so a fast shoulder means a hard catch), the trunk's rotation
+carries the momentum.
+
+The forward swing is therefore a *virtual constraint* on the trunk: the trunk's absolute angle
+phi follows a profile of the swing's progress
+``u = (theta_h - theta_0) / (theta_c - theta_0)`` (0 at the start of the swing, 1 at the catch
+pose), where ``theta_0`` is the holding arm's angle at the grasp pose by which the held holder
+was caught (:func:`swing_start_angle`, from the geometry alone, so that a run resumed mid-swing
+follows the same profile) and ``theta_c`` that of the grasp pose for the next holder
+(:func:`physics.midlevel.grasp_pose`).  The holding shoulder's target is
+``q_hold = theta_h + pi - phi_d(u)`` with its rate fed forward; the free arm is aimed at the next
+holder throughout (the paper's alpha -> 0 of GRP, from the start of the swing).  Reading the
+profile from the geometry of the next holder (``theta_0``, ``theta_c``) makes it adapt to the
+spacing and the height of each holder; the trunk angles themselves (``FLOW_TABLES``) depend on
+the spacing in arm lengths and were found by a CMA-ES search on flat rows of this body, one
+spacing at a time (each row a start at the mirrored catch pose, the score the holders caught in
+one forward swing each, the palm speed and the impact loss): see ``bench/bench_gait.py`` for
+what they do on the sweep's rows.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+GAITS = ("continuous", "pumping")
+CONTINUOUS, PUMPING = GAITS
+
+#: Progress points of the trunk profile (u = 0 at the start of the swing, 1 at the catch pose).
+FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+#: Per shoulder range (its upper end, deg): (spacing / arm length, trunk angles phi_d at
+#: FLOW_PROGRESS in deg), found by a CMA-ES search on flat rows of this body at that range
+#: (0.8 - 1.1 m with arms of 0.6 m).  Negative: the hip trails the shoulder.  Interpolated
+#: linearly in the spacing, held below the first entry; beyond the last entry plus
+#: FLOW_EXTRAPOLATION there is no profile (the pumping gait).  At 240 deg every one-swing
+#: profile found leans on the holding shoulder's stop just before the catch and none was found
+#: beyond 0.9 m; at 270 deg the profiles stay off the stop up to 1.1 m.  Neither range gave one
+#: at 1.2 m (two arm lengths: both arms straight at the catch).
+FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ...] = (
+    (240.0, ((1.5, (-7.7, 5.5, -19.9, 1.7, -27.6)),)),
+    (270.0, ((1.3333, (-4.9, 5.1, -5.9, -10.7, -6.7)),
+             (1.5, (1.8, 14.5, -22.2, -12.5, -10.2)),
+             (1.6667, (-8.3, 2.9, -4.0, -3.5, -14.7)),
+             (1.8333, (-6.4, 13.0, 9.5, -7.0, -22.7)))),
+)
+
+#: How far (in arm lengths) past the table's widest spacing its last profile still serves.
+FLOW_EXTRAPOLATION = 0.05
+
+
+def flow_table(shoulder_max_deg: float):
+    """The profile table for a shoulder range up to ``shoulder_max_deg``: the one found for the
+    widest range not beyond it (the narrowest one below every range searched)."""
+    fits = [t for smax, t in FLOW_TABLES if smax <= shoulder_max_deg + 1e-9]
+    return fits[-1] if fits else FLOW_TABLES[0][1]
+
+
+def flow_knots(distance_m: float, params) -> Optional[Tuple[float, ...]]:
+    """The trunk profile (radians at FLOW_PROGRESS) for a holder ``distance_m`` away from the
+    held one, for the body ``params`` (a PrimateParams), or None when the holder is farther
+    than its table covers (no one-swing profile was found there)."""
+    table = flow_table(params.shoulder_max_deg)
+    r = distance_m / params.arm_length_m
+    if r > table[-1][0] + FLOW_EXTRAPOLATION:
+        return None
+    if r <= table[0][0]:
+        return tuple(math.radians(v) for v in table[0][1])
+    for (r0, k0), (r1, k1) in zip(table[:-1], table[1:]):
+        if r <= r1:
+            f = (r - r0) / (r1 - r0)
+            return tuple(math.radians(a + f * (b - a)) for a, b in zip(k0, k1))
+    return tuple(math.radians(v) for v in table[-1][1])
+
+
+def swing_start_angle(params, holder_xz, held: int, theta_c: float) -> float:
+    """``theta_0`` of the swing under holder ``held``: the holding arm's angle (about ``held``)
+    at the grasp pose by which it was caught from the holder before it, read from the geometry
+    alone (so that a run resumed mid-swing picks up the same profile); the mirror image of the
+    next catch (``-theta_c``) for the first holder of a row or a previous holder out of reach."""
+    from .midlevel import grasp_pose
+    if held < 1:
+        return -theta_c
+    prev, here = np.asarray(holder_xz[held - 1], float), np.asarray(holder_xz[held], float)
+    pose = grasp_pose(params, prev, here)
+    if pose is None:
+        return -theta_c
+    la = params.arm_length_m
+    sx = prev[0] + la * math.sin(pose[0]) - here[0]
+    sz = prev[1] - la * math.cos(pose[0]) - here[1]
+    return math.atan2(sx, -sz)
+
+
+def flow_trunk_target(theta: float, theta_dot: float, theta_0: float, theta_c: float,
+                      knots: Sequence[float]) -> Tuple[float, float]:
+    """Holding-shoulder target and its rate for the trunk profile ``knots`` (rad):
+    ``q = theta + pi - phi_d(u)``, ``q_dot = theta_dot (1 - dphi_d/dtheta)``."""
+    span = theta_c - theta_0
+    if abs(span) < 1e-6:
+        return theta + math.pi - knots[-1], theta_dot
+    u = (theta - theta_0) / span
+    n = len(knots) - 1
+    uc = min(max(u, 0.0), 1.0)
+    i = min(int(uc * n), n - 1)
+    f = uc * n - i
+    phi_d = knots[i] + (knots[i + 1] - knots[i]) * f
+    slope = (knots[i + 1] - knots[i]) * n / span if 0.0 < u < 1.0 else 0.0
+    return theta + math.pi - phi_d, theta_dot * (1.0 - slope)
