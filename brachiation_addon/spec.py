@@ -455,7 +455,7 @@ def _parse_settings(kind: str, value: Any) -> Dict[str, Any]:
     """A registered controller's settings from ``spec.controller`` (:func:`_settings_fields`),
     each checked as its field's type and by its dataclass (the error names the field)."""
     clean: Dict[str, Any] = {}
-    if not isinstance(value, dict):
+    if not isinstance(value, dict) or not _settings_fields(kind):
         return clean
     for f in _settings_fields(kind):
         if f.name not in value:

@@ -320,7 +320,9 @@ class Simulator:
         else:
             if not (isinstance(sample_dt_s, (int, float)) and math.isfinite(sample_dt_s) and sample_dt_s > 0):
                 raise ValueError(f"sample_dt_s must be a positive number, got {sample_dt_s!r}")
-            n_samples = int(math.floor(duration_s / sample_dt_s + 1e-9)) + 1
+            # the samples span duration_s less the phase (a run resumed a fraction of a step
+            # after its frame's time still reaches the clip's last frame)
+            n_samples = int(math.floor((duration_s - min(sample_phase_s, 0.0)) / sample_dt_s + 1e-9)) + 1
             if not (math.isfinite(sample_phase_s) and abs(sample_phase_s) <= 0.5 * dt + 1e-12):
                 raise ValueError(f"sample_phase_s must lie within half a step, got {sample_phase_s!r}")
             sample_steps = np.unique(np.clip(
