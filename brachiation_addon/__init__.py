@@ -17,8 +17,9 @@ def _cli():
 
 
 def register() -> None:
-    from . import properties
+    from . import character, properties
     properties.register()
+    character.register()
     cli = _cli()
     if cli is not None:
         cli.register()
@@ -29,4 +30,5 @@ def unregister() -> None:
     cli = _cli()
     if cli is not None:
         cli.unregister()
+    character.unregister()
     properties.unregister()

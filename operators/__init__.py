@@ -6,10 +6,14 @@ def register() -> None:
     build.register()
     torque.register()
     bake.register()
+    from . import character
+    character.register()
 
 
 def unregister() -> None:
     from . import build, torque, bake
+    from . import character
+    character.unregister()
     bake.unregister()
     torque.unregister()
     build.unregister()

@@ -1,0 +1,322 @@
+"""Bind Character / Bake to Character on Blender's human meta-rig (the Rigify add-on's, generated
+in the test), export through glTF and FBX, and the errors that name the problem."""
+import math
+
+import addon_utils
+import bpy
+import numpy as np
+import pytest
+
+#: Measured through Blender's evaluation of the baked keys on bpy 5.0.1: the palm within
+#: 3.3e-7 m of the holder's axis at every held frame (the sim rig's palm was up to 2.9 cm off:
+#: the grip anchors where the palm was at the grasp), within 5.9e-7 m of the sim palm elsewhere
+#: (float32 keys).  The tolerances leave room for that rounding; issue 13 asks 1 cm.
+PALM_HOLDER_TOL_M = 1e-5
+PALM_SIM_TOL_M = 1e-5
+
+
+def _metarig(scene):
+    if not addon_utils.check("rigify")[1]:
+        addon_utils.enable("rigify", default_set=True, handle_error=None)
+    vl = bpy.context.view_layer
+    with bpy.context.temp_override(scene=scene, view_layer=vl):
+        assert bpy.ops.object.armature_human_metarig_add() == {'FINISHED'}
+    obj = vl.objects.active
+    assert obj.type == 'ARMATURE' and obj.data.bones.get("upper_arm.L") is not None
+    return obj
+
+
+def _body_mesh(scene, character, size=(0.3, 0.2, 0.5), at=(0.0, 0.0, 1.3)):
+    """A closed box (volume = size product) skinned to the character's spine."""
+    sx, sy, sz = (v / 2 for v in size)
+    verts = [(x * sx, y * sy, z * sz) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    mesh = bpy.data.meshes.new("Body")
+    mesh.from_pydata(verts, [], faces)
+    obj = bpy.data.objects.new("Body", mesh)
+    obj.location = at
+    scene.collection.objects.link(obj)
+    vg = obj.vertex_groups.new(name="spine.002")
+    vg.add(list(range(8)), 1.0, 'REPLACE')
+    obj.modifiers.new("Armature", 'ARMATURE').object = character
+    return obj
+
+
+def _evaluated(scene, obj, frame):
+    scene.frame_set(int(frame))
+    return {pb.name: np.array(obj.matrix_world @ pb.matrix) for pb in obj.pose.bones}
+
+
+def _palm(mods, character, mats, side):
+    s = character.brachiation_character
+    bmap = mods.character.bone_map(character)
+    hand = bmap.arms[side][2]
+    length = character.data.bones[hand].length
+    m = mats[hand]
+    return m[:3, :3] @ np.array([0.0, s.palm_fraction * length, 0.0]) + m[:3, 3]
+
+
+@pytest.fixture
+def bound(mods, empty_scene):
+    """A meta-rig with a body mesh, bound to a rig hanging from holder 0; holder 1 where the
+    bound primate's free swing brings the right palm almost to rest (as conftest.grasp_scene)."""
+    scene = empty_scene
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    scene.frame_start, scene.frame_end = 1, 49
+    character = _metarig(scene)
+    body = _body_mesh(scene, character)
+    h0 = mods.holders.add_holder(scene, 0.0, 0.0, 0.02)
+    rig = mods.rig.build_primate(scene, mods.physics.PrimateParams())
+    rig.brachiation.start.theta_h_deg = -40.0
+    rig.brachiation.controller = 'free'
+    mods.character.apply_preset(character, 'METARIG')
+    result = mods.character.bind_character(scene, character, rig)
+    ph = mods.physics
+    params = mods.problem.read_params(rig)
+    start = ph.StartState(theta_h_deg=-40.0)
+    probe = ph.Simulator(params, ph.HolderLayout(((0.0, 0.0), (5.0, 0.0))), ph.SimSettings(),
+                         start).run(None, 2.0, sample_dt_s=1 / 24)
+    speed = np.linalg.norm(probe.palm_vel_m_s[:, 1], axis=1)
+    i = int(np.argmin(np.where((probe.time_s > 0.5) & (probe.time_s < 1.5), speed, np.inf)))
+    x1, z1 = probe.palm_pos_m[i, 1]
+    hs = [h0, mods.holders.add_holder(scene, float(x1), float(z1), 0.02),
+          mods.holders.add_holder(scene, float(x1) + 0.9, float(z1), 0.02)]
+    return scene, character, rig, hs, body, result
+
+
+def test_bind_reads_proportions_and_mass(mods, bound):
+    scene, character, rig, hs, body, result = bound
+    bones = character.data.bones
+    shoulder = (np.array(bones["upper_arm.L"].head_local) + np.array(bones["upper_arm.R"].head_local)) / 2
+    hip = np.array(bones["spine"].head_local)
+    p = rig.brachiation.primate
+    assert abs(p.trunk_length_m - np.linalg.norm(shoulder - hip)) < 1e-6
+    print("trunk", p.trunk_length_m, "arm", p.arm_length_m)
+    assert abs(character.brachiation_character.volume_m3 - 0.3 * 0.2 * 0.5) < 1e-6
+    assert abs(character.brachiation_character.mass_kg - 30.0) < 1e-3
+    total = p.trunk_mass_kg + 2 * p.arm_mass_kg
+    assert abs(total - 30.0) < 1e-3
+
+
+def _snapshots(mods, obj):
+    return {(fc.data_path, fc.array_index): mods.fcurve_io.keys_snapshot(fc).tobytes()
+            for fc in mods.compat.fcurves_of(obj)}
+
+
+def test_bake_to_character_pins_palms_and_keeps_other_keys(mods, bound):
+    scene, character, rig, hs, body, result = bound
+    # the animator's own keys (a head nod, a leg, a custom property) and an NLA strip
+    other = bpy.data.actions.new("Wave")
+    fc_io, compat = mods.fcurve_io, mods.compat
+    for path, index, vals in (('pose.bones["spine.006"].rotation_quaternion', 1, (0.0, 0.2, 0.0)),
+                              ('pose.bones["thigh.L"].location', 2, (0.0, 0.05, 0.1)),
+                              ('pose.bones["spine"].location', 1, (0.0, 0.0, 0.0))):
+        fc = compat.ensure_fcurve(character, path, index, group="mine")
+        fc_io.write_keys(fc, (1.0, 12.0, 30.0), vals, interpolation='BEZIER')
+    character.animation_data.action["note"] = "mine"
+    track = character.animation_data.nla_tracks.new()
+    strip = track.strips.new("Wave", 60, other)
+    before = _snapshots(mods, character)
+    action = compat.action_of(character)
+
+    bake = mods.bake.simulate_and_bake(scene, rig, "free")
+    events = [(e.type, e.hand, e.holder) for e in bake.trajectory.events]
+    assert ("grasp", "R", 1) in events
+    info = mods.character.bake_to_character(scene, character)
+    assert compat.action_of(character) == action and action["note"] == "mine"
+    assert len(character.animation_data.nla_tracks) == 1 and track.strips[0] == strip
+    assert (strip.frame_start, strip.action) == (60.0, other)
+    after = _snapshots(mods, character)
+    mapped = set(mods.character.bone_map(character).bones())
+    for key, snap in before.items():
+        bone = key[0].split('"')[1]
+        if bone not in mapped:
+            assert after[key] == snap, key  # the animator's other keys, unchanged
+    new = {k for k in after if k not in before or k[0].startswith('pose.bones["spine"].location')}
+    frames = info.frames
+    assert frames[0] == 1 and frames[-1] == 49
+    for path, index in info.channels:
+        bone = path.split('"')[1]
+        assert bone in mapped
+        fc = compat.find_fcurve(character, path, index)
+        f, _v = fc_io.read_keys(fc)
+        assert np.array_equal(f, frames.astype(float)), (path, index)
+    assert {p.split('"')[1] for p, _i in info.channels} == mapped
+    assert new <= set(info.channels)
+    # the constraints are muted so that the baked action plays
+    assert not character.brachiation_character.live
+    assert all(c.mute for pb in character.pose.bones for c in pb.constraints
+               if c.name.startswith(mods.character.CONSTRAINT_NAME))
+
+    # measured through Blender's own evaluation of the keys
+    holder_xz = {i: np.array(mods.holders.holder_position_m(h)) for i, h in enumerate(hs)}
+    holds = mods.character.hold_weights(scene, rig, frames)
+    worst_hold, worst_free, sim_off = 0.0, 0.0, 0.0
+    bones = character.data.bones
+    bend_local, bend = {}, {"L": [], "R": []}
+    for side in "LR":  # the rest elbow bend's normal, in the upper arm's own axes
+        J, E = np.array(bones[f"upper_arm.{side}"].head_local), np.array(bones[f"forearm.{side}"].head_local)
+        P = _palm(mods, character, {f"hand.{side}": np.array(bones[f"hand.{side}"].matrix_local)}, side)
+        rot = np.array(bones[f"upper_arm.{side}"].matrix_local)[:3, :3]
+        bend_local[side] = rot.T @ np.cross(E - J, P - E)
+    for i, frame in enumerate(frames):
+        mats = _evaluated(scene, character, frame)
+        for side in "LR":
+            J, E = mats[f"upper_arm.{side}"][:3, 3], mats[f"forearm.{side}"][:3, 3]
+            P = _palm(mods, character, mats, side)
+            n = mats[f"upper_arm.{side}"][:3, :3] @ bend_local[side]
+            # signed bend (the sine of the elbow's exterior angle, + = flexed the rig's way)
+            bend[side].append(np.dot(np.cross(E - J, P - E), n / np.linalg.norm(n))
+                              / (np.linalg.norm(E - J) * np.linalg.norm(P - E)))
+            w, xz = holds[side]
+            palm = _palm(mods, character, mats, side)
+            if w[i] >= 1.0:
+                worst_hold = max(worst_hold, math.hypot(palm[0] - xz[i, 0], palm[2] - xz[i, 1]))
+                sp = info.sim_palm_world[side][i]
+                sim_off = max(sim_off, math.hypot(sp[0] - xz[i, 0], sp[2] - xz[i, 1]))
+            elif w[i] == 0.0:
+                sp = info.sim_palm_world[side][i]
+                worst_free = max(worst_free, math.hypot(palm[0] - sp[0], palm[2] - sp[2]))
+    print(f"palm-holder {worst_hold:.2e} m (sim palm {sim_off:.4f} m), palm-sim {worst_free:.2e} m")
+    lo = {side: min(v) for side, v in bend.items()}
+    hi = {side: max(v) for side, v in bend.items()}
+    print("elbow bend sine", lo, hi)
+    assert min(lo.values()) > 0.0  # never bent backwards (nor quite straight)
+    assert max(hi.values()) < 1.0
+    assert worst_hold < PALM_HOLDER_TOL_M
+    assert worst_free < PALM_SIM_TOL_M
+    assert sim_off > 5 * PALM_HOLDER_TOL_M  # the IK did the pinning, not the simulation alone
+    assert info.held_frames["L"].size >= 5 and info.held_frames["R"].size >= 5
+    assert abs(character.brachiation_character.palm_holder_error_m - info.palm_holder_error_m) < 1e-9
+
+
+def test_constraints_drive_the_character_live(mods, bound):
+    """While bound (before a bake), the character's bones follow the sim rig: the hips on the
+    sim trunk's end, the shoulders' middle on the rig's origin, each palm on the sim palm."""
+    scene, character, rig, hs, body, result = bound
+    mods.bake.simulate_and_bake(scene, rig, "free")
+    assert character.brachiation_character.live
+    params = mods.problem.read_params(rig)
+    worst = {"hip": 0.0, "shoulder": 0.0, "palm": 0.0}
+    for frame in (1, 10, 20, 33, 49):
+        mats = _evaluated(scene, character, frame)
+        W = np.array(rig.matrix_world)
+        sim = {pb.name: W @ np.array(pb.matrix) for pb in rig.pose.bones}
+        hip = mats["spine"][:3, 3]
+        sim_hip = sim["trunk"][:3, :3] @ np.array([0.0, params.trunk_length_m, 0.0]) + sim["trunk"][:3, 3]
+        worst["hip"] = max(worst["hip"], np.linalg.norm(hip - sim_hip))
+        mid = (mats["upper_arm.L"][:3, 3] + mats["upper_arm.R"][:3, 3]) / 2
+        worst["shoulder"] = max(worst["shoulder"], np.linalg.norm(mid - W[:3, 3]))
+        for side, bone in (("L", "arm.L"), ("R", "arm.R")):
+            palm = _palm(mods, character, mats, side)
+            tail = sim[bone][:3, :3] @ np.array([0.0, params.arm_length_m, 0.0]) + sim[bone][:3, 3]
+            # the rigid (rest-shaped) arm reaches the rest distance along the sim arm's line
+            direction = (tail - W[:3, 3])[[0, 2]] / params.arm_length_m
+            rel = (palm - mats[f"upper_arm.{side}"][:3, 3])[[0, 2]]
+            worst["palm"] = max(worst["palm"], abs(direction[0] * rel[1] - direction[1] * rel[0]))
+    print("live", worst)
+    assert worst["hip"] < 1e-5 and worst["shoulder"] < 1e-5 and worst["palm"] < 1e-5
+
+
+def _state(character):
+    return {
+        "pose": {pb.name: np.array(pb.matrix_basis).round(9).tobytes() for pb in character.pose.bones},
+        "constraints": {pb.name: [(c.name, c.type) for c in pb.constraints]
+                        for pb in character.pose.bones},
+        "objects": sorted(o.name for o in bpy.data.objects),
+        "collections": sorted(c.name for c in bpy.data.collections),
+        "matrix": np.array(character.matrix_world).tobytes(),
+        "action": character.animation_data.action if character.animation_data else None,
+    }
+
+
+def test_unbind_leaves_the_character_as_it_was(mods, empty_scene):
+    scene = empty_scene
+    character = _metarig(scene)
+    character.pose.bones["spine.004"].rotation_quaternion = (0.9, 0.1, 0.0, 0.0)
+    mods.holders.add_holder(scene, 0.0, 0.0, 0.02)
+    mods.holders.add_holder(scene, 0.9, 0.0, 0.02)
+    before = _state(character)
+    result = mods.character.bind_character(scene, character)  # no rig in the scene: builds one
+    assert result.built_rig and mods.rig.is_rig(result.rig)
+    assert result.mass_kg == 0.0  # no mesh: the masses stay the default primate's
+    assert abs(mods.problem.read_params(result.rig).arm_mass_kg - 0.8) < 1e-6
+    assert character.brachiation_character.preset == 'METARIG'  # detected
+    assert _state(character) != before
+    n = sum(1 for pb in character.pose.bones for c in pb.constraints)
+    assert n == len(mods.character.bone_map(character).bones())
+    mods.character.unbind_character(character)
+    after = _state(character)
+    after["objects"].remove(result.rig.name)
+    for part in [o.name for o in bpy.data.objects if o.parent == result.rig]:
+        after["objects"].remove(part)
+    after["collections"] = [c for c in after["collections"]
+                            if c not in ("Brachiation Primate",)]
+    assert after == before
+    assert not character.brachiation_character.is_bound
+
+
+def test_custom_bone_map_is_saved_with_the_file(mods, empty_scene, tmp_blend):
+    scene = empty_scene
+    character = _metarig(scene)
+    renames = {"spine": "Hips", "upper_arm.L": "ArmUp_L", "forearm.R": "ArmLow_R"}
+    for old, new in renames.items():
+        character.data.bones[old].name = new
+    assert mods.character.detect_preset(character) == 'CUSTOM'
+    s = character.brachiation_character
+    mods.character.apply_preset(character, 'METARIG')
+    s.preset = 'CUSTOM'
+    s.trunk_bones = "Hips, spine.001, spine.002, spine.003"
+    s.upper_arm_L, s.forearm_R = "ArmUp_L", "ArmLow_R"
+    name = character.name
+    bpy.ops.wm.save_as_mainfile(filepath=tmp_blend)
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=tmp_blend)
+    character = bpy.data.objects[name]
+    bmap = mods.character.bone_map(character)
+    assert bmap.trunk == ("Hips", "spine.001", "spine.002", "spine.003")
+    assert bmap.arms["L"] == ("ArmUp_L", "forearm.L", "hand.L")
+    assert bmap.arms["R"] == ("upper_arm.R", "ArmLow_R", "hand.R")
+
+
+def test_bone_map_errors_name_the_bone(mods, empty_scene):
+    scene = empty_scene
+    character = _metarig(scene)
+    s = character.brachiation_character
+    mods.character.apply_preset(character, 'METARIG')
+    s.hand_R = "paw.R"
+    with pytest.raises(mods.errors.BrachiationError, match="no bone 'paw.R'"):
+        mods.character.bind_character(scene, character)
+    s.hand_R = "hand.L"
+    with pytest.raises(mods.errors.BrachiationError, match="hand.L mapped twice"):
+        mods.character.bind_character(scene, character)
+    s.hand_R = "spine.006"
+    with pytest.raises(mods.errors.BrachiationError, match="must be a chain"):
+        mods.character.bind_character(scene, character)
+    assert not s.is_bound and not any(c for pb in character.pose.bones for c in pb.constraints)
+    s.hand_R = "hand.R"
+    with pytest.raises(mods.errors.BrachiationError, match="not bound"):
+        mods.character.bake_to_character(scene, character)
+
+
+def test_operators_bind_bake_unbind(mods, bound, draw_panel):
+    scene, character, rig, hs, body, result = bound
+    vl = bpy.context.view_layer
+    mods.character.unbind_character(character)
+    vl.objects.active = character
+    assert draw_panel("BRACHIATION_PT_character") is not None
+    assert "brachiation.bind_character" in draw_panel("BRACHIATION_PT_character")
+    assert bpy.ops.brachiation.bind_character(density_kg_m3=1050.0) == {'FINISHED'}
+    assert abs(character.brachiation_character.mass_kg - 0.03 * 1050.0) < 1e-3
+    vl.objects.active = rig
+    assert bpy.ops.brachiation.simulate_bake() == {'FINISHED'}
+    assert not bpy.ops.brachiation.bake_to_character.poll()  # the rig is active, not the character
+    vl.objects.active = character
+    log = draw_panel("BRACHIATION_PT_character")
+    assert "brachiation.bake_to_character" in log and "live" in log
+    assert bpy.ops.brachiation.bake_to_character() == {'FINISHED'}
+    assert 0.0 <= character.brachiation_character.palm_holder_error_m < PALM_HOLDER_TOL_M
+    assert any(t.startswith("Palm on holder within") for t in draw_panel("BRACHIATION_PT_character"))
+    assert bpy.ops.brachiation.unbind_character() == {'FINISHED'}
+    assert not any(c for pb in character.pose.bones for c in pb.constraints)
+    assert mods.compat.find_fcurve(character, 'pose.bones["spine"].location', 0) is not None
