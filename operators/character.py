@@ -7,6 +7,7 @@ from typing import Set
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy.types import Context, Operator
+from bpy_extras.io_utils import ExportHelper
 
 from ..brachiation_addon import character as ch
 from ..brachiation_addon.errors import BrachiationError
@@ -130,8 +131,47 @@ class BRACHIATION_OT_unbind_character(Operator):
         return {'FINISHED'}
 
 
+class BRACHIATION_OT_export_character(Operator, ExportHelper):
+    bl_idname = "brachiation.export_character"
+    bl_label = "Export Character"
+    bl_description = ("Write the baked character (armature, its meshes and the baked action) with "
+                      "Blender's glTF or FBX exporter")
+    bl_options = {'REGISTER'}
+
+    filename_ext = ".glb"
+    filter_glob: StringProperty(default="*.glb;*.gltf;*.fbx", options={'HIDDEN'})
+    file_format: EnumProperty(name="Format", default='GLB', items=[
+        ('GLB', "glTF Binary (.glb)", "glTF 2.0, one binary file (game engines)"),
+        ('GLTF_SEPARATE', "glTF Separate (.gltf)", "glTF 2.0 with separate binary data"),
+        ('FBX', "FBX (.fbx)", "FBX (film and game pipelines); Blender's FBX importer offsets the "
+         "animation by one frame unless Animation Offset is 0")])
+
+    def check(self, context: Context) -> bool:
+        from ..brachiation_addon.character_export import EXTENSIONS
+        self.filename_ext = EXTENSIONS[self.file_format]
+        return super().check(context)
+
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        if _character(context) is None:
+            cls.poll_message_set("Select the character's armature")
+            return False
+        return True
+
+    def execute(self, context: Context) -> Set[str]:
+        from ..brachiation_addon.character_export import export_character
+        obj = _character(context)
+        try:
+            path = export_character(context.scene, obj, self.filepath, self.file_format)
+        except BrachiationError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Exported '{obj.name}' to {path}")
+        return {'FINISHED'}
+
+
 CLASSES = (BRACHIATION_OT_bind_character, BRACHIATION_OT_bake_to_character,
-           BRACHIATION_OT_unbind_character)
+           BRACHIATION_OT_unbind_character, BRACHIATION_OT_export_character)
 
 
 def register() -> None:

@@ -43,6 +43,7 @@ class BRACHIATION_PT_character(Panel):
         layout.prop(s, "live")
         layout.operator("brachiation.bake_to_character", icon='ACTION')
         layout.operator("brachiation.unbind_character", icon='UNLINKED')
+        layout.operator("brachiation.export_character", icon='EXPORT')
         if s.mass_kg > 0:
             layout.label(text=f"Mesh: {s.volume_m3 * 1000:.1f} L, {s.mass_kg:.1f} kg")
         if s.palm_holder_error_m >= 0:

@@ -299,7 +299,7 @@ def test_bone_map_errors_name_the_bone(mods, empty_scene):
         mods.character.bake_to_character(scene, character)
 
 
-def test_operators_bind_bake_unbind(mods, bound, draw_panel):
+def test_operators_bind_bake_export_unbind(mods, bound, draw_panel, tmp_path):
     scene, character, rig, hs, body, result = bound
     vl = bpy.context.view_layer
     mods.character.unbind_character(character)
@@ -316,7 +316,65 @@ def test_operators_bind_bake_unbind(mods, bound, draw_panel):
     assert "brachiation.bake_to_character" in log and "live" in log
     assert bpy.ops.brachiation.bake_to_character() == {'FINISHED'}
     assert 0.0 <= character.brachiation_character.palm_holder_error_m < PALM_HOLDER_TOL_M
-    assert any(t.startswith("Palm on holder within") for t in draw_panel("BRACHIATION_PT_character"))
+    log = draw_panel("BRACHIATION_PT_character")
+    assert any(t.startswith("Palm on holder within") for t in log)
+    assert "brachiation.export_character" in log
+    path = str(tmp_path / "hero.fbx")
+    assert bpy.ops.brachiation.export_character(filepath=path, file_format='FBX') == {'FINISHED'}
+    assert (tmp_path / "hero.fbx").stat().st_size > 10000
     assert bpy.ops.brachiation.unbind_character() == {'FINISHED'}
     assert not any(c for pb in character.pose.bones for c in pb.constraints)
     assert mods.compat.find_fcurve(character, 'pose.bones["spine"].location', 0) is not None
+
+
+def _world_bones(obj, scene, frames, names):
+    """World head positions (frames, bones, 3) and rotations (frames, bones, 3, 3) of ``names``."""
+    heads = np.empty((len(frames), len(names), 3))
+    rots = np.empty((len(frames), len(names), 3, 3))
+    for i, f in enumerate(frames):
+        scene.frame_set(int(f))
+        W = np.array(obj.matrix_world)
+        for j, n in enumerate(names):
+            m = W @ np.array(obj.pose.bones[n].matrix)
+            heads[i, j] = m[:3, 3]
+            u, _s, vt = np.linalg.svd(m[:3, :3])
+            rots[i, j] = u @ vt  # the rotation part
+    return heads, rots
+
+
+@pytest.mark.parametrize("fmt", ["GLB", "FBX"])
+def test_export_and_reimport_gives_the_same_motion(mods, bound, tmp_path, fmt):
+    scene, character, rig, hs, body, result = bound
+    mods.bake.simulate_and_bake(scene, rig, "free")
+    mods.character.bake_to_character(scene, character)
+    names = sorted(b.name for b in character.data.bones if b.use_deform)
+    frames = (1, 9, 17, 25, 33, 41, 49)
+    heads, rots = _world_bones(character, scene, frames, names)
+    path = mods.character_export.export_character(scene, character, str(tmp_path / "char"), fmt)
+    assert path.endswith(".glb" if fmt == "GLB" else ".fbx")
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    if fmt == "GLB":
+        assert bpy.ops.import_scene.gltf(filepath=path) == {'FINISHED'}
+    else:
+        # time = frame / fps in the file; Blender's importer adds one frame unless told not to
+        assert bpy.ops.import_scene.fbx(filepath=path, anim_offset=0.0) == {'FINISHED'}
+    arms = [o for o in scene.objects if o.type == 'ARMATURE']
+    assert len(arms) == 1
+    got_heads, got_rots = _world_bones(arms[0], scene, frames, names)
+    dpos = float(np.max(np.linalg.norm(got_heads - heads, axis=2)))
+    # rotations: the importer may re-orient the bones' rest axes, a constant per bone; compare the
+    # motion, each frame's rotation relative to the first frame's
+    rel = np.einsum("fbij,bkj->fbik", rots, rots[0])
+    got_rel = np.einsum("fbij,bkj->fbik", got_rots, got_rots[0])
+    diff = np.einsum("fbij,fbkj->fbik", got_rel, rel)
+    # |R - I|_F = 2 sqrt(2) sin(angle / 2): well conditioned near 0 (arccos of the trace is not)
+    angle = 2 * np.arcsin(np.clip(np.linalg.norm(diff - np.eye(3), axis=(2, 3)) / (2 * math.sqrt(2)), 0, 1))
+    moved = float(np.max(np.linalg.norm(heads - heads[0], axis=2)))
+    print(f"{fmt}: heads within {dpos:.2e} m, rotations within {float(angle.max()):.2e} rad "
+          f"({len(names)} bones; they moved up to {moved:.2f} m)")
+    assert moved > 0.3
+    # measured on bpy 5.0.1: 1.4e-6 m / 1.1e-6 rad (glTF), 1.5e-6 m / 1.4e-6 rad (FBX), float32
+    # in the files; issue 13 asks 1e-4 m / 1e-3 rad
+    assert dpos < 1e-5 and float(angle.max()) < 1e-5
