@@ -71,6 +71,11 @@ def bound(mods, empty_scene):
     rig.brachiation.controller = 'free'
     mods.character.apply_preset(character, 'METARIG')
     result = mods.character.bind_character(scene, character, rig)
+    hs = _holders_for_free_swing(mods, scene, rig, h0)
+    return scene, character, rig, hs, body, result
+
+
+def _holders_for_free_swing(mods, scene, rig, h0):
     ph = mods.physics
     params = mods.problem.read_params(rig)
     start = ph.StartState(theta_h_deg=-40.0)
@@ -79,9 +84,8 @@ def bound(mods, empty_scene):
     speed = np.linalg.norm(probe.palm_vel_m_s[:, 1], axis=1)
     i = int(np.argmin(np.where((probe.time_s > 0.5) & (probe.time_s < 1.5), speed, np.inf)))
     x1, z1 = probe.palm_pos_m[i, 1]
-    hs = [h0, mods.holders.add_holder(scene, float(x1), float(z1), 0.02),
-          mods.holders.add_holder(scene, float(x1) + 0.9, float(z1), 0.02)]
-    return scene, character, rig, hs, body, result
+    return [h0, mods.holders.add_holder(scene, float(x1), float(z1), 0.02),
+            mods.holders.add_holder(scene, float(x1) + 0.9, float(z1), 0.02)]
 
 
 def test_bind_reads_proportions_and_mass(mods, bound):
@@ -378,3 +382,55 @@ def test_export_and_reimport_gives_the_same_motion(mods, bound, tmp_path, fmt):
     # measured on bpy 5.0.1: 1.4e-6 m / 1.1e-6 rad (glTF), 1.5e-6 m / 1.4e-6 rad (FBX), float32
     # in the files; issue 13 asks 1e-4 m / 1e-3 rad
     assert dpos < 1e-5 and float(angle.max()) < 1e-5
+
+
+def test_rigify_generated_rig_bound_and_baked(mods, empty_scene):
+    """A rig Rigify generates from the human meta-rig: the torso and FK arm controls are keyed
+    (solved through Blender's evaluation: the FK arms hang from constrained MCH bones), the deform
+    hand follows (the arms are switched to FK while bound), the animator's other keys stay."""
+    scene = empty_scene
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    scene.frame_start, scene.frame_end = 1, 49
+    vl = bpy.context.view_layer
+    metarig = _metarig(scene)
+    metarig.select_set(True)
+    vl.objects.active = metarig
+    assert bpy.ops.pose.rigify_generate() == {'FINISHED'}
+    character = next(o for o in scene.objects if o.type == 'ARMATURE' and o is not metarig
+                     and o.data.bones.get("torso") is not None)
+    metarig.hide_viewport = True
+    compat, fc_io = mods.compat, mods.fcurve_io
+    fc = compat.ensure_fcurve(character, 'pose.bones["head"].rotation_quaternion', 2, group="mine")
+    fc_io.write_keys(fc, (1.0, 20.0, 40.0), (0.0, 0.15, -0.1), interpolation='BEZIER')
+    before = _snapshots(mods, character)
+    h0 = mods.holders.add_holder(scene, 0.0, 0.0, 0.02)
+    rig = mods.rig.build_primate(scene, mods.physics.PrimateParams())
+    rig.brachiation.start.theta_h_deg = -40.0
+    rig.brachiation.controller = 'free'
+    mods.character.bind_character(scene, character, rig)
+    assert character.brachiation_character.preset == 'RIGIFY'
+    assert character.pose.bones["upper_arm_parent.L"]["IK_FK"] == 1.0
+    hs = _holders_for_free_swing(mods, scene, rig, h0)
+    bmap = mods.character.bone_map(character)
+    order = [b.name for b in character.data.bones]
+    assert mods.character.needs_evaluation(character, order, set(bmap.bones()))
+    mods.bake.simulate_and_bake(scene, rig, "free")
+    info = mods.character.bake_to_character(scene, character)
+    after = _snapshots(mods, character)
+    assert after[('pose.bones["head"].rotation_quaternion', 2)] == before[('pose.bones["head"].rotation_quaternion', 2)]
+    assert {p.split('"')[1] for p, _i in info.channels} == set(bmap.bones())
+    holds = mods.character.hold_weights(scene, rig, info.frames)
+    worst, deform = 0.0, 0.0
+    for i, frame in enumerate(info.frames):
+        mats = _evaluated(scene, character, frame)
+        for side in "LR":
+            w, xz = holds[side]
+            palm = _palm(mods, character, mats, side)
+            deform = max(deform, np.linalg.norm(mats[f"DEF-hand.{side}"][:3, 3] - mats[f"hand_fk.{side}"][:3, 3]))
+            if w[i] >= 1.0:
+                worst = max(worst, math.hypot(palm[0] - xz[i, 0], palm[2] - xz[i, 1]))
+    print(f"rigify: palm-holder {worst:.2e} m, deform hand on the FK hand within {deform:.2e} m, "
+          f"{info.held_frames['L'].size + info.held_frames['R'].size} held frames")
+    assert worst < PALM_HOLDER_TOL_M and deform < 1e-5
+    mods.character.unbind_character(character)
+    assert character.pose.bones["upper_arm_parent.L"]["IK_FK"] == 0.0
