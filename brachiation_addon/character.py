@@ -56,6 +56,8 @@ ROLES = ("upper_arm", "forearm", "hand")
 CONSTRAINT_NAME = "Brachiation Bind"
 TARGET_COLLECTION = "Brachiation Character Targets"
 PIN_RAMP_FRAMES = 3
+#: How far the optional finger bones curl (about the elbow's hinge axis) while a hand holds.
+GRIP_CURL_DEG = 110.0
 ELBOW_MIN_DEG = 25.0
 DEFAULT_DENSITY = 1000.0
 _DEFAULTS = PrimateParams()
@@ -80,11 +82,19 @@ PRESETS: Dict[str, Dict[str, object]] = {
         "switches": {f'upper_arm_parent.{s}': ("IK_FK", 1.0) for s in SIDES},
     },
 }
+#: The generated gibbon's (:mod:`.gibbon`) bone map.
+GIBBON_MAP = {
+    "trunk": ("hips", "spine", "chest"),
+    **{f"{role}_{s}": f"{role}.{s}" for role in ROLES for s in SIDES},
+    **{f"finger_{s}": f"fingers.{s}" for s in SIDES},
+}
+PRESETS['GIBBON'] = GIBBON_MAP
 PRESET_ITEMS = [
     ('METARIG', "Human Meta-Rig", "Blender's human meta-rig (Add > Armature > Human (Meta-Rig), "
      "the Rigify add-on): spine..spine.003, upper_arm/forearm/hand.L/.R"),
     ('RIGIFY', "Rigify Rig", "A rig Rigify generated from the human meta-rig: torso, "
      "upper_arm_fk/forearm_fk/hand_fk.L/.R (the arms are switched to FK while bound)"),
+    ('GIBBON', "Gibbon", "The gibbon character Add Gibbon Character builds"),
     ('CUSTOM', "Custom", "The bone names set below (saved with the character in the .blend)"),
 ]
 
@@ -98,6 +108,12 @@ def _live_update(self, _context):
     obj = self.id_data
     if isinstance(obj, bpy.types.Object) and obj.type == 'ARMATURE':
         _set_constraints_live(obj, self.live)
+
+
+def _proxy_update(self, _context):
+    if self.sim_rig is not None:
+        from .gibbon import set_proxy_visible
+        set_proxy_visible(self.sim_rig, self.show_proxy)
 
 
 class BrachiationCharacterSettings(bpy.types.PropertyGroup):
@@ -118,6 +134,10 @@ class BrachiationCharacterSettings(bpy.types.PropertyGroup):
     upper_arm_R: StringProperty(name="Upper Arm R")
     forearm_R: StringProperty(name="Forearm R")
     hand_R: StringProperty(name="Hand R")
+    finger_L: StringProperty(name="Fingers L", description="Optional: one finger bone under the "
+                             "left hand that curls round the bar while the hand holds it")
+    finger_R: StringProperty(name="Fingers R", description="Optional: one finger bone under the "
+                             "right hand that curls round the bar while the hand holds it")
     palm_fraction: FloatProperty(name="Palm Along Hand", default=0.5, min=0.0, max=1.0,
                                  description="Where the palm is along the hand bone (0 wrist, "
                                  "1 the bone's tip): the point pinned on the holder")
@@ -132,6 +152,8 @@ class BrachiationCharacterSettings(bpy.types.PropertyGroup):
     live: BoolProperty(name="Drive Live", default=True, update=_live_update,
                        description="The simulation rig drives the character through constraints "
                        "(off after Bake to Character, so that the baked action plays)")
+    show_proxy: BoolProperty(name="Show Proxy", default=False, update=_proxy_update,
+                             description="Show the simulation rig's capsule meshes")
     restore_json: StringProperty(
         name="Restore", default="{}", description="Custom properties bind changed (JSON), "
         "restored by unbind")
@@ -147,6 +169,7 @@ class BoneMap:
     trunk: Tuple[str, ...]
     arms: Dict[str, Tuple[str, str, str]]  # side -> (upper arm, forearm, hand)
     hip: str = ""
+    fingers: Dict[str, str] = field(default_factory=dict)  # side -> optional finger bone
 
     def bones(self) -> List[str]:
         return list(self.trunk) + [b for s in SIDES for b in self.arms[s]]
@@ -170,6 +193,8 @@ def apply_preset(character, preset: str) -> None:
     p = PRESETS[preset]
     s.trunk_bones = ", ".join(p["trunk"])
     s.hip_bone = p.get("hip", "")
+    for side in SIDES:
+        setattr(s, f"finger_{side}", p.get(f"finger_{side}", ""))
     for role in ROLES:
         for side in SIDES:
             setattr(s, f"{role}_{side}", p[f"{role}_{side}"])
@@ -207,7 +232,19 @@ def bone_map(character) -> BoneMap:
     hip = s.hip_bone.strip() or trunk[0]
     if bones.get(hip) is None:
         raise BrachiationError(f"character '{character.name}' has no hips bone '{hip}'")
-    return BoneMap(trunk, arms, hip)
+    fingers = {}
+    for side in SIDES:
+        name = getattr(s, f"finger_{side}").strip()
+        if not name:
+            continue
+        b = bones.get(name)
+        if b is None:
+            raise BrachiationError(f"character '{character.name}' has no finger bone '{name}'")
+        if bones[arms[side][2]] not in b.parent_recursive:
+            raise BrachiationError(f"character '{character.name}': finger bone '{name}' is not "
+                                   f"under the {side} hand '{arms[side][2]}'")
+        fingers[side] = name
+    return BoneMap(trunk, arms, hip, fingers)
 
 
 # -- rest geometry ---------------------------------------------------------------------------
@@ -663,7 +700,26 @@ def _channels(pb) -> List[Tuple[str, int]]:
 
 def solve_character(scene, character) -> Tuple[CharacterBake, Dict[str, np.ndarray]]:
     """The character's pose at every baked frame of its rig: (bake info, {bone: (n, 4, 4)
-    local pose matrices (matrix_basis)})."""
+    local pose matrices (matrix_basis)}), the optional finger bones curled while a hand holds."""
+    info, basis = _solve(scene, character)
+    bmap = bone_map(character)
+    if bmap.fingers:
+        geo = read_geometry(character, bmap)
+        rig = character.brachiation_character.sim_rig
+        holds = hold_weights(scene, rig, info.frames)
+        for side, name in bmap.fingers.items():
+            m = geo.B[side] @ geo.A @ _rest_world(character, name)
+            rot = m[:3, :3] / np.linalg.norm(m[:3, :3], axis=0)
+            axis = rot.T @ geo.hinge[side]
+            axis /= np.linalg.norm(axis)
+            mats = np.tile(np.eye(4), (info.frames.size, 1, 1))
+            for i, w in enumerate(holds[side][0]):
+                mats[i, :3, :3] = _axis_angle(axis, w * math.radians(GRIP_CURL_DEG))
+            basis[name] = mats
+    return info, basis
+
+
+def _solve(scene, character) -> Tuple[CharacterBake, Dict[str, np.ndarray]]:
     s = character.brachiation_character
     rig = s.sim_rig
     if not s.is_bound or rig is None:

@@ -26,6 +26,9 @@ class BRACHIATION_OT_add_primate(Operator):
     arm_length_m: FloatProperty(name="Arm Length (m)", default=_D.arm_length_m, min=0.05, max=5.0)
     trunk_mass_kg: FloatProperty(name="Trunk Mass (kg)", default=_D.trunk_mass_kg, min=0.01, max=500.0)
     arm_mass_kg: FloatProperty(name="Arm Mass (kg)", default=_D.arm_mass_kg, min=0.01, max=100.0)
+    gibbon: BoolProperty(name="Gibbon Character", default=False,
+                         description="Also build a stylised gibbon driven by the rig (the rig's "
+                         "capsules become the hidden proxy)")
 
     @classmethod
     def poll(cls, context: Context) -> bool:
@@ -43,6 +46,9 @@ class BRACHIATION_OT_add_primate(Operator):
         cursor = context.scene.cursor.location
         rig = build_primate(context.scene, params, location_m=(cursor.x, cursor.z))
         pose_at_start(context.scene, rig)  # hang it from its start holder when there is one
+        if self.gibbon:
+            from ..brachiation_addon.gibbon import build_gibbon
+            build_gibbon(context.scene, rig)
         for obj in context.view_layer.objects:
             obj.select_set(False)
         context.view_layer.objects.active = rig

@@ -11,7 +11,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..brachiation_addon import character as ch
 from ..brachiation_addon.errors import BrachiationError
-from ..brachiation_addon.rig import is_rig
+from ..brachiation_addon.rig import find_rig, is_rig
 
 
 def _character(context: Context):
@@ -170,7 +170,39 @@ class BRACHIATION_OT_export_character(Operator, ExportHelper):
         return {'FINISHED'}
 
 
-CLASSES = (BRACHIATION_OT_bind_character, BRACHIATION_OT_bake_to_character,
+class BRACHIATION_OT_add_gibbon(Operator):
+    bl_idname = "brachiation.add_gibbon"
+    bl_label = "Add Gibbon Character"
+    bl_description = ("Build a stylised gibbon from the rig's parameters (replacing the one built "
+                      "before), bind it to the rig and hide the rig's capsules (the proxy)")
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context: Context) -> bool:
+        if context.mode != 'OBJECT':
+            cls.poll_message_set("Switch to Object Mode first")
+            return False
+        try:
+            find_rig(context.scene, prefer=context.active_object)
+        except BrachiationError as err:
+            cls.poll_message_set(str(err))
+            return False
+        return True
+
+    def execute(self, context: Context) -> Set[str]:
+        from ..brachiation_addon.gibbon import build_gibbon
+        try:
+            rig = find_rig(context.scene, prefer=context.active_object)
+            gibbon = build_gibbon(context.scene, rig)
+        except BrachiationError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Added gibbon '{gibbon.name}' driven by '{rig.name}' (Bake to "
+                    "Character after a bake keys it)")
+        return {'FINISHED'}
+
+
+CLASSES = (BRACHIATION_OT_add_gibbon, BRACHIATION_OT_bind_character, BRACHIATION_OT_bake_to_character,
            BRACHIATION_OT_unbind_character, BRACHIATION_OT_export_character)
 
 

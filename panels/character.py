@@ -6,8 +6,8 @@ from bpy.types import Context, Panel
 
 from ..brachiation_addon.rig import is_rig
 
-_MAP_FIELDS = ("trunk_bones", "upper_arm_L", "forearm_L", "hand_L", "upper_arm_R", "forearm_R",
-               "hand_R", "palm_fraction")
+_MAP_FIELDS = ("trunk_bones", "hip_bone", "upper_arm_L", "forearm_L", "hand_L", "finger_L",
+               "upper_arm_R", "forearm_R", "hand_R", "finger_R", "palm_fraction")
 
 
 class BRACHIATION_PT_character(Panel):
@@ -21,12 +21,16 @@ class BRACHIATION_PT_character(Panel):
     @classmethod
     def poll(cls, context: Context) -> bool:
         obj = context.active_object
-        return obj is not None and obj.type == 'ARMATURE' and not is_rig(obj)
+        return obj is not None and obj.type == 'ARMATURE'
 
     def draw(self, context: Context) -> None:
         obj = context.active_object
         s = obj.brachiation_character
         layout = self.layout
+        if is_rig(obj):
+            layout.operator("brachiation.add_gibbon", icon='OUTLINER_OB_ARMATURE')
+            layout.label(text="Select a character armature to bind it", icon='INFO')
+            return
         if not s.is_bound:
             layout.operator("brachiation.bind_character", icon='LINKED')
             col = layout.column()
@@ -41,6 +45,7 @@ class BRACHIATION_PT_character(Panel):
         layout.label(text=f"Driven by: {s.sim_rig.name if s.sim_rig else '?'}",
                      icon='OUTLINER_OB_ARMATURE')
         layout.prop(s, "live")
+        layout.prop(s, "show_proxy")
         layout.operator("brachiation.bake_to_character", icon='ACTION')
         layout.operator("brachiation.unbind_character", icon='UNLINKED')
         layout.operator("brachiation.export_character", icon='EXPORT')

@@ -434,3 +434,76 @@ def test_rigify_generated_rig_bound_and_baked(mods, empty_scene):
     assert worst < PALM_HOLDER_TOL_M and deform < 1e-5
     mods.character.unbind_character(character)
     assert character.pose.bones["upper_arm_parent.L"]["IK_FK"] == 0.0
+
+
+def test_gibbon_built_driven_and_baked(mods, grasp_scene):
+    scene, rig, hs = grasp_scene
+    gib = mods.gibbon
+    gibbon = gib.build_gibbon(scene, rig)
+    bones = gibbon.data.bones
+    for name in ("hips", "spine", "chest", "neck", "head", "upper_arm.L", "forearm.L", "hand.L",
+                 "fingers.L", "thigh.L", "shin.L", "upper_arm.R", "forearm.R", "hand.R",
+                 "fingers.R", "thigh.R", "shin.R"):
+        assert bones[name].use_deform, name
+    params = mods.problem.read_params(rig)
+    s = gibbon.brachiation_character
+    assert s.is_bound and s.sim_rig == rig and s.preset == 'GIBBON'
+    geo = mods.character.read_geometry(gibbon, mods.character.bone_map(gibbon))
+    assert abs(geo.trunk_length_m - params.trunk_length_m) < 1e-6
+    assert abs(geo.arm_rest_m - params.arm_length_m) < 1e-6
+    assert abs(geo.arm_reach_m - params.arm_length_m - gib.REACH_SLACK_M) < 1e-6
+    assert abs(params.arm_length_m - 0.6) < 1e-6  # (float32 property) the rig's parameters are left as they were
+    body = next(o for o in scene.objects if o.parent == gibbon and o.type == 'MESH')
+    weights = np.zeros(len(body.data.vertices))
+    for v in body.data.vertices:
+        assert len(v.groups) == 1
+        weights[v.index] = v.groups[0].weight
+        assert body.vertex_groups[v.groups[0].group].name in bones
+    assert np.all(weights == 1.0)
+    assert mods.character.mesh_volume_m3(gibbon) > 0.005  # closed shells
+    parts = [o for o in scene.objects if o.parent == rig and o.get("brachiation_part")]
+    assert len(parts) == 3 and all(o.hide_viewport and o.hide_render for o in parts)
+    s.show_proxy = True
+    assert not any(o.hide_viewport for o in parts)
+
+    mods.bake.simulate_and_bake(scene, rig, "free")
+    info = mods.character.bake_to_character(scene, gibbon)
+    holds = mods.character.hold_weights(scene, rig, info.frames)
+    worst, curl_err = 0.0, 0.0
+    rest_f = {side: np.array(bones[f"fingers.{side}"].matrix_local)[:3, :3] for side in "LR"}
+    rest_h = {side: np.array(bones[f"hand.{side}"].matrix_local)[:3, :3] for side in "LR"}
+    for i, frame in enumerate(info.frames):
+        mats = _evaluated(scene, gibbon, frame)
+        for side in "LR":
+            w, xz = holds[side]
+            # the fingers' curl relative to the hand, measured from the evaluated pose
+            rel = (mats[f"hand.{side}"][:3, :3] @ rest_h[side].T).T @ (mats[f"fingers.{side}"][:3, :3] @ rest_f[side].T)
+            angle = math.degrees(2 * math.asin(min(1.0, np.linalg.norm(rel - np.eye(3)) / (2 * math.sqrt(2)))))
+            curl_err = max(curl_err, abs(angle - w[i] * mods.character.GRIP_CURL_DEG))
+            if w[i] >= 1.0:
+                palm = _palm(mods, gibbon, mats, side)
+                worst = max(worst, math.hypot(palm[0] - xz[i, 0], palm[2] - xz[i, 1]))
+    print(f"gibbon: palm-holder {worst:.2e} m, finger curl within {curl_err:.2e} deg, "
+          f"flexion {[round(float(v.min()), 3) for v in info.elbow_flexion_rad.values()]} rad")
+    assert worst < PALM_HOLDER_TOL_M and curl_err < 1e-3
+    assert info.held_frames["R"].size >= 5
+
+    # Scale Primate, then building again replaces the gibbon with the new proportions
+    mods.rig.scale_primate(scene, rig, 1.3)
+    again = gib.build_gibbon(scene, rig)
+    assert gib.gibbons_of(rig) == [again]
+    geo = mods.character.read_geometry(again, mods.character.bone_map(again))
+    assert abs(geo.arm_rest_m - 0.6 * 1.3) < 1e-6 and abs(geo.trunk_length_m - 0.45 * 1.3) < 1e-6
+    gib.remove_gibbon(again)
+    assert not any(o.hide_viewport for o in parts)
+
+
+def test_add_primate_with_gibbon_operator(mods, empty_scene, draw_panel):
+    scene = empty_scene
+    assert bpy.ops.brachiation.add_holders(count=3, spacing_m=0.9) == {'FINISHED'}
+    assert bpy.ops.brachiation.add_primate(gibbon=True) == {'FINISHED'}
+    rig = bpy.context.view_layer.objects.active
+    assert mods.rig.is_rig(rig) and len(mods.gibbon.gibbons_of(rig)) == 1
+    assert "brachiation.add_gibbon" in draw_panel("BRACHIATION_PT_character")
+    assert bpy.ops.brachiation.add_gibbon() == {'FINISHED'}
+    assert len(mods.gibbon.gibbons_of(rig)) == 1
