@@ -2,8 +2,11 @@
 
 The mapping (``Object.brachiation_character`` on the character armature, saved in the .blend):
 a trunk chain (root first: the root carries the motion, the rest follow rigidly) and per side
-an upper arm, a forearm and a hand.  Presets fill it for Blender's human meta-rig (the Rigify
-add-on's *Human (Meta-Rig)*); :data:`PRESETS`.
+an upper arm, a forearm and a hand, optionally one finger bone per hand (curled round the bar
+while the hand holds) and a hips bone (the trunk's lower end, default the trunk root).  Presets
+(:data:`PRESETS`) fill it for Blender's human meta-rig (the Rigify add-on's *Human (Meta-Rig)*),
+a rig Rigify generated from it (torso and FK arm controls; bind switches the arms to FK and
+unbind back) and the generated gibbon (:mod:`.gibbon`).
 
 Geometry (all from the character's REST pose, in world units, so a scaled armature works):
 
@@ -30,7 +33,11 @@ hand holds a holder (from the bake's events) on the holder's axis; the pin eases
 mapped bones only (rotation, and location for the bones not connected to their parent) into
 the character's own action; every other F-curve and the NLA stay as they were, and the bind
 constraints are muted so that the action plays.  Unmapped bones between mapped ones (the
-clavicles) are taken as posed at the time of the bake.
+clavicles) are taken as posed at the time of the bake.  A plain armature is solved from the rest
+matrices in one pass; when a bone between mapped ones is moved by constraints or drivers (a
+Rigify rig's MCH bones, :func:`needs_evaluation`), the pose is solved through Blender's own
+evaluation instead, frame by frame and bone level by level (``PoseBone.matrix`` honours the
+evaluated parents), which is slower.
 """
 from __future__ import annotations
 
@@ -761,19 +768,8 @@ def _solve(scene, character) -> Tuple[CharacterBake, Dict[str, np.ndarray]]:
     err = 0.0
     for i in range(n):
         pose: Dict[str, np.ndarray] = {}   # armature-space pose matrices
-        arm_targets: Dict[str, np.ndarray] = {}
-        for side in SIDES:
-            R = _about(D[side][i], geo.joint[side])
-            up_b, fore_b, hand_b = bmap.arms[side]
-            Ms = [W[i] @ R @ geo.ref[b] for b in (up_b, fore_b, hand_b)]
-            # the sim palm: the sim arm's end in the swing plane, at the character palm's depth
-            sp = W[i] @ R @ np.append(geo.joint[side] + np.array([0.0, 0.0, -params_arm]), 1.0)
-            sim_palm[side][i] = sp[:3]
-            w, xz = holds[side]
-            target = sp[:3].copy()
-            target[0] += w[i] * (xz[i, 0] - target[0])
-            target[2] += w[i] * (xz[i, 1] - target[2])
-            arm_targets[side] = (Ms, target)
+        arms = _arm_targets(i, geo, bmap, W, D, holds, params_arm)
+        solved: Dict[str, Dict[str, np.ndarray]] = {}
         for name in order:
             b = bones[name]
             parent = pose.get(b.parent.name) if b.parent else None
@@ -783,19 +779,17 @@ def _solve(scene, character) -> Tuple[CharacterBake, Dict[str, np.ndarray]]:
             elif name in arm_of:
                 side = arm_of[name]
                 if name == bmap.arms[side][0]:  # solve the whole arm at its upper bone
-                    Ms, target = arm_targets[side]
-                    J_actual = C @ (base @ (np.linalg.inv(rel[name]) @ rel[name]))  # head if connected
-                    shift = np.eye(4)
-                    if b.use_connect:
-                        shift[:3, 3] = J_actual[:3, 3] - Ms[0][:3, 3]
-                    Ms = [shift @ m for m in Ms]
-                    hinge_w = (W[i] @ _about(D[side][i], geo.joint[side]))[:3, :3] @ geo.hinge[side]
-                    Mu, Mf, Mh, fl = _solve_arm(*Ms, geo.palm_local[side], hinge_w, target,
-                                                geo.upper_m[side], geo.lower_m[side])
-                    flex[side][i] = fl
-                    arm_targets[side] = {bmap.arms[side][0]: Mu, bmap.arms[side][1]: Mf,
-                                         bmap.arms[side][2]: Mh, "target": target}
-                want = Cinv @ arm_targets[side][name]
+                    Ms, sp, target, hinge_w = arms[side]
+                    if b.use_connect:  # its head is where the parent puts it
+                        shift = np.eye(4)
+                        shift[:3, 3] = (C @ base)[:3, 3] - Ms[0][:3, 3]
+                        Ms = [shift @ m for m in Ms]
+                    Mu, Mf, Mh, flex[side][i] = _solve_arm(
+                        *Ms, geo.palm_local[side], hinge_w, target, geo.upper_m[side],
+                        geo.lower_m[side])
+                    sim_palm[side][i] = sp
+                    solved[side] = dict(zip(bmap.arms[side], (Mu, Mf, Mh)))
+                want = Cinv @ solved[side][name]
             else:
                 pose[name] = base @ static[name]
                 continue
