@@ -507,3 +507,29 @@ def test_add_primate_with_gibbon_operator(mods, empty_scene, draw_panel):
     assert "brachiation.add_gibbon" in draw_panel("BRACHIATION_PT_character")
     assert bpy.ops.brachiation.add_gibbon() == {'FINISHED'}
     assert len(mods.gibbon.gibbons_of(rig)) == 1
+
+
+def test_character_follows_a_rig_turned_round(mods, grasp_scene):
+    """The rig turned round (180 deg about Z) swings toward -X; the character turns with it and
+    its palms still land on the (mirrored) holders."""
+    scene, rig, hs = grasp_scene
+    for h in hs:
+        h.location.x = -h.location.x
+    mods.rig.face(rig, -1.0)
+    gibbon = mods.gibbon.build_gibbon(scene, rig)
+    bake = mods.bake.simulate_and_bake(scene, rig, "free")
+    assert ("grasp", "R", 1) in [(e.type, e.hand, e.holder) for e in bake.trajectory.events]
+    info = mods.character.bake_to_character(scene, gibbon)
+    holds = mods.character.hold_weights(scene, rig, info.frames)
+    worst, xs = 0.0, []
+    for i, frame in enumerate(info.frames):
+        mats = _evaluated(scene, gibbon, frame)
+        xs.append(mats["hips"][0, 3])
+        for side in "LR":
+            w, xz = holds[side]
+            if w[i] >= 1.0:
+                palm = _palm(mods, gibbon, mats, side)
+                worst = max(worst, math.hypot(palm[0] - xz[i, 0], palm[2] - xz[i, 1]))
+    print(f"turned round: palm-holder {worst:.2e} m, hips x {xs[0]:.2f} -> {xs[-1]:.2f}")
+    assert worst < PALM_HOLDER_TOL_M and info.held_frames["R"].size >= 5
+    assert xs[-1] < xs[0] - 0.3  # it travelled toward -X
