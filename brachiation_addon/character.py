@@ -94,6 +94,7 @@ GIBBON_MAP = {
     "trunk": ("hips", "spine", "chest"),
     **{f"{role}_{s}": f"{role}.{s}" for role in ROLES for s in SIDES},
     **{f"finger_{s}": f"fingers.{s}" for s in SIDES},
+    "head": "head",
 }
 PRESETS['GIBBON'] = GIBBON_MAP
 PRESET_ITEMS = [
@@ -143,6 +144,12 @@ class BrachiationCharacterSettings(bpy.types.PropertyGroup):
     hand_R: StringProperty(name="Hand R")
     finger_L: StringProperty(name="Fingers L", description="Optional: one finger bone under the "
                              "left hand that curls round the bar while the hand holds it")
+    head_bone: StringProperty(
+        name="Head", description="Optional: the head bone, kept level (see Head Level) while "
+        "the trunk swings")
+    head_level: FloatProperty(name="Head Level", default=1.0, min=0.0, max=1.0,
+                              description="How much of the trunk's swing the head takes back "
+                              "(1: it stays as upright as at rest; 0: it turns with the trunk)")
     finger_R: StringProperty(name="Fingers R", description="Optional: one finger bone under the "
                              "right hand that curls round the bar while the hand holds it")
     palm_fraction: FloatProperty(name="Palm Along Hand", default=0.5, min=0.0, max=1.0,
@@ -177,6 +184,7 @@ class BoneMap:
     arms: Dict[str, Tuple[str, str, str]]  # side -> (upper arm, forearm, hand)
     hip: str = ""
     fingers: Dict[str, str] = field(default_factory=dict)  # side -> optional finger bone
+    head: str = ""                                          # optional head bone, kept level
 
     def bones(self) -> List[str]:
         return list(self.trunk) + [b for s in SIDES for b in self.arms[s]]
@@ -200,6 +208,7 @@ def apply_preset(character, preset: str) -> None:
     p = PRESETS[preset]
     s.trunk_bones = ", ".join(p["trunk"])
     s.hip_bone = p.get("hip", "")
+    s.head_bone = p.get("head", "")
     for side in SIDES:
         setattr(s, f"finger_{side}", p.get(f"finger_{side}", ""))
     for role in ROLES:
@@ -251,7 +260,15 @@ def bone_map(character) -> BoneMap:
             raise BrachiationError(f"character '{character.name}': finger bone '{name}' is not "
                                    f"under the {side} hand '{arms[side][2]}'")
         fingers[side] = name
-    return BoneMap(trunk, arms, hip, fingers)
+    head = s.head_bone.strip()
+    if head:
+        b = bones.get(head)
+        if b is None:
+            raise BrachiationError(f"character '{character.name}' has no head bone '{head}'")
+        if head in names or not any(bones[t] in b.parent_recursive for t in trunk):
+            raise BrachiationError(f"character '{character.name}': head bone '{head}' must be "
+                                   "under the trunk chain and not mapped otherwise")
+    return BoneMap(trunk, arms, hip, fingers, head)
 
 
 # -- rest geometry ---------------------------------------------------------------------------
@@ -723,7 +740,43 @@ def solve_character(scene, character) -> Tuple[CharacterBake, Dict[str, np.ndarr
             for i, w in enumerate(holds[side][0]):
                 mats[i, :3, :3] = _axis_angle(axis, w * math.radians(GRIP_CURL_DEG))
             basis[name] = mats
+    if bmap.head and character.brachiation_character.head_level > 0.0:
+        basis[bmap.head] = _level_head(character, bmap)
     return info, basis
+
+
+def _level_head(character, bmap: BoneMap) -> np.ndarray:
+    """Local pose matrices (n, 4, 4) of the head bone that take back ``head_level`` of the
+    trunk's swing about the swing plane's normal (world Y), about the head bone's head.  The
+    head's parents (the neck) keep their pose at the time of the bake."""
+    s = character.brachiation_character
+    rig = s.sim_rig
+    geo = read_geometry(character, bmap)
+    _frames, W, _D = _rig_motion(rig)
+    pb = character.pose.bones[bmap.head]
+    H0 = _np(character.matrix_world) @ _np(pb.matrix)       # the head as posed now (world)
+    static = _np(pb.matrix_basis)
+    rot0 = np.array(rig.rotation_euler, dtype=float)
+    rot0[1] = 0.0
+    W0 = _np(Euler(rot0, 'XYZ').to_matrix().to_4x4())
+    trunk = _np(character.matrix_world) @ _np(character.pose.bones[bmap.trunk[0]].matrix)
+    # the character's trunk as posed now -> where it is at the rig's reference (phi = 0)
+    T_now = np.linalg.inv(trunk)
+    ref_axis = (W0 @ geo.ref[bmap.trunk[0]] @ T_now @ H0)[:3, 1]
+    a0 = math.atan2(ref_axis[0], ref_axis[2])
+    out = np.empty((W.shape[0], 4, 4))
+    for i in range(W.shape[0]):
+        T = W[i] @ geo.ref[bmap.trunk[0]] @ T_now          # trunk delta, world
+        Hw = T @ H0
+        axis = Hw[:3, 1]
+        a = math.atan2(axis[0], axis[2])
+        d = (a0 - a + math.pi) % (2 * math.pi) - math.pi
+        R = _about(_axis_angle(np.array([0.0, 1.0, 0.0]), s.head_level * d), Hw[:3, 3])
+        X = np.linalg.inv(Hw) @ R @ Hw
+        m = static @ X
+        m[:3, :3] = _orthonormal(m[:3, :3])
+        out[i] = m
+    return out
 
 
 def _solve(scene, character) -> Tuple[CharacterBake, Dict[str, np.ndarray]]:

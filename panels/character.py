@@ -7,7 +7,7 @@ from bpy.types import Context, Panel
 from ..brachiation_addon.rig import is_rig
 
 _MAP_FIELDS = ("trunk_bones", "hip_bone", "upper_arm_L", "forearm_L", "hand_L", "finger_L",
-               "upper_arm_R", "forearm_R", "hand_R", "finger_R", "palm_fraction")
+               "upper_arm_R", "forearm_R", "hand_R", "finger_R", "head_bone", "palm_fraction")
 
 
 class BRACHIATION_PT_character(Panel):
@@ -46,6 +46,8 @@ class BRACHIATION_PT_character(Panel):
                      icon='OUTLINER_OB_ARMATURE')
         layout.prop(s, "live")
         layout.prop(s, "show_proxy")
+        if s.head_bone:
+            layout.prop(s, "head_level")
         layout.operator("brachiation.bake_to_character", icon='ACTION')
         layout.operator("brachiation.unbind_character", icon='UNLINKED')
         layout.operator("brachiation.export_character", icon='EXPORT')

@@ -469,11 +469,13 @@ def test_gibbon_built_driven_and_baked(mods, grasp_scene):
     mods.bake.simulate_and_bake(scene, rig, "free")
     info = mods.character.bake_to_character(scene, gibbon)
     holds = mods.character.hold_weights(scene, rig, info.frames)
-    worst, curl_err = 0.0, 0.0
+    worst, curl_err, head_a, trunk_a = 0.0, 0.0, [], []
     rest_f = {side: np.array(bones[f"fingers.{side}"].matrix_local)[:3, :3] for side in "LR"}
     rest_h = {side: np.array(bones[f"hand.{side}"].matrix_local)[:3, :3] for side in "LR"}
     for i, frame in enumerate(info.frames):
         mats = _evaluated(scene, gibbon, frame)
+        head_a.append(math.atan2(mats["head"][0, 1], mats["head"][2, 1]))
+        trunk_a.append(math.atan2(mats["spine"][0, 1], mats["spine"][2, 1]))
         for side in "LR":
             w, xz = holds[side]
             # the fingers' curl relative to the hand, measured from the evaluated pose
@@ -485,8 +487,11 @@ def test_gibbon_built_driven_and_baked(mods, grasp_scene):
                 worst = max(worst, math.hypot(palm[0] - xz[i, 0], palm[2] - xz[i, 1]))
     print(f"gibbon: palm-holder {worst:.2e} m, finger curl within {curl_err:.2e} deg, "
           f"flexion {[round(float(v.min()), 3) for v in info.elbow_flexion_rad.values()]} rad")
+    head_range, trunk_range = np.ptp(head_a), np.ptp(trunk_a)
+    print(f"gibbon: head direction within {head_range:.2e} rad while the trunk swung {trunk_range:.2f} rad")
     assert worst < PALM_HOLDER_TOL_M and curl_err < 1e-3
     assert info.held_frames["R"].size >= 5
+    assert trunk_range > 0.3 and head_range < 1e-5
 
     # Scale Primate, then building again replaces the gibbon with the new proportions
     mods.rig.scale_primate(scene, rig, 1.3)
