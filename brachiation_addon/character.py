@@ -637,8 +637,19 @@ def _rig_motion(rig):
 
 def hold_weights(scene, rig, frames: np.ndarray) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
     """Per hand: (weight (n,) of the pin on a holder, holder (x, z) world (n, 2)) from the rig's
-    last bake (its events and start holder).  Weight 1 from a grasp's frame to the release's,
-    easing in and out linearly over :data:`PIN_RAMP_FRAMES` frames."""
+    last bake (its events and start holder).  Weight 1 at the frames the grip is closed (from the
+    first frame at or after the grasp's time to the last one at or before the release's: at the
+    event's nearest frame the palm may still be a frame's travel away), easing in and out
+    linearly over :data:`PIN_RAMP_FRAMES` frames."""
+    from .problem import scene_fps
+    fps = scene_fps(scene)
+    f_start = float(frames[0])
+
+    def after(t):
+        return int(math.ceil(f_start + t * fps - 1e-6))
+
+    def before(t):
+        return int(math.floor(f_start + t * fps + 1e-6))
     s = rig.brachiation
     objs = find_holders(scene, facing(rig))
     positions = [holder_position_m(o) for o in objs]
@@ -647,12 +658,12 @@ def hold_weights(scene, rig, frames: np.ndarray) -> Dict[str, Tuple[np.ndarray, 
     start = s.start.holder
     if start in objs:
         open_[s.start.holding_hand] = (int(frames[0]), objs.index(start))
-    for e in sorted(s.results.events, key=lambda e: (e.frame, e.kind != "release")):
+    for e in sorted(s.results.events, key=lambda e: (e.time_s, e.kind != "release")):
         if e.kind == "grasp" and e.hand in SIDES and 0 <= e.holder < len(objs):
-            open_[e.hand] = (int(e.frame), int(e.holder))
+            open_[e.hand] = (after(e.time_s), int(e.holder))
         elif e.kind == "release" and e.hand in SIDES and open_[e.hand] is not None:
             f0, h = open_[e.hand]
-            intervals[e.hand].append((f0, int(e.frame), h))
+            intervals[e.hand].append((f0, before(e.time_s), h))
             open_[e.hand] = None
     for side in SIDES:
         if open_[side] is not None:

@@ -538,3 +538,33 @@ def test_character_follows_a_rig_turned_round(mods, grasp_scene):
     print(f"turned round: palm-holder {worst:.2e} m, hips x {xs[0]:.2f} -> {xs[-1]:.2f}")
     assert worst < PALM_HOLDER_TOL_M and info.held_frames["R"].size >= 5
     assert xs[-1] < xs[0] - 0.3  # it travelled toward -X
+
+
+def test_gibbon_on_the_demo_row(mods, empty_scene):
+    """The demo's mid-level traverse: the palms close on the bars while still
+    moving, so the event's nearest frame can come before the grip closes; the pin holds from the
+    first frame the grip is closed (measured: within 9.6e-7 m; pinning from the nearest frame
+    left up to 9.9e-3 m on the whole demo, the arm too short to reach)."""
+    import pathlib
+    scene = empty_scene
+    spec_path = pathlib.Path(mods.spec.__file__).resolve().parents[1] / "demo" / "demo_spec.json"
+    rig = mods.spec.build_scene(scene, mods.spec.load_spec(str(spec_path), "mid"))
+    result = mods.bake.simulate_and_bake(scene, rig, "mid")
+    grasps = [e for e in result.trajectory.events if e.type == "grasp"]
+    assert len(grasps) >= 2
+    gibbon = mods.gibbon.build_gibbon(scene, rig)
+    info = mods.character.bake_to_character(scene, gibbon)
+    holds = mods.character.hold_weights(scene, rig, info.frames)
+    worst = 0.0
+    for i, frame in enumerate(info.frames):
+        if not any(holds[side][0][i] >= 1.0 for side in "LR"):
+            continue
+        mats = _evaluated(scene, gibbon, frame)
+        for side in "LR":
+            w, xz = holds[side]
+            if w[i] >= 1.0:
+                palm = _palm(mods, gibbon, mats, side)
+                worst = max(worst, math.hypot(palm[0] - xz[i, 0], palm[2] - xz[i, 1]))
+    print(f"demo row: {len(grasps)} grasps, palm-holder {worst:.2e} m")
+    assert worst < PALM_HOLDER_TOL_M
+    assert abs(info.palm_holder_error_m - worst) < 1e-5
