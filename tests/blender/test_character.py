@@ -384,6 +384,11 @@ def test_export_and_reimport_gives_the_same_motion(mods, bound, tmp_path, fmt):
     assert dpos < 1e-5 and float(angle.max()) < 1e-5
 
 
+@pytest.mark.skipif(
+    bpy.app.version[:2] == (4, 5),
+    reason="bpy 4.5.15 never exits after a Rigify generation (a deadlock in bpy's delayed-close "
+           "thread at interpreter exit, also in a plain script without this extension); the test "
+           "passed on 4.5 before the hang")
 def test_rigify_generated_rig_bound_and_baked(mods, empty_scene):
     """A rig Rigify generates from the human meta-rig: the torso and FK arm controls are keyed
     (solved through Blender's evaluation: the FK arms hang from constrained MCH bones), the deform
