@@ -15,7 +15,56 @@ PALM_HOLDER_TOL_M = 1e-5
 PALM_SIM_TOL_M = 1e-5
 
 
+#: bpy 4.2.23 crashes at interpreter exit (SIGSEGV) once the Rigify add-on was imported, even
+#: disabled again, which fails the whole run; there the tests build these bones of Rigify's human
+#: meta-rig themselves (head, tail, roll, parent, connected: recorded from
+#: ``armature_human_metarig_add`` on bpy 5.0.1; the fingers hang from the hand, not the palm bones).
+METARIG_BONES = [
+    ('spine', (0.0, 0.0552, 1.0099), (0.0, 0.0172, 1.1573), 0.0, '', False),
+    ('spine.001', (0.0, 0.0172, 1.1573), (0.0, 0.0004, 1.2929), 0.0, 'spine', True),
+    ('spine.002', (0.0, 0.0004, 1.2929), (0.0, 0.0059, 1.4657), 0.0, 'spine.001', True),
+    ('spine.003', (0.0, 0.0059, 1.4657), (0.0, 0.0114, 1.6582), 0.0, 'spine.002', True),
+    ('spine.004', (0.0, 0.0114, 1.6582), (0.0, -0.013, 1.7197), 0.0, 'spine.003', False),
+    ('spine.005', (0.0, -0.013, 1.7197), (0.0, -0.0247, 1.7813), 0.0, 'spine.004', True),
+    ('spine.006', (0.0, -0.0247, 1.7813), (0.0, -0.0247, 1.9796), 0.0, 'spine.005', True),
+    ('shoulder.L', (0.0183, -0.0684, 1.6051), (0.1694, 0.0205, 1.605), 0.0004, 'spine.003', False),
+    ('upper_arm.L', (0.1953, 0.0267, 1.5846), (0.4424, 0.0885, 1.4491), 2.0724, 'shoulder.L', False),
+    ('forearm.L', (0.4424, 0.0885, 1.4491), (0.6594, 0.0492, 1.3061), 2.1535, 'upper_arm.L', True),
+    ('hand.L', (0.6594, 0.0492, 1.3061), (0.7234, 0.0412, 1.2585), 2.2103, 'forearm.L', True),
+    ('f_index.01.L', (0.7464, 0.0051, 1.2482), (0.7718, 0.0013, 1.2112), -2.0315, 'hand.L', False),
+    ('thumb.01.L', (0.6705, 0.0214, 1.2738), (0.6857, 0.0015, 1.2404), -0.1587, 'hand.L', False),
+    ('thigh.L', (0.098, 0.0124, 1.072), (0.098, -0.0286, 0.5372), 0.0, 'spine', False),
+    ('shin.L', (0.098, -0.0286, 0.5372), (0.098, 0.0162, 0.0852), 0.0, 'thigh.L', True),
+    ('shoulder.R', (-0.0183, -0.0684, 1.6051), (-0.1694, 0.0205, 1.605), -0.0004, 'spine.003', False),
+    ('upper_arm.R', (-0.1953, 0.0267, 1.5846), (-0.4424, 0.0885, 1.4491), -2.0724, 'shoulder.R', False),
+    ('forearm.R', (-0.4424, 0.0885, 1.4491), (-0.6594, 0.0492, 1.3061), -2.1535, 'upper_arm.R', True),
+    ('hand.R', (-0.6594, 0.0492, 1.3061), (-0.7234, 0.0412, 1.2585), -2.2103, 'forearm.R', True),
+    ('f_index.01.R', (-0.7464, 0.0051, 1.2482), (-0.7718, 0.0012, 1.2112), 2.0315, 'hand.R', False),
+    ('thumb.01.R', (-0.6705, 0.0214, 1.2738), (-0.6857, 0.0015, 1.2404), 0.1587, 'hand.R', False),
+    ('thigh.R', (-0.098, 0.0124, 1.072), (-0.098, -0.0286, 0.5372), 0.0, 'spine', False),
+    ('shin.R', (-0.098, -0.0286, 0.5372), (-0.098, 0.0162, 0.0852), 0.0, 'thigh.R', True),
+]
+
+RIGIFY_OK = bpy.app.version[:2] != (4, 2)
+
+
 def _metarig(scene):
+    if not RIGIFY_OK:
+        arm = bpy.data.armatures.new("metarig")
+        obj = bpy.data.objects.new("metarig", arm)
+        scene.collection.objects.link(obj)
+        import importlib
+        rig_mod = importlib.import_module("bl_ext.dev.brachiation.brachiation_addon.rig")
+        with rig_mod._edit_mode(scene, obj) as ebones:
+            for name, head, tail, roll, parent, connect in METARIG_BONES:
+                eb = ebones.new(name)
+                eb.head, eb.tail, eb.roll = head, tail, roll
+            for name, head, tail, roll, parent, connect in METARIG_BONES:
+                if parent:
+                    ebones[name].parent = ebones[parent]
+                    ebones[name].use_connect = connect
+        bpy.context.view_layer.objects.active = obj
+        return obj
     if not addon_utils.check("rigify")[1]:
         addon_utils.enable("rigify", default_set=True, handle_error=None)
     vl = bpy.context.view_layer
@@ -385,10 +434,10 @@ def test_export_and_reimport_gives_the_same_motion(mods, bound, tmp_path, fmt):
 
 
 @pytest.mark.skipif(
-    bpy.app.version[:2] == (4, 5),
+    bpy.app.version[:2] in ((4, 5), (4, 2)),
     reason="bpy 4.5.15 never exits after a Rigify generation (a deadlock in bpy's delayed-close "
-           "thread at interpreter exit, also in a plain script without this extension); the test "
-           "passed on 4.5 before the hang")
+           "thread at interpreter exit, also in a plain script without this extension) and bpy "
+           "4.2.23 crashes at exit once Rigify was imported; the test passed on both before that")
 def test_rigify_generated_rig_bound_and_baked(mods, empty_scene):
     """A rig Rigify generates from the human meta-rig: the torso and FK arm controls are keyed
     (solved through Blender's evaluation: the FK arms hang from constrained MCH bones), the deform
