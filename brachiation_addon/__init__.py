@@ -5,14 +5,15 @@ Each module is one concept: ``rig`` (the armature), ``orientation`` (which way i
 ``holders``, ``properties`` (settings), ``controllers`` (one module per controller, and the
 registry), ``problem`` (scene -> physics inputs), ``torque`` (torque F-curves), ``bake``
 (simulate and key), ``live`` (the timeline steps the physics), ``fcurve_io`` (bulk keys),
-``compat`` (Blender-version differences), ``errors``, ``cli`` (the command line).
+``compat`` (Blender-version differences), ``errors``, ``cli`` (the command line), ``character`` / ``gibbon`` (a character driven by
+the rig).
 """
 
 
 def _parts():
     # Lazy on purpose: bpy-free modules of this package (the batch runner) import without bpy.
-    from . import cli, live, properties
-    return properties, live, cli
+    from . import character, cli, live, properties
+    return properties, character, live, cli
 
 
 def register() -> None:

@@ -1,7 +1,8 @@
-"""Operators: thin wrappers over ``brachiation_addon`` (build, torque tools, simulate and bake, live)."""
-from . import bake, build, live, torque
+"""Operators: thin wrappers over ``brachiation_addon`` (build, torque tools, simulate and bake,
+live, characters)."""
+from . import bake, build, character, live, torque
 
-_MODULES = (build, torque, bake, live)
+_MODULES = (build, torque, bake, live, character)
 
 
 def register() -> None:

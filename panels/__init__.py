@@ -1,10 +1,14 @@
-"""Panels: View3D > Sidebar > Brachiation."""
-from . import sidebar
+"""Panels: View3D > Sidebar > Brachiation (the main panel and its sub-panels, then Character)."""
+from . import character, sidebar
+
+_MODULES = (sidebar, character)
 
 
 def register() -> None:
-    sidebar.register()
+    for module in _MODULES:
+        module.register()
 
 
 def unregister() -> None:
-    sidebar.unregister()
+    for module in reversed(_MODULES):
+        module.unregister()
