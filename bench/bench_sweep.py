@@ -10,7 +10,6 @@ Run: ``.venv/bin/python bench/bench_sweep.py`` (or ``make bench``).  Two worker 
 """
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import pathlib
 import sys

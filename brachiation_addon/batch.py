@@ -636,7 +636,7 @@ def _start_client(scheduler: Optional[str], workers: int):
     try:
         import dask
         import distributed
-        import cloudpickle
+        import cloudpickle  # noqa: F401  (checked here: the worker function is sent with it)
     except ImportError as err:
         raise BatchError(f"batch needs dask and distributed (pinned in requirements.txt): "
                          f"{err}") from None

@@ -10,7 +10,8 @@ bent, so that straightening it reaches :data:`REACH_SLACK_M` further (the IK of 
 Character pins a palm on a bar the grip closed on up to the grasp tolerance away).  Then it is
 bound (:func:`character.bind_character`, lengths and masses left as they are) with the
 ``GIBBON`` bone map, its fingers curling :data:`character.GRIP_CURL_DEG` round the bar while the
-hand holds it and its head kept level while the trunk swings (``head_level``), and the capsule meshes of the rig are hidden (the rig stays as the proxy:
+hand holds it and its head kept level while the trunk swings (``head_level``), and the capsule meshes of the rig are
+hidden (the rig stays as the proxy:
 *Show Proxy* on the gibbon brings them back).  Building again for the same rig replaces the
 gibbon, so that after *Scale Primate* or new lengths the character matches again.
 """

@@ -28,7 +28,7 @@ SFD-U / SFD-L by its ``substate`` (paper Fig. 2).
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 

@@ -101,7 +101,6 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from . import kinematics as kin
 from . import gait as gait_mod
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
 from .swing_states import GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams

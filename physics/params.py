@@ -42,8 +42,8 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Dict, List, Optional, Sequence, Tuple
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Dict, Optional, Tuple
 
 HANDS = ("L", "R")
 GRAVITY_M_S2 = 9.81

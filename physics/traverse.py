@@ -10,11 +10,10 @@ trajectory and statistics attached as ``.trajectory`` and ``.stats``) unless
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
-import numpy as np
 
-from .midlevel import MidLevelController, MidLevelParams, UnreachableHolder
+from .midlevel import MidLevelController, MidLevelParams
 from .params import HolderLayout, PrimateParams, SimSettings, StartState
 from .simulator import Simulator
 from .swing_states import state_intervals

@@ -194,7 +194,8 @@ class _Problem:
             state=name, holder=snap.target_holder, attempt=attempt, start_s=snap.time_s, end_s=float(t_end),
             key_times_s=[float(t) for t in times], key_values_nm=best["values"].tolist(),
             best_objective=best["rank"], metric_name=metric_name, metric_value=float(best["info"]["metric"]),
-            feasible=best["feasible"], violation=float(best["info"]["violation"]), grasped=bool(best["success"]), generations=best["generations"],
+            feasible=best["feasible"], violation=float(best["info"]["violation"]), grasped=bool(best["success"]),
+            generations=best["generations"],
             evaluations=best["evaluations"], history=best["history"], wall_time_s=time.perf_counter() - t_wall))
 
     def smooth_pen(self, vals, last_nm, weight):

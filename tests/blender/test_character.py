@@ -202,7 +202,6 @@ def test_bake_to_character_pins_palms_and_keeps_other_keys(mods, bound):
                if c.name.startswith(mods.character.CONSTRAINT_NAME))
 
     # measured through Blender's own evaluation of the keys
-    holder_xz = {i: np.array(mods.holders.holder_position_m(h)) for i, h in enumerate(hs)}
     holds = mods.character.hold_weights(scene, rig, frames)
     worst_hold, worst_free, sim_off = 0.0, 0.0, 0.0
     bones = character.data.bones
@@ -464,7 +463,7 @@ def test_rigify_generated_rig_bound_and_baked(mods, empty_scene):
     mods.character.bind_character(scene, character, rig)
     assert character.brachiation_character.preset == 'RIGIFY'
     assert character.pose.bones["upper_arm_parent.L"]["IK_FK"] == 1.0
-    hs = _holders_for_free_swing(mods, scene, rig, h0)
+    _holders_for_free_swing(mods, scene, rig, h0)
     bmap = mods.character.bone_map(character)
     order = [b.name for b in character.data.bones]
     assert mods.character.needs_evaluation(character, order, set(bmap.bones()))
@@ -558,7 +557,6 @@ def test_gibbon_built_driven_and_baked(mods, grasp_scene):
 
 
 def test_add_primate_with_gibbon_operator(mods, empty_scene, draw_panel):
-    scene = empty_scene
     assert bpy.ops.brachiation.add_holders(count=3, spacing_m=0.9) == {'FINISHED'}
     assert bpy.ops.brachiation.add_primate(gibbon=True) == {'FINISHED'}
     rig = bpy.context.view_layer.objects.active

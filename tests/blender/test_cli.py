@@ -3,7 +3,6 @@
 through ``python -m brachiation`` in a subprocess."""
 import copy
 import json
-import math
 import os
 import pathlib
 import subprocess

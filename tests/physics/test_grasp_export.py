@@ -1,6 +1,5 @@
 """Grasp and miss semantics (both the open-loop rollout path and the closed-loop per-step
 path), and the MJCF export."""
-import math
 
 import mujoco
 import numpy as np

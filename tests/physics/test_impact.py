@@ -11,7 +11,6 @@ import math
 
 import mujoco
 import numpy as np
-import pytest
 
 import physics
 from oracle import HangingTree, momenta_about_palm, tree_state

@@ -155,7 +155,8 @@ def test_divergence_raises_with_time(kind, sample_dt_s, magnitude_nm):
     if kind == "array":
         torque = np.tile([magnitude_nm, -magnitude_nm], (n, 1))
     elif kind == "sampled":
-        torque = physics.SampledTorque(np.array([0.0, 2.0]), np.array([[magnitude_nm, -magnitude_nm], [magnitude_nm, -magnitude_nm]]))
+        torque = physics.SampledTorque(np.array([0.0, 2.0]),
+                                       np.array([[magnitude_nm, -magnitude_nm], [magnitude_nm, -magnitude_nm]]))
     else:
         torque = lambda t, s: (magnitude_nm, -magnitude_nm)
     with pytest.raises(physics.SimulationDiverged) as info:

@@ -7,7 +7,7 @@ import pytest
 
 import physics
 from physics import swing_states as ss
-from physics.curve_fit import BezierKeys, evaluate_bezier, fit_bezier, fit_torques, keys_to_sampled_torque
+from physics.curve_fit import BezierKeys, evaluate_bezier, fit_torques, keys_to_sampled_torque
 from physics.midlevel import MidLevelController, MidLevelParams, UnreachableHolder, pinned_dynamics
 from physics.traverse import row_of_holders, run_traverse
 
