@@ -1,6 +1,6 @@
 # Brachiation for Blender: developer entry points.
 #   make demo   set up, build the demo scene, bake a brachiation, write out/demo.*
-#   make test   set up, run the whole suite (bpy 5.0, 4.5 LTS and 4.2 LTS)
+#   make test   set up, lint, run the whole suite (bpy 5.0, 4.5 LTS and 4.2 LTS)
 #   make bench  print the benchmark ratios
 #   make build  download platform wheels and build the extension zips into dist/
 PYTHON ?= python3
@@ -11,7 +11,7 @@ PY := $(VENV)/bin/python
 PY42 := $(VENV42)/bin/python
 PY45 := $(VENV45)/bin/python
 
-.PHONY: setup setup42 setup45 test test-physics test-blender test-blender42 test-blender45 bench demo experiment build clean
+.PHONY: setup setup42 setup45 lint test test-physics test-blender test-blender42 test-blender45 bench demo experiment build clean
 
 setup: $(VENV)/.stamp
 setup42: $(VENV42)/.stamp
@@ -30,7 +30,11 @@ $(eval $(call venv_rule,$(VENV),requirements.txt))
 $(eval $(call venv_rule,$(VENV42),requirements-blender42.txt))
 $(eval $(call venv_rule,$(VENV45),requirements-blender45.txt))
 
-test: setup setup42 setup45
+# The linter (ruff.toml): pyflakes and pycodestyle errors.
+lint: setup
+	$(PY) -m ruff check .
+
+test: setup setup42 setup45 lint
 	$(PY) -m pytest -q tests
 	$(PY42) -m pytest -q tests/blender
 	$(PY45) -m pytest -q tests/blender
