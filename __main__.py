@@ -9,12 +9,27 @@ repository whose folder holds this source tree as ``brachiation``, enables the e
 extension registered, with the same arguments.  ``make setup`` (tools/dev_link.py) provides the
 ``brachiation`` link in the venv.
 """
-import atexit
-import os
-import shutil
 import signal
-import sys
-import tempfile
+
+_PENDING_SIGNALS = []
+
+
+def _hold_signal(signum, _frame) -> None:
+    """Until the command's handler runs, SIGINT / SIGTERM are only recorded (an exception
+    inside ``import bpy`` can leave Blender half set up and crash on exit); the command handler
+    (cli.handle) installs its own afterwards."""
+    _PENDING_SIGNALS.append(signum)
+
+
+if __name__ == "__main__":  # first of all, before the imports
+    for _signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_signum, _hold_signal)
+
+import atexit  # noqa: E402
+import os  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
 
 REPO_MODULE = "dev"
 EXTENSION_ID = "brachiation"
@@ -39,16 +54,6 @@ def _extension_parent(source_dir: str) -> str:
     parent = _temp_dir("brachiation_repo_")
     os.symlink(source_dir, os.path.join(parent, EXTENSION_ID), target_is_directory=True)
     return parent
-
-
-_PENDING_SIGNALS = []
-
-
-def _hold_signal(signum, _frame) -> None:
-    """While bpy loads and the extension is enabled, SIGINT / SIGTERM are only recorded (an
-    exception inside ``import bpy`` can leave Blender half set up and crash on exit); the
-    command handler (cli.handle) installs its own afterwards."""
-    _PENDING_SIGNALS.append(signum)
 
 
 def main(argv) -> int:

@@ -317,7 +317,7 @@ def test_unreachable_holder_fails_cleanly(mods, tmp_path, write_json, run_cli, e
     spec = _spec()
     spec["holders"] = [[0.0, 2.0], [0.9, 2.0], [2.4, 2.0]]
     rc, _, err = run_cli("bake", "--spec", write_json("far.json", spec),
-                         "--out", tmp_path / "far.blend", "--report", tmp_path / "far.json")
+                         "--out", tmp_path / "far.blend", "--report", tmp_path / "far_report.json")
     assert rc == 2 and "spec.holders[2]" in error_line(err) and "reach" in err
     # in a .blend (no spec check): the mid-level traverse reports it after grasping holder 1
     scene = bpy.context.scene

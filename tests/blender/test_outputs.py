@@ -216,6 +216,17 @@ def _command(tmp_path, argv):
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _catches_sigterm(pid):
+    """True once process ``pid`` has a handler for SIGTERM (Linux: /proc/PID/status SigCgt);
+    Python itself handles only SIGINT, so this is __main__.py's first statement done."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as handle:
+            caught = next(line for line in handle if line.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(int(caught.split()[1], 16) & (1 << (int(signal.SIGTERM) - 1)))
+
+
 def _hidden(folder):
     return [n for n in os.listdir(folder) if n.startswith(".")]
 
@@ -235,8 +246,10 @@ def test_interrupt_leaves_old_outputs_and_no_temporary_file(tmp_path, short_spec
     proc = _command(tmp_path, ["bake", "--spec", spec_path, "--out", old["out"],
                                "--report", old["report"], "--render", old["render"]])
     try:
-        if when == "start":
-            time.sleep(0.3)
+        if when == "start":  # as soon as __main__ runs (its handler for SIGTERM is in place)
+            deadline = time.monotonic() + 30
+            while not _catches_sigterm(proc.pid) and time.monotonic() < deadline:
+                time.sleep(0.001)
         else:
             deadline = time.monotonic() + 60
             while not _hidden(out_dir) and proc.poll() is None and time.monotonic() < deadline:
