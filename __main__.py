@@ -10,27 +10,26 @@ extension registered, with the same arguments.  ``make setup`` (tools/dev_link.p
 ``brachiation`` link in the venv.
 """
 import signal
-import sys
 
 _PENDING_SIGNALS = []
 
 
 def _hold_signal(signum, _frame) -> None:
-    """While the interpreter, bpy and the extension load, SIGINT / SIGTERM are only recorded (an
-    exception inside ``import bpy`` can leave Blender half set up and crash on exit); the
-    command handler (cli.handle) installs its own afterwards."""
+    """Until the command's handler runs, SIGINT / SIGTERM are only recorded (an exception
+    inside ``import bpy`` can leave Blender half set up and crash on exit); the command handler
+    (cli.handle) installs its own afterwards."""
     _PENDING_SIGNALS.append(signum)
 
 
-# First of all, before the other imports: the window in which a signal still has Python's
-# default effect is only the interpreter's own start-up.
-for _signum in (signal.SIGINT, signal.SIGTERM):
-    signal.signal(_signum, _hold_signal)
+if __name__ == "__main__":  # first of all, before the imports
+    for _signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_signum, _hold_signal)
 
-import atexit  # noqa: E402  (after the signal handlers, on purpose)
+import atexit  # noqa: E402
 import importlib  # noqa: E402
 import os  # noqa: E402
 import shutil  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 from typing import NoReturn  # noqa: E402
 
@@ -60,6 +59,8 @@ def _extension_parent(source_dir: str) -> str:
 
 
 def main(argv) -> int:
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _hold_signal)
     if "bpy" in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
         # Too late to isolate this process: start a clean one.
         env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="brachiation_user_"))
@@ -68,7 +69,7 @@ def main(argv) -> int:
         os.environ["BLENDER_USER_RESOURCES"] = _temp_dir("brachiation_user_")
 
     import bpy
-    import addon_utils  # lazy on purpose: importable only once bpy is (after the isolation above)
+    import addon_utils
 
     source_dir = os.path.dirname(os.path.abspath(__file__))
     bpy.context.preferences.extensions.repos.new(
