@@ -69,7 +69,7 @@ def main(argv) -> int:
         os.environ["BLENDER_USER_RESOURCES"] = _temp_dir("brachiation_user_")
 
     import bpy
-    import addon_utils
+    import addon_utils  # lazy on purpose: importable only once bpy is (after the isolation above)
 
     source_dir = os.path.dirname(os.path.abspath(__file__))
     bpy.context.preferences.extensions.repos.new(
