@@ -1,7 +1,7 @@
 """Sweep of the mid-level gait over rows of 10 holders (issue 11 acceptance figures).
 
-Rows of 10 holders from rest with the mid level's defaults (``MidLevelParams()``: the
-continuous gait): spacing 0.8 / 0.9 / 1.0 / 1.2 m x (flat, alternating +-15 degree steps,
+Rows of 10 holders from rest with the mid level's defaults and the continuous gait
+(``MidLevelParams(gait="continuous")``; ``--gait pumping`` for the default gait): spacing 0.8 / 0.9 / 1.0 / 1.2 m x (flat, alternating +-15 degree steps,
 random +-15 degree steps (fixed seed), a staircase of +15 degree steps) x torque limit 40 and
 20 N m: 32 rows.  Spacing is the distance between consecutive holders along the line joining
 them.  Printed: rows crossed; the share of holders from the second on taken in one forward
@@ -199,7 +199,7 @@ def time_long_row(gait: str, shoulder_max_deg: float, count: int = 20):
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     import physics
-    gait = argv[argv.index("--gait") + 1] if "--gait" in argv else physics.MidLevelParams().gait
+    gait = argv[argv.index("--gait") + 1] if "--gait" in argv else "continuous"
     smax = (float(argv[argv.index("--shoulder-max-deg") + 1]) if "--shoulder-max-deg" in argv
             else physics.PrimateParams().shoulder_max_deg)
     print(f"gait {gait}, shoulder range up to {smax:.0f} deg")

@@ -140,7 +140,10 @@ class MidLevelParams:
 
     # the gait (physics/gait.py): "continuous" (one forward swing per holder once moving) or
     # "pumping" (a fresh pumped swing for every holder, the paper's state machine alone)
-    gait: str = gait_mod.CONTINUOUS
+    # The default stays "pumping": at the default shoulder range (240 deg) the continuous gait
+    # leans on the holding shoulder's stop before each catch (18-23 J taken by the stop on 0.9 m
+    # demo rows: the bake warns); with a gibbon's wider range (270 deg) it flows cleanly there.
+    gait: str = gait_mod.PUMPING
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
     flow_resume_tolerance_deg: float = 10.0  # a run resumed mid-swing flows if on the profile within this

@@ -17,16 +17,17 @@ SETTINGS = physics.SimSettings()
 
 @pytest.fixture(scope="module")
 def flowing():
-    """8 holders 0.9 m apart from rest with the defaults (the continuous gait), every step."""
+    """8 holders 0.9 m apart from rest with the continuous gait, every step."""
     holders = row_of_holders(8, 0.9)
-    ctrl = MidLevelController(PARAMS, holders)
+    ctrl = MidLevelController(PARAMS, holders, MidLevelParams(gait=gait.CONTINUOUS))
     traj, st = run_traverse(PARAMS, holders, None, ctrl.mid, SETTINGS, max_duration_s=60.0,
                             sample_dt_s=SETTINGS.timestep_s, controller=ctrl)
     return holders, traj, st, ctrl
 
 
-def test_defaults_are_the_continuous_gait():
-    assert MidLevelParams().gait == gait.CONTINUOUS
+def test_the_default_gait_is_pumping_and_continuous_is_a_choice():
+    assert MidLevelParams().gait == gait.PUMPING
+    assert MidLevelParams(gait=gait.CONTINUOUS).gait == gait.CONTINUOUS
     with pytest.raises(ValueError, match="gait must be one of"):
         MidLevelParams(gait="ricochet")
 
@@ -74,7 +75,7 @@ def test_a_resumed_mid_run_state_continues_the_same_way(flowing):
     assert holder == 3
     sim = physics.Simulator(PARAMS, holders, SETTINGS)
     sim.resume(traj.qpos[k], traj.qvel[k], traj.time_s[k], hand, holder)
-    ctrl = MidLevelController(PARAMS, holders)
+    ctrl = MidLevelController(PARAMS, holders, MidLevelParams(gait=gait.CONTINUOUS))
     tail = sim.run(ctrl, traj.time_s[-1] - traj.time_s[k], sample_dt_s=SETTINGS.timestep_s)
     later = [(e.holder, e.hand) for e in grasps if e.time_s > traj.time_s[k]]
     assert [(e.holder, e.hand) for e in tail.grasp_events()] == later
