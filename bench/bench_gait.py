@@ -1,7 +1,8 @@
 """Sweep of the mid-level gait over rows of 10 holders (issue 11 acceptance figures).
 
 Rows of 10 holders from rest with the mid level's defaults and the continuous gait
-(``MidLevelParams(gait="continuous")``; ``--gait pumping`` for the default gait): spacing 0.8 / 0.9 / 1.0 / 1.2 m x (flat, alternating +-15 degree steps,
+(``MidLevelParams(gait="continuous")``; ``--gait pumping`` for the default gait): spacing
+0.8 / 0.9 / 1.0 / 1.2 m x (flat, alternating +-15 degree steps,
 random +-15 degree steps (fixed seed), a staircase of +15 degree steps) x torque limit 40 and
 20 N m: 32 rows.  Spacing is the distance between consecutive holders along the line joining
 them.  Printed: rows crossed; the share of holders from the second on taken in one forward
