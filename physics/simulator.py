@@ -6,6 +6,7 @@ Controllers (mid-level, high-level) plug in as torque sources.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Callable, Dict, List, Optional, Union
 
 import mujoco
@@ -19,7 +20,7 @@ from .grip import plastic_impact
 from .model import build_model
 from .params import HANDS, HolderLayout, PrimateParams, SimSettings, StartState
 from .torque import SampledTorque
-from .trajectory import Event, Trajectory
+from .trajectory import Event, Flight, Trajectory
 
 TorqueSource = Union[None, Callable, SampledTorque, np.ndarray]
 
@@ -64,6 +65,15 @@ class Simulator:
     impact applied analytically, grip anchored at the palm, so no spurious impulse).  A faster
     pass is recorded once per pass as a "miss".  By default the old grip releases at the grasp
     and the target advances to the next holder.
+
+    Flight: a torque source that calls ``sim.release(hand)`` (from its ``__call__`` or
+    ``on_event``) while ``hand`` is the only one holding lets go into flight: a "release" event,
+    no grip on, and the body a free planar three-link chain under gravity (the root's slide
+    joints are free).  A catch in flight is the same grasp rule against the target; a fast pass
+    is a "miss".  While airborne, a centre of mass below ``fall_z_m`` (default: the lowest
+    holder less a body length, trunk + arm; set it to a floor's height to have one) is a "fall"
+    event and ends the run (later runs end at their first sample).  Each release into flight is
+    a :class:`Flight` in ``sim.flights`` and ``Trajectory.flights``.
     """
 
     def __init__(self, params: PrimateParams, holders: HolderLayout, settings: Optional[SimSettings] = None,
@@ -77,6 +87,7 @@ class Simulator:
         self.data = mujoco.MjData(self.model)
         self.holder_xz = np.asarray(holders.positions_m, dtype=float)
         self._holder_list = [tuple(p) for p in holders.positions_m]
+        self.fall_z_m = float(self.holder_xz[:, 1].min()) - (params.trunk_length_m + params.arm_length_m)
         self.reset(start)
 
     # -- state --------------------------------------------------------------------------------
@@ -135,6 +146,9 @@ class Simulator:
             holder + 1 if holder + 1 < self.holders.count else None)
         self._miss_latched = {h: False for h in HANDS}
         self.impact_loss_j = 0.0
+        self.flights: List[Flight] = []
+        self.airborne = False
+        self.fallen: Optional[Event] = None
         d.qpos[:] = qpos
         d.qvel[:] = qvel
         for h in HANDS:
@@ -150,16 +164,19 @@ class Simulator:
         d = self.data
         return (d.qpos.copy(), d.qvel.copy(), d.eq_active.copy(), d.mocap_pos.copy(), float(d.time),
                 dict(self.holding), self.target, self.time_s, list(self.events), self.primary_hand,
-                self.last_holder, dict(self._miss_latched), self.impact_loss_j)
+                self.last_holder, dict(self._miss_latched), self.impact_loss_j,
+                list(self.flights), self.airborne, self.fallen)
 
     def restore_state(self, saved: tuple) -> None:
         """Back to a :meth:`save_state` (of this simulator or one with the same model)."""
-        (qp, qv, eq, mp, t_data, holding, target, t, events, ph, lh, latch, loss) = saved
+        (qp, qv, eq, mp, t_data, holding, target, t, events, ph, lh, latch, loss,
+         flights, airborne, fallen) = saved
         d = self.data
         d.qpos[:] = qp; d.qvel[:] = qv; d.eq_active[:] = eq; d.mocap_pos[:] = mp; d.time = t_data
         self.holding, self.target, self.time_s, self.events = dict(holding), target, t, list(events)
         self.primary_hand, self.last_holder, self._miss_latched = ph, lh, dict(latch)
         self.impact_loss_j = loss
+        self.flights, self.airborne, self.fallen = list(flights), airborne, fallen
         mujoco.mj_forward(self.model, d)
 
     def _close_grip(self, hand: str, holder: int, anchor_xz) -> None:
@@ -190,13 +207,44 @@ class Simulator:
 
     # -- grip switching -----------------------------------------------------------------------
     def release(self, hand: str, controller=None) -> None:
-        """Open ``hand``'s grip (no-op if it holds nothing)."""
+        """Open ``hand``'s grip (no-op if it holds nothing).  With no other hand holding, this
+        is a release into flight (``airborne``, a new :class:`Flight` in ``flights``)."""
         holder = self.holding[hand]
         if holder is None:
             return
         self.data.eq_active[self.index.grip_eq[hand]] = 0
         self.holding[hand] = None
+        if not self.holding_hands():
+            self._take_off(hand, holder)
         self._emit(Event(self.time_s, "release", hand, holder), controller)
+
+    def com_state(self):
+        """Centre of mass ((x, z), (vx, vz)) of the current state."""
+        d, m_tot = self.data, self.params.total_mass_kg
+        pos, vel = np.zeros(2), np.zeros(2)
+        for link, r, v, _w in body.link_states(d.qpos, d.qvel, self.params):
+            pos += link.mass_kg * r
+            vel += link.mass_kg * v
+        return pos / m_tot, vel / m_tot
+
+    def _take_off(self, hand: str, holder: int) -> None:
+        com, vel = self.com_state()
+        self.airborne = True
+        self.flights.append(Flight(self.time_s, hand, holder, (float(com[0]), float(com[1])),
+                                   (float(vel[0]), float(vel[1])), float(self.holder_xz[holder, 1])))
+
+    def _check_fall(self, controller) -> bool:
+        """While airborne: the centre of mass below ``fall_z_m`` is a fall (one event)."""
+        if self.fallen is not None:
+            return True
+        x, z = kin.com_pos_scalar(self.data.qpos, self.params)
+        if z >= self.fall_z_m:
+            return False
+        self.fallen = Event(self.time_s, "fall", "", -1, position_m=(x, z))
+        if self.flights and self.flights[-1].catch_time_s is None:
+            self.flights[-1] = replace(self.flights[-1], fall_time_s=self.time_s)
+        self._emit(self.fallen, controller)
+        return True
 
     def grasp(self, hand: str, holder: int, controller=None) -> Event:
         """Close ``hand`` on ``holder`` now: plastic impact, grip anchored at the palm."""
@@ -210,6 +258,10 @@ class Simulator:
         lost = ke_before - ke_after
         self.impact_loss_j += lost
         old = [h for h in self.holding_hands() if h != hand]
+        if self.airborne:
+            self.airborne = False
+            self.flights[-1] = replace(self.flights[-1], catch_time_s=self.time_s, catch_hand=hand,
+                                       catch_holder=holder)
         self._close_grip(hand, holder, anchor)
         self.primary_hand = hand
         self.last_holder = holder
@@ -330,12 +382,12 @@ class Simulator:
         rec = _Recorder(self, sample_steps, nsteps)
         if plan is not None:
             plan = np.clip(plan, -self.params.torque_limit_nm, self.params.torque_limit_nm)
-        if plan is not None and stop is None:
+        if plan is not None and stop is None and not self.airborne:
             k_end = self._run_rollout(plan, nsteps, t0, rec)
         else:
             k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop)
         self._check_finite()
-        return rec.trajectory(t0, k_end, self.events)
+        return rec.trajectory(t0, k_end, self.events, self.flights)
 
     def _run_loop(self, fn, plan, nsteps, t0, rec, stop) -> int:
         """Per-step loop (closed-loop controllers).  Returns the last step index simulated."""
@@ -363,6 +415,11 @@ class Simulator:
             step_q[k] = qpos[3:5]
             step_u[k, 0] = uL
             step_u[k, 1] = uR
+            if self.airborne and self._check_fall(controller):
+                mujoco.mj_forward(m, d)
+                self._check_finite()
+                rec.record(k, d, str(getattr(controller, "state", "")))
+                return k
             if is_sample[k]:
                 mujoco.mj_forward(m, d)
                 self._check_finite()
@@ -505,7 +562,7 @@ class _Recorder:
         self.sample_steps = sample_steps
         self.is_sample = np.zeros(nsteps + 1, dtype=bool)
         self.is_sample[sample_steps] = True
-        ns = sample_steps.size
+        ns = sample_steps.size + 1  # room for the sample at a fall, off the sample grid
         self.qpos = np.empty((ns, 5)); self.qvel = np.empty((ns, 5)); self.qacc = np.empty((ns, 5))
         self.u = np.empty((ns, 2)); self.energy = np.empty((ns, 2))
         self.hold: List[str] = []; self.ref_hand: List[str] = []; self.state: List[str] = []
@@ -532,7 +589,8 @@ class _Recorder:
         self.step[i] = k
         self.i += 1
 
-    def trajectory(self, t0: float, k_end: int, events: List[Event]) -> Trajectory:
+    def trajectory(self, t0: float, k_end: int, events: List[Event],
+                   flights: Optional[List[Flight]] = None) -> Trajectory:
         sim, ns = self.sim, self.i
         dt = sim.settings.timestep_s
         # Actuator work: torque is held over each step, so W = sum tau_k . (q_{k+1} - q_k).
@@ -556,4 +614,6 @@ class _Recorder:
             actuator_work_j=step_work[steps], damping_work_j=step_damp[steps], impact_loss_j=pick(self.impact),
             events=[e for e in events if t0 - 1e-12 <= e.time_s <= t0 + k_end * dt + 1e-12],
             step_time_s=t0 + np.arange(k_end + 1) * dt, step_torque_nm=self.step_u[:k_end + 1].copy(),
+            flights=[f for f in (flights or []) if f.release_time_s <= t0 + k_end * dt + 1e-12
+                     and f.end_time_s(math.inf) >= t0 - 1e-12],
         )

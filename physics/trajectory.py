@@ -6,30 +6,80 @@ E_k, E_p, D_gt) plus the grasp-control quantities theta_h, alpha and gamma (sect
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from . import body
 from . import kinematics as kin
-from .params import HolderLayout, PrimateParams
+from .params import GRAVITY_M_S2, HolderLayout, PrimateParams
 
 
 @dataclass(frozen=True)
 class Event:
-    """A grasp, release or miss.  ``holder`` indexes HolderLayout.positions_m."""
+    """A grasp, release, miss or fall.  ``holder`` indexes HolderLayout.positions_m.
+
+    A "fall" (the body airborne and its centre of mass below ``Simulator.fall_z_m``; the run
+    ends there) has hand "", holder -1 and ``position_m``, the centre of mass (x, z) then."""
 
     time_s: float
-    type: str  # "grasp" | "release" | "miss"
+    type: str  # "grasp" | "release" | "miss" | "fall"
     hand: str
     holder: int
     palm_speed_m_s: float = 0.0
     kinetic_energy_lost_j: float = 0.0
+    position_m: Optional[Tuple[float, float]] = None
 
     def as_dict(self) -> Dict[str, object]:
-        return {"time_s": self.time_s, "type": self.type, "hand": self.hand, "holder": self.holder,
-                "palm_speed_m_s": self.palm_speed_m_s,
-                "kinetic_energy_lost_j": self.kinetic_energy_lost_j}
+        out = {"time_s": self.time_s, "type": self.type, "hand": self.hand, "holder": self.holder,
+               "palm_speed_m_s": self.palm_speed_m_s,
+               "kinetic_energy_lost_j": self.kinetic_energy_lost_j}
+        if self.position_m is not None:
+            out["position_m"] = [float(v) for v in self.position_m]
+        return out
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One release into flight (no hand holding afterwards) and how it ended.
+
+    ``com_m`` / ``com_vel_m_s``: the centre of mass (x, z) and its velocity at the release;
+    in flight it is a parabola under gravity whatever the shoulders do.  ``ref_z_m`` is the
+    height of the holder let go (the apex height is relative to it).  ``catch_*`` set when a
+    hand grasps, ``fall_time_s`` when the run ended in a fall; neither while still airborne."""
+
+    release_time_s: float
+    hand: str
+    holder: int
+    com_m: Tuple[float, float]
+    com_vel_m_s: Tuple[float, float]
+    ref_z_m: float
+    catch_time_s: Optional[float] = None
+    catch_hand: str = ""
+    catch_holder: int = -1
+    fall_time_s: Optional[float] = None
+
+    def end_time_s(self, run_end_s: float) -> float:
+        """When the flight ended: the catch, the fall, or (still airborne) ``run_end_s``."""
+        for t in (self.catch_time_s, self.fall_time_s):
+            if t is not None:
+                return t
+        return max(run_end_s, self.release_time_s)
+
+    def as_dict(self, run_end_s: float) -> Dict[str, object]:
+        """Summary record: airborne duration and the apex of the COM parabola over it
+        (relative to the released holder)."""
+        end = self.end_time_s(run_end_s)
+        airborne = end - self.release_time_s
+        vz = self.com_vel_m_s[1]
+        t_apex = min(max(vz / GRAVITY_M_S2, 0.0), airborne)
+        apex = self.com_m[1] + vz * t_apex - 0.5 * GRAVITY_M_S2 * t_apex ** 2
+        return {"release_time_s": self.release_time_s, "hand": self.hand, "holder": self.holder,
+                "catch_time_s": self.catch_time_s, "catch_hand": self.catch_hand or None,
+                "catch_holder": self.catch_holder if self.catch_holder >= 0 else None,
+                "fall_time_s": self.fall_time_s, "airborne_s": airborne,
+                "apex_com_height_m": apex - self.ref_z_m,
+                "apex_time_s": self.release_time_s + t_apex}
 
 
 @dataclass
@@ -66,6 +116,7 @@ class Trajectory:
     events: List[Event] = field(default_factory=list)
     step_time_s: Optional[np.ndarray] = None
     step_torque_nm: Optional[np.ndarray] = None
+    flights: List[Flight] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.time_s.size)
@@ -201,4 +252,16 @@ class Trajectory:
             "damping_loss_j": float(-self.damping_work_j[-1]),
             "energy_unaccounted_j": self.energy_unaccounted_j(),
             "duration_s": float(self.time_s[-1] - self.time_s[0]),
+            **self._flight_summary(),
         }
+
+    def _flight_summary(self) -> Dict[str, object]:
+        """``flights`` (one :meth:`Flight.as_dict` per release into flight in this run) and
+        ``fall`` (the fall event's dict or None); both keys only when the run had a flight,
+        so a run that never let go summarises as before."""
+        if not self.flights:
+            return {}
+        end = float(self.time_s[-1])
+        falls = [e for e in self.events if e.type == "fall"]
+        return {"flights": [f.as_dict(end) for f in self.flights],
+                "fall": falls[0].as_dict() if falls else None}
