@@ -70,9 +70,11 @@ class Simulator:
     ``on_event``) while ``hand`` is the only one holding lets go into flight: a "release" event,
     no grip on, and the body a free planar three-link chain under gravity (the root's slide
     joints are free).  A catch in flight is the same grasp rule against the target; a fast pass
-    is a "miss".  While airborne, a centre of mass below ``fall_z_m`` (default: the lowest
-    holder less a body length, trunk + arm; set it to a floor's height to have one) is a "fall"
-    event and ends the run (later runs end at their first sample).  Each release into flight is
+    is a "miss".  While airborne, a centre of mass below ``fall_level_m`` is a "fall" event and
+    ends the run (later runs end at their first sample).  ``fall_level_m`` is set at each take-off:
+    ``fall_z_m`` if set (a floor's height), else a body length (trunk + arm) below the lowest
+    holder or the palm that let go, whichever is lower (a grip forced elsewhere than a holder
+    counts as a holder).  Each release into flight is
     a :class:`Flight` in ``sim.flights`` and ``Trajectory.flights``.
     """
 
@@ -87,7 +89,7 @@ class Simulator:
         self.data = mujoco.MjData(self.model)
         self.holder_xz = np.asarray(holders.positions_m, dtype=float)
         self._holder_list = [tuple(p) for p in holders.positions_m]
-        self.fall_z_m = float(self.holder_xz[:, 1].min()) - (params.trunk_length_m + params.arm_length_m)
+        self.fall_z_m: Optional[float] = None
         self.reset(start)
 
     # -- state --------------------------------------------------------------------------------
@@ -148,6 +150,7 @@ class Simulator:
         self.impact_loss_j = 0.0
         self.flights: List[Flight] = []
         self.airborne = False
+        self.fall_level_m = -math.inf
         self.fallen: Optional[Event] = None
         d.qpos[:] = qpos
         d.qvel[:] = qvel
@@ -165,18 +168,19 @@ class Simulator:
         return (d.qpos.copy(), d.qvel.copy(), d.eq_active.copy(), d.mocap_pos.copy(), float(d.time),
                 dict(self.holding), self.target, self.time_s, list(self.events), self.primary_hand,
                 self.last_holder, dict(self._miss_latched), self.impact_loss_j,
-                list(self.flights), self.airborne, self.fallen)
+                list(self.flights), self.airborne, self.fallen, self.fall_level_m)
 
     def restore_state(self, saved: tuple) -> None:
         """Back to a :meth:`save_state` (of this simulator or one with the same model)."""
         (qp, qv, eq, mp, t_data, holding, target, t, events, ph, lh, latch, loss,
-         flights, airborne, fallen) = saved
+         flights, airborne, fallen, fall_level) = saved
         d = self.data
         d.qpos[:] = qp; d.qvel[:] = qv; d.eq_active[:] = eq; d.mocap_pos[:] = mp; d.time = t_data
         self.holding, self.target, self.time_s, self.events = dict(holding), target, t, list(events)
         self.primary_hand, self.last_holder, self._miss_latched = ph, lh, dict(latch)
         self.impact_loss_j = loss
         self.flights, self.airborne, self.fallen = list(flights), airborne, fallen
+        self.fall_level_m = fall_level
         mujoco.mj_forward(self.model, d)
 
     def _close_grip(self, hand: str, holder: int, anchor_xz) -> None:
@@ -230,15 +234,20 @@ class Simulator:
     def _take_off(self, hand: str, holder: int) -> None:
         com, vel = self.com_state()
         self.airborne = True
+        if self.fall_z_m is not None:
+            self.fall_level_m = float(self.fall_z_m)
+        else:
+            lowest = min(float(self.holder_xz[:, 1].min()), float(self.palm_xz(hand)[1]))
+            self.fall_level_m = lowest - (self.params.trunk_length_m + self.params.arm_length_m)
         self.flights.append(Flight(self.time_s, hand, holder, (float(com[0]), float(com[1])),
                                    (float(vel[0]), float(vel[1])), float(self.holder_xz[holder, 1])))
 
     def _check_fall(self, controller) -> bool:
-        """While airborne: the centre of mass below ``fall_z_m`` is a fall (one event)."""
+        """While airborne: the centre of mass below ``fall_level_m`` is a fall (one event)."""
         if self.fallen is not None:
             return True
         x, z = kin.com_pos_scalar(self.data.qpos, self.params)
-        if z >= self.fall_z_m:
+        if z >= self.fall_level_m:
             return False
         self.fallen = Event(self.time_s, "fall", "", -1, position_m=(x, z))
         if self.flights and self.flights[-1].catch_time_s is None:

@@ -222,7 +222,7 @@ def test_too_fast_arrival_is_a_miss_and_the_body_falls():
     assert miss.holder == 1 and miss.hand == "R" and miss.palm_speed_m_s > 2.0
     body_length = PARAMS.trunk_length_m + PARAMS.arm_length_m
     floor = min(BAR[1], xz[1]) - body_length
-    assert sim.fall_z_m == pytest.approx(floor)
+    assert sim.fall_z_m is None and sim.fall_level_m == pytest.approx(floor)
     com_x, com_z = fall.position_m
     assert com_z < floor and com_z > floor - 0.05  # caught on the way down, within a step's drop
     assert traj.time_s[-1] == pytest.approx(fall.time_s) and traj.time_s[-1] < 2.0
