@@ -6,7 +6,7 @@ from .params import (GRAVITY_M_S2, HANDS, HolderLayout, Link, PrimateParams, Sim
                      StartState)
 from .model import BrachiatorModel, build_model, mjcf
 from .torque import SampledTorque
-from .trajectory import Event, Trajectory
+from .trajectory import Event, Flight, Trajectory
 from .simulator import SimulationDiverged, Simulator, hanging_start, start_qpos_qvel
 from .midlevel import MidLevelController, MidLevelParams, UnreachableHolder
 from .traverse import row_of_holders, run_traverse
@@ -15,7 +15,7 @@ from . import kinematics, swing_states
 
 __all__ = [
     "GRAVITY_M_S2", "HANDS", "HolderLayout", "Link", "PrimateParams", "SimSettings", "StartState",
-    "BrachiatorModel", "build_model", "mjcf", "SampledTorque", "Event", "Trajectory",
+    "BrachiatorModel", "build_model", "mjcf", "SampledTorque", "Event", "Flight", "Trajectory",
     "SimulationDiverged", "Simulator", "hanging_start", "start_qpos_qvel", "kinematics",
     "swing_states", "MidLevelController", "MidLevelParams", "UnreachableHolder", "row_of_holders",
     "run_traverse", "BezierKeys", "fit_bezier", "fit_torques",
