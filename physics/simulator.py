@@ -355,7 +355,7 @@ class Simulator:
     def run(self, torque: TorqueSource = None, duration_s: float = 1.0,
             sample_dt_s: Optional[float] = None,
             stop: Optional[Callable[["Simulator"], bool]] = None,
-            sample_phase_s: float = 0.0) -> Trajectory:
+            sample_phase_s: float = 0.0, release: Optional[tuple] = None) -> Trajectory:
         """Simulate ``duration_s`` from the current state and return the recorded Trajectory.
 
         ``torque``: None (zero), ``f(t_s, sim) -> (tau_L, tau_R)`` called every step, a
@@ -365,6 +365,10 @@ class Simulator:
         ``sample_phase_s`` (within half a step): the samples after the first fall on the steps
         nearest ``start + sample_phase_s + k * sample_dt_s`` (a run resumed at a frame whose
         time is off the step grid keeps sampling the frames' own times).
+        ``release``: ``(time_s, hand)``, the schedule form of ``sim.release(hand)`` for any
+        source (open-loop ones included): at the first step at or after ``time_s``, before the
+        torque of that step is taken, ``hand`` lets go (a release into flight when it is the only
+        one holding).  A run with a release, or started airborne, takes the per-step path.
 
         Open-loop sources (None, SampledTorque, arrays) without ``stop`` run through MuJoCo's
         native ``rollout`` in chunks, with the grasp test vectorised over each chunk; callables
@@ -376,6 +380,10 @@ class Simulator:
         nsteps = int(round(duration_s / dt))
         t0 = self.time_s
         plan = self._torque_plan(torque, nsteps, t0)
+        if release is not None:
+            if not (isinstance(release, tuple) and len(release) == 2 and release[1] in HANDS
+                    and isinstance(release[0], (int, float)) and math.isfinite(release[0])):
+                raise ValueError(f"release must be (time_s, 'L' or 'R'), got {release!r}")
         if sample_dt_s is None:
             sample_steps = np.arange(nsteps + 1)
         else:
@@ -391,14 +399,14 @@ class Simulator:
         rec = _Recorder(self, sample_steps, nsteps)
         if plan is not None:
             plan = np.clip(plan, -self.params.torque_limit_nm, self.params.torque_limit_nm)
-        if plan is not None and stop is None and not self.airborne:
+        if plan is not None and stop is None and not self.airborne and release is None:
             k_end = self._run_rollout(plan, nsteps, t0, rec)
         else:
-            k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop)
+            k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop, release)
         self._check_finite()
         return rec.trajectory(t0, k_end, self.events, self.flights)
 
-    def _run_loop(self, fn, plan, nsteps, t0, rec, stop) -> int:
+    def _run_loop(self, fn, plan, nsteps, t0, rec, stop, release=None) -> int:
         """Per-step loop (closed-loop controllers).  Returns the last step index simulated."""
         m, d = self.model, self.data
         dt = self.settings.timestep_s
@@ -411,6 +419,9 @@ class Simulator:
         mj_step = mujoco.mj_step
         for k in range(nsteps + 1):
             self.time_s = t0 + k * dt
+            if release is not None and self.time_s >= release[0] - 1e-9:
+                self.release(release[1], controller)
+                release = None
             if fn is None:
                 uL, uR = plan[k]
             else:

@@ -256,3 +256,18 @@ def test_no_release_no_flight():
     sim2.release("L")
     assert not sim2.airborne and sim2.flights == [] and sim2.holding_hand == "R"
     assert sim2.holding == {"L": None, "R": 1}
+
+
+def test_release_schedule_on_run_matches_a_controller_release():
+    """``run(..., release=(time_s, hand))``, the schedule form for open-loop sources: a zero-torque
+    array run releasing L at 0.5 s is the motion of a controller calling ``sim.release`` at 0.5 s,
+    bit for bit, down to the same fall; a bad schedule is refused by name."""
+    holders = physics.HolderLayout(positions_m=(BAR, NOWHERE))
+    a = physics.Simulator(PARAMS, holders, start=GENERIC)
+    ta = a.run(np.zeros((500, 2)), 1.0, sample_dt_s=DT, release=(0.5, "L"))
+    b = physics.Simulator(PARAMS, holders, start=GENERIC)
+    tb = b.run(Releaser(0.5), 1.0, sample_dt_s=DT)
+    assert [e.type for e in ta.events] == ["release", "fall"] and ta.events[0].time_s == pytest.approx(0.5)
+    assert np.array_equal(ta.qpos, tb.qpos) and ta.flights == tb.flights and ta.events == tb.events
+    with pytest.raises(ValueError, match="release"):
+        physics.Simulator(PARAMS, holders, start=GENERIC).run(None, 0.1, release=(0.05, "X"))
