@@ -1,0 +1,425 @@
+"""Sparse torque keys that ARE the motion, and the controller taking back over after an edit.
+
+Issue 9.  Two things live here (no bpy):
+
+:func:`run_keyed` -- a *key-synchronous* mid-level bake.  The physics never applies the
+controller's own per-step torque: it applies a sparse Bezier curve (both shoulders share the
+key times), built one segment at a time while the run goes on.  At every key the controller
+(a copy, with its memory) previews the motion closed-loop from the body's actual state; the
+preview ends at the first change of the controller's state (SFD-U, SFU, GRP, ...) or catch at
+least ``min_gap_s`` after the key, or ``max_gap_s`` after it; the next key sits there, and the
+segment between is the cubic Bezier (handles at thirds) that fits the preview's torques by least
+squares, its start value fixed by the segment before.  The run then plays that segment open
+loop, the controller shadowing it (called every step for its memory: swing phase, latches,
+grasps, energy targets, but its torque unused), and at the next key it looks again.  So the
+controller's feedback acts at the keys only (4 times a second at most), and the curves hold
+exactly what the physics applied: replaying them open loop reproduces the bake.
+
+:func:`resimulate` -- the hand-back.  From the bake's snapshot at the key before the first edited
+key (the motion up to there is the bake's, bit for bit), the animator's curves play open loop
+through the stretch the edited keys shape (up to the key after the last edited key); the
+controller shadows that stretch too, so that at the hand-back its memory is that of the motion
+that actually happened; from the hand-back key on, it plans the keys again as in
+:func:`run_keyed`.  The edited keys (and every key up to the hand-back) keep exactly the
+animator's values and handles; the keys after are re-baked.
+
+Keys are rounded to float32 when they are made (Blender stores F-curve keys in float32), so the
+curve the physics applied is the one Blender holds.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import mujoco
+import numpy as np
+
+from .curve_fit import BezierKeys, evaluate_bezier
+from .midlevel import MidLevelController, MidLevelParams, UnreachableHolder
+from .params import HolderLayout, PrimateParams, SimSettings, StartState
+from .simulator import Simulator
+from .trajectory import Trajectory
+
+#: Keys are at least this far apart (so at most 1/MIN_GAP_S + 1 keys per shoulder per second)...
+MIN_GAP_S = 0.26
+#: ... and at most this far apart.
+MAX_GAP_S = 0.5
+
+
+def state_label(ctrl) -> str:
+    """The controller's state, SFD refined by its sub-state (SFD-U / SFD-L)."""
+    sub = getattr(ctrl, "substate", "")
+    return sub if ctrl.state == "SFD" and sub in ("SFD-U", "SFD-L") else ctrl.state
+
+
+def _f32(x):
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
+
+
+@dataclass
+class KeyedRun:
+    """A key-synchronous run: ``curves`` (L, R) with common key times, the ``trajectory``
+    (sampled), ``snapshots`` (per key: the simulator's saved state and the controller's memory
+    just before the key's step), the per-step applied torques ``step_times_s`` /
+    ``step_torques_nm``, state labels per step ``step_labels``, ``stats`` (traverse-like), and
+    for a hand-back run: ``resume_key``, ``handback_key`` (indices into the curves' keys)."""
+
+    curves: Tuple[BezierKeys, BezierKeys]
+    trajectory: Trajectory
+    snapshots: List[tuple]
+    step_times_s: np.ndarray
+    step_torques_nm: np.ndarray
+    step_labels: List[str]
+    controller: MidLevelController
+    failure: Optional[UnreachableHolder] = None
+    resume_key: Optional[int] = None
+    handback_key: Optional[int] = None
+    handback_time_s: Optional[float] = None
+    info: Dict[str, object] = field(default_factory=dict)
+
+    @property
+    def key_times_s(self) -> np.ndarray:
+        return self.curves[0].times_s
+
+    def keys_per_second(self) -> float:
+        t = self.trajectory.time_s
+        return len(self.curves[0]) / max(float(t[-1] - t[0]), 1e-9)
+
+
+class _KeyedSource:
+    """The torque source of a key-synchronous run (see the module docstring)."""
+
+    def __init__(self, ctrl: MidLevelController, psim: Simulator, t0: float, dt: float,
+                 min_gap_s: float, max_gap_s: float, fixed=None, t_handback: Optional[float] = None,
+                 keys=None):
+        self.ctrl = ctrl
+        self.psim = psim
+        self.t0 = float(t0)
+        self.dt = float(dt)
+        self.min_steps = max(1, int(round(min_gap_s / dt)))
+        self.max_steps = max(self.min_steps, int(round(max_gap_s / dt)))
+        self.lim = ctrl.params.torque_limit_nm
+        # keys so far: time, value (2), left handle (2, 2), right handle (2, 2)
+        self.kt: List[float] = []
+        self.kv: List[np.ndarray] = []
+        self.lh: List[np.ndarray] = []
+        self.rh: List[np.ndarray] = []
+        if keys is not None:
+            kt, kv, lh, rh = keys
+            self.kt, self.kv, self.lh, self.rh = list(kt), list(kv), list(lh), list(rh)
+        self.fixed = fixed  # (k, 2) torques of the fixed stretch at steps k_begin.. (hand-back)
+        self.t_handback = t_handback
+        self.next_step = 0 if t_handback is None else int(round((t_handback - t0) / dt))
+        self.plan = None  # (k_begin, torques (n, 2)) of the current segment
+        self.snapshots: List[tuple] = []
+        self.step_t: List[float] = []
+        self.step_u: List[Tuple[float, float]] = []
+        self.step_label: List[str] = []
+        self.state = ""
+        self.shoot = True
+        self.shoot_iters = 2
+
+    # the Simulator forwards events to the torque source: the controller must see them
+    def on_event(self, event, sim) -> None:
+        self.ctrl.on_event(event, sim)
+
+    def _k(self, t_s: float) -> int:
+        return int(round((t_s - self.t0) / self.dt))
+
+    def __call__(self, t_s: float, sim):
+        k = self._k(t_s)
+        if k >= self.next_step:
+            self._plan_segment(k, sim)
+        self.ctrl(t_s, sim)  # the controller's memory follows the motion (its torque unused)
+        self.state = self.ctrl.state
+        if self.plan is not None and k >= self.plan[0] and k - self.plan[0] < len(self.plan[1]):
+            u = self.plan[1][k - self.plan[0]]
+        else:  # the fixed (animator's) stretch
+            u = self.fixed[k]
+        self.step_t.append(t_s)
+        self.step_u.append((min(max(u[0], -self.lim), self.lim), min(max(u[1], -self.lim), self.lim)))
+        self.step_label.append(state_label(self.ctrl))
+        return u[0], u[1]
+
+    def _preview(self, k0: int, sim):
+        """The controller's closed-loop torques from the current state, step by step (the
+        Simulator's own loop), until the segment's end: ``(n_steps, times, torques)``."""
+        ps = self.psim
+        ps.restore_state(sim.save_state())
+        pc = copy.deepcopy(self.ctrl)
+        m, d = ps.model, ps.data
+        lim = self.lim
+        us = []
+        qs = [np.concatenate([d.qpos, d.qvel])]
+        prev = None
+        end = self.max_steps
+        n_events = len(ps.events)
+        for j in range(self.max_steps + 1):
+            ps.time_s = self.t0 + (k0 + j) * self.dt
+            if j > 0 and len(ps.events) > n_events and any(
+                    e.type == "grasp" for e in ps.events[n_events:]) and j >= self.min_steps // 2:
+                end = j  # a catch: the key at the catch
+                break
+            u = pc(ps.time_s, ps)
+            u = (min(max(float(u[0]), -lim), lim), min(max(float(u[1]), -lim), lim))
+            lab = state_label(pc)
+            us.append(u)
+            if j >= self.min_steps and prev is not None and lab != prev:
+                end = j
+                break
+            prev = lab
+            if j == self.max_steps:
+                break
+            d.ctrl[0], d.ctrl[1] = u
+            mujoco.mj_step(m, d)
+            qs.append(np.concatenate([d.qpos, d.qvel]))
+            ps.time_s = self.t0 + (k0 + j + 1) * self.dt
+            ps._check_grasp(pc)
+        return end, np.asarray(us, dtype=float), np.asarray(qs[:end + 1])
+
+    def _plan_segment(self, k0: int, sim) -> None:
+        t_k = self.t0 + k0 * self.dt
+        self.snapshots.append((sim.save_state(), copy.deepcopy(self.ctrl), len(self.kt)))
+        n, us, qs = self._preview(k0, sim)
+        h = n * self.dt
+        if not self.kt or self.kt[-1] < t_k - 0.5 * self.dt:
+            # the first key: the controller's torque now
+            v0 = _f32(us[0])
+            self.kt.append(float(t_k)); self.kv.append(v0)
+            self.lh.append(np.stack([np.full(2, t_k), v0], axis=1))
+            self.rh.append(np.stack([np.full(2, t_k), v0], axis=1))
+        v0 = self.kv[-1]
+        # least squares: y(u) = B0 v0 + B1 (v0 + h m0 / 3) + B2 (v1 - h m1 / 3) + B3 v1
+        u = np.arange(us.shape[0]) / n
+        w = 1.0 - u
+        b0, b1, b2, b3 = w ** 3, 3 * w * w * u, 3 * w * u * u, u ** 3
+        A = np.stack([b1, b2, b3], axis=1)  # unknowns: P1, P2, P3 (control values)
+        rhs = us - np.outer(b0, v0)
+        sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+        if self.shoot:
+            sol = self._shoot(sim, k0, n, v0, sol, qs)
+        p1, p2, p3 = _f32(sol[0]), _f32(sol[1]), _f32(sol[2])
+        t1 = float(t_k + h)
+        t_a, t_b = _f32([t_k + h / 3.0, t1 - h / 3.0])
+        self.rh[-1] = np.stack([np.full(2, t_a), p1], axis=1)
+        self.kt.append(t1); self.kv.append(p3)
+        self.lh.append(np.stack([np.full(2, t_b), p2], axis=1))
+        self.rh.append(np.stack([np.full(2, t1), p3], axis=1))
+        # what the physics applies over the segment: Blender's evaluation of these two keys
+        times = self.t0 + np.arange(k0, k0 + n + 1) * self.dt
+        vals = np.stack([evaluate_bezier(self.kt[-2:], [self.kv[-2][j], self.kv[-1][j]],
+                                         [self.lh[-2][j], self.lh[-1][j]],
+                                         [self.rh[-2][j], self.rh[-1][j]], times)
+                         for j in range(2)], axis=1)
+        self.plan = (k0, vals)
+        self.next_step = k0 + n
+
+    def _segment_torques(self, v0, P, n):
+        """(nroll, n, 2) torques of segments with control values P (nroll, 3, 2) (handles at
+        thirds, so the Bezier's time is linear in its parameter)."""
+        u = np.arange(n) / n
+        w = 1.0 - u
+        B = np.stack([3 * w * w * u, 3 * w * u * u, u ** 3], axis=1)  # (n, 3)
+        return (w ** 3)[None, :, None] * v0[None, None, :] + np.einsum("nk,rkj->rnj", B, P)
+
+    def _shoot(self, sim, k0, n, v0, P0, qs):
+        """Control values of the segment whose open-loop motion tracks the preview's (joint
+        angles at a third, two thirds and the end, rates and the free palm at the end):
+        Gauss-Newton, finite-difference Jacobians from batched MuJoCo rollouts."""
+        m = self.psim.model
+        ps = self.psim
+        ps.restore_state(sim.save_state())
+        d = ps.data
+        spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        cspec = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE) | \
+            int(mujoco.mjtState.mjSTATE_MOCAP_POS)
+        x0 = np.empty(mujoco.mj_stateSize(m, spec)); mujoco.mj_getState(m, d, x0, spec)
+        c0 = np.empty(mujoco.mj_stateSize(m, cspec)); mujoco.mj_getState(m, d, c0, cspec)
+        picks = sorted({max(1, n // 3), max(1, (2 * n) // 3), n})
+        nq = m.nq
+
+        def feats(states):  # states (nroll, n, nstate): after steps 1..n
+            f = [states[:, j - 1, 1 + 2:1 + nq] for j in picks]
+            f.append(0.15 * states[:, n - 1, 1 + nq + 2:1 + 2 * nq])
+            return np.concatenate(f, axis=1)
+        ref = np.concatenate([qs[j, 2:nq] for j in picks] + [0.15 * qs[n, nq + 2:2 * nq]])
+        P = np.array(P0, dtype=float)
+        eps = 0.05
+        for _ in range(self.shoot_iters):
+            cand = np.repeat(P[None], 7, axis=0)
+            for i in range(6):
+                cand[1 + i, i // 2, i % 2] += eps
+            states = self._rollout(x0, c0, self._segment_torques(v0, cand, n))
+            F = feats(states)
+            J = (F[1:] - F[0]).T / eps  # (nf, 6)
+            r = ref - F[0]
+            lam = 1e-4
+            step = np.linalg.solve(J.T @ J + lam * np.eye(6), J.T @ r)
+            P = P + step.reshape(3, 2)
+            P = np.clip(P, -self.lim, self.lim)
+        return P
+
+    def _rollout(self, x0, c0, torques):
+        from mujoco import rollout as mj_rollout
+        m, d = self.psim.model, self.psim.data
+        nroll, n, _ = torques.shape
+        control = np.repeat(np.repeat(c0[None, None, :], n, axis=1), nroll, axis=0)
+        control[:, :, :2] = np.clip(torques, -self.lim, self.lim)
+        out = np.empty((nroll, n, x0.size))
+        with mj_rollout.Rollout(nthread=0) as roller:
+            roller.rollout([m] * nroll, [d], np.repeat(x0[None], nroll, axis=0), control,
+                           control_spec=int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
+                           | int(mujoco.mjtState.mjSTATE_MOCAP_POS), skip_checks=True, nstep=n,
+                           initial_warmstart=None, state=out, sensordata=np.empty((nroll, n, 0)),
+                           chunk_size=None)
+        return out
+
+    def curves(self) -> Tuple[BezierKeys, BezierKeys]:
+        kt = np.asarray(self.kt, dtype=float)
+        out = []
+        for j in range(2):
+            out.append(BezierKeys(kt, np.array([v[j] for v in self.kv]),
+                                  np.array([h[j] for h in self.lh]), np.array([h[j] for h in self.rh])))
+        return tuple(out)
+
+
+def _stop(ctrl, settle_s: float):
+    done_at = [None]
+
+    def stop(s: Simulator) -> bool:
+        if ctrl.failure is not None:
+            return True
+        if ctrl.done or s.target is None:
+            if done_at[0] is None:
+                done_at[0] = s.time_s
+            return s.time_s - done_at[0] >= settle_s
+        return False
+    return stop
+
+
+def _finish(src: _KeyedSource, traj: Trajectory, **extra) -> KeyedRun:
+    return KeyedRun(curves=src.curves(), trajectory=traj, snapshots=src.snapshots,
+                    step_times_s=np.asarray(src.step_t), step_torques_nm=np.asarray(src.step_u).reshape(-1, 2),
+                    step_labels=src.step_label, controller=src.ctrl, failure=src.ctrl.failure, **extra)
+
+
+def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[StartState] = None,
+              mid: Optional[MidLevelParams] = None, settings: Optional[SimSettings] = None,
+              max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
+              settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
+              controller: Optional[MidLevelController] = None) -> KeyedRun:
+    """The key-synchronous mid-level bake (see the module docstring).  ``controller``: a
+    MidLevelController to use (e.g. one that records); ends like ``run_traverse`` (the last
+    holder plus ``settle_s``, a failure, or ``max_duration_s``)."""
+    settings = settings or SimSettings()
+    sim = Simulator(params, holders, settings, start)
+    psim = Simulator(params, holders, settings, start)
+    ctrl = controller or MidLevelController(params, holders, mid, settings)
+    src = _KeyedSource(ctrl, psim, 0.0, settings.timestep_s, min_gap_s, max_gap_s)
+    traj = sim.run(src, max_duration_s, sample_dt_s=sample_dt_s, stop=_stop(ctrl, settle_s))
+    return _finish(src, traj)
+
+
+def edited_keys(original: Sequence[BezierKeys], edited: Sequence[BezierKeys], tol: float = 1e-6):
+    """Indices (first, last) of the keys that differ between ``original`` and ``edited`` (either
+    shoulder; same key times required), or None when nothing changed."""
+    changed = np.zeros(len(original[0]), dtype=bool)
+    for o, e in zip(original, edited):
+        if len(o) != len(e) or np.any(np.abs(o.times_s - e.times_s) > tol):
+            raise ValueError("resimulate: the edited curves must keep the bake's keys (same count "
+                             "and times); added, deleted or moved keys need a fresh bake")
+        changed |= np.abs(o.values - e.values) > tol
+        changed |= np.any(np.abs(o.left_handles - e.left_handles) > tol, axis=1)
+        changed |= np.any(np.abs(o.right_handles - e.right_handles) > tol, axis=1)
+    idx = np.flatnonzero(changed)
+    return None if idx.size == 0 else (int(idx[0]), int(idx[-1]))
+
+
+def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimateParams,
+               holders: HolderLayout, settings: Optional[SimSettings] = None,
+               max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
+               settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
+               handback: bool = True) -> KeyedRun:
+    """Re-simulate ``bake`` with the animator's ``edited`` curves (L, R; the bake's key times):
+    from the snapshot at the key before the first edited key, the edited curves open loop up to
+    the key after the last edited one, then the controller (with ``handback``; without: the
+    edited curves open loop to the end, the plain low-level replay).  The returned run's
+    ``trajectory`` starts at the resume key (its samples on the bake's sample grid); ``curves``
+    are the whole curves (the bake's keys before the resume key, the animator's up to the
+    hand-back, re-baked after)."""
+    settings = settings or SimSettings()
+    span = edited_keys(bake.curves, edited)
+    if span is None:
+        raise ValueError("resimulate: no key was edited")
+    first, last = span
+    r = max(first - 1, 0)
+    snap = _snapshot_at_key(bake, r)
+    state, ctrl_mem, _ = snap
+    dt = settings.timestep_s
+    sim = Simulator(params, holders, settings)
+    sim.restore_state(state)
+    t_r = float(sim.time_s)
+    ctrl = copy.deepcopy(ctrl_mem)
+    h = min(last + 1, len(edited[0]) - 1)
+    t_end = bake.trajectory.time_s[-1] + 0.0
+    duration = max(max_duration_s - t_r, dt)
+    # the animator's curves at the step times of the run
+    k_all = np.arange(int(round(duration / dt)) + 2)
+    times = t_r + k_all * dt
+    fixed = np.stack([c.evaluate(times) for c in edited], axis=1)
+    kt = [float(x) for x in edited[0].times_s[:h + 1]]
+    keys = (kt, [np.array([edited[0].values[i], edited[1].values[i]]) for i in range(h + 1)],
+            [np.stack([edited[0].left_handles[i], edited[1].left_handles[i]]) for i in range(h + 1)],
+            [np.stack([edited[0].right_handles[i], edited[1].right_handles[i]]) for i in range(h + 1)])
+    t_h = float(edited[0].times_s[h]) if handback else math.inf
+    if handback and h == len(edited[0]) - 1 and last == h:
+        t_h = math.inf  # the last key was edited: the animator's curve to the end
+    psim = Simulator(params, holders, settings)
+    src = _KeyedSource(ctrl, psim, t_r, dt, min_gap_s, max_gap_s, fixed=fixed,
+                       t_handback=t_h if math.isfinite(t_h) else t_r + 10 * max_duration_s, keys=keys)
+    if not handback or not math.isfinite(t_h):
+        src.next_step = 1 << 60
+    stop = _stop(ctrl, settle_s)
+    n_before = len(sim.events)  # the bake's, restored with the state
+    if sample_dt_s:
+        # the samples fall on the bake's grid (the frames): run to the first grid step first
+        k_r = int(round(t_r / dt))
+        j_f = math.ceil(t_r / sample_dt_s - 1e-9)
+        k_f = int(round(j_f * sample_dt_s / dt))
+        if k_f > k_r:
+            sim.run(src, (k_f - k_r) * dt, sample_dt_s=(k_f - k_r) * dt)
+        phase = j_f * sample_dt_s - k_f * dt
+        traj = sim.run(src, max(duration - (k_f - k_r) * dt, dt), sample_dt_s=sample_dt_s,
+                       stop=stop, sample_phase_s=phase)
+    else:
+        traj = sim.run(src, duration, stop=stop)
+    traj.events = list(sim.events[n_before:])
+    run = _finish(src, traj, resume_key=r, handback_key=h if math.isfinite(t_h) else None,
+                  handback_time_s=t_h if math.isfinite(t_h) else None)
+    if not (handback and math.isfinite(t_h)):
+        run.curves = tuple(edited)
+    else:
+        # keys before the resume key are the bake's (= the animator's: not edited)
+        run.curves = tuple(_splice(e, c) for e, c in zip(edited, run.curves))
+    run.info.update(first_edited_key=first, last_edited_key=last, resume_time_s=t_r)
+    return run
+
+
+def _splice(edited: BezierKeys, planned: BezierKeys) -> BezierKeys:
+    """The animator's keys before ``planned``'s first key, then ``planned``'s."""
+    n0 = int(np.searchsorted(edited.times_s, planned.times_s[0] - 1e-9))
+    cat = lambda a, b: np.concatenate([a[:n0], b])
+    return BezierKeys(cat(edited.times_s, planned.times_s), cat(edited.values, planned.values),
+                      cat(edited.left_handles, planned.left_handles),
+                      cat(edited.right_handles, planned.right_handles))
+
+
+def _snapshot_at_key(bake: KeyedRun, r: int):
+    """The bake's snapshot taken at key ``r`` (the state at that key's step)."""
+    kt = bake.curves[0].times_s
+    for s in bake.snapshots:
+        if abs(s[0][7] - kt[r]) < 1e-9:
+            return s
+    raise ValueError(f"no snapshot at key {r} ({kt[r]:.3f} s) in the bake")
