@@ -295,8 +295,9 @@ def simulate_and_bake_combination(scene, rig, name: str = "mid-low",
         between(rig, a)
     if resume_frame == "auto":  # from the key before the first edit (no edit: the whole replay)
         resume_frame = first_edited_frame(scene, rig)
-    b = simulate_and_bake(scene, rig, second, frame_end=int(a.summary["frame_end"]),
-                          resume_frame=resume_frame)
+    # (the hand-back may need longer than the first bake: a lost catch is pumped for again)
+    end = None if second == "handback" else int(a.summary["frame_end"])
+    b = simulate_and_bake(scene, rig, second, frame_end=end, resume_frame=resume_frame)
     return a, b
 
 
@@ -480,6 +481,14 @@ def _write_mid_torque(rig, mid, problem: Problem, overwritten: List[str]) -> Non
         write_bezier_keys(fc, *curve_in_frames(keys, problem.frame_start, problem.fps))
         rows[hand] = _key_rows(fc).tolist()
     compat.action_of(rig)[MID_TORQUE_KEYS] = json.dumps(rows)
+    # a key-synchronous run (its keys are what the physics applied): remembered for the hand-back
+    from . import handback_bake
+    keyed = getattr(mid, "keyed", None)
+    if keyed is not None:
+        compat.action_of(rig)[handback_bake.TOKEN_KEY] = handback_bake.remember(
+            keyed, {"settle_s": float(getattr(mid, "settle_s", 1.0))})
+    elif handback_bake.TOKEN_KEY in compat.action_of(rig):
+        del compat.action_of(rig)[handback_bake.TOKEN_KEY]
 
 
 def _backup_torque_action(rig, action) -> None:

@@ -212,9 +212,9 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     if args.preview_samples is not None and not 2 <= args.preview_samples <= 64:
         raise UsageError(f"--preview-samples: expected 2..64, got {args.preview_samples}")
 
-    if args.refine is not None and args.controller not in ("mid-low", "high-low"):
-        raise UsageError("--refine: only with --controller mid-low or high-low")
-    if args.from_frame is not None and args.controller not in ("mid-low", "high-low"):
+    if args.refine is not None and args.controller not in COMBINATIONS:
+        raise UsageError(f"--refine: only with --controller {' or '.join(COMBINATIONS)}")
+    if args.from_frame is not None and args.controller not in COMBINATIONS:
         if spec_path is not None:
             raise UsageError("--from-frame: re-simulates a baked .blend; give the .blend, not --spec "
                              "(or use --controller mid-low / high-low)")
@@ -417,6 +417,8 @@ def _bake_combination(scene, rig, name, edits, extra, progress=None, resume_fram
     first, second = simulate_and_bake_combination(scene, rig, name, between, progress=progress,
                                                   resume_frame=resume_frame)
     extra["refine"] = {"edits": applied}
+    if isinstance(getattr(second.source, "report", None), dict):  # the hand-back's (issue 9)
+        extra["refine"]["handback"] = second.source.report
     replay = "hl_replay" if first.high is not None else "ml_replay"
     extra[replay] = replay_deviation(first.trajectory, second.trajectory)
     extra["torque_keys"] = torque_keys_section(rig, second.problem.frame_start, second.problem.fps)

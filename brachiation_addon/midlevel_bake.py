@@ -28,13 +28,15 @@ SFD-U / SFD-L by its ``substate`` (paper Fig. 2).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from ..physics.curve_fit import BezierKeys, fit_bezier
+from ..physics.handback import run_keyed
 from ..physics.midlevel import MidLevelController, MidLevelParams, UnreachableHolder
-from ..physics.traverse import run_traverse
+from ..physics.traverse import run_traverse, traverse_stats
 from .errors import BrachiationError
 from .fcurve_io import read_keys
 from .torque import torque_fcurve
@@ -126,7 +128,8 @@ class MidLevelRun:
     ``transitions`` ([(time_s, label)], the first at t = 0) and ``stop_reason``.
     """
 
-    def __init__(self, mid: MidLevelParams, torque_tolerance_nm: float, settle_s: float):
+    def __init__(self, mid: MidLevelParams, torque_tolerance_nm: float, settle_s: float,
+                 sparse: bool = True):
         if not (torque_tolerance_nm > 0 and math.isfinite(torque_tolerance_nm)):
             raise BrachiationError(f"mid-level torque_tolerance_nm must be positive, got "
                                    f"{torque_tolerance_nm!r}")
@@ -141,6 +144,11 @@ class MidLevelRun:
         self.sample_labels: List[str] = []
         self.transitions: List[Tuple[float, str]] = []
         self.stop_reason = ""
+        #: sparse: the key-synchronous bake (physics.handback.run_keyed: the physics applies
+        #: the sparse keys, at most 4 per shoulder per second); else the controller's own torques,
+        #: fitted within ``torque_tolerance_nm`` afterwards (dense)
+        self.sparse = bool(sparse)
+        self.keyed = None
 
     def run_bake(self, problem, duration_s: float, sample_dt_s: float):
         """Run the traverse for ``problem`` (at most ``duration_s``), sampled every
@@ -149,6 +157,8 @@ class MidLevelRun:
             self.mid.check_against(problem.params)
         except ValueError as err:
             raise BrachiationError(f"mid-level settings: {err}") from None
+        if self.sparse:
+            return self._run_keyed(problem, duration_s, sample_dt_s)
         ctrl = RecordingController(problem.params, problem.holders, self.mid, problem.settings)
         try:
             traj, stats = run_traverse(problem.params, problem.holders, problem.start,
@@ -173,6 +183,35 @@ class MidLevelRun:
                             if i == 0 or labels[i] != labels[i - 1]]
         ended_early = traj.time_s[-1] < duration_s - 0.5 * sample_dt_s
         self.stop_reason = STOP_SETTLED if (ended_early and stats.get("success")) else STOP_RANGE_END
+        return traj
+
+    def _run_keyed(self, problem, duration_s: float, sample_dt_s: float):
+        run = run_keyed(problem.params, problem.holders, problem.start, self.mid, problem.settings,
+                        max_duration_s=duration_s, sample_dt_s=sample_dt_s, settle_s=self.settle_s)
+        if run.failure is not None:
+            err = run.failure
+            frame = problem.frame_start + err.time_s * problem.fps
+            hint = ("raise swing_budget or the energy margin, or move the holder closer"
+                    if "swing budget" in err.reason else "move the holder closer")
+            raise BrachiationError(f"mid-level traverse stopped: {err} (frame {frame:.0f}); "
+                                   f"{hint} (nothing was baked)")
+        traj = run.trajectory
+        self.keyed = run
+        self.trajectory = traj
+        self.stats = traverse_stats(traj, run.controller)
+        self.stats["timed_out"] = not self.stats["success"]
+        t = run.step_times_s
+        self.step_times_s, self.step_torques_nm = t, run.step_torques_nm
+        # max_error: the keys against what the physics applied (exact but for rounding)
+        self.curves = {h: replace(c, max_error=float(np.abs(c.evaluate(t) - self.step_torques_nm[:, j]).max()))
+                       for j, (h, c) in enumerate(zip("LR", run.curves))}
+        idx = np.clip(np.searchsorted(t, traj.time_s + 1e-9, side="right") - 1, 0, t.size - 1)
+        labels = run.step_labels
+        self.sample_labels = [labels[i] for i in idx]
+        self.transitions = [(float(t[i]), labels[i]) for i in range(len(labels))
+                            if i == 0 or labels[i] != labels[i - 1]]
+        ended_early = traj.time_s[-1] < duration_s - 0.5 * sample_dt_s
+        self.stop_reason = STOP_SETTLED if (ended_early and self.stats.get("success")) else STOP_RANGE_END
         return traj
 
     def torque_key_count(self) -> int:

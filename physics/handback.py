@@ -117,9 +117,16 @@ class _KeyedSource:
         self.step_t: List[float] = []
         self.step_u: List[Tuple[float, float]] = []
         self.step_label: List[str] = []
+        self.step_work: List[np.ndarray] = []
         self.state = ""
         self.shoot = True
-        self.shoot_iters = 2
+        self.shoot_iters = 3
+        self.shoot_tol = 0.003  # rad (the features' largest miss accepted without shooting)
+        self.shoot_stats: List[float] = []
+        # cumulative actuator and damping work since the run's start (kept in the snapshots)
+        self.work = np.zeros(2)
+        self._q_prev = None
+        self._u_prev = None
 
     # the Simulator forwards events to the torque source: the controller must see them
     def on_event(self, event, sim) -> None:
@@ -130,6 +137,13 @@ class _KeyedSource:
 
     def __call__(self, t_s: float, sim):
         k = self._k(t_s)
+        q = sim.data.qpos[3:5].copy()
+        if self._q_prev is not None:
+            dq = q - self._q_prev
+            self.work += (float(np.dot(self._u_prev, dq)),
+                          -sim.params.joint_damping_nms * float(np.dot(dq, dq)) / self.dt)
+        self._q_prev = q
+        self.step_work.append(self.work.copy())
         if k >= self.next_step:
             self._plan_segment(k, sim)
         self.ctrl(t_s, sim)  # the controller's memory follows the motion (its torque unused)
@@ -140,6 +154,7 @@ class _KeyedSource:
             u = self.fixed[k]
         self.step_t.append(t_s)
         self.step_u.append((min(max(u[0], -self.lim), self.lim), min(max(u[1], -self.lim), self.lim)))
+        self._u_prev = np.array(self.step_u[-1])
         self.step_label.append(state_label(self.ctrl))
         return u[0], u[1]
 
@@ -181,7 +196,9 @@ class _KeyedSource:
 
     def _plan_segment(self, k0: int, sim) -> None:
         t_k = self.t0 + k0 * self.dt
-        self.snapshots.append((sim.save_state(), copy.deepcopy(self.ctrl), len(self.kt)))
+        self.snapshots.append((sim.save_state(), copy.deepcopy(self.ctrl), len(self.kt),
+                               self.work.copy(), None if self._q_prev is None else self._q_prev.copy(),
+                               None if self._u_prev is None else self._u_prev.copy()))
         n, us, qs = self._preview(k0, sim)
         h = n * self.dt
         if not self.kt or self.kt[-1] < t_k - 0.5 * self.dt:
@@ -247,18 +264,22 @@ class _KeyedSource:
         ref = np.concatenate([qs[j, 2:nq] for j in picks] + [0.15 * qs[n, nq + 2:2 * nq]])
         P = np.array(P0, dtype=float)
         eps = 0.05
-        for _ in range(self.shoot_iters):
-            cand = np.repeat(P[None], 7, axis=0)
+        F0 = feats(self._rollout(x0, c0, self._segment_torques(v0, P[None], n)))[0]
+        for it in range(self.shoot_iters):
+            r = ref - F0
+            if float(np.abs(r).max()) < self.shoot_tol:
+                break
+            cand = np.repeat(P[None], 6, axis=0)
             for i in range(6):
-                cand[1 + i, i // 2, i % 2] += eps
-            states = self._rollout(x0, c0, self._segment_torques(v0, cand, n))
-            F = feats(states)
-            J = (F[1:] - F[0]).T / eps  # (nf, 6)
-            r = ref - F[0]
-            lam = 1e-4
-            step = np.linalg.solve(J.T @ J + lam * np.eye(6), J.T @ r)
+                cand[i, i // 2, i % 2] += eps
+            F = feats(self._rollout(x0, c0, self._segment_torques(v0, cand, n)))
+            J = (F - F0).T / eps  # (nf, 6)
+            step = np.linalg.solve(J.T @ J + 1e-4 * np.eye(6), J.T @ r)
             P = P + step.reshape(3, 2)
-            P = np.clip(P, -self.lim, self.lim)
+            P[2] = np.clip(P[2], -self.lim, self.lim)  # (the key; handles may reach beyond)
+            if it + 1 < self.shoot_iters:
+                F0 = feats(self._rollout(x0, c0, self._segment_torques(v0, P[None], n)))[0]
+        self.shoot_stats.append(float(np.abs(ref - F0).max()))
         return P
 
     def _rollout(self, x0, c0, torques):
@@ -309,7 +330,8 @@ def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[Star
               mid: Optional[MidLevelParams] = None, settings: Optional[SimSettings] = None,
               max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
               settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
-              controller: Optional[MidLevelController] = None) -> KeyedRun:
+              controller: Optional[MidLevelController] = None, shoot_iters: int = 3,
+              shoot_tol: float = 0.003) -> KeyedRun:
     """The key-synchronous mid-level bake (see the module docstring).  ``controller``: a
     MidLevelController to use (e.g. one that records); ends like ``run_traverse`` (the last
     holder plus ``settle_s``, a failure, or ``max_duration_s``)."""
@@ -318,6 +340,7 @@ def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[Star
     psim = Simulator(params, holders, settings, start)
     ctrl = controller or MidLevelController(params, holders, mid, settings)
     src = _KeyedSource(ctrl, psim, 0.0, settings.timestep_s, min_gap_s, max_gap_s)
+    src.shoot_iters, src.shoot_tol = shoot_iters, shoot_tol
     traj = sim.run(src, max_duration_s, sample_dt_s=sample_dt_s, stop=_stop(ctrl, settle_s))
     return _finish(src, traj)
 
@@ -356,7 +379,7 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     first, last = span
     r = max(first - 1, 0)
     snap = _snapshot_at_key(bake, r)
-    state, ctrl_mem, _ = snap
+    state, ctrl_mem = snap[0], snap[1]
     dt = settings.timestep_s
     sim = Simulator(params, holders, settings)
     sim.restore_state(state)
@@ -379,6 +402,7 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     psim = Simulator(params, holders, settings)
     src = _KeyedSource(ctrl, psim, t_r, dt, min_gap_s, max_gap_s, fixed=fixed,
                        t_handback=t_h if math.isfinite(t_h) else t_r + 10 * max_duration_s, keys=keys)
+    src.work, src._q_prev, src._u_prev = snap[3].copy(), snap[4], snap[5]
     if not handback or not math.isfinite(t_h):
         src.next_step = 1 << 60
     stop = _stop(ctrl, settle_s)
@@ -396,6 +420,13 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     else:
         traj = sim.run(src, duration, stop=stop)
     traj.events = list(sim.events[n_before:])
+    # cumulative work since the bake's start (the source keeps it across the runs)
+    steps = np.rint((traj.time_s - t_r) / dt).astype(int)
+    w = np.asarray(src.step_work).reshape(-1, 2)
+    steps = np.clip(steps, 0, len(w) - 1)
+    traj.actuator_work_j = w[steps, 0].copy()
+    traj.damping_work_j = w[steps, 1].copy()
+    traj.resume_time_s = t_r
     run = _finish(src, traj, resume_key=r, handback_key=h if math.isfinite(t_h) else None,
                   handback_time_s=t_h if math.isfinite(t_h) else None)
     if not (handback and math.isfinite(t_h)):
@@ -417,9 +448,59 @@ def _splice(edited: BezierKeys, planned: BezierKeys) -> BezierKeys:
 
 
 def _snapshot_at_key(bake: KeyedRun, r: int):
-    """The bake's snapshot taken at key ``r`` (the state at that key's step)."""
+    """The bake's latest snapshot at or before key ``r`` (the state at that key's step)."""
     kt = bake.curves[0].times_s
+    best = None
     for s in bake.snapshots:
-        if abs(s[0][7] - kt[r]) < 1e-9:
-            return s
-    raise ValueError(f"no snapshot at key {r} ({kt[r]:.3f} s) in the bake")
+        if s[0][7] <= kt[r] + 1e-9 and (best is None or s[0][7] > best[0][7]):
+            best = s
+    if best is None:
+        raise ValueError(f"no snapshot at or before key {r} ({kt[r]:.3f} s) in the bake")
+    return best
+
+
+_PER_SAMPLE = ("time_s", "qpos", "qvel", "qacc", "torque_nm", "total_energy_j", "kinetic_energy_j",
+               "holding_hand", "reference_hand", "holding_holder", "reference_holder",
+               "target_holder", "state", "actuator_work_j", "damping_work_j", "impact_loss_j")
+
+
+def _cut(traj: Trajectory, keep: np.ndarray) -> Dict[str, object]:
+    out = {}
+    for name in _PER_SAMPLE:
+        v = getattr(traj, name)
+        out[name] = [v[i] for i in np.flatnonzero(keep)] if isinstance(v, list) else np.asarray(v)[keep]
+    return out
+
+
+def splice(bake: Trajectory, resim: Trajectory, t_from: float = -math.inf) -> Trajectory:
+    """The bake's samples from ``t_from`` up to (not including) the re-simulation's first
+    sample, then the re-simulation's; events likewise."""
+    t_r = float(resim.time_s[0])
+    a = _cut(bake, (bake.time_s >= t_from - 1e-9) & (bake.time_s < t_r - 1e-9))
+    b = _cut(resim, np.ones(len(resim.time_s), dtype=bool))
+    merged = {k: (a[k] + b[k]) if isinstance(a[k], list) else np.concatenate([a[k], b[k]])
+              for k in _PER_SAMPLE}
+    events = [e for e in bake.events if t_from - 1e-9 <= e.time_s < _resume_time(resim, t_r)] + \
+        list(resim.events)
+    return Trajectory(params=bake.params, holders=bake.holders, timestep_s=bake.timestep_s,
+                      events=events, **merged)
+
+
+def _resume_time(resim: Trajectory, t_first: float) -> float:
+    return float(getattr(resim, "resume_time_s", t_first))
+
+
+def merge(bake: KeyedRun, resim: KeyedRun) -> KeyedRun:
+    """One run for the curves after a re-simulation: the bake up to the resume key, the
+    re-simulation after (snapshots, steps, trajectory), the re-simulation's curves; what a later
+    edit of these curves re-simulates from."""
+    t_r = float(resim.info["resume_time_s"])
+    snaps = [s for s in bake.snapshots if s[0][7] <= t_r + 1e-9] + \
+        [s for s in resim.snapshots if s[0][7] > t_r + 1e-9]
+    before = bake.step_times_s < t_r - 1e-9
+    return KeyedRun(curves=resim.curves, trajectory=splice(bake.trajectory, resim.trajectory),
+                    snapshots=snaps,
+                    step_times_s=np.concatenate([bake.step_times_s[before], resim.step_times_s]),
+                    step_torques_nm=np.concatenate([bake.step_torques_nm[before], resim.step_torques_nm]),
+                    step_labels=[l for l, b in zip(bake.step_labels, before) if b] + list(resim.step_labels),
+                    controller=resim.controller, failure=resim.failure, info=dict(resim.info))

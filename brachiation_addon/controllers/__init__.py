@@ -5,7 +5,7 @@ building a :class:`.base.Controller` and add its ``register`` line below; the si
 the settings PropertyGroup, the spec's and the command line's ``--controller`` names, the bake,
 the Results panel and the report all read the registry.
 """
-from . import free, high, low, mid
+from . import free, handback, high, low, mid
 from .base import (COMBINATIONS, Controller, bind, choices, controllers, enum_items, get, names,
                    register, settings_sections, stages, unbind, unregister)
 
@@ -13,6 +13,7 @@ register(free.CONTROLLER)
 register(low.CONTROLLER)
 register(mid.CONTROLLER)
 register(high.CONTROLLER)
+register(handback.CONTROLLER)
 
 __all__ = ["COMBINATIONS", "Controller", "bind", "choices", "controllers", "enum_items", "get",
            "names", "register", "settings_sections", "stages", "unbind", "unregister"]

@@ -85,6 +85,8 @@ _REGISTRY: Dict[str, Controller] = {}
 COMBINATIONS: Dict[str, Tuple[str, ...]] = {
     "mid-low": ("mid", "low"),
     "high-low": ("high", "low"),
+    # issue 9: the edited stretch open loop, then the mid-level controller takes back over
+    "mid-handback": ("mid", "handback"),
 }
 
 _owner: Optional[type] = None  # the PropertyGroup holding the settings pointers, while bound
