@@ -19,6 +19,7 @@ Run: ``.venv/bin/python bench/bench_refine.py [edits_per_size]`` (default 2 per 
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import sys
 import time
@@ -125,7 +126,8 @@ def _one_row(args):
 
 
 def _all_held_prefix(bake_traj, resim_traj, t_r, n_holders):
-    got = {e.holder for e in bake_traj.events if e.type == "grasp" and e.time_s < t_r - 1e-9}
+    # (a catch at the resume time itself happened before the resume)
+    got = {e.holder for e in bake_traj.events if e.type == "grasp" and e.time_s <= t_r + 1e-9}
     got |= {e.holder for e in resim_traj.events if e.type == "grasp"}
     return all(h in got for h in range(1, n_holders))
 
@@ -133,7 +135,8 @@ def _all_held_prefix(bake_traj, resim_traj, t_r, n_holders):
 def main(per_size: int = 1):
     t0 = time.perf_counter()
     jobs = [(s, a, per_size, 1000 + i) for i, (s, a) in enumerate(ROWS)]
-    with Pool(2) as pool:
+    workers = int(os.environ.get("BENCH_REFINE_WORKERS", "2"))
+    with Pool(workers) as pool:
         rows = pool.map(_one_row, jobs)
     print(f"{'row':>14} {'bake s':>7} {'motion s':>8} {'keys/s':>6} {'bake holders':>14} "
           f"{'unedited replay':>16}")
@@ -161,7 +164,7 @@ def main(per_size: int = 1):
               f"{100 * np.mean([e['handback_all'] for e in edits]):.0f}%, open loop in "
               f"{100 * np.mean([e['openloop_all'] for e in edits]):.0f}% ({len(edits)} edits); "
               f"re-simulation median {np.median([e['resim_s'] for e in edits]):.2f} s")
-    print(f"({time.perf_counter() - t0:.0f} s wall, 2 processes)")
+    print(f"({time.perf_counter() - t0:.0f} s wall, {workers} processes)")
 
 
 if __name__ == "__main__":

@@ -145,8 +145,18 @@ class HandbackRun:
             traj = _from(base.trajectory, t_begin)
             self._finish(base, base, traj, problem, None)
             return traj
-        res = resimulate(base, edited, problem.params, problem.holders, problem.settings,
-                         max_duration_s=clip_s, sample_dt_s=sample_dt_s, settle_s=settle)
+        from .midlevel_bake import FCurveEvaluator
+        from .torque import sample_torque
+        ev = FCurveEvaluator(fs, fps)
+        try:
+            # the edited stretch: the rig's own curves as the low level reads them; the re-baked
+            # keys after the hand-back as they will be written
+            res = resimulate(base, edited, problem.params, problem.holders, problem.settings,
+                             max_duration_s=clip_s, sample_dt_s=sample_dt_s, settle_s=settle,
+                             evaluator=ev,
+                             fixed_torques=lambda t: sample_torque(self.rig, t, fs, fps).torques_nm)
+        finally:
+            ev.close()
         t_r = float(res.info["resume_time_s"])
         if t_begin > t_r + 1e-9:
             raise BrachiationError(
@@ -189,7 +199,8 @@ def edit_report(base: KeyedRun, res: KeyedRun, problem) -> Dict[str, object]:
     fs, fps = problem.frame_start, problem.fps
     t_r = float(res.info["resume_time_s"])
     before = {e.holder: e for e in base.trajectory.grasp_events()}
-    after = {e.holder: e for e in base.trajectory.grasp_events() if e.time_s < t_r - 1e-9}
+    # (a catch at the resume time itself happened before the resume)
+    after = {e.holder: e for e in base.trajectory.grasp_events() if e.time_s <= t_r + 1e-9}
     after.update({e.holder: e for e in res.trajectory.grasp_events()})
     holders = []
     for h in range(problem.holders.start_holder + 1, problem.holders.count):

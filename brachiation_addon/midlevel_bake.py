@@ -37,8 +37,9 @@ from ..physics.curve_fit import BezierKeys, fit_bezier
 from ..physics.handback import run_keyed
 from ..physics.midlevel import MidLevelController, MidLevelParams, UnreachableHolder
 from ..physics.traverse import run_traverse, traverse_stats
+from . import compat
 from .errors import BrachiationError
-from .fcurve_io import read_keys
+from .fcurve_io import read_keys, sample_fcurve, write_bezier_keys
 from .torque import torque_fcurve
 
 #: A step-to-step torque change larger than this (N m) and than ``JUMP_RATIO`` times the
@@ -119,6 +120,33 @@ def fit_torque_keys(times_s, torques_nm, tolerance_nm: float) -> Dict[str, Bezie
     return {hand: fit_torque_curve(times_s, u[:, j], tolerance_nm) for j, hand in enumerate("LR")}
 
 
+class FCurveEvaluator:
+    """Evaluates torque keys (seconds) exactly as the rig's torque F-curves will hold and the
+    low level will read them: the keys go through the bake's own conversion to frames
+    (:func:`curve_in_frames`, float32 on writing) into a scratch F-curve, which Blender
+    evaluates at ``frame_start + t * fps`` (as ``torque.sample_torque`` does).  The physics of a
+    key-synchronous bake then applies what a low-level replay of the written keys applies, to
+    the last bit.  ``close()`` removes the scratch data."""
+
+    def __init__(self, frame_start: int, fps: float):
+        import bpy
+        self.frame_start, self.fps = frame_start, fps
+        self.obj = bpy.data.objects.new("brachiation_scratch_curve", None)
+        compat.ensure_action(self.obj, "brachiation_scratch_curve")
+        self.fc = compat.ensure_fcurve(self.obj, '["scratch"]', 0, "")
+
+    def __call__(self, keys: BezierKeys, times_s) -> np.ndarray:
+        write_bezier_keys(self.fc, *curve_in_frames(keys, self.frame_start, self.fps))
+        return sample_fcurve(self.fc, self.frame_start + np.asarray(times_s, dtype=float) * self.fps)
+
+    def close(self) -> None:
+        import bpy
+        action = compat.action_of(self.obj)
+        bpy.data.objects.remove(self.obj)
+        if action is not None and action.users == 0:
+            bpy.data.actions.remove(action)
+
+
 class MidLevelRun:
     """One mid-level traverse for a bake (see the module docstring).
 
@@ -186,8 +214,13 @@ class MidLevelRun:
         return traj
 
     def _run_keyed(self, problem, duration_s: float, sample_dt_s: float):
-        run = run_keyed(problem.params, problem.holders, problem.start, self.mid, problem.settings,
-                        max_duration_s=duration_s, sample_dt_s=sample_dt_s, settle_s=self.settle_s)
+        ev = FCurveEvaluator(problem.frame_start, problem.fps)
+        try:
+            run = run_keyed(problem.params, problem.holders, problem.start, self.mid,
+                            problem.settings, max_duration_s=duration_s, sample_dt_s=sample_dt_s,
+                            settle_s=self.settle_s, evaluator=ev)
+        finally:
+            ev.close()
         if run.failure is not None:
             err = run.failure
             frame = problem.frame_start + err.time_s * problem.fps

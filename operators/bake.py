@@ -207,8 +207,10 @@ def modal_step(op, context, event) -> Set[str]:
     return report_bake(op, rig, result)
 
 
-def _resimulate(op, context, frame_of, go_to_frame: bool = False) -> Set[str]:
-    """The low-level re-simulation from ``frame_of(scene, rig)`` (None: nothing to do)."""
+def _resimulate(op, context, frame_of, go_to_frame: bool = False,
+                controller: str = "low") -> Set[str]:
+    """The low-level re-simulation (or ``controller``'s, the hand-back) from
+    ``frame_of(scene, rig)`` (None: nothing to do)."""
     scene = context.scene
     try:
         rig = find_rig(scene, prefer=context.active_object)
@@ -217,7 +219,9 @@ def _resimulate(op, context, frame_of, go_to_frame: bool = False) -> Set[str]:
             op.report({'INFO'}, "The torque keys are as the last Mid/High-level bake wrote "
                       "them: nothing to re-simulate")
             return {'CANCELLED'}
-        result = simulate_and_bake(scene, rig, controller="low", resume_frame=frame)
+        if callable(controller):
+            controller = controller(rig)
+        result = simulate_and_bake(scene, rig, controller=controller, resume_frame=frame)
     except BrachiationError as err:
         op.report({'ERROR'}, str(err))
         return {'CANCELLED'}
@@ -251,9 +255,18 @@ class BRACHIATION_OT_resimulate_from_edit(Operator):
     bl_idname = "brachiation.resimulate_from_edit"
     bl_label = "Re-simulate from First Edit"
     bl_description = ("After editing the torque keys a Mid- or High-level bake wrote: re-simulate "
-                      "(low level) from the key before the first edited one; everything before "
-                      "stays the controller's motion. Undo-able")
+                      "from the key before the first edited one (everything before stays the "
+                      "controller's motion), the edited curves through the edited stretch, then "
+                      "(Hand Back, mid-level bakes) the controller takes back over and re-bakes "
+                      "the keys after it. Undo-able")
     bl_options = {'REGISTER', 'UNDO'}
+
+    hand_back: bpy.props.BoolProperty(
+        name="Hand Back to the Controller", default=True,
+        description="After the key following the last edited key, the mid-level controller "
+                    "takes over again from the re-simulated state (the rest of the row is still "
+                    "crossed) and re-bakes the keys after it; off: the edited curves open loop "
+                    "to the end (the low level)")
 
     @classmethod
     def poll(cls, context: Context) -> bool:
@@ -264,7 +277,11 @@ class BRACHIATION_OT_resimulate_from_edit(Operator):
         return not _poll_busy(cls, rig)
 
     def execute(self, context: Context) -> Set[str]:
-        return _resimulate(self, context, first_edited_frame, go_to_frame=True)
+        from ..brachiation_addon.handback_bake import token_of
+        hand_back = self.hand_back
+        return _resimulate(self, context, first_edited_frame, go_to_frame=True,
+                           controller=lambda rig: "handback" if hand_back and token_of(rig)
+                           else "low")
 
 
 class BRACHIATION_OT_restore_bake(Operator):

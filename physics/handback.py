@@ -45,7 +45,7 @@ from .trajectory import Trajectory
 #: Keys are at least this far apart (so at most 1/MIN_GAP_S + 1 keys per shoulder per second)...
 MIN_GAP_S = 0.26
 #: ... and at most this far apart.
-MAX_GAP_S = 0.5
+MAX_GAP_S = 0.3
 
 
 def state_label(ctrl) -> str:
@@ -93,8 +93,13 @@ class _KeyedSource:
 
     def __init__(self, ctrl: MidLevelController, psim: Simulator, t0: float, dt: float,
                  min_gap_s: float, max_gap_s: float, fixed=None, t_handback: Optional[float] = None,
-                 keys=None):
+                 keys=None, evaluator=None, fixed_k0: int = 0):
         self.ctrl = ctrl
+        #: evaluator(BezierKeys, times_s) -> values: how the torque curves are evaluated (default
+        #: BezierKeys.evaluate; the Blender side passes Blender's own F-curve evaluation, so that
+        #: the physics applies to the last bit what the low level will read from the keys)
+        self.evaluator = evaluator or (lambda keys, t: keys.evaluate(t))
+        self.fixed_k0 = int(fixed_k0)
         self.psim = psim
         self.t0 = float(t0)
         self.dt = float(dt)
@@ -151,7 +156,7 @@ class _KeyedSource:
         if self.plan is not None and k >= self.plan[0] and k - self.plan[0] < len(self.plan[1]):
             u = self.plan[1][k - self.plan[0]]
         else:  # the fixed (animator's) stretch
-            u = self.fixed[k]
+            u = self.fixed[k - self.fixed_k0]
         self.step_t.append(t_s)
         self.step_u.append((min(max(u[0], -self.lim), self.lim), min(max(u[1], -self.lim), self.lim)))
         self._u_prev = np.array(self.step_u[-1])
@@ -226,9 +231,10 @@ class _KeyedSource:
         self.rh.append(np.stack([np.full(2, t1), p3], axis=1))
         # what the physics applies over the segment: Blender's evaluation of these two keys
         times = self.t0 + np.arange(k0, k0 + n + 1) * self.dt
-        vals = np.stack([evaluate_bezier(self.kt[-2:], [self.kv[-2][j], self.kv[-1][j]],
-                                         [self.lh[-2][j], self.lh[-1][j]],
-                                         [self.rh[-2][j], self.rh[-1][j]], times)
+        kt2 = np.asarray(self.kt[-2:], dtype=float)
+        vals = np.stack([self.evaluator(BezierKeys(kt2, np.array([self.kv[-2][j], self.kv[-1][j]]),
+                                                   np.array([self.lh[-2][j], self.lh[-1][j]]),
+                                                   np.array([self.rh[-2][j], self.rh[-1][j]])), times)
                          for j in range(2)], axis=1)
         self.plan = (k0, vals)
         self.next_step = k0 + n
@@ -331,7 +337,7 @@ def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[Star
               max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
               settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
               controller: Optional[MidLevelController] = None, shoot_iters: int = 3,
-              shoot_tol: float = 0.003) -> KeyedRun:
+              shoot_tol: float = 0.003, evaluator=None) -> KeyedRun:
     """The key-synchronous mid-level bake (see the module docstring).  ``controller``: a
     MidLevelController to use (e.g. one that records); ends like ``run_traverse`` (the last
     holder plus ``settle_s``, a failure, or ``max_duration_s``)."""
@@ -339,7 +345,8 @@ def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[Star
     sim = Simulator(params, holders, settings, start)
     psim = Simulator(params, holders, settings, start)
     ctrl = controller or MidLevelController(params, holders, mid, settings)
-    src = _KeyedSource(ctrl, psim, 0.0, settings.timestep_s, min_gap_s, max_gap_s)
+    src = _KeyedSource(ctrl, psim, 0.0, settings.timestep_s, min_gap_s, max_gap_s,
+                       evaluator=evaluator)
     src.shoot_iters, src.shoot_tol = shoot_iters, shoot_tol
     traj = sim.run(src, max_duration_s, sample_dt_s=sample_dt_s, stop=_stop(ctrl, settle_s))
     return _finish(src, traj)
@@ -364,7 +371,7 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
                holders: HolderLayout, settings: Optional[SimSettings] = None,
                max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
                settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
-               handback: bool = True) -> KeyedRun:
+               handback: bool = True, evaluator=None, fixed_torques=None) -> KeyedRun:
     """Re-simulate ``bake`` with the animator's ``edited`` curves (L, R; the bake's key times):
     from the snapshot at the key before the first edited key, the edited curves open loop up to
     the key after the last edited one, then the controller (with ``handback``; without: the
@@ -388,10 +395,14 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     h = min(last + 1, len(edited[0]) - 1)
     t_end = bake.trajectory.time_s[-1] + 0.0
     duration = max(max_duration_s - t_r, dt)
-    # the animator's curves at the step times of the run
-    k_all = np.arange(int(round(duration / dt)) + 2)
-    times = t_r + k_all * dt
-    fixed = np.stack([c.evaluate(times) for c in edited], axis=1)
+    # the animator's curves at the step times of the run (on the bake's step grid, k dt)
+    k_r = int(round(t_r / dt))
+    times = (k_r + np.arange(int(round(duration / dt)) + 2)) * dt
+    if fixed_torques is not None:
+        fixed = np.asarray(fixed_torques(times), dtype=float).reshape(-1, 2)
+    else:
+        ev = evaluator or (lambda keys, t: keys.evaluate(t))
+        fixed = np.stack([ev(c, times) for c in edited], axis=1)
     kt = [float(x) for x in edited[0].times_s[:h + 1]]
     keys = (kt, [np.array([edited[0].values[i], edited[1].values[i]]) for i in range(h + 1)],
             [np.stack([edited[0].left_handles[i], edited[1].left_handles[i]]) for i in range(h + 1)],
@@ -400,8 +411,9 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     if handback and h == len(edited[0]) - 1 and last == h:
         t_h = math.inf  # the last key was edited: the animator's curve to the end
     psim = Simulator(params, holders, settings)
-    src = _KeyedSource(ctrl, psim, t_r, dt, min_gap_s, max_gap_s, fixed=fixed,
-                       t_handback=t_h if math.isfinite(t_h) else t_r + 10 * max_duration_s, keys=keys)
+    src = _KeyedSource(ctrl, psim, 0.0, dt, min_gap_s, max_gap_s, fixed=fixed,
+                       t_handback=t_h if math.isfinite(t_h) else t_r + 10 * max_duration_s, keys=keys,
+                       evaluator=evaluator, fixed_k0=k_r)
     src.work, src._q_prev, src._u_prev = snap[3].copy(), snap[4], snap[5]
     if not handback or not math.isfinite(t_h):
         src.next_step = 1 << 60
@@ -421,7 +433,7 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
         traj = sim.run(src, duration, stop=stop)
     traj.events = list(sim.events[n_before:])
     # cumulative work since the bake's start (the source keeps it across the runs)
-    steps = np.rint((traj.time_s - t_r) / dt).astype(int)
+    steps = np.rint((traj.time_s - t_r) / dt).astype(int)  # (the source's calls from t_r)
     w = np.asarray(src.step_work).reshape(-1, 2)
     steps = np.clip(steps, 0, len(w) - 1)
     traj.actuator_work_j = w[steps, 0].copy()
@@ -480,7 +492,8 @@ def splice(bake: Trajectory, resim: Trajectory, t_from: float = -math.inf) -> Tr
     b = _cut(resim, np.ones(len(resim.time_s), dtype=bool))
     merged = {k: (a[k] + b[k]) if isinstance(a[k], list) else np.concatenate([a[k], b[k]])
               for k in _PER_SAMPLE}
-    events = [e for e in bake.events if t_from - 1e-9 <= e.time_s < _resume_time(resim, t_r)] + \
+    # (an event at the resume time itself, a catch there, happened before the resume)
+    events = [e for e in bake.events if t_from - 1e-9 <= e.time_s <= _resume_time(resim, t_r) + 1e-9] + \
         list(resim.events)
     return Trajectory(params=bake.params, holders=bake.holders, timestep_s=bake.timestep_s,
                       events=events, **merged)
