@@ -235,8 +235,11 @@ class MidLevelRun:
         self.stats["timed_out"] = not self.stats["success"]
         t = run.step_times_s
         self.step_times_s, self.step_torques_nm = t, run.step_torques_nm
-        # max_error: the keys against what the physics applied (exact but for rounding)
-        self.curves = {h: replace(c, max_error=float(np.abs(c.evaluate(t) - self.step_torques_nm[:, j]).max()))
+        # max_error: the keys (clipped to the torque limit, as the physics clips any curve)
+        # against what the physics applied: exact but for rounding
+        lim = problem.params.torque_limit_nm
+        self.curves = {h: replace(c, max_error=float(np.abs(np.clip(c.evaluate(t), -lim, lim)
+                                                            - self.step_torques_nm[:, j]).max()))
                        for j, (h, c) in enumerate(zip("LR", run.curves))}
         idx = np.clip(np.searchsorted(t, traj.time_s + 1e-9, side="right") - 1, 0, t.size - 1)
         labels = run.step_labels

@@ -46,6 +46,8 @@ from .trajectory import Trajectory
 MIN_GAP_S = 0.26
 #: ... and at most this far apart.
 MAX_GAP_S = 0.3
+#: A catch may take its key after half MIN_GAP_S while the keys so far stay within this rate.
+KEY_BUDGET_PER_S = 3.9
 
 
 def state_label(ctrl) -> str:
@@ -137,6 +139,13 @@ class _KeyedSource:
     def on_event(self, event, sim) -> None:
         self.ctrl.on_event(event, sim)
 
+    def _room_for_key(self, k: int) -> bool:
+        """A key at step ``k`` keeps the keys so far within KEY_BUDGET_PER_S per second."""
+        if not self.kt:
+            return True
+        span = k * self.dt + self.t0 - self.kt[0]
+        return len(self.kt) + 1 <= KEY_BUDGET_PER_S * span
+
     def _k(self, t_s: float) -> int:
         return int(round((t_s - self.t0) / self.dt))
 
@@ -179,8 +188,9 @@ class _KeyedSource:
         for j in range(self.max_steps + 1):
             ps.time_s = self.t0 + (k0 + j) * self.dt
             if j > 0 and len(ps.events) > n_events and any(
-                    e.type == "grasp" for e in ps.events[n_events:]) and j >= self.min_steps // 2:
-                end = j  # a catch: the key at the catch
+                    e.type == "grasp" for e in ps.events[n_events:]) and (
+                    j >= self.min_steps or (j >= self.min_steps // 2 and self._room_for_key(k0 + j))):
+                end = j  # a catch: the key at the catch (early only while the key budget allows)
                 break
             u = pc(ps.time_s, ps)
             u = (min(max(float(u[0]), -lim), lim), min(max(float(u[1]), -lim), lim))

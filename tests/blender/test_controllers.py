@@ -41,7 +41,7 @@ def test_builtin_controllers_are_registry_entries(mods):
     ctl = mods.controllers
     assert ctl.names()[:4] == ("free", "low", "mid", "high")
     assert [(i[0], i[3]) for i in ctl.enum_items()][:4] == [("free", 0), ("low", 1), ("mid", 2), ("high", 3)]
-    assert ctl.choices()[-2:] == ["mid-low", "high-low"]
+    assert ctl.choices()[-3:] == ["mid-low", "high-low", "mid-handback"]
     assert ctl.stages("mid-low") == ("mid", "low") and ctl.stages("high") == ("high",)
     with pytest.raises(mods.errors.BrachiationError, match="unknown controller 'nope'; available: free"):
         ctl.get("nope")

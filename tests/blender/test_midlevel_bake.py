@@ -83,7 +83,10 @@ def test_mid_bake_writes_sparse_torque_keys_states_and_markers(mods, mid_scene):
         assert {k.handle_left_type for k in kp} == {'FREE'} == {k.handle_right_type for k in kp}
         assert {k.interpolation for k in kp} == {'BEZIER'}
         # Blender's evaluation of the written keys is within the tolerance at every step
-        ev = mods.fcurve_io.sample_fcurve(fc, 1 + mid.step_times_s * FPS)
+        # (clipped to the torque limit, as the physics clips any curve; the key-synchronous bake's
+        # keys are what it applied)
+        lim = result.problem.params.torque_limit_nm
+        ev = np.clip(mods.fcurve_io.sample_fcurve(fc, 1 + mid.step_times_s * FPS), -lim, lim)
         err = np.abs(ev - mid.step_torques_nm[:, "LR".index(hand)]).max()
         assert err <= tol + 2e-3, (hand, err)
         print(f"\n{hand}: {n} torque keys for {frames} frames ({steps} physics steps), "
@@ -393,7 +396,7 @@ def test_ml_resume_from_a_frame_keeps_the_start_and_follows_the_controller_on(mo
           f"its grasp of holder 2 at {grasps[1].time_s:.2f} s (resumed run: {g2.time_s:.2f} s)")
     assert err < 0.01
     # bad resumes name the problem
-    with pytest.raises(mods.errors.BrachiationError, match="with the free and low controllers"):
+    with pytest.raises(mods.errors.BrachiationError, match="with the free and low (and handback )?controllers"):
         mods.bake.simulate_and_bake(scene, rig, "mid", resume_frame=resume)
     with pytest.raises(mods.errors.BrachiationError, match="must lie inside the frame range"):
         mods.bake.simulate_and_bake(scene, rig, "low", resume_frame=10 ** 6)
@@ -481,7 +484,8 @@ def test_resimulate_from_the_first_edit(mods, mid_scene):
     assert mods.bake.first_edited_frame(scene, rig) == expect
     loc_before = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
     bpy.context.view_layer.objects.active = rig
-    assert bpy.ops.brachiation.resimulate_from_edit() == {'FINISHED'}
+    # (the low level's re-simulation; the hand-back has tests of its own, test_refine_handback)
+    assert bpy.ops.brachiation.resimulate_from_edit(hand_back=False) == {'FINISHED'}
     assert scene.frame_current == expect
     f, v = mods.fcurve_io.read_keys(mods.compat.find_fcurve(rig, "location", 0))
     keep = loc_before[0] < expect
@@ -495,7 +499,7 @@ def test_resimulate_from_the_first_edit(mods, mid_scene):
     for attr in ("co", "handle_left", "handle_right"):
         getattr(kp, attr)[1] -= 2.0
     assert mods.bake.first_edited_frame(scene, rig) is None
-    assert bpy.ops.brachiation.resimulate_from_edit() == {'CANCELLED'}
+    assert bpy.ops.brachiation.resimulate_from_edit(hand_back=False) == {'CANCELLED'}
     # a key added before the first one counts from the clip's start; without a mid bake: an error
     fc.keyframe_points.insert(float(fs), 0.0)
     assert mods.bake.first_edited_frame(scene, rig) == fs
