@@ -13,8 +13,9 @@ hold exactly and the motion before the edit is bit-identical; per row the keys p
 second, whether the unedited curves replay the bake open loop with every grasp, and the wall
 time of the bake and of the re-simulations (median).
 
-Run: ``.venv/bin/python bench/bench_refine.py [edits_per_size]`` (default 2 per row and size;
-2 worker processes).
+Run: ``.venv/bin/python bench/bench_refine.py [edits_per_size]`` (default 0: each row gets half
+the edit sizes, one edit each, so every size is tried on two rows; BENCH_REFINE_WORKERS worker
+processes, default 2).
 """
 from __future__ import annotations
 
@@ -77,6 +78,8 @@ def _one_row(args):
     bake = run_keyed(params, holders, start, max_duration_s=40.0, settle_s=0.5)
     bake_s = time.perf_counter() - t0
     tr = bake.trajectory
+    print(f"   {spacing:.1f} m {slope:+.0f} deg: baked {tr.time_s[-1]:.1f} s of motion in {bake_s:.0f} s, "
+          f"holders {[e.holder for e in tr.grasp_events()]}, {bake.keys_per_second():.2f} keys/s", flush=True)
     grasps = [e.time_s for e in tr.grasp_events()]
     out = {"row": f"{spacing:.1f} m {slope:+.0f} deg", "bake_s": bake_s,
            "duration_s": float(tr.time_s[-1]), "keys_per_s": bake.keys_per_second(),
@@ -93,8 +96,9 @@ def _one_row(args):
         out["error"] = "bake did not cross the row"
         return out
     rng = np.random.default_rng(seed)
-    for size in SIZES:
-        for _ in range(per_size):
+    sizes = SIZES if per_size > 0 else SIZES[seed % 2::2]  # (0: half the sizes per row)
+    for size in sizes:
+        for _ in range(max(per_size, 1)):
             edited, what = _edit(bake.curves, size, rng, grasps[0], grasps)
             t1 = time.perf_counter()
             hb = resimulate(bake, edited, params, holders, max_duration_s=tr.time_s[-1] + 20.0,
@@ -122,6 +126,10 @@ def _one_row(args):
                 "palm_change_m": float(dpalm), "keys_hold": bool(hold),
                 "resim_s": hb_s, "stepped_in": hb.handback_time_s is not None,
             })
+            e = out["edits"][-1]
+            print(f"   {out['row']}: {e['what']:>22}  hand-back {'keeps' if e['handback_all'] else 'LOSES'} the row, "
+                  f"open loop {'keeps' if e['openloop_all'] else 'loses'}; palm change "
+                  f"{100 * e['palm_change_m']:.1f} cm; keys hold {e['keys_hold']}; {hb_s:.1f} s", flush=True)
     return out
 
 
@@ -132,7 +140,7 @@ def _all_held_prefix(bake_traj, resim_traj, t_r, n_holders):
     return all(h in got for h in range(1, n_holders))
 
 
-def main(per_size: int = 1):
+def main(per_size: int = 0):
     t0 = time.perf_counter()
     jobs = [(s, a, per_size, 1000 + i) for i, (s, a) in enumerate(ROWS)]
     workers = int(os.environ.get("BENCH_REFINE_WORKERS", "2"))
@@ -168,4 +176,4 @@ def main(per_size: int = 1):
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 0)

@@ -364,6 +364,16 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
             f"palms within {100 * r['max_palm_error_first_swing_m']:.3f} cm of the mid-level "
             f"motion up to its first grasp ({r['first_swing_end_s']:.2f} s), within 1 cm until "
             f"{r['within_limit_until_s']:.2f} s; grasps {r['replay_grasps'] or 'none'}")
+    hb = report.get("refine", {}).get("handback")
+    if hb and hb.get("edited"):  # issue 9: what the edit did, where the controller took over
+        lost = [h["holder"] for h in hb["holders"] if not h["grasped_after"]]
+        shifts = ", ".join(f"{h['holder']}: {h['grasp_shift_s']:+.2f} s" for h in hb["holders"]
+                           if h["grasp_shift_s"] is not None)
+        log(f"brachiation: hand-back: animator's curves from frame {hb['resume_frame']:.0f}"
+            + (f", the controller from frame {hb['handback_frame']:.0f} ({hb['keys_rebaked']} keys "
+               f"re-baked)" if hb["handback"] else ", to the end")
+            + f"; grasp shifts {shifts or 'none'}"
+            + (f"; holders {lost} NOT grasped" if lost else "; every holder grasped"))
     tm = report["timings_s"]
     log(f"brachiation: wrote {out_path}, {report_path}" + (f", {render_path}" if render_path else "")
         + f" in {tm['total']:.1f} s (physics {tm['physics']:.2f} s, bake {tm['bake']:.2f} s, "

@@ -144,10 +144,14 @@ def evaluate_bezier(key_times, key_values, left_handles, right_handles, t) -> np
     hi = np.ones_like(tq)
     h = x3 - x0
     u = (tq - x0) / h
+    # each time converges on its own (a converged time stops moving), so that a value does not
+    # depend on which other times are evaluated with it: a curve evaluated segment by segment
+    # and all at once agrees to the last bit
+    active = np.ones(tq.shape, dtype=bool)
     for _ in range(60):
         xu = _bezier(x0, x1, x2, x3, u) - tq
-        lo = np.where(xu < 0, u, lo)
-        hi = np.where(xu >= 0, u, hi)
+        lo = np.where(active & (xu < 0), u, lo)
+        hi = np.where(active & (xu >= 0), u, hi)
         v = 1.0 - u
         dx = 3.0 * (v * v * (x1 - x0) + 2.0 * v * u * (x2 - x1) + u * u * (x3 - x2))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -155,8 +159,9 @@ def evaluate_bezier(key_times, key_values, left_handles, right_handles, t) -> np
         bad = ~np.isfinite(un) | (un <= lo) | (un >= hi)
         un = np.where(bad, 0.5 * (lo + hi), un)
         done = np.abs(un - u) < 1e-14
-        u = un
-        if np.all(done):
+        u = np.where(active, un, u)
+        active &= ~done
+        if not active.any():
             break
     out[inside] = _bezier(y0, y1, y2, y3, u)
     return out.reshape(t.shape)

@@ -233,7 +233,7 @@ class _KeyedSource:
         if self.shoot:
             sol = self._shoot(sim, k0, n, v0, sol, qs)
         p1, p2, p3 = _f32(sol[0]), _f32(sol[1]), _f32(sol[2])
-        t1 = float(t_k + h)
+        t1 = float(self.t0 + (k0 + n) * self.dt)  # (the step time itself, to the last bit)
         t_a, t_b = _f32([t_k + h / 3.0, t1 - h / 3.0])
         self.rh[-1] = np.stack([np.full(2, t_a), p1], axis=1)
         self.kt.append(t1); self.kv.append(p3)

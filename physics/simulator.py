@@ -409,15 +409,26 @@ class Simulator:
                 if n < chunk:
                     out = np.empty((1, n, nstate)); sens = np.empty((1, n, 0))
                     control = np.ascontiguousarray(control[:, :n])
+                # the solver's warm start carried into the chunk (FULLPHYSICS leaves it out): the
+                # chunks then step bit for bit like the per-step loop (without, they part from it
+                # in the last bits at the first chunk boundary, and a swing amplifies that)
+                warm = d.qacc_warmstart.copy()
                 roller.rollout([m], [d], x0, control, control_spec=control_spec, skip_checks=True,
-                               nstep=n, initial_warmstart=None, state=out, sensordata=sens,
-                               chunk_size=None)
+                               nstep=n, initial_warmstart=warm[None],
+                               state=out, sensordata=sens, chunk_size=None)
                 states = out[0, :n]
                 qpos_c = states[:, qadr:qadr + m.nq]
                 qvel_c = states[:, vadr:vadr + m.nv]
                 bad = ~(np.isfinite(qpos_c).all(axis=1) & np.isfinite(qvel_c).all(axis=1)
                         & (np.abs(qvel_c[:, 2:]).max(axis=1) <= self.settings.max_speed_rad_s))
                 n_acc, hit = self._scan_chunk(qpos_c, qvel_c, k, t0)
+                if n_acc < n:  # (a grasp cut the chunk: the warm start as of its step)
+                    mujoco.mj_setState(m, d, x0[0], state_spec)
+                    d.qacc_warmstart[:] = warm
+                    roller.rollout([m], [d], x0, control[:, :n_acc], control_spec=control_spec,
+                                   skip_checks=True, nstep=n_acc, initial_warmstart=warm[None],
+                                   state=np.empty((1, n_acc, nstate)),
+                                   sensordata=np.empty((1, n_acc, 0)), chunk_size=None)
                 if bad[:n_acc].any():
                     j = int(np.argmax(bad))
                     self.time_s = t0 + (k + j + 1) * dt

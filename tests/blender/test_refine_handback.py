@@ -143,3 +143,29 @@ def test_an_edit_no_handback_can_save_is_reported_and_the_bake_recoverable(mods,
     now = _motion(mods, rig)
     for key, (f, v) in bake_motion.items():
         assert np.array_equal(now[key][1], v), key
+
+
+def test_cli_mid_handback_refine_from_the_first_edit(mods, tmp_path, write_json, run_cli):
+    """``--controller mid-handback --refine R --from-frame auto``: the report says what the edit
+    did and where the controller took over."""
+    spec = write_json("spec.json", {
+        "primate": {"trunk_mass_kg": 4.4, "arm_mass_kg": 0.8, "trunk_length_m": 0.45,
+                    "arm_length_m": 0.6},
+        "holders": [list(p) for p in ROW], "holder_radius_m": 0.02,
+        "start": {"holding_hand": "L", "holding_arm_angle_deg": -50.0,
+                  "joint_angles_deg": [180.0, 120.0]},
+        "controller": {"type": "mid", "settle_s": 0.3}, "fps": FPS, "frame_start": 1,
+        "frame_end": 1 + 10 * FPS})
+    refine = write_json("refine.json", {"edits": [{"hand": "R", "key": 5, "add_nm": 1.0}]})
+    report = tmp_path / "hb.json"
+    rc, stdout, err = run_cli("bake", "--spec", spec, "--controller", "mid-handback", "--refine",
+                              refine, "--from-frame", "auto", "--out", tmp_path / "hb.blend",
+                              "--report", report)
+    assert rc == 0, err
+    r = json.loads(report.read_text())
+    hb = r["refine"]["handback"]
+    assert hb["edited"] and hb["first_edited_key"] == 5 and hb["handback_key"] == 6
+    assert hb["all_holders_grasped"] and "hand-back:" in err + stdout
+    keys = r["torque_keys"]["R"]
+    assert keys[5][1] == pytest.approx(r["refine"]["edits"][0]["after_nm"], abs=1e-5)
+    assert r["summary"]["resumed_from_frame"] == int(np.floor(1 + keys[4][0] * FPS))

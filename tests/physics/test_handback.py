@@ -34,8 +34,9 @@ def test_keys_are_sparse_and_shared(bake):
 
 def test_curves_hold_what_the_physics_applied(bake):
     for j, c in enumerate(bake.curves):
-        u = c.evaluate(bake.step_times_s)
-        assert np.abs(u - bake.step_torques_nm[:, j]).max() < 1e-9
+        lim = PARAMS.torque_limit_nm  # (the physics clips any curve to the torque limit)
+        u = np.clip(c.evaluate(bake.step_times_s), -lim, lim)
+        assert np.array_equal(u, bake.step_torques_nm[:, j])
         # float32 like Blender's keys
         assert np.array_equal(c.values, c.values.astype(np.float32).astype(float))
 
@@ -44,9 +45,9 @@ def test_open_loop_replay_reproduces_the_bake(bake):
     tr = bake.trajectory
     rp = _replay(bake.curves, float(tr.time_s[-1]))
     n = min(len(rp.time_s), len(tr.time_s))
-    # (the bake steps one by one, the replay through mujoco.rollout: solver warm starts differ
-    # in the last bits)
-    assert np.abs(rp.palm_pos_m[:n] - tr.palm_pos_m[:n]).max() < 1e-4
+    # bit for bit (the bake steps one by one, the replay goes through mujoco.rollout in chunks,
+    # the solver's warm start carried across them; the curves evaluate per time)
+    assert np.array_equal(rp.qpos[:n], tr.qpos[:n]) and np.array_equal(rp.qvel[:n], tr.qvel[:n])
     assert [e.holder for e in rp.grasp_events()] == [e.holder for e in tr.grasp_events()]
 
 
@@ -96,8 +97,9 @@ def test_handback_keeps_the_edited_keys_and_bakes_the_rest(bake):
         assert np.array_equal(e.left_handles[:h + 1], c.left_handles[:h + 1])
         assert np.array_equal(e.right_handles[:h], c.right_handles[:h])
     # what the physics applied is what the curves say, across the stretch and after
+    lim = PARAMS.torque_limit_nm
     for j, c in enumerate(hb.curves):
-        u = c.evaluate(hb.step_times_s)
+        u = np.clip(c.evaluate(hb.step_times_s), -lim, lim)
         assert np.abs(u - hb.step_torques_nm[:, j]).max() < 1e-9
     assert hb.step_times_s[0] == pytest.approx(bake.curves[0].times_s[k - 1], abs=1e-12)
 
