@@ -144,7 +144,7 @@ class _KeyedSource:
         if not self.kt:
             return True
         span = k * self.dt + self.t0 - self.kt[0]
-        return len(self.kt) + 1 <= KEY_BUDGET_PER_S * span
+        return len(self.kt) <= KEY_BUDGET_PER_S * span  # (the first key is free)
 
     def _k(self, t_s: float) -> int:
         return int(round((t_s - self.t0) / self.dt))
@@ -213,7 +213,8 @@ class _KeyedSource:
         t_k = self.t0 + k0 * self.dt
         self.snapshots.append((sim.save_state(), copy.deepcopy(self.ctrl), len(self.kt),
                                self.work.copy(), None if self._q_prev is None else self._q_prev.copy(),
-                               None if self._u_prev is None else self._u_prev.copy()))
+                               None if self._u_prev is None else self._u_prev.copy(),
+                               sim.data.qacc_warmstart.copy()))
         n, us, qs = self._preview(k0, sim)
         h = n * self.dt
         if not self.kt or self.kt[-1] < t_k - 0.5 * self.dt:
@@ -400,6 +401,7 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     dt = settings.timestep_s
     sim = Simulator(params, holders, settings)
     sim.restore_state(state)
+    sim.data.qacc_warmstart[:] = snap[6]  # (the solver's warm start too: bit for bit)
     t_r = float(sim.time_s)
     ctrl = copy.deepcopy(ctrl_mem)
     h = min(last + 1, len(edited[0]) - 1)

@@ -74,11 +74,12 @@ def test_open_loop_resimulation_matches_a_replay_from_the_start(bake):
     ht = ol.trajectory
     i0 = int(np.argmin(np.abs(full.time_s - ht.time_s[0])))
     assert abs(full.time_s[i0] - ht.time_s[0]) < 1e-9
-    # over a quarter second (the replay from the start goes through mujoco.rollout, the resumed
-    # run step by step: their last bits differ, and an edited swing amplifies that, measured
-    # 1e-10 m growing to millimetres within a second when the edit drives an arm into its stop)
-    n = 6
-    assert np.abs(full.palm_pos_m[i0:i0 + n] - ht.palm_pos_m[:n]).max() < 1e-6
+    # bit for bit where both sampled the same step (a frame half way between two steps may be
+    # sampled on either side of the tie)
+    n = min(len(ht.time_s), len(full.time_s) - i0)
+    same = np.abs(full.time_s[i0:i0 + n] - ht.time_s[:n]) < 1e-9
+    assert same.sum() > 0.8 * n
+    assert np.array_equal(full.qpos[i0:i0 + n][same], ht.qpos[:n][same])
     # the edit moved the palm (an open loop edit of 1 N m shows)
     j0 = int(np.argmin(np.abs(tr.time_s - ht.time_s[0])))
     m = min(len(ht.time_s), len(tr.time_s) - j0)
