@@ -184,9 +184,9 @@ def check_arguments(args: argparse.Namespace, paths: BakePaths) -> None:
                    {"--out": paths.out, "--report": paths.report, "--render": paths.render})
     if args.preview_samples is not None and not 2 <= args.preview_samples <= 64:
         raise UsageError(f"--preview-samples: expected 2..64, got {args.preview_samples}")
-    if args.refine is not None and args.controller not in ("mid-low", "high-low"):
-        raise UsageError("--refine: only with --controller mid-low or high-low")
-    if args.from_frame is not None and args.controller not in ("mid-low", "high-low"):
+    if args.refine is not None and args.controller not in controllers.COMBINATIONS:
+        raise UsageError(f"--refine: only with --controller {' or '.join(controllers.COMBINATIONS)}")
+    if args.from_frame is not None and args.controller not in controllers.COMBINATIONS:
         if paths.spec is not None:
             raise UsageError("--from-frame: re-simulates a baked .blend; give the .blend, not --spec "
                              "(or use --controller mid-low / high-low)")
@@ -295,6 +295,16 @@ def log_summary(report: Dict[str, object], controller: str, paths: BakePaths,
                 f"{e['hand']} -> holder {e['holder']}, palm {e['palm_speed_m_s']:.2f} m/s, "
                 f"E_K lost {e['kinetic_energy_lost_j']:.2f} J")
     _log_sections(report, log)
+    hb = report.get("refine", {}).get("handback")
+    if hb and hb.get("edited"):  # issue 9: what the edit did, where the controller took over
+        lost = [h["holder"] for h in hb["holders"] if not h["grasped_after"]]
+        shifts = ", ".join(f"{h['holder']}: {h['grasp_shift_s']:+.2f} s" for h in hb["holders"]
+                           if h["grasp_shift_s"] is not None)
+        log(f"brachiation: hand-back: animator's curves from frame {hb['resume_frame']:.0f}"
+            + (f", the controller from frame {hb['handback_frame']:.0f} ({hb['keys_rebaked']} keys "
+               f"re-baked)" if hb["handback"] else ", to the end")
+            + f"; grasp shifts {shifts or 'none'}"
+            + (f"; holders {lost} NOT grasped" if lost else "; every holder grasped"))
     tm = report["timings_s"]
     log(f"brachiation: wrote {paths.out}, {paths.report}"
         + (f", {paths.render}" if paths.render else "")
@@ -362,6 +372,8 @@ def _bake_combination(scene, rig, name, edits, extra, progress=None, resume_fram
     first, second = simulate_and_bake_combination(scene, rig, name, between, progress=progress,
                                                   resume_frame=resume_frame)
     extra["refine"] = {"edits": applied}
+    if isinstance(getattr(second.source, "report", None), dict):  # the hand-back's (issue 9)
+        extra["refine"]["handback"] = second.source.report
     replay = "hl_replay" if first.high is not None else "ml_replay"
     extra[replay] = replay_deviation(first.trajectory, second.trajectory)
     extra["torque_keys"] = torque_keys_section(rig, second.problem.frame_start, second.problem.fps)

@@ -28,15 +28,18 @@ SFD-U / SFD-L by its ``substate`` (paper Fig. 2).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 
 from ..physics.curve_fit import BezierKeys, fit_bezier
+from ..physics.handback import run_keyed
 from ..physics.midlevel import MidLevelController, MidLevelParams, UnreachableHolder
-from ..physics.traverse import run_traverse
+from ..physics.traverse import run_traverse, traverse_stats
+from . import compat
 from .errors import BrachiationError
-from .fcurve_io import read_keys
+from .fcurve_io import read_keys, sample_fcurve, write_bezier_keys
 from .torque import torque_fcurve
 
 #: A step-to-step torque change larger than this (N m) and than ``JUMP_RATIO`` times the
@@ -117,6 +120,33 @@ def fit_torque_keys(times_s, torques_nm, tolerance_nm: float) -> Dict[str, Bezie
     return {hand: fit_torque_curve(times_s, u[:, j], tolerance_nm) for j, hand in enumerate("LR")}
 
 
+class FCurveEvaluator:
+    """Evaluates torque keys (seconds) exactly as the rig's torque F-curves will hold and the
+    low level will read them: the keys go through the bake's own conversion to frames
+    (:func:`curve_in_frames`, float32 on writing) into a scratch F-curve, which Blender
+    evaluates at ``frame_start + t * fps`` (as ``torque.sample_torque`` does).  The physics of a
+    key-synchronous bake then applies what a low-level replay of the written keys applies, to
+    the last bit.  ``close()`` removes the scratch data."""
+
+    def __init__(self, frame_start: int, fps: float):
+        import bpy
+        self.frame_start, self.fps = frame_start, fps
+        self.obj = bpy.data.objects.new("brachiation_scratch_curve", None)
+        compat.ensure_action(self.obj, "brachiation_scratch_curve")
+        self.fc = compat.ensure_fcurve(self.obj, '["scratch"]', 0, "")
+
+    def __call__(self, keys: BezierKeys, times_s) -> np.ndarray:
+        write_bezier_keys(self.fc, *curve_in_frames(keys, self.frame_start, self.fps))
+        return sample_fcurve(self.fc, self.frame_start + np.asarray(times_s, dtype=float) * self.fps)
+
+    def close(self) -> None:
+        import bpy
+        action = compat.action_of(self.obj)
+        bpy.data.objects.remove(self.obj)
+        if action is not None and action.users == 0:
+            bpy.data.actions.remove(action)
+
+
 class MidLevelRun:
     """One mid-level traverse for a bake (see the module docstring).
 
@@ -126,7 +156,8 @@ class MidLevelRun:
     ``transitions`` ([(time_s, label)], the first at t = 0) and ``stop_reason``.
     """
 
-    def __init__(self, mid: MidLevelParams, torque_tolerance_nm: float, settle_s: float):
+    def __init__(self, mid: MidLevelParams, torque_tolerance_nm: float, settle_s: float,
+                 sparse: bool = True):
         if not (torque_tolerance_nm > 0 and math.isfinite(torque_tolerance_nm)):
             raise BrachiationError(f"mid-level torque_tolerance_nm must be positive, got "
                                    f"{torque_tolerance_nm!r}")
@@ -141,6 +172,11 @@ class MidLevelRun:
         self.sample_labels: List[str] = []
         self.transitions: List[Tuple[float, str]] = []
         self.stop_reason = ""
+        #: sparse: the key-synchronous bake (physics.handback.run_keyed: the physics applies
+        #: the sparse keys, at most 4 per shoulder per second); else the controller's own torques,
+        #: fitted within ``torque_tolerance_nm`` afterwards (dense)
+        self.sparse = bool(sparse)
+        self.keyed = None
 
     def run_bake(self, problem, duration_s: float, sample_dt_s: float):
         """Run the traverse for ``problem`` (at most ``duration_s``), sampled every
@@ -149,6 +185,8 @@ class MidLevelRun:
             self.mid.check_against(problem.params)
         except ValueError as err:
             raise BrachiationError(f"mid-level settings: {err}") from None
+        if self.sparse:
+            return self._run_keyed(problem, duration_s, sample_dt_s)
         ctrl = RecordingController(problem.params, problem.holders, self.mid, problem.settings)
         try:
             traj, stats = run_traverse(problem.params, problem.holders, problem.start,
@@ -173,6 +211,43 @@ class MidLevelRun:
                             if i == 0 or labels[i] != labels[i - 1]]
         ended_early = traj.time_s[-1] < duration_s - 0.5 * sample_dt_s
         self.stop_reason = STOP_SETTLED if (ended_early and stats.get("success")) else STOP_RANGE_END
+        return traj
+
+    def _run_keyed(self, problem, duration_s: float, sample_dt_s: float):
+        ev = FCurveEvaluator(problem.frame_start, problem.fps)
+        try:
+            run = run_keyed(problem.params, problem.holders, problem.start, self.mid,
+                            problem.settings, max_duration_s=duration_s, sample_dt_s=sample_dt_s,
+                            settle_s=self.settle_s, evaluator=ev)
+        finally:
+            ev.close()
+        if run.failure is not None:
+            err = run.failure
+            frame = problem.frame_start + err.time_s * problem.fps
+            hint = ("raise swing_budget or the energy margin, or move the holder closer"
+                    if "swing budget" in err.reason else "move the holder closer")
+            raise BrachiationError(f"mid-level traverse stopped: {err} (frame {frame:.0f}); "
+                                   f"{hint} (nothing was baked)")
+        traj = run.trajectory
+        self.keyed = run
+        self.trajectory = traj
+        self.stats = traverse_stats(traj, run.controller)
+        self.stats["timed_out"] = not self.stats["success"]
+        t = run.step_times_s
+        self.step_times_s, self.step_torques_nm = t, run.step_torques_nm
+        # max_error: the keys (clipped to the torque limit, as the physics clips any curve)
+        # against what the physics applied: exact but for rounding
+        lim = problem.params.torque_limit_nm
+        self.curves = {h: replace(c, max_error=float(np.abs(np.clip(c.evaluate(t), -lim, lim)
+                                                            - self.step_torques_nm[:, j]).max()))
+                       for j, (h, c) in enumerate(zip("LR", run.curves))}
+        idx = np.clip(np.searchsorted(t, traj.time_s + 1e-9, side="right") - 1, 0, t.size - 1)
+        labels = run.step_labels
+        self.sample_labels = [labels[i] for i in idx]
+        self.transitions = [(float(t[i]), labels[i]) for i in range(len(labels))
+                            if i == 0 or labels[i] != labels[i - 1]]
+        ended_early = traj.time_s[-1] < duration_s - 0.5 * sample_dt_s
+        self.stop_reason = STOP_SETTLED if (ended_early and self.stats.get("success")) else STOP_RANGE_END
         return traj
 
     def torque_key_count(self) -> int:
