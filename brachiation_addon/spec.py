@@ -41,7 +41,7 @@ class SpecError(BrachiationError):
 # ``_parse_controller`` if it needs settings from the spec.
 #: The mid-level bake's own settings (not MidLevelParams): the torque keys' tolerance and the
 #: settle time after the last grasp.
-MID_BAKE_FIELDS = ("torque_tolerance_nm", "settle_s")
+MID_BAKE_FIELDS = ("torque_tolerance_nm", "settle_s", "sparse_keys")
 MID_FIELDS = tuple(MidLevelParams.__dataclass_fields__) + MID_BAKE_FIELDS
 #: The high-level bake's settings (highlevel_bake.BAKE_FIELDS) and the OptimiserConfig fields it
 #: exposes (highlevel_bake.CONFIG_FIELDS); torque keys give the "curves" warm start.
@@ -63,8 +63,14 @@ def _settings_fields(name: str) -> Tuple[dataclasses.Field, ...]:
     return tuple(f for dc in registry.get(name).settings for f in dataclasses.fields(dc))
 
 
+def _first_stage(name: str) -> str:
+    """The controller a name bakes first (``mid`` for ``mid-low`` and ``mid-handback``)."""
+    return registry.stages(name)[0] if name in registry.choices() else name
+
+
 def _controller_fields(name: str) -> Tuple[str, ...]:
-    return CONTROLLER_FIELDS.get(name, ()) + tuple(f.name for f in _settings_fields(name))
+    own = CONTROLLER_FIELDS.get(name, CONTROLLER_FIELDS.get(_first_stage(name), ()))
+    return own + tuple(f.name for f in _settings_fields(name))
 TORQUE_INTERPOLATIONS = ("BEZIER", "LINEAR", "CONSTANT")
 #: Torque keys are stored as float32 F-curve keys; anything this large is a typo.
 MAX_TORQUE_KEY_NM = 1e6
@@ -365,7 +371,7 @@ def _parse_controller(value: Any, override: Optional[str], controllers: Sequence
     known = ("type",) + _controller_fields(declared) + (
         _controller_fields(kind) if kind != declared else ())
     _object("spec.controller", value, known)
-    if kind in ("high", "high-low"):
+    if _first_stage(kind) == "high":
         if "torque_keys" not in value:
             return kind, None  # optional there: the "curves" warm start
     elif kind != "low":
@@ -393,6 +399,9 @@ def _parse_mid(value: Any, params: PrimateParams) -> Dict[str, Any]:
         if name not in value:
             continue
         path, item = f"spec.controller.{name}", value[name]
+        if name == "sparse_keys":
+            clean[name] = _like(path, item, False)
+            continue
         if name in MID_BAKE_FIELDS:
             clean[name] = _number(path, item, positive=(name == "torque_tolerance_nm"))
             if name == "settle_s" and clean[name] < 0:
@@ -503,8 +512,8 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     if too_large:
         raise SpecError(f"spec (frame_start, frame_end, fps, sim.timestep_s): {too_large}")
     kind, torque = _parse_controller(top.get("controller", {}), controller, tuple(controllers))
-    mid = _parse_mid(top.get("controller", {}), params) if kind in ("mid", "mid-low") else {}
-    high = _parse_high(top.get("controller", {})) if kind in ("high", "high-low") else {}
+    mid = _parse_mid(top.get("controller", {}), params) if _first_stage(kind) == "mid" else {}
+    high = _parse_high(top.get("controller", {})) if _first_stage(kind) == "high" else {}
     others = _parse_settings(kind, top.get("controller", {}))
     return Spec(primate=params, holders=holders, start=start, settings=settings,
                 controller=kind, torque=torque, fps=fps, frame_start=frame_start,
@@ -562,11 +571,11 @@ def build_scene(scene, spec: Spec):
         s.controller = spec.controller
     except TypeError:
         pass  # a controller the panel does not list yet; the bake is told it explicitly
-    if spec.controller in ("mid", "mid-low"):
+    if _first_stage(spec.controller) == "mid":
         s.controller = 'mid'
         for name, value in spec.mid.items():
             setattr(s.mid, name, value)
-    if spec.controller in ("high", "high-low"):
+    if _first_stage(spec.controller) == "high":
         s.controller = 'high'
         for name, value in spec.high.items():
             setattr(s.high, name, value.upper() if name == "warm_start" else value)

@@ -25,6 +25,11 @@ class MidBakeSettings:
     torque_tolerance_nm: float = 0.5
     #: the traverse stops this long after the last holder is grasped
     settle_s: float = 1.0
+    #: the key-synchronous bake (physics/handback.py): at most 4 keys per shoulder per second
+    #: that the physics itself applies, so that an edit can hand back to the controller.  Off by
+    #: default for now: it costs about 1.6x the dense bake, lets the free arm pass the joint-speed
+    #: cap on the demo row (0.46 s, peak 22 rad/s) and does not hold the continuous gait's flow.
+    sparse_keys: bool = False
 
 
 #: One-line descriptions (the physics/midlevel.py docstring has the full story).
@@ -74,6 +79,9 @@ DESCRIPTIONS = {
                            "every physics step (fewer keys with a larger tolerance)",
     "settle_s": "The traverse stops this long after the last holder is grasped (or at the end of "
                 "the frame range, whichever comes first)",
+    "sparse_keys": "Bake at most 4 torque keys per shoulder per second that the physics itself "
+                   "applies, so that Re-simulate from First Edit can hand back to the controller "
+                   "after your edit (slower; the dense fit otherwise)",
 }
 
 #: The MidLevelParams field names, in their dataclass order (the sidebar's order).
@@ -103,7 +111,7 @@ def make_source(scene, rig, problem, step_times_s) -> MidLevelRun:
     except ValueError as err:
         raise BrachiationError(f"rig '{rig.name}' mid-level settings: {err}") from None
     bake = read_dataclass(MidBakeSettings, m)
-    return MidLevelRun(mid, bake.torque_tolerance_nm, bake.settle_s)
+    return MidLevelRun(mid, bake.torque_tolerance_nm, bake.settle_s, sparse=bake.sparse_keys)
 
 
 def summary(run: MidLevelRun) -> Dict[str, object]:

@@ -214,7 +214,7 @@ def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene, draw_
     bpy.context.view_layer.objects.active = rig
     rig.brachiation.controller = 'mid'
     log = draw_panel("BRACHIATION_PT_controller")
-    assert set(mods.controllers.mid.MID_FIELDS) | {"torque_tolerance_nm", "settle_s"} == set(log)
+    assert set(mods.controllers.mid.MID_FIELDS) | {"torque_tolerance_nm", "settle_s", "sparse_keys"} == set(log)
     # after a mid-level bake the Results panel shows where it stopped, the keys and the state
     mods.bake.simulate_and_bake(scene, rig, "mid")
     log = draw_panel("BRACHIATION_PT_results")

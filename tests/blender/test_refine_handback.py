@@ -24,6 +24,7 @@ def baked(mods, empty_scene):
     rig.brachiation.start.shoulder_R_deg = 120.0
     rig.brachiation.controller = 'mid'
     rig.brachiation.mid.settle_s = 0.3
+    rig.brachiation.mid.sparse_keys = True  # the key-synchronous bake the hand-back needs
     result = mods.bake.simulate_and_bake(scene, rig, "mid")
     assert result.summary["holders_reached"] == [1, 2]
     return scene, rig, result
@@ -154,7 +155,7 @@ def test_cli_mid_handback_refine_from_the_first_edit(mods, tmp_path, write_json,
         "holders": [list(p) for p in ROW], "holder_radius_m": 0.02,
         "start": {"holding_hand": "L", "holding_arm_angle_deg": -50.0,
                   "joint_angles_deg": [180.0, 120.0]},
-        "controller": {"type": "mid", "settle_s": 0.3}, "fps": FPS, "frame_start": 1,
+        "controller": {"type": "mid", "settle_s": 0.3, "sparse_keys": True}, "fps": FPS, "frame_start": 1,
         "frame_end": 1 + 10 * FPS})
     refine = write_json("refine.json", {"edits": [{"hand": "R", "key": 5, "add_nm": 1.0}]})
     report = tmp_path / "hb.json"
