@@ -40,6 +40,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from .params import GRAVITY_M_S2, PrimateParams
+
 GAITS = ("continuous", "pumping")
 CONTINUOUS, PUMPING = GAITS
 
@@ -90,12 +92,51 @@ def flow_knots(distance_m: float, params) -> Optional[Tuple[float, ...]]:
     return tuple(math.radians(v) for v in table[-1][1])
 
 
+def _wrap(a: float) -> float:
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def _vector_angle(vx: float, vz: float) -> float:
+    return math.atan2(vx, -vz)
+
+
+def grasp_pose(params: PrimateParams, held_xz, target_xz):
+    """The reference grasp pose: shoulder at the lower intersection of the two arm circles,
+    trunk upright (or as near as the shoulder range allows), at rest.
+
+    Returns ``(theta_h_rad, phi_rad, potential_energy_j)`` with the potential energy relative to
+    the held holder, or ``None`` when the holders are more than two arm lengths apart.
+    """
+    la = params.arm_length_m
+    hx, hz = float(held_xz[0]), float(held_xz[1])
+    dx, dz = float(target_xz[0]) - hx, float(target_xz[1]) - hz
+    d = math.hypot(dx, dz)
+    if d > 2.0 * la or d == 0.0:
+        return None
+    mx, mz = dx / 2.0, dz / 2.0
+    depth = math.sqrt(max(la * la - d * d / 4.0, 0.0))
+    # unit normal to H->T, pick the one pointing down
+    nx, nz = -dz / d, dx / d
+    if nz > 0:
+        nx, nz = -nx, -nz
+    sx, sz = mx + depth * nx, mz + depth * nz
+    theta = _vector_angle(sx, sz)
+    lo, hi = params.shoulder_range_rad
+    q_h = min(max(theta + math.pi, lo), hi)
+    phi = _wrap(theta - q_h - math.pi)
+    a_free = _vector_angle(dx - sx, dz - sz)
+    t, a = params.trunk, params.arm
+    zc = (a.mass_kg * (-(la - a.com_m) * math.cos(theta))  # holding arm com
+          + t.mass_kg * (sz - t.com_m * math.cos(phi))
+          + a.mass_kg * (sz - a.com_m * math.cos(a_free)))
+    return theta, phi, GRAVITY_M_S2 * zc
+
+
 def swing_start_angle(params, holder_xz, held: int, theta_c: float) -> float:
     """``theta_0`` of the swing under holder ``held``: the holding arm's angle (about ``held``)
     at the grasp pose by which it was caught from the holder before it, read from the geometry
     alone (so that a run resumed mid-swing picks up the same profile); the mirror image of the
     next catch (``-theta_c``) for the first holder of a row or a previous holder out of reach."""
-    from .midlevel import grasp_pose
     if held < 1:
         return -theta_c
     prev, here = np.asarray(holder_xz[held - 1], float), np.asarray(holder_xz[held], float)

@@ -102,6 +102,7 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from . import gait as gait_mod
+from .gait import _vector_angle, _wrap, grasp_pose  # noqa: F401 (grasp_pose: midlevel's API, defined in gait)
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
 from .swing_states import GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams
 
@@ -267,46 +268,6 @@ def pinned_dynamics(params: PrimateParams, theta, q_h, q_f, theta_dot, q_h_dot, 
     M = [[M0[0], M1[0], M2[0]], [M0[1], M1[1], M2[1]], [M0[2], M1[2], M2[2]]]
     h = [hb1 + hb2 + hb3, -hb2 - hb3, hb3]
     return M, h
-
-
-def _wrap(a: float) -> float:
-    return math.pi - (math.pi - a) % TWO_PI
-
-
-def _vector_angle(vx: float, vz: float) -> float:
-    return math.atan2(vx, -vz)
-
-
-def grasp_pose(params: PrimateParams, held_xz, target_xz):
-    """The reference grasp pose: shoulder at the lower intersection of the two arm circles,
-    trunk upright (or as near as the shoulder range allows), at rest.
-
-    Returns ``(theta_h_rad, phi_rad, potential_energy_j)`` with the potential energy relative to
-    the held holder, or ``None`` when the holders are more than two arm lengths apart.
-    """
-    la = params.arm_length_m
-    hx, hz = float(held_xz[0]), float(held_xz[1])
-    dx, dz = float(target_xz[0]) - hx, float(target_xz[1]) - hz
-    d = math.hypot(dx, dz)
-    if d > 2.0 * la or d == 0.0:
-        return None
-    mx, mz = dx / 2.0, dz / 2.0
-    depth = math.sqrt(max(la * la - d * d / 4.0, 0.0))
-    # unit normal to H->T, pick the one pointing down
-    nx, nz = -dz / d, dx / d
-    if nz > 0:
-        nx, nz = -nx, -nz
-    sx, sz = mx + depth * nx, mz + depth * nz
-    theta = _vector_angle(sx, sz)
-    lo, hi = params.shoulder_range_rad
-    q_h = min(max(theta + math.pi, lo), hi)
-    phi = _wrap(theta - q_h - math.pi)
-    a_free = _vector_angle(dx - sx, dz - sz)
-    t, a = params.trunk, params.arm
-    zc = (a.mass_kg * (-(la - a.com_m) * math.cos(theta))  # holding arm com
-          + t.mass_kg * (sz - t.com_m * math.cos(phi))
-          + a.mass_kg * (sz - a.com_m * math.cos(a_free)))
-    return theta, phi, GRAVITY_M_S2 * zc
 
 
 class _Step:
