@@ -41,10 +41,12 @@ evaluated parents), which is slower.
 """
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Dict, List, Tuple
 
+import bmesh
 import bpy
 import numpy as np
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, PointerProperty,
@@ -56,7 +58,9 @@ from . import compat
 from .errors import BrachiationError
 from .fcurve_io import read_keys, sample_fcurve, write_keys
 from .holders import find_holders, holder_position_m
-from .rig import BONE_ARM, BONE_TRUNK, facing, find_rig, is_rig, motion_map, write_params
+from .problem import pose_at_start, read_params, scene_fps
+from .rig import (BONE_ARM, BONE_TRUNK, build_primate, facing, find_rig, is_rig, motion_map, sync_proportions,
+                  write_params)
 
 SIDES = ("L", "R")
 ROLES = ("upper_arm", "forearm", "hand")
@@ -118,9 +122,16 @@ def _live_update(self, _context):
         _set_constraints_live(obj, self.live)
 
 
+def set_proxy_visible(rig, visible: bool) -> None:
+    """Show or hide the rig's capsule meshes (the simulation proxy)."""
+    for obj in bpy.data.objects:
+        if obj.parent == rig and obj.get("brachiation_part") and obj.type == 'MESH':
+            obj.hide_viewport = not visible
+            obj.hide_render = not visible
+
+
 def _proxy_update(self, _context):
     if self.sim_rig is not None:
-        from .gibbon import set_proxy_visible
         set_proxy_visible(self.sim_rig, self.show_proxy)
 
 
@@ -402,7 +413,6 @@ def character_meshes(character) -> list:
 
 def mesh_volume_m3(character) -> float:
     """The rest volume (world units, m^3) of the character's meshes (closed meshes assumed)."""
-    import bmesh
     total = 0.0
     for obj in character_meshes(character):
         bm = bmesh.new()
@@ -457,8 +467,6 @@ def bind_character(scene, character, rig=None, set_proportions: bool = True,
     (each arm :data:`ARM_MASS_SHARE` of it, as the default primate) and the torque limit keeps
     the default primate's ratio to weight x arm length.  Every value stays editable on the rig.
     Raises BrachiationError naming the problem; then nothing is changed."""
-    from .problem import pose_at_start, read_params
-    from .rig import build_primate, sync_proportions
     if is_rig(character):
         raise BrachiationError(f"'{character.name}' is a brachiation rig: pick the character "
                                "armature to bind")
@@ -493,7 +501,6 @@ def bind_character(scene, character, rig=None, set_proportions: bool = True,
         kw.update(arm_mass_kg=mass * ARM_MASS_SHARE, trunk_mass_kg=mass * (1 - 2 * ARM_MASS_SHARE),
                   torque_limit_nm=TORQUE_PER_WEIGHT_LENGTH * mass * 9.81 * arm_len)
     if kw:
-        from dataclasses import replace
         try:
             new = replace(params, **kw)
         except ValueError as err:
@@ -564,7 +571,6 @@ def unbind_character(character) -> None:
                  if c.get("brachiation_collection") == TARGET_COLLECTION), None)
     if coll is not None and not coll.objects:
         bpy.data.collections.remove(coll)
-    import json
     for bone, props in json.loads(s.restore_json or "{}").items():
         pb = character.pose.bones.get(bone)
         for key, value in props.items():
@@ -582,7 +588,6 @@ def unbind_character(character) -> None:
 
 def _apply_switches(character, preset: str) -> None:
     """Set the preset's rig switches (Rigify: the arms to FK); remember the old values."""
-    import json
     old = {}
     for bone, (key, value) in PRESETS.get(preset, {}).get("switches", {}).items():
         pb = character.pose.bones.get(bone)
@@ -641,7 +646,6 @@ def hold_weights(scene, rig, frames: np.ndarray) -> Dict[str, Tuple[np.ndarray, 
     first frame at or after the grasp's time to the last one at or before the release's: at the
     event's nearest frame the palm may still be a frame's travel away), easing in and out
     linearly over :data:`PIN_RAMP_FRAMES` frames."""
-    from .problem import scene_fps
     fps = scene_fps(scene)
     f_start = float(frames[0])
 

@@ -23,7 +23,7 @@ from typing import Dict, List, Tuple
 import bpy
 import numpy as np
 
-from .character import GIBBON_MAP, apply_preset, bind_character, unbind_character
+from .character import GIBBON_MAP, apply_preset, bind_character, set_proxy_visible, unbind_character
 from .errors import BrachiationError
 from .problem import read_params
 from .rig import RIG_COLLECTION, _edit_mode, _link_collection, is_rig
@@ -129,14 +129,6 @@ def _ball(center, r, segments=12, rings=7):
 def gibbons_of(rig) -> List["bpy.types.Object"]:
     return [o for o in bpy.data.objects if o.type == 'ARMATURE' and o.get("brachiation_gibbon")
             and o.brachiation_character.sim_rig == rig]
-
-
-def set_proxy_visible(rig, visible: bool) -> None:
-    """Show or hide the rig's capsule meshes (the simulation proxy)."""
-    for obj in bpy.data.objects:
-        if obj.parent == rig and obj.get("brachiation_part") and obj.type == 'MESH':
-            obj.hide_viewport = not visible
-            obj.hide_render = not visible
 
 
 def remove_gibbon(gibbon) -> None:
