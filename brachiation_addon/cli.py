@@ -36,6 +36,8 @@ import bpy
 
 from .bake_command import add_parser as add_bake_parser
 from .bake_command import bake, controller_names  # noqa: F401 (the command's API)
+from .batch import add_parser as add_batch_parser
+from .batch import run_command as run_batch_command
 from .command import (COMMAND, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, RECEIVED_SIGNALS,
                       CommandParser, Interrupted, UsageError, one_line)
 from .errors import BrachiationError
@@ -51,7 +53,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     add_bake_parser(sub)  # ``bake`` (bake_command.py)
     add_experiment_parser(sub)  # ``experiment``: the paper's Table 2 / Figure 4 (experiment.py)
-    from .batch import add_parser as add_batch_parser
     add_batch_parser(sub)  # ``batch``: many bakes on a Dask cluster (batch.py)
     return parser
 
@@ -116,8 +117,7 @@ def _run(argv, log) -> int:
         elif args.action == "experiment":
             run_experiment(args, log=log)
         elif args.action == "batch":
-            from .batch import run_command
-            return run_command(args, log=log)
+            return run_batch_command(args, log=log)
         return EXIT_OK
     except BrachiationError as err:
         _error(one_line(err))

@@ -23,6 +23,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
 from ..physics.midlevel import MidLevelParams
 from ..physics.optimise import OptimiserConfig
+from ..physics.simulator import start_qpos_qvel
 from . import controllers as registry
 from .bounds import (FLOAT32_MAX, float32_problem, frame_problem, int32_problem,
                      optimiser_size_problem, run_size_problem)
@@ -526,10 +527,8 @@ def build_scene(scene, spec: Spec):
     controller, and, for the low controller, the torque F-curves from ``spec.torque`` (keys at
     ``frame_start + time_s * fps``).
     """
-    from ..physics.simulator import start_qpos_qvel
-    from .holders import add_holder
-    from .rig import build_primate, face
-    from .torque import write_torque_keys
+    # lazy: the builders need bpy, and this module imports without it (see the module docstring)
+    from . import holders as _holders, rig as _rig, torque as _torque
 
     scene.render.fps = spec.fps
     scene.render.fps_base = 1.0
@@ -538,12 +537,12 @@ def build_scene(scene, spec: Spec):
     scene.frame_current = spec.frame_start
 
     d = spec.direction  # world x = d * physics x
-    holder_objs = [add_holder(scene, d * x_m, z_m, spec.holders.radius_m)
+    holder_objs = [_holders.add_holder(scene, d * x_m, z_m, spec.holders.radius_m)
                    for x_m, z_m in spec.holders.positions_m]
     hand = spec.holders.start_hand
     qpos, _qvel = start_qpos_qvel(spec.primate, spec.holders.positions_m[0], hand, spec.start)
-    rig = build_primate(scene, spec.primate, location_m=(d * float(qpos[0]), float(qpos[1])))
-    face(rig, d)
+    rig = _rig.build_primate(scene, spec.primate, location_m=(d * float(qpos[0]), float(qpos[1])))
+    _rig.face(rig, d)
     s = rig.brachiation
     st = s.start
     st.holder = holder_objs[0]
@@ -579,6 +578,6 @@ def build_scene(scene, spec: Spec):
             if not keys:
                 continue
             frames = [spec.frame_start + time_s * spec.fps for time_s, _ in keys]
-            write_torque_keys(rig, key_hand, frames, [torque for _, torque in keys],
-                              interpolation=spec.torque.interpolation)
+            _torque.write_torque_keys(rig, key_hand, frames, [torque for _, torque in keys],
+                                      interpolation=spec.torque.interpolation)
     return rig
