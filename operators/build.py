@@ -8,6 +8,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 from bpy.types import Context, Operator
 
 from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.gibbon import build_gibbon
 from ..brachiation_addon.holders import add_holder_row
 from ..brachiation_addon.problem import pose_at_start
 from ..brachiation_addon.rig import build_primate, facing, find_rig, is_rig, scale_primate
@@ -47,7 +48,6 @@ class BRACHIATION_OT_add_primate(Operator):
         rig = build_primate(context.scene, params, location_m=(cursor.x, cursor.z))
         pose_at_start(context.scene, rig)  # hang it from its start holder when there is one
         if self.gibbon:
-            from ..brachiation_addon.gibbon import build_gibbon
             build_gibbon(context.scene, rig)
         for obj in context.view_layer.objects:
             obj.select_set(False)

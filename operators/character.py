@@ -10,7 +10,9 @@ from bpy.types import Context, Operator
 from bpy_extras.io_utils import ExportHelper
 
 from ..brachiation_addon import character as ch
+from ..brachiation_addon.character_export import EXTENSIONS, export_character
 from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.gibbon import build_gibbon
 from ..brachiation_addon.rig import find_rig, is_rig
 
 
@@ -147,7 +149,6 @@ class BRACHIATION_OT_export_character(Operator, ExportHelper):
          "animation by one frame unless Animation Offset is 0")])
 
     def check(self, context: Context) -> bool:
-        from ..brachiation_addon.character_export import EXTENSIONS
         self.filename_ext = EXTENSIONS[self.file_format]
         return super().check(context)
 
@@ -159,7 +160,6 @@ class BRACHIATION_OT_export_character(Operator, ExportHelper):
         return True
 
     def execute(self, context: Context) -> Set[str]:
-        from ..brachiation_addon.character_export import export_character
         obj = _character(context)
         try:
             path = export_character(context.scene, obj, self.filepath, self.file_format)
@@ -190,7 +190,6 @@ class BRACHIATION_OT_add_gibbon(Operator):
         return True
 
     def execute(self, context: Context) -> Set[str]:
-        from ..brachiation_addon.gibbon import build_gibbon
         try:
             rig = find_rig(context.scene, prefer=context.active_object)
             gibbon = build_gibbon(context.scene, rig)
