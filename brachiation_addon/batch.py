@@ -23,9 +23,11 @@ from __future__ import annotations
 
 import argparse
 import csv
+import ctypes
 import hashlib
 import io
 import json
+import logging
 import math
 import os
 import re
@@ -241,6 +243,7 @@ SWEEP_FIELDS = ("name", "spec", "controller", "grid", "render", "description", "
 
 
 def _primate_params():
+    # lazy: importing physics loads numpy, scipy and mujoco, which only a body_scale sweep needs
     try:
         from ..physics.params import PrimateParams
     except (ImportError, ValueError):  # brachiation_addon imported as a top-level package
@@ -380,7 +383,6 @@ def _die_with_parent_fn():
     if not sys.platform.startswith("linux"):
         return None
     try:
-        import ctypes
         prctl = ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
         return None
@@ -616,30 +618,37 @@ class _ByValue:
     would send that name, which a worker cannot import)."""
 
     def __init__(self, fn):
-        import cloudpickle
+        cloudpickle = _dask_modules()[2]
         cloudpickle.register_pickle_by_value(sys.modules[__name__])
         try:
             self.blob = cloudpickle.dumps(fn)
         finally:
             cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
         self.fn = fn
+        self._loads = cloudpickle.loads
 
     def __call__(self, *args, **kwargs):
         return self.fn(*args, **kwargs)
 
     def __reduce__(self):
-        import cloudpickle
-        return cloudpickle.loads, (self.blob,)
+        return self._loads, (self.blob,)
 
 
-def _start_client(scheduler: Optional[str], workers: int):
+def _dask_modules():
+    """``(dask, distributed, cloudpickle)``; BatchError when one is missing."""
     try:
+        # lazy: optional heavy dependencies of the batch command only; this module imports without them
         import dask
         import distributed
-        import cloudpickle  # noqa: F401  (checked here: the worker function is sent with it)
+        import cloudpickle  # (checked here: the worker function is sent with it)
     except ImportError as err:
         raise BatchError(f"batch needs dask and distributed (pinned in requirements.txt): "
                          f"{err}") from None
+    return dask, distributed, cloudpickle
+
+
+def _start_client(scheduler: Optional[str], workers: int):
+    dask, distributed, _cloudpickle = _dask_modules()
     # The batch counts and retries worker deaths itself (MAX_RETRIES); the local scheduler
     # reports the first one instead of rescheduling silently.
     dask.config.set({"distributed.scheduler.allowed-failures": 0,
@@ -650,7 +659,6 @@ def _start_client(scheduler: Optional[str], workers: int):
         except (OSError, TimeoutError) as err:
             raise BatchError(f"--scheduler {scheduler}: cannot connect: {err}") from None
         return client, None
-    import logging
     # Worker deaths are the batch's to report (retries, the results' faults), not the log's.
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     # Ctrl+C is the batch's: it closes the cluster, whose workers (and their restarts) ignore
@@ -678,128 +686,157 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
     """Bake ``rows`` into ``out_dir`` on Dask; return ``{"jobs": [...], "interrupted": bool,
     "meta": ...}`` (results.json's content).  KeyboardInterrupt stops cleanly: finished rows
     are kept (written), running bakes are killed, temporary folders removed."""
-    out_dir = os.path.abspath(out_dir)
-    os.makedirs(out_dir, exist_ok=True)
-    lock = _lock(out_dir)
-    tmp_root = os.path.join(out_dir, TMP_DIR)
-    previous = _previous_rows(out_dir)
-    results: Dict[str, Dict[str, Any]] = {}
-    todo: List[Row] = []
-    for row in rows:
-        if _is_complete(row, previous.get(row.name), out_dir):
-            results[row.name] = previous[row.name]
-        else:
-            todo.append(row)
-    meta = {"out": out_dir, **(extra_meta or {}), "skipped": len(rows) - len(todo)}
-    t_start = time.perf_counter()
+    batch = _Batch(rows, out_dir, bake_command, stream, extra_meta)
+    try:
+        if batch.todo:
+            batch.start(scheduler, workers, log)
+            batch.submit_all()
+            batch.wait_all()
+    except KeyboardInterrupt:
+        batch.interrupted = True
+    finally:
+        final = batch.close()
+    return {"jobs": final, "interrupted": batch.interrupted, "meta": batch.meta}
 
-    def ordered():  # rows of this JOBS.json in its order; unfinished ones keep their old row
+
+class _Batch:
+    """One run of :func:`run_batch`: its rows, the attempts in flight and the results so far."""
+
+    def __init__(self, rows: List[Row], out_dir: str, bake_command: Optional[List[str]],
+                 stream, extra_meta: Optional[Dict[str, Any]]):
+        out_dir = os.path.abspath(out_dir)
+        os.makedirs(out_dir, exist_ok=True)
+        self.lock = _lock(out_dir)
+        self.rows, self.out_dir, self.bake_command = rows, out_dir, bake_command
+        self.tmp_root = os.path.join(out_dir, TMP_DIR)
+        self.previous = _previous_rows(out_dir)
+        self.results: Dict[str, Dict[str, Any]] = {}
+        self.todo: List[Row] = []
+        for row in rows:
+            if _is_complete(row, self.previous.get(row.name), out_dir):
+                self.results[row.name] = self.previous[row.name]
+            else:
+                self.todo.append(row)
+        self.meta = {"out": out_dir, **(extra_meta or {}), "skipped": len(rows) - len(self.todo)}
+        self.t_start = time.perf_counter()
+        self.progress = _Progress(len(rows), len(rows) - len(self.todo), stream)
+        self.client = self.cluster = None
+        self.live: Dict[Any, _Attempt] = {}
+        self.pending_units: Dict[str, Dict[str, Any]] = {}   # unit name -> its finished attempt
+        self.counts = {"done": 0, "failed": 0, "retries": 0}
+        self.interrupted = False
+
+    def ordered(self) -> List[Dict[str, Any]]:
+        """Rows of this JOBS.json in its order; unfinished ones keep their old row."""
         out = []
-        for r in rows:
-            if r.name in results:
-                out.append(results[r.name])
-            elif r.name in previous:
-                out.append(previous[r.name])
+        for r in self.rows:
+            if r.name in self.results:
+                out.append(self.results[r.name])
+            elif r.name in self.previous:
+                out.append(self.previous[r.name])
         return out
 
-    progress = _Progress(len(rows), len(rows) - len(todo), stream)
-    client = cluster = None
-    live: Dict[Any, _Attempt] = {}
-    pending_units: Dict[str, Dict[str, Any]] = {}   # unit name -> its finished attempt
-    counts = {"done": 0, "failed": 0, "retries": 0}
-    interrupted = False
-    try:
-        if todo:
-            # no more local workers than bakes (a rerun of one job starts one)
-            bakes = sum(1 for r in todo for u in r.units if u.prep_error is None)
-            n_local = max(1, min(workers or 1, bakes))
-            log(f"brachiation: batch: {len(todo)} of {len(rows)} jobs to bake"
-                f"{f' ({len(rows) - len(todo)} unchanged and complete: skipped)' if len(todo) < len(rows) else ''}"
-                f" on {scheduler or f'a local Dask cluster ({n_local} workers)'}")
-            t_client = time.perf_counter()
-            client, cluster = _start_client(scheduler, n_local)
-            meta["cluster_start_s"] = time.perf_counter() - t_client
-            meta["scheduler"] = scheduler or "local"
-            meta["workers"] = len(client.scheduler_info(n_workers=-1).get("workers", {}))
-            from distributed import wait as dask_wait
-            from distributed import KilledWorker
-            from dask.distributed import TimeoutError as DaskTimeout
+    def start(self, scheduler: Optional[str], workers: Optional[int], log) -> None:
+        """Start (or connect to) the cluster; the worker function is made ready to send."""
+        rows, todo, meta = self.rows, self.todo, self.meta
+        # no more local workers than bakes (a rerun of one job starts one)
+        bakes = sum(1 for r in todo for u in r.units if u.prep_error is None)
+        n_local = max(1, min(workers or 1, bakes))
+        log(f"brachiation: batch: {len(todo)} of {len(rows)} jobs to bake"
+            f"{f' ({len(rows) - len(todo)} unchanged and complete: skipped)' if len(todo) < len(rows) else ''}"
+            f" on {scheduler or f'a local Dask cluster ({n_local} workers)'}")
+        t_client = time.perf_counter()
+        self.client, self.cluster = _start_client(scheduler, n_local)
+        meta["cluster_start_s"] = time.perf_counter() - t_client
+        meta["scheduler"] = scheduler or "local"
+        meta["workers"] = len(self.client.scheduler_info(n_workers=-1).get("workers", {}))
+        self.distributed = _dask_modules()[1]
+        self.task = _ByValue(_run_bake)
 
-            task = _ByValue(_run_bake)
+    def submit(self, unit: Unit, row: Row, number: int, faults: List[str]) -> None:
+        os.makedirs(self.tmp_root, exist_ok=True)
+        workdir = os.path.join(self.tmp_root, f"{unit.name}.a{number}-{uuid.uuid4().hex[:8]}")
+        os.makedirs(workdir)
+        fut = self.client.submit(self.task, self.bake_command, _bake_args(unit, workdir), workdir,
+                                 key=f"bake-{unit.name}-a{number}-{uuid.uuid4().hex[:8]}",
+                                 pure=False, retries=0)
+        self.live[fut] = _Attempt(unit, row, number, workdir, list(faults))
 
-            def submit(unit: Unit, row: Row, number: int, faults: List[str]) -> None:
-                os.makedirs(tmp_root, exist_ok=True)
-                workdir = os.path.join(tmp_root, f"{unit.name}.a{number}-{uuid.uuid4().hex[:8]}")
-                os.makedirs(workdir)
-                fut = client.submit(task, bake_command, _bake_args(unit, workdir), workdir,
-                                    key=f"bake-{unit.name}-a{number}-{uuid.uuid4().hex[:8]}",
-                                    pure=False, retries=0)
-                live[fut] = _Attempt(unit, row, number, workdir, list(faults))
+    def submit_all(self) -> None:
+        """Submit every bake to do; a unit that failed its preparation fails at once."""
+        for row in self.todo:
+            for unit in row.units:
+                if unit.prep_error is not None:
+                    self.pending_units[unit.name] = {"status": "failed", "error": unit.prep_error,
+                                                     "attempts": 0, "wall_time_s": 0.0}
+                else:
+                    self.submit(unit, row, 1, [])
+            _maybe_finish_row(row, self.pending_units, self.results, self.out_dir, self.counts)
+        write_results(self.out_dir, self.ordered(), self.meta)
 
-            for row in todo:
-                for unit in row.units:
-                    if unit.prep_error is not None:
-                        pending_units[unit.name] = {"status": "failed", "error": unit.prep_error,
-                                                    "attempts": 0, "wall_time_s": 0.0}
-                    else:
-                        submit(unit, row, 1, [])
-                _maybe_finish_row(row, pending_units, results, out_dir, counts)
-            write_results(out_dir, ordered(), meta)
+    def show(self, force=False) -> None:
+        running = _running(self.client, self.live)
+        self.progress.show(self.counts["done"], self.counts["failed"], running,
+                           len(self.live) - running, self.counts["retries"], force)
 
-            def show(force=False):
-                running = _running(client, live)
-                progress.show(counts["done"], counts["failed"], running, len(live) - running,
-                              counts["retries"], force)
+    def wait_all(self) -> None:
+        """Collect the bakes as they finish (resubmitting the lost ones) until none is left."""
+        distributed = self.distributed
+        self.show(force=True)
+        while self.live:
+            try:
+                done, _ = distributed.wait(list(self.live), timeout=1.0, return_when="FIRST_COMPLETED")
+            except distributed.TimeoutError:
+                done = set()
+            for fut in done:
+                self.collect(fut)
+            self.show()
 
-            show(force=True)
-            while live:
-                try:
-                    done, _ = dask_wait(list(live), timeout=1.0, return_when="FIRST_COMPLETED")
-                except DaskTimeout:
-                    done = set()
-                for fut in done:
-                    att = live.pop(fut)
-                    fault, res = None, None
-                    try:
-                        res = fut.result()
-                    except KilledWorker as err:
-                        where = re.search(r"was (\S+?)\.? ", str(err))
-                        fault = (f"worker {where.group(1) if where else ''} died during the "
-                                 f"bake").replace("worker  ", "worker ")
-                    except Exception as err:  # noqa: BLE001 - any scheduler/worker failure
-                        fault = f"{type(err).__name__}: {_one_line(err)}"
-                    if res is not None and res.get("returncode") is not None \
-                            and res["returncode"] < 0:
-                        fault = f"bake killed by signal {-res['returncode']} on " \
-                                f"{res.get('host')}"
-                    if fault is not None:
-                        shutil.rmtree(att.workdir, ignore_errors=True)
-                        att.faults.append(fault)
-                        if att.number <= MAX_RETRIES:
-                            counts["retries"] += 1
-                            submit(att.unit, att.row, att.number + 1, att.faults)
-                            continue
-                        pending_units[att.unit.name] = {
-                            "status": "failed", "attempts": att.number, "wall_time_s": None,
-                            "error": f"gave up after {att.number} attempts: {att.faults[-1]}",
-                            "faults": att.faults}
-                    else:
-                        pending_units[att.unit.name] = _unit_outcome(att, res)
-                    if _maybe_finish_row(att.row, pending_units, results, out_dir, counts):
-                        write_results(out_dir, ordered(), meta)
-                show()
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        progress.close()
+    def collect(self, fut) -> None:
+        """One finished attempt: resubmit it when its worker or bake died, else record it."""
+        att = self.live.pop(fut)
+        fault, res = None, None
+        try:
+            res = fut.result()
+        except self.distributed.KilledWorker as err:
+            where = re.search(r"was (\S+?)\.? ", str(err))
+            fault = (f"worker {where.group(1) if where else ''} died during the "
+                     f"bake").replace("worker  ", "worker ")
+        except Exception as err:  # noqa: BLE001 - any scheduler/worker failure
+            fault = f"{type(err).__name__}: {_one_line(err)}"
+        if res is not None and res.get("returncode") is not None \
+                and res["returncode"] < 0:
+            fault = f"bake killed by signal {-res['returncode']} on " \
+                    f"{res.get('host')}"
+        if fault is not None:
+            shutil.rmtree(att.workdir, ignore_errors=True)
+            att.faults.append(fault)
+            if att.number <= MAX_RETRIES:
+                self.counts["retries"] += 1
+                self.submit(att.unit, att.row, att.number + 1, att.faults)
+                return
+            self.pending_units[att.unit.name] = {
+                "status": "failed", "attempts": att.number, "wall_time_s": None,
+                "error": f"gave up after {att.number} attempts: {att.faults[-1]}",
+                "faults": att.faults}
+        else:
+            self.pending_units[att.unit.name] = _unit_outcome(att, res)
+        if _maybe_finish_row(att.row, self.pending_units, self.results, self.out_dir, self.counts):
+            write_results(self.out_dir, self.ordered(), self.meta)
+
+    def close(self) -> List[Dict[str, Any]]:
+        """Stop the running bakes, close the cluster, remove the temporary folders, write the
+        final results and unlock; return the final rows."""
+        client, cluster, live = self.client, self.cluster, self.live
+        self.progress.close()
         for att in live.values():  # the running bakes see their folder go and stop
             shutil.rmtree(att.workdir, ignore_errors=True)
-        for info in pending_units.values():
+        for info in self.pending_units.values():
             if info.get("workdir"):
                 shutil.rmtree(info["workdir"], ignore_errors=True)
         try:
             if client is not None:
-                if interrupted and live:
+                if self.interrupted and live:
                     client.cancel(list(live), force=True)
                 client.close(timeout=10)
             if cluster is not None:
@@ -807,13 +844,13 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
                 shutil.rmtree(cluster._brachiation_tmp, ignore_errors=True)
         except Exception:  # noqa: BLE001 - closing after Ctrl+C must not mask it
             pass
-        shutil.rmtree(tmp_root, ignore_errors=True)
-        meta["wall_time_s"] = time.perf_counter() - t_start
-        meta["interrupted"] = interrupted
-        final = ordered()
-        write_results(out_dir, final, meta)
-        os.unlink(lock)
-    return {"jobs": final, "interrupted": interrupted, "meta": meta}
+        shutil.rmtree(self.tmp_root, ignore_errors=True)
+        self.meta["wall_time_s"] = time.perf_counter() - self.t_start
+        self.meta["interrupted"] = self.interrupted
+        final = self.ordered()
+        write_results(self.out_dir, final, self.meta)
+        os.unlink(self.lock)
+        return final
 
 
 def _one_line(err: Any) -> str:
