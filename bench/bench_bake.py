@@ -27,6 +27,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 HERE = pathlib.Path(__file__).resolve().parent
 REPO_ROOT = HERE.parent
 FRAMES = 241  # a 10 s clip at 24 fps, frames 1..241
@@ -41,7 +43,7 @@ def _enable_extension():
     if "bpy" not in sys.modules:
         os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="brachiation_user_"))
     import bpy
-    import addon_utils
+    import addon_utils  # lazy: importable only after bpy, which waits for BLENDER_USER_RESOURCES above
     if MODULE not in sys.modules:
         parent = tempfile.mkdtemp(prefix="brachiation_repo_")
         os.symlink(REPO_ROOT, os.path.join(parent, "brachiation"), target_is_directory=True)
@@ -53,7 +55,6 @@ def _enable_extension():
 
 
 def _values(n: int):
-    import numpy as np
     t = np.arange(n) / 24.0
     return {(p, i): np.sin(t * (1.0 + 0.3 * k) + i) for k, (p, i) in enumerate(CHANNELS)}
 
@@ -90,7 +91,6 @@ def _fcurves(obj):
 
 
 def _same_keys(a, b) -> bool:
-    import numpy as np
     fa = {(f.data_path, f.array_index): f for f in _fcurves(a)}
     fb = {(f.data_path, f.array_index): f for f in _fcurves(b)}
     if set(fa) != set(fb) or len(fa) != len(CHANNELS):

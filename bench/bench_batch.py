@@ -18,6 +18,7 @@ Run: ``make bench`` or ``.venv/bin/python bench/run.py batch``.
 from __future__ import annotations
 
 import copy
+import io
 import json
 import resource
 import os
@@ -30,6 +31,11 @@ import time
 
 HERE = pathlib.Path(__file__).resolve().parent
 REPO_ROOT = HERE.parent
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+from brachiation_addon import batch  # noqa: E402
+
 JOBS = 8
 WORKERS = 2
 FRAME_END = 241
@@ -62,10 +68,6 @@ def _bake_env():
 
 
 def main() -> None:
-    if str(REPO_ROOT) not in sys.path:
-        sys.path.insert(0, str(REPO_ROOT))
-    from brachiation_addon import batch
-
     folder = pathlib.Path(tempfile.mkdtemp(prefix="bench_batch_"))
     try:
         specs = _specs(folder)
@@ -91,7 +93,6 @@ def main() -> None:
                          for i, p in enumerate(specs)]}
         (folder / "jobs.json").write_text(json.dumps(jobs))
         rows = batch.load_jobs(str(folder / "jobs.json"))
-        import io
         cpu0 = _children_cpu()
         t0 = time.perf_counter()
         res = batch.run_batch(rows, str(folder / "batch"), workers=WORKERS,

@@ -11,16 +11,20 @@ from __future__ import annotations
 
 import importlib
 import pathlib
+import sys
 import time
 
 HERE = pathlib.Path(__file__).resolve().parent
 REPO_ROOT = HERE.parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+from bench_bake import _enable_extension  # noqa: E402
+
 MODULE = "bl_ext.dev.brachiation"
 RATIO_TARGET = 0.5
 
 
 def main() -> None:
-    from bench_bake import _enable_extension
     bpy = _enable_extension()
     spec_mod = importlib.import_module(f"{MODULE}.brachiation_addon.spec")
     bake = importlib.import_module(f"{MODULE}.brachiation_addon.bake")
@@ -47,6 +51,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    import sys
-    sys.path.insert(0, str(HERE))
     main()

@@ -17,6 +17,7 @@ Run: ``nice .venv/bin/python bench/bench_gait.py [--gait pumping] [--shoulder-ma
 """
 from __future__ import annotations
 
+import importlib
 import math
 import multiprocessing as mp
 import pathlib
@@ -24,10 +25,16 @@ import sys
 import time
 
 import numpy as np
+import mujoco
 
 HERE = pathlib.Path(__file__).resolve().parent
 if str(HERE.parent) not in sys.path:
     sys.path.insert(0, str(HERE.parent))
+
+import physics  # noqa: E402
+import physics as P  # noqa: E402
+from physics.midlevel import MidLevelController, MidLevelParams  # noqa: E402
+from physics.traverse import row_of_holders, run_traverse  # noqa: E402
 
 SPACINGS_M = (0.8, 0.9, 1.0, 1.2)
 PATTERNS = ("flat", "alt15", "rand15", "up15")
@@ -54,10 +61,6 @@ def offsets(pattern: str, n: int = HOLDERS - 1):
 def run_case(case):
     """One row: (spacing_m, pattern, torque_limit_nm, gait, shoulder_max_deg[, holders]) -> a
     dict of figures."""
-    import mujoco
-    import physics as P
-    from physics.midlevel import MidLevelController, MidLevelParams
-    from physics.traverse import row_of_holders, run_traverse
     spacing, pattern, limit, gait, shoulder_max = case[:5]
     count = case[5] if len(case) > 5 else HOLDERS
     params = P.PrimateParams(torque_limit_nm=limit, shoulder_max_deg=shoulder_max)
@@ -111,7 +114,6 @@ def cases(gait: str, shoulder_max_deg: float, quick: bool = False):
 def sweep(case_list, workers: int = 2):
     if workers <= 1:
         return [run_case(c) for c in case_list]
-    import importlib
     if str(HERE) not in sys.path:
         sys.path.insert(0, str(HERE))
     worker = importlib.import_module("bench_gait").run_case
@@ -179,9 +181,6 @@ def summarise(results):
 def time_long_row(gait: str, shoulder_max_deg: float, count: int = 20):
     """Wall time of a ``count``-holder mid-level row (0.9 m, flat), as the bake runs it
     (samples at 24 fps, every step's torque recorded for the curve fit)."""
-    import physics as P
-    from physics.midlevel import MidLevelParams
-    from physics.traverse import row_of_holders, run_traverse
     params = P.PrimateParams(shoulder_max_deg=shoulder_max_deg)
     c0 = time.process_time()
     t0 = time.perf_counter()
@@ -198,7 +197,6 @@ def time_long_row(gait: str, shoulder_max_deg: float, count: int = 20):
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    import physics
     gait = argv[argv.index("--gait") + 1] if "--gait" in argv else physics.MidLevelParams().gait
     smax = (float(argv[argv.index("--shoulder-max-deg") + 1]) if "--shoulder-max-deg" in argv
             else physics.PrimateParams().shoulder_max_deg)

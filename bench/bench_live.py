@@ -34,10 +34,13 @@ from __future__ import annotations
 import copy
 import importlib
 import json
+import math
 import pathlib
 import statistics
 import sys
 import time
+
+import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
 REPO_ROOT = HERE.parent
@@ -55,7 +58,6 @@ def _m(name):
 
 
 def _scene(bpy):
-    import math
     spec_mod = _m("spec")
     with open(REPO_ROOT / "demo" / "low_spec.json", encoding="utf-8") as handle:
         data = copy.deepcopy(json.load(handle))
@@ -87,7 +89,6 @@ def _verdict(value, target):
 
 def main() -> None:
     bpy = _enable_extension()
-    import numpy as np
     live, torque, bake = _m("live"), _m("torque"), _m("bake")
     scene, rig = _scene(bpy)
 
@@ -175,7 +176,6 @@ def main() -> None:
 
 
 def bench_mid(bpy) -> None:
-    import numpy as np
     live, bake, spec_mod = _m("live"), _m("bake"), _m("spec")
     with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
         data = json.load(handle)

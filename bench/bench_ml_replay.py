@@ -21,15 +21,15 @@ HERE = pathlib.Path(__file__).resolve().parent
 if str(HERE.parent) not in sys.path:
     sys.path.insert(0, str(HERE.parent))
 
+import physics  # noqa: E402
+from physics.curve_fit import fit_torques, keys_to_sampled_torque  # noqa: E402
+from physics.midlevel import MidLevelController  # noqa: E402
+from physics.traverse import row_of_holders  # noqa: E402
+
 TOLERANCES_NM = (0.2, 0.05, 0.02, 0.01, 0.005)
 
 
 def main():
-    import physics
-    from physics.curve_fit import fit_torques, keys_to_sampled_torque
-    from physics.midlevel import MidLevelController
-    from physics.traverse import row_of_holders
-
     params = physics.PrimateParams()
     holders = row_of_holders(6, 0.9)
     start = physics.StartState(theta_h_deg=-40.0, shoulder_deg=(180.0, 120.0))

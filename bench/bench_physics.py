@@ -27,10 +27,14 @@ import sys
 import time
 
 import numpy as np
+import mujoco
+from mujoco import rollout
 
 HERE = pathlib.Path(__file__).resolve().parent
 if str(HERE.parent) not in sys.path:
     sys.path.insert(0, str(HERE.parent))
+
+import physics  # noqa: E402
 
 DURATION_S = 10.0
 REPEATS = 9
@@ -38,7 +42,6 @@ OVERHEAD_TARGET = 0.30
 
 
 def _setup():
-    import physics
     params = physics.PrimateParams()
     holders = physics.HolderLayout(positions_m=((0.0, 2.0), (5.0, 2.0)))
     start = physics.StartState(theta_h_deg=-30.0, shoulder_deg=(200.0, -20.0), theta_h_rate_deg_s=80.0,
@@ -51,8 +54,6 @@ def _setup():
 
 
 def main() -> dict:
-    import mujoco
-    from mujoco import rollout
     physics, params, holders, start, settings, nsteps, torque = _setup()
 
     sim = physics.Simulator(params, holders, settings, start)

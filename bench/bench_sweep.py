@@ -10,6 +10,7 @@ Run: ``.venv/bin/python bench/bench_sweep.py`` (or ``make bench``).  Two worker 
 """
 from __future__ import annotations
 
+import importlib
 import multiprocessing as mp
 import pathlib
 import sys
@@ -20,6 +21,10 @@ import numpy as np
 HERE = pathlib.Path(__file__).resolve().parent
 if str(HERE.parent) not in sys.path:
     sys.path.insert(0, str(HERE.parent))
+
+import physics as P  # noqa: E402
+from physics.midlevel import MidLevelParams  # noqa: E402
+from physics.traverse import row_of_holders, run_traverse  # noqa: E402
 
 SPACINGS_M = (0.8, 0.9, 1.0)
 STRETCH_SPACINGS_M = (1.2,)
@@ -51,9 +56,6 @@ def offsets(pattern: str, n: int = HOLDERS - 1):
 
 
 def run_case(case):
-    import physics as P
-    from physics.midlevel import MidLevelParams
-    from physics.traverse import row_of_holders, run_traverse
     spacing, pattern, limit = case[:3]
     overrides = case[3] if len(case) > 3 else {}
     params = P.PrimateParams(torque_limit_nm=limit)
@@ -80,7 +82,6 @@ def sweep(case_list, workers: int = 2):
         return [run_case(c) for c in case_list]
     # the workers need run_case importable by name (bench/run.py loads this file without
     # registering it as a module)
-    import importlib
     if str(HERE) not in sys.path:
         sys.path.insert(0, str(HERE))
     worker = importlib.import_module("bench_sweep").run_case
