@@ -1,6 +1,8 @@
 """Bind Character / Bake to Character on Blender's human meta-rig (the Rigify add-on's, generated
 in the test), export through glTF and FBX, and the errors that name the problem."""
+import importlib
 import math
+import pathlib
 
 import addon_utils
 import bpy
@@ -53,7 +55,6 @@ def _metarig(scene):
         arm = bpy.data.armatures.new("metarig")
         obj = bpy.data.objects.new("metarig", arm)
         scene.collection.objects.link(obj)
-        import importlib
         rig_mod = importlib.import_module("bl_ext.dev.brachiation.brachiation_addon.rig")
         with rig_mod._edit_mode(scene, obj) as ebones:
             for name, head, tail, roll, parent, connect in METARIG_BONES:
@@ -597,7 +598,6 @@ def test_gibbon_on_the_demo_row(mods, empty_scene):
     moving, so the event's nearest frame can come before the grip closes; the pin holds from the
     first frame the grip is closed (measured: within 9.6e-7 m; pinning from the nearest frame
     left up to 9.9e-3 m on the whole demo, the arm too short to reach)."""
-    import pathlib
     scene = empty_scene
     spec_path = pathlib.Path(mods.spec.__file__).resolve().parents[1] / "demo" / "demo_spec.json"
     rig = mods.spec.build_scene(scene, mods.spec.load_spec(str(spec_path), "mid"))

@@ -5,6 +5,7 @@ import copy
 import json
 import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -232,7 +233,6 @@ def test_bad_spec_fails_with_one_line_naming_the_field(tmp_path, short_spec, pat
     rc, _, err = run_cli("bake", "--spec", spec, "--out", out,
                          "--report", tmp_path / "r.json", "--render", tmp_path / "p.png")
     assert rc != 0
-    import re
     assert re.search(message, error_line(err)), err
     assert list(tmp_path.iterdir()) == [tmp_path / "bad.json"]  # no OUT.blend, nothing else
 

@@ -7,6 +7,7 @@ import copy
 import json
 import os
 import pathlib
+import re
 import time
 
 import bpy
@@ -121,7 +122,6 @@ def test_refine_edits_beyond_the_torque_limit_are_named(tmp_path, short_spec, wr
                          "mid-low", "--refine", refine, "--out", tmp_path / "o.blend",
                          "--report", tmp_path / "o.json")
     assert rc == 2, err
-    import re
     assert re.search(words, error_line(err)), err
     assert time.perf_counter() - t0 < 5.0  # before the mid-level bake
     assert sorted(os.listdir(tmp_path)) == ["refine.json", "spec.json"]

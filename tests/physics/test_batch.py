@@ -9,14 +9,18 @@ searches one forward swing (a few seconds per seed), so that the file stays a fe
 on a shared machine: about 30 bake processes in all.
 """
 import copy
+import csv
 import json
 import os
 import pathlib
 import signal
+import socket
 import subprocess
+import struct
 import sys
 import threading
 import time
+import zlib
 
 import pytest
 
@@ -152,7 +156,6 @@ def test_six_jobs_give_the_one_by_one_reports_and_a_bad_spec_fails_alone(six):
     png = (out / "shot0.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 1000
     # results.csv: one row per job, the same status and error
-    import csv
     with open(out / "results.csv", newline="") as handle:
         csv_rows = {r["name"]: r for r in csv.DictReader(handle)}
     assert list(csv_rows) == list(rows)
@@ -265,8 +268,6 @@ def test_best_of_three_high_level_seeds(tmp_path):
 def _png_pixels(data: bytes):
     """(width, height, set of RGB colours) of an 8-bit RGB PNG without interlace or filters
     (what batch.png_bytes writes)."""
-    import struct
-    import zlib
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     pos, idat, size = 8, b"", None
     while pos < len(data):
@@ -326,7 +327,6 @@ def test_scheduler_option_sends_jobs_to_a_running_cluster(six, tmp_path):
     """The farm setup on loopback: ``dask scheduler`` and one ``dask worker`` started from the
     command line (as the README shows), the batch with ``--scheduler``: the job is baked there,
     with the one-by-one report."""
-    import socket
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

@@ -7,6 +7,7 @@ import pytest
 
 import physics
 from physics import gait
+from physics.curve_fit import fit_torques, keys_to_sampled_torque
 from physics.midlevel import MidLevelController, MidLevelParams
 from physics.swing_states import angular_momentum
 from physics.traverse import row_of_holders, run_traverse
@@ -121,7 +122,6 @@ def test_the_continuous_gaits_torque_keys_replay_its_first_swing():
     the controller's palm paths within 3 mm up to the first catch, which comes at the same
     holder within one physics step (measured: 2.8 mm, one step late; an open-loop replay
     drifts apart after a catch, as the pumping gait's does)."""
-    from physics.curve_fit import fit_torques, keys_to_sampled_torque
     start = physics.StartState(theta_h_deg=-40.0, shoulder_deg=(180.0, 120.0))
     holders = row_of_holders(3, 0.9)
     traj, st = run_traverse(PARAMS, holders, start, max_duration_s=3.0, sample_dt_s=1 / 24,

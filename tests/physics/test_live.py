@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 
 import physics
-from physics.live import LiveRun, frame_steps
+from physics.live import LiveClosedLoop, LiveRun, frame_steps
+from physics.midlevel import MidLevelController, MidLevelParams
 from physics.simulator import _ROLLOUT_CHUNK
+from physics.traverse import run_traverse
 
 PARAMS = physics.PrimateParams()
 START = physics.StartState(theta_h_deg=-40.0)
@@ -139,9 +141,6 @@ def test_free_swing_without_plan():
 
 def test_the_closed_loop_cache_is_the_mid_level_traverse():
     """LiveClosedLoop fills frame by frame and gives the continuous run's states exactly."""
-    from physics.live import LiveClosedLoop
-    from physics.midlevel import MidLevelController, MidLevelParams
-    from physics.traverse import run_traverse
     holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)))
     n_frames, settle = 24 * 8, 1.0
     ref, stats = run_traverse(PARAMS, holders, START, MidLevelParams(), SETTINGS,

@@ -2,6 +2,7 @@
 M-L replay (issue 4)."""
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -103,7 +104,6 @@ def test_classifier_matches_vectorised(one_swing):
 
 
 def test_pinned_dynamics_matches_mujoco():
-    import mujoco
     rng = np.random.default_rng(3)
     for hand in "LR":
         holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0)), start_hand=hand)
