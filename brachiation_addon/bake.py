@@ -54,13 +54,14 @@ from . import compat, controllers
 from .com_path import update_com_path
 from .bounds import check_run_size
 from .errors import BrachiationError
-from .fcurve_io import keys_snapshot, read_keys, write_bezier_keys, write_keys
+from .fcurve_io import read_keys, write_bezier_keys, write_keys
 from .midlevel_bake import curve_in_frames, transition_markers
 from .problem import Problem, frame_range, read_problem
 from .channels import BY_NAME, output_values
 from .properties import EVENT_FIELDS
 from .rig import BONE_ARM, face, facing, motion_map, read_params, sync_proportions, torque_data_path
-from .torque import TORQUE_GROUP
+from . import handback_bake
+from .torque import MID_TORQUE_KEYS, TORQUE_GROUP, controller_keys, key_rows
 
 #: Energy lost at the shoulder stops (J, the summary's -energy_unaccounted_j) above which a bake
 #: warns and the Results panel shows it (the bookkeeping's own residual stays under 1e-4 J).
@@ -378,33 +379,13 @@ def _remove_previous_bake(scene, rig) -> None:
     s.baked_markers = "[]"
 
 
-#: The torque keys the last mid- or high-level bake wrote, per hand: rows of (frame, value,
-#: left handle x, y, right handle x, y, interpolation); what tells edits from the bake's keys.
-MID_TORQUE_KEYS = "brachiation_mid_torque_keys"
-
-
-def _key_rows(fc) -> np.ndarray:
-    """(n, 7): frame, value, left handle (x, y), right handle (x, y), interpolation per key."""
-    snap = keys_snapshot(fc).astype(np.float64)
-    n = len(fc.keyframe_points)
-    co, left, right, interp = (snap[:2 * n], snap[2 * n:4 * n], snap[4 * n:6 * n], snap[6 * n:])
-    return np.column_stack([co.reshape(n, 2), left.reshape(n, 2), right.reshape(n, 2), interp])
-
-
-def _controller_keys(rig) -> Dict[str, np.ndarray]:
-    """The stored rows of :data:`MID_TORQUE_KEYS` per hand ({} when no mid/high bake wrote them)."""
-    action = compat.action_of(rig)
-    stored = json.loads(action.get(MID_TORQUE_KEYS, "{}")) if action is not None else {}
-    return {hand: np.asarray(rows, dtype=np.float64).reshape(-1, 7) for hand, rows in stored.items()}
-
-
 def _first_changed_key(old: Optional[np.ndarray], fc) -> Optional[int]:
     """Index of the first key of ``fc`` that differs from the stored rows ``old`` (a key added
     or deleted counts at its place; modifiers or mute, and no stored rows, count from key 0);
     None when ``fc`` holds exactly the stored keys."""
     if old is None or (fc is not None and (fc.mute or len(fc.modifiers))):
         return 0
-    new = _key_rows(fc) if fc is not None else np.empty((0, 7))
+    new = key_rows(fc) if fc is not None else np.empty((0, 7))
     n = min(len(old), len(new))
     differ = np.flatnonzero(np.any(np.abs(old[:n] - new[:n]) > 1e-5, axis=1))
     if differ.size:
@@ -412,7 +393,7 @@ def _first_changed_key(old: Optional[np.ndarray], fc) -> Optional[int]:
     return n if len(old) != len(new) else None
 
 
-def has_controller_keys(rig) -> bool:
+def hascontroller_keys(rig) -> bool:
     """True when a mid- or high-level bake wrote the rig's torque curves (in its current action)."""
     action = compat.action_of(rig)
     return action is not None and bool(action.get(MID_TORQUE_KEYS))
@@ -426,7 +407,7 @@ def first_edited_frame(scene, rig) -> Optional[int]:
     the first key changed.  Added, deleted, moved keys and changed handles or interpolation all
     count; a curve given modifiers or muted counts from its start.  BrachiationError when no
     mid- or high-level bake wrote the curves."""
-    stored = _controller_keys(rig)
+    stored = controller_keys(rig)
     if not stored:
         raise BrachiationError(f"rig '{rig.name}': no mid- or high-level bake wrote its torque "
                                "curves; use Re-simulate Curves from Here at a frame you choose")
@@ -446,7 +427,7 @@ def _write_mid_torque(rig, mid, problem: Problem, overwritten: List[str]) -> Non
     reported in ``overwritten``; they are in the stash.  Modifiers are removed and the curves
     unmuted, so that the low-level re-simulation replays exactly the baked keys."""
     action = compat.action_of(rig)
-    previous = _controller_keys(rig)
+    previous = controller_keys(rig)
     rows = {}
     replaced = []
     for hand in mid.curves:
@@ -467,10 +448,9 @@ def _write_mid_torque(rig, mid, problem: Problem, overwritten: List[str]) -> Non
             fc.modifiers.remove(mod)
         fc.mute = False
         write_bezier_keys(fc, *curve_in_frames(keys, problem.frame_start, problem.fps))
-        rows[hand] = _key_rows(fc).tolist()
+        rows[hand] = key_rows(fc).tolist()
     compat.action_of(rig)[MID_TORQUE_KEYS] = json.dumps(rows)
     # a key-synchronous run (its keys are what the physics applied): remembered for the hand-back
-    from . import handback_bake
     keyed = getattr(mid, "keyed", None)
     if keyed is not None:
         compat.action_of(rig)[handback_bake.TOKEN_KEY] = handback_bake.remember(

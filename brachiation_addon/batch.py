@@ -45,6 +45,7 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from .command import Interrupted
 from .errors import BrachiationError
 
 #: The bake's controllers (cli.controller_names(); repeated here because the registry lives in
@@ -692,7 +693,7 @@ def run_batch(rows: List[Row], out_dir: str, scheduler: Optional[str] = None,
             batch.start(scheduler, workers, log)
             batch.submit_all()
             batch.wait_all()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):  # Ctrl+C: plain, or through the command's handler
         batch.interrupted = True
     finally:
         final = batch.close()

@@ -19,11 +19,13 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from ..physics.curve_fit import BezierKeys
-from ..physics.handback import KeyedRun, edited_keys, merge, resimulate, splice
+from ..physics.handback import KeyedRun, _cut, edited_keys, merge, resimulate, splice
+from ..physics.trajectory import Trajectory
 from . import compat
 from .errors import BrachiationError
 from .fcurve_io import read_bezier_keys
-from .torque import torque_fcurve
+from .midlevel_bake import FCurveEvaluator
+from .torque import controller_keys, sample_torque, torque_fcurve
 
 TOKEN_KEY = "brachiation_keyed_bake"
 #: runs kept in memory (an undo step back still finds its run)
@@ -120,9 +122,8 @@ class HandbackRun:
         return mid.keyed, {"settle_s": mid.settle_s}
 
     def run_bake(self, problem, duration_s: float, sample_dt_s: float):
-        from .bake import _controller_keys  # (the stored rows of the last bake's keys)
         base, meta = self._base(problem)
-        stored = _controller_keys(self.rig)
+        stored = controller_keys(self.rig)
         fs, fps = problem.frame_start, problem.fps
         if not stored or base is None:
             raise BrachiationError(f"rig '{self.rig.name}': no key-synchronous mid-level bake to "
@@ -143,8 +144,6 @@ class HandbackRun:
             traj = _from(base.trajectory, t_begin)
             self._finish(base, base, traj, problem, None)
             return traj
-        from .midlevel_bake import FCurveEvaluator
-        from .torque import sample_torque
         ev = FCurveEvaluator(fs, fps)
         try:
             # the edited stretch: the rig's own curves as the low level reads them; the re-baked
@@ -183,8 +182,6 @@ class HandbackRun:
 
 
 def _from(traj, t_from: float):
-    from ..physics.handback import _cut
-    from ..physics.trajectory import Trajectory
     keep = traj.time_s >= t_from - 1e-9
     return Trajectory(params=traj.params, holders=traj.holders, timestep_s=traj.timestep_s,
                       events=[e for e in traj.events if e.time_s >= t_from - 1e-9], **_cut(traj, keep))

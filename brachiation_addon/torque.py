@@ -8,6 +8,7 @@ except :func:`add_default_torque_curve`, which the animator asks for explicitly.
 """
 from __future__ import annotations
 
+import json
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
@@ -15,7 +16,7 @@ import numpy as np
 from ..physics.torque import SampledTorque
 from . import compat
 from .errors import BrachiationError
-from .fcurve_io import read_keys, sample_fcurve, write_keys
+from .fcurve_io import keys_snapshot, read_keys, sample_fcurve, write_keys
 from .rig import BONE_ARM, torque_data_path
 
 TORQUE_GROUP = "Brachiation Torque"
@@ -111,3 +112,23 @@ def sample_torque(rig, times_s: np.ndarray, frame_start: int, fps: float) -> Sam
                 f"torque channel {fc.data_path} evaluates to {u[i]!r} at frame {frames[i]:.3f}")
         cols.append(u)
     return SampledTorque(times_s=times_s, torques_nm=np.stack(cols, axis=1))
+
+
+#: The torque keys the last mid- or high-level bake wrote, per hand: rows of (frame, value,
+#: left handle x, y, right handle x, y, interpolation); what tells edits from the bake's keys.
+MID_TORQUE_KEYS = "brachiation_mid_torque_keys"
+
+
+def key_rows(fc) -> np.ndarray:
+    """(n, 7): frame, value, left handle (x, y), right handle (x, y), interpolation per key."""
+    snap = keys_snapshot(fc).astype(np.float64)
+    n = len(fc.keyframe_points)
+    co, left, right, interp = (snap[:2 * n], snap[2 * n:4 * n], snap[4 * n:6 * n], snap[6 * n:])
+    return np.column_stack([co.reshape(n, 2), left.reshape(n, 2), right.reshape(n, 2), interp])
+
+
+def controller_keys(rig) -> Dict[str, np.ndarray]:
+    """The stored rows of :data:`MID_TORQUE_KEYS` per hand ({} when no mid/high bake wrote them)."""
+    action = compat.action_of(rig)
+    stored = json.loads(action.get(MID_TORQUE_KEYS, "{}")) if action is not None else {}
+    return {hand: np.asarray(rows, dtype=np.float64).reshape(-1, 7) for hand, rows in stored.items()}

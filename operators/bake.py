@@ -11,6 +11,7 @@ from ..brachiation_addon.bake import (first_edited_frame, has_controller_keys,
 from ..brachiation_addon import controllers
 from ..brachiation_addon.bake_warnings import bake_warnings
 from ..brachiation_addon.errors import BrachiationError
+from ..brachiation_addon.handback_bake import token_of
 from ..brachiation_addon.highlevel_job import HighLevelJob
 from ..brachiation_addon.rig import find_rig
 from .torque import _rig_or_none
@@ -265,7 +266,6 @@ class BRACHIATION_OT_resimulate_from_edit(Operator):
         return not _poll_busy(cls, rig)
 
     def execute(self, context: Context) -> Set[str]:
-        from ..brachiation_addon.handback_bake import token_of
         hand_back = self.hand_back
         return _resimulate(self, context, first_edited_frame, go_to_frame=True,
                            controller=lambda rig: "handback" if hand_back and token_of(rig)

@@ -42,6 +42,8 @@ import numpy as np
 import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
+from .torque import SampledTorque
+
 
 #: Default torque tolerance (N m) for baked torque F-curves: over the first swing of the bench's
 #: 6-holder row (bench/bench_ml_replay.py) the open-loop replay of keys fitted at this tolerance
@@ -518,6 +520,5 @@ def fit_torques(times_s, torques_nm, tolerance_nm: float = DEFAULT_TORQUE_TOLERA
 def keys_to_sampled_torque(curves, times_s):
     """An open-loop :class:`physics.SampledTorque` evaluating the curves (L, R) at ``times_s``
     (use the physics step grid so that the simulator reads the curves' exact values)."""
-    from .torque import SampledTorque
     t = np.asarray(times_s, dtype=float)
     return SampledTorque(t, np.stack([c.evaluate(t) for c in curves], axis=1))

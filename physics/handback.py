@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import mujoco
+from mujoco import rollout as mj_rollout
 import numpy as np
 
 from .curve_fit import BezierKeys
@@ -300,7 +301,6 @@ class _KeyedSource:
         return P
 
     def _rollout(self, x0, c0, torques):
-        from mujoco import rollout as mj_rollout
         m, d = self.psim.model, self.psim.data
         nroll, n, _ = torques.shape
         control = np.repeat(np.repeat(c0[None, None, :], n, axis=1), nroll, axis=0)
