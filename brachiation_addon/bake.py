@@ -393,7 +393,7 @@ def _first_changed_key(old: Optional[np.ndarray], fc) -> Optional[int]:
     return n if len(old) != len(new) else None
 
 
-def hascontroller_keys(rig) -> bool:
+def has_controller_keys(rig) -> bool:
     """True when a mid- or high-level bake wrote the rig's torque curves (in its current action)."""
     action = compat.action_of(rig)
     return action is not None and bool(action.get(MID_TORQUE_KEYS))
