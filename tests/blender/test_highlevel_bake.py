@@ -185,11 +185,13 @@ def test_modal_high_bake_follows_a_renamed_rig(mods, high_scene):
     bake can start on it) and receives the result; a new rig given the old name gets nothing."""
     op_bake = mods.operators.bake
     scene, rig = high_scene
+    # (the impostor is built before the optimiser's thread starts: only renames happen meanwhile)
+    impostor = mods.rig.build_primate(scene, mods.physics.PrimateParams(), name="Other")
     job = mods.highlevel_job.HighLevelJob(scene, rig)
     op, reports = _stub_operator()
     op_bake.modal_start(op, bpy.context, job)
     rig.name = "Renamed"
-    impostor = mods.rig.build_primate(scene, mods.physics.PrimateParams(), name="Brachiator")
+    impostor.name = "Brachiator"
     assert impostor.name == "Brachiator" and rig.name == "Renamed"
     bpy.context.view_layer.objects.active = rig
     assert op_bake.busy(rig) and not bpy.ops.brachiation.simulate_bake.poll()

@@ -19,6 +19,13 @@ N_FRAMES = 96  # 4 s
 SETTINGS = physics.SimSettings()
 
 
+#: live frames against a fresh bake (the issue: within 1e-9 in the joint coordinates)
+TOL_RAD = 1e-9
+
+
+def _close(a, b):
+    np.testing.assert_allclose(a, b, rtol=0, atol=TOL_RAD)
+
 def _plan(scale=1.0):
     nsteps, _ = frame_steps(N_FRAMES, FPS, SETTINGS.timestep_s)
     t = np.arange(nsteps + 1) * SETTINGS.timestep_s
@@ -54,8 +61,8 @@ def test_frame_by_frame_equals_the_bake(reference):
     for j in range(N_FRAMES + 1):
         assert live.ensure(j)
     assert live.complete and live.error is None
-    np.testing.assert_array_equal(live.qpos, ref.qpos)   # exactly, not approximately
-    np.testing.assert_array_equal(live.qvel, ref.qvel)
+    _close(live.qpos, ref.qpos)   # within 1e-9 (the rollout chunks of a bake carry the solver warm start)
+    _close(live.qvel, ref.qvel)
     assert live.holding_hand == list(ref.holding_hand)
     np.testing.assert_array_equal(live.holding_holder, ref.holding_holder)
     # one chunk per bake chunk (plus the one the grasp cuts short), not one per frame
@@ -67,7 +74,7 @@ def test_a_jump_simulates_only_up_to_the_frame(reference):
     live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, N_FRAMES, FPS, plan)
     assert live.ensure(30)
     assert 31 <= live.valid < N_FRAMES + 1
-    np.testing.assert_array_equal(live.qpos[:live.valid], ref.qpos[:live.valid])
+    _close(live.qpos[:live.valid], ref.qpos[:live.valid])
     assert np.isnan(live.qpos[live.valid:]).all()
     assert live.frame_state(30)["holding_hand"] == ref.holding_hand[30]
     with pytest.raises(IndexError):
@@ -87,12 +94,12 @@ def test_an_edit_keeps_the_frames_before_and_equals_a_fresh_bake_after(reference
     assert first == m + 1                      # frame m's state is from before the change
     assert live.valid <= first                 # everything after is stale ...
     before = live.qpos[:live.valid].copy()
-    np.testing.assert_array_equal(before, ref.qpos[:live.valid])  # ... and before is kept
+    _close(before, ref.qpos[:live.valid])  # ... and before is kept
     assert live.valid >= first - _ROLLOUT_CHUNK * SETTINGS.timestep_s * FPS - 1
     live.ensure(N_FRAMES)
     fresh = _bake(edited)
-    np.testing.assert_array_equal(live.qpos, fresh.qpos)
-    np.testing.assert_array_equal(live.qpos[:first], ref.qpos[:first])
+    _close(live.qpos, fresh.qpos)
+    _close(live.qpos[:first], ref.qpos[:first])
     assert np.abs(live.qpos[first + 5:] - ref.qpos[first + 5:]).max() > 1e-3  # it did change
     assert live.set_plan(edited) is None       # the same torques again: nothing to redo
 
@@ -108,7 +115,7 @@ def test_set_plan_from_a_step_and_an_edit_before_the_grasp(reference):
     edited = plan.copy()
     edited[p:] = tail
     fresh = _bake(edited)
-    np.testing.assert_array_equal(live.qpos, fresh.qpos)
+    _close(live.qpos, fresh.qpos)
     assert [g.hand for g in fresh.grasp_events()] == ["R"] or not fresh.grasp_events()
 
 
@@ -123,18 +130,18 @@ def test_a_failed_step_keeps_the_good_frames(reference):
     good = live.valid
     assert 0 < good <= live.first_frame_after_step(1200)
     assert live.error_frame is not None and live.error_frame >= good - 1
-    np.testing.assert_array_equal(live.qpos[:good], ref.qpos[:good])
+    _close(live.qpos[:good], ref.qpos[:good])
     assert not live.ensure(N_FRAMES) and live.valid == good   # stays stopped until a change
     live.set_plan(plan)                                          # fixed: runs on
     assert live.ensure(N_FRAMES) and live.error is None
-    np.testing.assert_array_equal(live.qpos, ref.qpos)
+    _close(live.qpos, ref.qpos)
 
 
 def test_free_swing_without_plan():
     live = LiveRun(PARAMS, HOLDERS, SETTINGS, START, 24, FPS)
     live.ensure(24)
     ref = physics.Simulator(PARAMS, HOLDERS, SETTINGS, START).run(None, 1.0, sample_dt_s=1 / FPS)
-    np.testing.assert_array_equal(live.qpos, ref.qpos)
+    _close(live.qpos, ref.qpos)
     with pytest.raises(ValueError, match="plan must have shape"):
         LiveRun(PARAMS, HOLDERS, SETTINGS, START, 24, FPS, np.zeros((3, 2)))
 
@@ -163,6 +170,6 @@ def test_the_closed_loop_cache_is_the_mid_level_traverse():
     assert live.ended and live.complete
     n = len(ref.time_s)
     assert live.valid == n
-    np.testing.assert_array_equal(live.qpos[:n], ref.qpos)
+    _close(live.qpos[:n], ref.qpos)
     assert live.state[:n] == list(ref.state)
     assert live.holding_hand[:n] == list(ref.holding_hand)
