@@ -212,3 +212,22 @@ def draw_panel():
         return panel.layout.log
     draw.Layout = RecordingLayout
     return draw
+
+
+# bpy 4.2 (and 4.5) from PyPI can crash or hang in the interpreter's teardown once the Rigify
+# add-on was imported (the character tests' meta-rig; it happens without this extension too).
+# After the session has reported, leave at once with pytest's own exit status.
+_EXIT_STATUS = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS["status"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    if bpy.app.version < (5, 0, 0) and "status" in _EXIT_STATUS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS["status"])
+
