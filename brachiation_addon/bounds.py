@@ -16,8 +16,9 @@ No bpy here.
 """
 from __future__ import annotations
 
+import json
 import math
-from typing import Dict, Mapping, Optional
+from typing import Any, Dict, Mapping, Optional
 
 from .errors import BrachiationError
 
@@ -111,3 +112,25 @@ def check_optimiser_sizes(values: Mapping[str, object], where: str = "high-level
             problem = optimiser_size_problem(name, int(values[name]))
             if problem:
                 raise BoundsError(f"{where} {problem}")
+
+
+def show_value(value: Any, limit: int = 80) -> str:
+    """``value`` as JSON for a message, cut to about ``limit`` characters."""
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError, RecursionError):
+        text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def number_problem(value: Any, not_a_number: str = "expected a number") -> Optional[str]:
+    """What keeps ``value`` from being a finite number a float32 property holds as given
+    (Blender stores floats in 32 bits and would clamp a larger one silently), or None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{not_a_number}, got {show_value(value)}"
+    if isinstance(value, int) and abs(value) > FLOAT32_MAX:  # (float() of it may overflow)
+        return float32_problem(math.inf)
+    if not math.isfinite(value):
+        return f"expected a finite number, got {show_value(value)}"
+    return float32_problem(float(value))
+

@@ -16,11 +16,10 @@ nothing is written.  Edits apply in order.  ``description`` is free text.
 """
 from __future__ import annotations
 
-import json
-import math
 from typing import Any, Dict, List
 
-from .bounds import FLOAT32_MAX, float32_problem, int32_problem
+from .bounds import int32_problem, number_problem
+from .bounds import show_value as _show
 from .errors import BrachiationError, read_json_file
 from .fcurve_io import read_keys
 from .torque import torque_fcurve
@@ -32,22 +31,8 @@ class RefineError(BrachiationError):
     """REFINE.json is malformed or names a missing key; the message names the edit."""
 
 
-def _show(value: Any, limit: int = 80) -> str:
-    try:
-        text = json.dumps(value)
-    except (TypeError, ValueError, RecursionError):
-        text = repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
-
-
 def _number(path: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise RefineError(f"{path}: expected a finite number, got {_show(value)}")
-    if isinstance(value, int) and abs(value) > FLOAT32_MAX:  # (float() of it may overflow)
-        raise RefineError(f"{path}: {float32_problem(math.inf)}")
-    if not math.isfinite(value):
-        raise RefineError(f"{path}: expected a finite number, got {_show(value)}")
-    problem = float32_problem(float(value))
+    problem = number_problem(value, "expected a finite number")
     if problem:
         raise RefineError(f"{path}: {problem}")
     return float(value)

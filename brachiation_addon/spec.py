@@ -14,7 +14,6 @@ This module does not import bpy at module level; only :func:`build_scene` touche
 """
 from __future__ import annotations
 
-import json
 import math
 import dataclasses
 from dataclasses import dataclass, field
@@ -25,7 +24,8 @@ from ..physics.midlevel import MidLevelParams
 from ..physics.optimise import OptimiserConfig
 from ..physics.simulator import start_qpos_qvel
 from . import controllers as registry
-from .bounds import (FLOAT32_MAX, float32_problem, frame_problem, int32_problem,
+from .bounds import show_value as _show
+from .bounds import (number_problem, frame_problem, int32_problem,
                      optimiser_size_problem, run_size_problem)
 from .errors import BrachiationError, read_json_file
 from .highlevel_bake import BAKE_FIELDS as HIGH_BAKE_FIELDS, CONFIG_FIELDS as HIGH_CONFIG_FIELDS
@@ -125,25 +125,10 @@ class Spec:
 
 
 # -- small typed readers -------------------------------------------------------------------------
-def _show(value: Any, limit: int = 80) -> str:
-    """``value`` as JSON for a message, cut to about ``limit`` characters."""
-    try:
-        text = json.dumps(value)
-    except (TypeError, ValueError, RecursionError):
-        text = repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
-
-
 def _number(path: str, value: Any, *, positive: bool = False) -> float:
     """A finite number that a float32 property holds as given (Blender stores floats in 32
     bits and would clamp a larger one silently)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SpecError(f"{path}: expected a number, got {_show(value)}")
-    if isinstance(value, int) and abs(value) > FLOAT32_MAX:  # (float() of it may overflow)
-        raise SpecError(f"{path}: {float32_problem(math.inf)}")
-    if not math.isfinite(value):
-        raise SpecError(f"{path}: expected a finite number, got {_show(value)}")
-    problem = float32_problem(float(value))
+    problem = number_problem(value)
     if problem:
         raise SpecError(f"{path}: {problem}")
     if positive and value <= 0:
