@@ -205,13 +205,55 @@ def test_output_set_rolls_back_when_a_move_fails(mods, tmp_path):
 
 
 # -- defect 4: SIGINT / SIGTERM -------------------------------------------------------------------
-def _command(tmp_path, argv):
+# Loaded by the bake process (``sitecustomize``: Python imports it at start-up) when a test asks
+# for a pause: the process stops at one point of writing its outputs, touches READY and waits there
+# for the test's signal, so that the signal lands in that phase however loaded the machine is.
+#   writing:    the .blend and the preview are written (hidden files), the report is being written;
+#               signals are not held back, the handler interrupts the wait.
+#   committing: the first move into place; SIGINT / SIGTERM are held back there, the wait ends once
+#               one is pending, and the commit must roll back.
+_PAUSE_HOOK = '''
+import os, signal, time
+_phase, _folder, _ready = os.environ["BRACHIATION_TEST_PAUSE"].split(os.pathsep)
+
+def _hidden():
+    return [n for n in os.listdir(_folder) if n.startswith(".")] if os.path.isdir(_folder) else []
+
+def _wait(until):
+    open(_ready, "w").close()
+    deadline = time.monotonic() + 60
+    while not until() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+if _phase == "writing":
+    _fdopen = os.fdopen
+    def fdopen(fd, *args, **kwargs):
+        if not os.path.exists(_ready) and _hidden():
+            _wait(lambda: False)
+        return _fdopen(fd, *args, **kwargs)
+    os.fdopen = fdopen
+else:
+    _replace = os.replace
+    def replace(src, dst, *args, **kwargs):
+        if (not os.path.exists(_ready) and os.path.dirname(os.path.abspath(src)) == _folder
+                and os.path.basename(src).startswith(".") and not os.path.basename(dst).startswith(".")):
+            _wait(lambda: bool(signal.sigpending() & {signal.SIGINT, signal.SIGTERM}))
+        return _replace(src, dst, *args, **kwargs)
+    os.replace = replace
+'''
+
+
+def _command(tmp_path, argv, pause=None):
+    """The command line in a fresh process; ``pause``: (phase, folder, ready file), see above."""
     link_parent = tmp_path / "src"
     link_parent.mkdir(exist_ok=True)
     if not (link_parent / "brachiation").exists():
         os.symlink(REPO_ROOT, link_parent / "brachiation", target_is_directory=True)
     env = dict(os.environ, PYTHONPATH=str(link_parent))
     env.pop("BLENDER_USER_RESOURCES", None)
+    if pause is not None:
+        (link_parent / "sitecustomize.py").write_text(_PAUSE_HOOK)
+        env["BRACHIATION_TEST_PAUSE"] = os.pathsep.join(map(str, pause))
     return subprocess.Popen([sys.executable, "-m", "brachiation", *map(str, argv)], cwd=tmp_path,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -232,9 +274,10 @@ def _hidden(folder):
 
 
 @pytest.mark.parametrize("signum, when", [
-    (signal.SIGINT, "start"),     # while bpy loads (within the first half second)
-    (signal.SIGTERM, "writing"),  # while the outputs are written (a temporary file exists)
+    (signal.SIGINT, "start"),        # while bpy loads (within the first half second)
+    (signal.SIGTERM, "writing"),     # while the outputs are written (temporary files exist)
     (signal.SIGINT, "writing"),
+    (signal.SIGTERM, "committing"),  # while they are moved into place (the commit rolls back)
 ])
 def test_interrupt_leaves_old_outputs_and_no_temporary_file(tmp_path, short_spec, write_json,
                                                            error_line, signum, when):
@@ -243,20 +286,23 @@ def test_interrupt_leaves_old_outputs_and_no_temporary_file(tmp_path, short_spec
     out_dir = tmp_path / "o"
     old = _old_outputs(out_dir)
     before = _state(old.values())
+    ready = tmp_path / "ready"
     proc = _command(tmp_path, ["bake", "--spec", spec_path, "--out", old["out"],
-                               "--report", old["report"], "--render", old["render"]])
+                               "--report", old["report"], "--render", old["render"]],
+                    pause=None if when == "start" else (when, out_dir, ready))
     try:
         if when == "start":  # as soon as __main__ runs (its handler for SIGTERM is in place)
             deadline = time.monotonic() + 30
             while not _catches_sigterm(proc.pid) and time.monotonic() < deadline:
                 time.sleep(0.001)
-        else:
-            deadline = time.monotonic() + 60
-            while not _hidden(out_dir) and proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.001)
-            assert _hidden(out_dir), "no temporary output appeared"
+        else:  # the process waits at that point for the signal (_PAUSE_HOOK)
+            deadline = time.monotonic() + 300
+            while not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert ready.exists(), f"the bake never reached the {when} phase: {proc.poll()}"
+            assert _hidden(out_dir), "no temporary output exists at that point"
         proc.send_signal(signum)
-        stdout, stderr = proc.communicate(timeout=60)
+        stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
