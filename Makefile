@@ -1,6 +1,6 @@
 # Brachiation for Blender: developer entry points.
 #   make demo   set up, build the demo scene, bake a brachiation, write out/demo.*
-#   make test   set up, lint, run the whole suite (bpy 5.0, 4.5 LTS and 4.2 LTS)
+#   make test   set up, lint, run the whole suite (bpy 5.0, 4.5 LTS and 4.2 LTS), the release check
 #   make bench  print the benchmark ratios
 #   make build  download platform wheels and build the extension zips into dist/
 PYTHON ?= python3
@@ -11,7 +11,7 @@ PY := $(VENV)/bin/python
 PY42 := $(VENV42)/bin/python
 PY45 := $(VENV45)/bin/python
 
-.PHONY: setup setup42 setup45 lint test test-physics test-blender test-blender42 test-blender45 bench demo experiment build clean
+.PHONY: setup setup42 setup45 lint release-check test test-physics test-blender test-blender42 test-blender45 bench demo experiment build clean
 
 setup: $(VENV)/.stamp
 setup42: $(VENV42)/.stamp
@@ -38,6 +38,12 @@ test: setup setup42 setup45 lint
 	$(PY) -m pytest -q tests
 	$(PY42) -m pytest -q tests/blender
 	$(PY45) -m pytest -q tests/blender
+	$(MAKE) release-check
+
+# The built linux zip installed with Blender's Install from Disk into a bpy environment without
+# mujoco and scipy, enabled, and baking the demo row with the mid level (tools/release_check.py).
+release-check: build
+	$(PY) tools/release_check.py $(VENV) dist/brachiation-$$(sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)-linux_x64.zip
 
 test-physics: setup
 	$(PY) -m pytest -q tests/physics
