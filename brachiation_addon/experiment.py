@@ -47,7 +47,7 @@ from . import controllers
 from .bake_command import bake, default_args
 from .command import UsageError, abs_path
 from .errors import BrachiationError, read_json_file
-from .outputs import check_distinct
+from .outputs import OutputSet, check_distinct
 from .problem import read_problem
 from .refine import load_refine
 from .report import write_json_atomic
@@ -378,12 +378,13 @@ def run_experiment(args, log=print) -> Dict[str, object]:
             raise BrachiationError(f"experiment row {name}: {err}") from None
     table = build_table(measured)
     table.update(spec=os.path.relpath(spec_path), seconds=time.perf_counter() - t0)
-    write_json_atomic(os.path.join(out_dir, "table2.json"), table)
     md = table_markdown(table)
-    tmp = os.path.join(out_dir, ".table2.md.tmp")
-    with open(tmp, "w", encoding="utf-8") as handle:
-        handle.write(md)
-    os.replace(tmp, os.path.join(out_dir, "table2.md"))
+    with OutputSet() as outputs:  # both tables or neither; no temporary file left (outputs.py)
+        write_json_atomic(outputs.add(os.path.join(out_dir, "table2.json"), ".json"), table)
+        tmp_md = outputs.add(os.path.join(out_dir, "table2.md"), ".md")  # (noted before created)
+        with open(tmp_md, "w", encoding="utf-8") as handle:
+            handle.write(md)
+        outputs.commit()
     log(md)
     log(f"brachiation: experiment: {len(rows)} rows in {table['seconds']:.0f} s; wrote "
         f"{os.path.join(out_dir, 'table2.json')} and table2.md")

@@ -11,6 +11,7 @@ import numpy as np
 from ..physics.optimise import OptimisationCancelled
 from . import controllers
 from .bake import simulate_and_bake
+from .bounds import check_run_size
 from .errors import BrachiationError
 from .highlevel_bake import HighLevelRun
 from .problem import problem_changes, read_problem
@@ -36,6 +37,8 @@ class HighLevelJob:
         self.latest: Tuple[str, int, float] = ("", -1, float("nan"))
         self.generations = 0
         dt = self.problem.settings.timestep_s
+        check_run_size(self.problem.frame_start, self.problem.frame_end, self.problem.fps, dt,
+                       f"rig '{rig.name}'")  # before any work, as a bake (bounds.py)
         duration_s = (self.problem.frame_end - self.problem.frame_start) / self.problem.fps
         steps = np.arange(int(round(duration_s / dt)) + 1) * dt
         # a background controller's source optimises in the worker thread (``optimise(problem)``,

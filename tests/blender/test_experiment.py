@@ -3,6 +3,7 @@ shared spec is the single swing-and-grasp setup, the FS row falls short and the 
 (real bakes and simulations), the table builder fills every column, and the command with
 ``--rows FS,L`` writes table2.json / table2.md, the .blend, REPORT.json and Figure 4 per row."""
 import json
+import os
 import math
 import pathlib
 
@@ -74,6 +75,7 @@ def test_fs_falls_short_l_grasps_and_files_written(fs_l_run):
     md = (out / "table2.md").read_text()
     assert "| FS | free |" in md and "| L | low |" in md and "24.7" in md and "28.1" in md
     assert "table2.json" in stdout
+    assert not [n for n in os.listdir(out) if n.startswith(".")]  # no temporary file left
 
 
 def test_table_builder_has_every_column(exp):

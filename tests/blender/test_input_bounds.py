@@ -44,6 +44,20 @@ def test_sidebar_bake_refuses_oversized_runs_before_any_work(mods, grasp_scene):
     assert not rig.brachiation.results.has_results
 
 
+def test_modal_high_level_job_refuses_an_oversized_run_before_any_work(mods, grasp_scene):
+    """The sidebar's background (modal) high-level bake: the same bound, before the optimiser's
+    time samples are even allocated (1e-9 s over 2 s would be 16 GB of them)."""
+    scene, rig, _hs = grasp_scene
+    rig.brachiation.controller = "high"
+    rig.brachiation.sim.timestep_s = 1e-9
+    t0 = time.perf_counter()
+    with pytest.raises(mods.errors.BrachiationError, match=r"rig '[^']+': 2,000,000,\d{3} physics "
+                       r"steps .* beyond the bound of 2,000,000 physics steps"):
+        mods.highlevel_job.HighLevelJob(scene, rig, "high")
+    assert time.perf_counter() - t0 < 5.0
+    assert not rig.brachiation.results.has_results
+
+
 def test_sidebar_optimiser_sizes_have_the_command_lines_bounds(mods, grasp_scene):
     _scene, rig, _hs = grasp_scene
     high = rig.brachiation.high
