@@ -36,8 +36,7 @@ lint: setup
 
 test: setup setup42 setup45 lint
 	$(PY) -m pytest -q tests
-	$(PY42) -m pytest -q tests/blender
-	$(PY45) -m pytest -q tests/blender
+	bash tools/test_older_blenders.sh
 	$(MAKE) release-check
 
 # The built linux zip installed with Blender's Install from Disk into a bpy environment without

@@ -214,6 +214,25 @@ def draw_panel():
     return draw
 
 
+# Tests of what does not depend on the Blender version (the JSON parsers' fuzzing, the paper's
+# experiment tables) run with the newest bpy only; `make test` runs the rest on 4.2 and 4.5 too.
+NEWEST = (5, 0, 0)
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "newest_bpy_only: version-independent; runs with bpy "
+                            f"{NEWEST[0]}.{NEWEST[1]} and later only")
+
+
+def pytest_collection_modifyitems(config, items):
+    if bpy.app.version >= NEWEST:
+        return
+    skip = pytest.mark.skip(reason=f"version-independent: run with bpy {NEWEST[0]}.{NEWEST[1]}")
+    for item in items:
+        if item.get_closest_marker("newest_bpy_only"):
+            item.add_marker(skip)
+
+
 # bpy 4.2 (and 4.5) from PyPI can crash or hang in the interpreter's teardown once the Rigify
 # add-on was imported (the character tests' meta-rig; it happens without this extension too).
 # After the session has reported, leave at once with pytest's own exit status.

@@ -9,6 +9,8 @@ import pathlib
 
 import pytest
 
+pytestmark = pytest.mark.newest_bpy_only  # (tables and rows; the bakes are tested elsewhere)
+
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 SPEC = REPO_ROOT / "demo" / "experiment_spec.json"
 

@@ -100,6 +100,7 @@ def _run(hypothesis_test):
     return time.perf_counter() - t0, time.process_time() - c0
 
 
+@pytest.mark.newest_bpy_only  # (the parsers are bpy-free; the bakes are tested below)
 def test_spec_parser_fuzz(mods):
     counts = {"cases": 0, "valid": 0}
     spec_mod, errors = mods.spec, mods.errors
@@ -164,6 +165,7 @@ REFINE_BASE = {"description": "x", "edits": [{"hand": "L", "key": 1, "add_nm": 2
                                              {"hand": "R", "time_s": 0.5, "set_nm": -3.0}]}
 
 
+@pytest.mark.newest_bpy_only  # (the parsers are bpy-free; the bakes are tested below)
 def test_refine_parser_fuzz(mods, grasp_scene):
     """Generated REFINE.json documents are parsed and applied to real torque curves: a result
     (the keys finite and within 10 x the torque limit) or a RefineError, nothing else."""
