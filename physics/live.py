@@ -4,7 +4,7 @@ The Live mode (brachiation_addon/live.py) poses the rig from simulator states ca
 For the live pose to equal a bake's (``Simulator.run`` over the whole clip with a
 ``SampledTorque`` sampled on the step grid, ``sample_dt_s = 1 / fps``) to the last bit, the
 cache steps the SAME arithmetic: ``Simulator.run`` feeds open-loop torques to MuJoCo's
-``rollout`` in chunks of ``simulator._ROLLOUT_CHUNK`` steps, each chunk starting with a zero
+``rollout`` in chunks of ``simulator.ROLLOUT_CHUNK`` steps, each chunk starting with a zero
 constraint-solver warm start, and a grasp ends a chunk (the next one starts right after it).
 The warm start changes the solver's answer within its tolerance and the swing amplifies that
 (chunk boundaries 237 steps apart instead of 250 leave the 10 s clip 1e-6 m off; measured
@@ -16,8 +16,8 @@ Editing the torque from step ``p`` on (:meth:`LiveRun.set_plan`) keeps every fra
 step ``p`` (a state depends only on the torques of the steps before it) and every checkpoint at
 or before it; the run continues from the last such checkpoint.
 
-The chunked run calls the simulator's own ``_run_rollout`` and ``_Recorder`` (the same code as
-``Simulator.run``, never a copy of it), one chunk per call.
+The chunked run calls the simulator's :meth:`~.simulator.Simulator.rollout_steps` (the same code
+as ``Simulator.run``, never a copy of it), one chunk per call.
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 
 from .params import HolderLayout, PrimateParams, SimSettings, StartState
-from .simulator import _ROLLOUT_CHUNK, SimulationDiverged, Simulator, _Recorder
+from .simulator import ROLLOUT_CHUNK, SimulationDiverged, Simulator, StepRecord
 
 
 def frame_steps(n_frames: int, fps: float, dt: float) -> Tuple[int, np.ndarray]:
@@ -146,7 +146,7 @@ class LiveRun:
         if not self._sim_at_frontier:
             sim.restore_state(saved)
         self._sim_at_frontier = False
-        b = min(a + _ROLLOUT_CHUNK, self.nsteps)
+        b = min(a + ROLLOUT_CHUNK, self.nsteps)
         try:
             rec = self._chunk(a, b)
             grasp = [e for e in sim.events[len(saved[8]):] if e.type == "grasp"]
@@ -173,14 +173,10 @@ class LiveRun:
         self._sim_at_frontier = True
         self.valid = int(np.searchsorted(self.steps, b, side="right"))
 
-    def _chunk(self, a: int, b: int) -> _Recorder:
+    def _chunk(self, a: int, b: int) -> StepRecord:
         """Steps ``a .. b`` through the simulator's rollout path, recording the frames inside."""
-        sim = self.sim
         inside = self.steps[(self.steps > a) & (self.steps <= b)] - a
-        rec = _Recorder(sim, np.concatenate([[0], inside]).astype(int), b - a)
-        sim._run_rollout(self.plan[a:b + 1], b - a, sim.time_s, rec)
-        sim._check_finite()
-        return rec
+        return self.sim.rollout_steps(self.plan[a:b + 1], np.concatenate([[0], inside]).astype(int))
 
     def _put(self, j, qpos, qvel, hand, holder, state) -> None:
         self.qpos[j] = qpos

@@ -396,7 +396,7 @@ class Simulator:
                 raise ValueError(f"sample_phase_s must lie within half a step, got {sample_phase_s!r}")
             sample_steps = np.unique(np.clip(
                 np.round((sample_phase_s + np.arange(n_samples) * sample_dt_s) / dt).astype(int), 0, nsteps))
-        rec = _Recorder(self, sample_steps, nsteps)
+        rec = StepRecord(self, sample_steps, nsteps)
         if plan is not None:
             plan = np.clip(plan, -self.params.torque_limit_nm, self.params.torque_limit_nm)
         if plan is not None and stop is None and not self.airborne and release is None:
@@ -405,6 +405,21 @@ class Simulator:
             k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop, release)
         self._check_finite()
         return rec.trajectory(t0, k_end, self.events, self.flights)
+
+    def rollout_steps(self, plan: np.ndarray, sample_steps: np.ndarray) -> "StepRecord":
+        """Exactly ``len(plan) - 1`` open-loop steps from the current state through the same
+        path as :meth:`run` (MuJoCo's ``rollout`` in chunks, the grasp test vectorised; ``plan``
+        (n + 1, 2) in N m, clipped to the torque limit), recording the states at
+        ``sample_steps`` (step indices from now, 0 first).  For a caller that runs a clip chunk
+        by chunk and must match :meth:`run` to the bit (physics/live.py); no trajectory built."""
+        nsteps = len(plan) - 1
+        if nsteps < 1 or self.airborne:
+            raise ValueError("rollout_steps needs at least one step and a hand on a holder")
+        lim = self.params.torque_limit_nm
+        rec = StepRecord(self, np.asarray(sample_steps, dtype=int), nsteps)
+        self._run_rollout(np.clip(plan, -lim, lim), nsteps, self.time_s, rec)
+        self._check_finite()
+        return rec
 
     def _run_loop(self, fn, plan, nsteps, t0, rec, stop, release=None) -> int:
         """Per-step loop (closed-loop controllers).  Returns the last step index simulated."""
@@ -471,7 +486,7 @@ class Simulator:
         mujoco.mj_forward(m, d)
         self._check_finite()
         rec.record(0, d, "")
-        chunk = _ROLLOUT_CHUNK
+        chunk = ROLLOUT_CHUNK
         out = np.empty((1, chunk, nstate))
         sens = np.empty((1, chunk, 0))
         control = np.empty((1, chunk, ncontrol))
@@ -582,11 +597,15 @@ class Simulator:
         return n_acc, grasp_hand
 
 
-_ROLLOUT_CHUNK = 250
+ROLLOUT_CHUNK = 250  # open-loop steps per mujoco.rollout call (each starts with a zero warm start)
 
 
-class _Recorder:
-    """Per-sample buffers of one run, and per-step shoulder angles and torques for the work."""
+class StepRecord:
+    """Per-sample buffers of one run, and per-step shoulder angles and torques for the work.
+
+    Filled samples ``0 .. i - 1``: ``step`` (the step index from the run's start), ``qpos``,
+    ``qvel``, ``qacc``, ``u``, ``energy`` (MuJoCo's potential, kinetic), ``hold`` (the holding
+    hand, "" in flight), ``holder``, ``state`` (the controller's state label)."""
 
     def __init__(self, sim: "Simulator", sample_steps: np.ndarray, nsteps: int):
         self.sim = sim

@@ -7,7 +7,7 @@ import pytest
 import physics
 from physics.live import LiveClosedLoop, LiveRun, frame_steps
 from physics.midlevel import MidLevelController, MidLevelParams
-from physics.simulator import _ROLLOUT_CHUNK
+from physics.simulator import ROLLOUT_CHUNK
 from physics.traverse import run_traverse
 
 PARAMS = physics.PrimateParams()
@@ -66,7 +66,7 @@ def test_frame_by_frame_equals_the_bake(reference):
     assert live.holding_hand == list(ref.holding_hand)
     np.testing.assert_array_equal(live.holding_holder, ref.holding_holder)
     # one chunk per bake chunk (plus the one the grasp cuts short), not one per frame
-    assert live.chunks_run <= N_FRAMES / FPS / SETTINGS.timestep_s / _ROLLOUT_CHUNK + 2
+    assert live.chunks_run <= N_FRAMES / FPS / SETTINGS.timestep_s / ROLLOUT_CHUNK + 2
 
 
 def test_a_jump_simulates_only_up_to_the_frame(reference):
@@ -95,7 +95,7 @@ def test_an_edit_keeps_the_frames_before_and_equals_a_fresh_bake_after(reference
     assert live.valid <= first                 # everything after is stale ...
     before = live.qpos[:live.valid].copy()
     _close(before, ref.qpos[:live.valid])  # ... and before is kept
-    assert live.valid >= first - _ROLLOUT_CHUNK * SETTINGS.timestep_s * FPS - 1
+    assert live.valid >= first - ROLLOUT_CHUNK * SETTINGS.timestep_s * FPS - 1
     live.ensure(N_FRAMES)
     fresh = _bake(edited)
     _close(live.qpos, fresh.qpos)
