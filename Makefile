@@ -35,8 +35,8 @@ lint: setup
 	$(PY) -m ruff check .
 
 test: setup setup42 setup45 lint
-	$(PY) -m pytest -q tests
-	bash tools/test_older_blenders.sh
+	bash tools/parallel_tests.sh $(VENV):tests/physics $(VENV):tests/blender
+	bash tools/parallel_tests.sh $(VENV42):tests/blender $(VENV45):tests/blender
 	$(MAKE) release-check
 
 # The built linux zip installed with Blender's Install from Disk into a bpy environment without
