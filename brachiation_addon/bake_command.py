@@ -25,6 +25,7 @@ from . import preview
 from . import controllers
 from .bake import first_edited_frame, simulate_and_bake, simulate_and_bake_combination
 from .bake_warnings import bake_warnings
+from .character_spec import bake_characters, character_warnings, describe as describe_character
 from .command import COMMAND, CommandParser, UsageError, abs_path, check_interrupted
 from .errors import BrachiationError
 from .midlevel_bake import replay_deviation, torque_keys_section
@@ -216,7 +217,15 @@ def open_scene(args: argparse.Namespace, paths: BakePaths, spec):
 
 def run_bake(scene, rig, controller: str, args: argparse.Namespace, edits, log
              ) -> Tuple[object, Dict[str, object]]:
-    """Simulate and bake; (the final BakeResult, the extra report sections)."""
+    """Simulate and bake, then *Bake to Character* for the characters bound to the rig; (the
+    final BakeResult, the extra report sections: the controller's and ``character``)."""
+    result, extra = _run_rig_bake(scene, rig, controller, args, edits, log)
+    extra.update(bake_characters(scene, rig))
+    return result, extra
+
+
+def _run_rig_bake(scene, rig, controller: str, args: argparse.Namespace, edits, log
+                  ) -> Tuple[object, Dict[str, object]]:
     extra: Dict[str, object] = {}
     background = any(controllers.get(c).background for c in controllers.stages(controller))
     progress = _HighProgress() if background else None
@@ -315,6 +324,9 @@ def log_summary(report: Dict[str, object], controller: str, paths: BakePaths,
 
 
 def _log_sections(report: Dict[str, object], log) -> None:
+    if "character" in report:
+        for line in describe_character(report["character"]):
+            log(line)
     if "midlevel" in report:
         m = report["midlevel"]
         log(f"brachiation: mid-level traverse: holders {m['holders_reached'] or 'none'}, "
@@ -351,7 +363,7 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
         check_edit_sizes(edits, rig.brachiation.primate.torque_limit_nm)
     t_built = time.perf_counter()
     result, extra = run_bake(scene, rig, controller, args, edits, log)
-    warnings = bake_warnings(rig, result)
+    warnings = bake_warnings(rig, result) + list(character_warnings(extra))
     report = write_outputs(scene, rig, result, extra, controller, args, paths, warnings,
                            t_start, t_built)
     log_summary(report, controller, paths, warnings, log)

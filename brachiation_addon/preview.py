@@ -6,6 +6,11 @@ mass path and the palm paths as thin curves, frames holders and paths with an or
 camera looking along +Y at the x-z plane (x to the right, z up), renders one Workbench image and
 removes everything it added.  It needs no editor area, only scene data.
 
+With a character bound to the rig (*Add Gibbon Character*, *Bind Character*, SPEC.json's
+``character``) the preview draws the character's meshes (as baked: *Bake to Character*) in
+their own colour instead of the rig's capsules, which stay hidden (the proxy), and frames the
+character's poses too.
+
 It changes the scene while it runs (render settings, hidden parts, temporary objects) and puts
 back what it changed in a ``finally``; the headless command saves OUT.blend before calling it.
 """
@@ -18,6 +23,7 @@ import bpy
 import numpy as np
 
 from ..physics import kinematics as kin
+from .character import bound_characters, character_meshes
 from .errors import BrachiationError
 from .rig import facing
 
@@ -29,6 +35,8 @@ HOLDER_RGB = (0.10, 0.35, 0.12)
 #: the palm paths use the arm colours.
 PART_RGB = {"trunk": (0.30, 0.27, 0.25), "arm.L": (0.90, 0.45, 0.10), "arm.R": (0.10, 0.40, 0.90)}
 PALM_PATH_RGB = {"L": PART_RGB["arm.L"], "R": PART_RGB["arm.R"]}
+#: A character mesh's colour when its object colour is left at Blender's default (white).
+CHARACTER_RGB = (0.45, 0.32, 0.22)
 PALE_FRACTION = 0.18   # colour share of the oldest pose (1.0 = full colour)
 DEPTH_STEP_M = 0.35    # each newer pose sits this much nearer the camera (-Y)
 RESOLUTION_X = 1280
@@ -104,10 +112,12 @@ def _label_object(name: str, text: str, x_m: float, z_m: float, y_m: float, size
     return obj
 
 
-def _bounds_xz(traj, holders_xz: np.ndarray) -> Tuple[float, float, float, float]:
+def _bounds_xz(traj, holders_xz: np.ndarray, extra_xz: Sequence[np.ndarray] = ()
+               ) -> Tuple[float, float, float, float]:
     q = np.asarray(traj.qpos, dtype=float)
     pts = [q[:, :2], kin.hip_pos(q, traj.params),
-           kin.palm_pos(q, traj.params, "L"), kin.palm_pos(q, traj.params, "R"), holders_xz]
+           kin.palm_pos(q, traj.params, "L"), kin.palm_pos(q, traj.params, "R"), holders_xz,
+           *extra_xz]
     allp = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in pts])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     lo = allp.min(axis=0) - MARGIN_M
@@ -151,8 +161,18 @@ class _RenderSettings:
         scene.view_settings.view_transform, scene.view_settings.look = self.view
 
 
-def _add_ghosts(scene, parts, frames: Sequence[int], coll, created: list) -> None:
-    """Copies of the evaluated rig meshes at each sample frame, older paler and farther back."""
+def _part_rgb(part) -> Tuple[float, float, float]:
+    if part.get("brachiation_part", "") in PART_RGB:
+        return PART_RGB[part["brachiation_part"]]
+    rgb = tuple(part.color[:3])
+    return CHARACTER_RGB if min(rgb) > 0.99 else rgb
+
+
+def _add_ghosts(scene, parts, frames: Sequence[int], coll, created: list) -> List[np.ndarray]:
+    """Copies of the evaluated meshes (the rig's or a character's) at each sample frame, older
+    paler and farther back; returns each copy's (x, z) vertex extremes (world, before the
+    depth shift)."""
+    extents: List[np.ndarray] = []
     n = len(frames)
     for i, frame in enumerate(frames):
         scene.frame_set(frame)
@@ -166,11 +186,16 @@ def _add_ghosts(scene, parts, frames: Sequence[int], coll, created: list) -> Non
             ghost = bpy.data.objects.new(f"{part.name}@{frame}", mesh)
             created.append((bpy.data.objects, ghost))
             m = evaluated.matrix_world.copy()
+            if len(mesh.vertices):
+                co = np.empty(3 * len(mesh.vertices))
+                mesh.vertices.foreach_get("co", co)
+                w = co.reshape(-1, 3) @ np.array(m)[:3, :3].T + np.array(m)[:3, 3]
+                extents.append(np.array([w[:, [0, 2]].min(axis=0), w[:, [0, 2]].max(axis=0)]))
             m.translation.y -= DEPTH_STEP_M * (i + 1)
             ghost.matrix_world = m
-            rgb = PART_RGB.get(part.get("brachiation_part", ""), part.color[:3])
-            ghost.color = _mix(rgb, amount)
+            ghost.color = _mix(_part_rgb(part), amount)
             coll.objects.link(ghost)
+    return extents
 
 
 def _add_paths_and_holders(traj, mirror: np.ndarray, coll, created: list) -> None:
@@ -195,11 +220,13 @@ def _add_paths_and_holders(traj, mirror: np.ndarray, coll, created: list) -> Non
                     (bpy.data.curves, label.data), (bpy.data.objects, label)]
 
 
-def _add_camera_and_world(scene, traj, mirror: np.ndarray, coll, created: list) -> float:
-    """An orthographic camera along +Y framing holders, paths and poses, and a plain world;
-    returns the image's aspect ratio."""
+def _add_camera_and_world(scene, traj, mirror: np.ndarray, coll, created: list,
+                          extra_xz: Sequence[np.ndarray] = ()) -> float:
+    """An orthographic camera along +Y framing holders, paths and poses (and ``extra_xz``,
+    world (x, z) points: a character's poses), and a plain world; returns the image's aspect
+    ratio."""
     holders_xz = np.asarray(traj.holders.positions_m, dtype=float)
-    x0, x1, z0, z1 = _bounds_xz(traj, holders_xz)
+    x0, x1, z0, z1 = _bounds_xz(traj, holders_xz, [p * mirror for p in extra_xz])
     if mirror[0] < 0:
         x0, x1 = -x1, -x0
     width, height = x1 - x0, z1 - z0
@@ -259,13 +286,24 @@ def _remove_created(created: list, coll) -> None:
     bpy.data.collections.remove(coll)
 
 
+def preview_meshes(scene, rig) -> List["bpy.types.Object"]:
+    """The meshes the preview draws: those of the characters bound to ``rig`` (in the scene,
+    not hidden from render), or, without a character, the rig's capsules."""
+    meshes = [m for c in sorted(bound_characters(scene, rig), key=lambda o: o.name)
+              for m in character_meshes(c)
+              if scene.objects.get(m.name) == m and not m.hide_render]
+    return meshes or _rig_parts(rig)
+
+
 def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: float,
                    samples: Optional[int] = None) -> List[int]:
     """Render the onion-skin preview of ``rig``'s baked motion to ``filepath`` (PNG).
 
     ``traj`` is the baked trajectory (for the paths and the framing).  Returns the frames drawn.
-    Raises BrachiationError when the rig has no meshes or Workbench cannot render.  The scene
-    is as before afterwards (render settings, hidden parts, frame; the temporary objects gone).
+    With characters bound to ``rig`` their meshes are drawn instead of the rig's capsules
+    (:func:`preview_meshes`).  Raises BrachiationError when the rig has no meshes or Workbench
+    cannot render.  The scene is as before afterwards (render settings, hidden parts, frame;
+    the temporary objects gone).
     """
     # the trajectory is in the physics frame; the scene's x is facing * physics x
     mirror = np.array([facing(rig), 1.0])
@@ -276,18 +314,21 @@ def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: fl
     grasp_frames = [int(round(frame_start + e.time_s * fps)) for e in traj.events
                     if e.type == "grasp"]
     frames = sample_frames(frame_start, frame_end, fps, samples, grasp_frames)
-    hidden = {o.name: o.hide_render for o in parts}
+    drawn = preview_meshes(scene, rig)
+    hide = parts + [o for o in drawn if o not in parts]
+    hidden = {o.name: o.hide_render for o in hide}
     created: list = []  # (collection of bpy.data, datablock)
     coll = bpy.data.collections.new(PREVIEW_COLLECTION)
     scene.collection.children.link(coll)
     saved = _RenderSettings(scene)
     try:
         with saved:
-            _add_ghosts(scene, parts, frames, coll, created)
-            for part in parts:
+            extents = _add_ghosts(scene, drawn, frames, coll, created)
+            for part in hide:
                 part.hide_render = True
             _add_paths_and_holders(traj, mirror, coll, created)
-            aspect = _add_camera_and_world(scene, traj, mirror, coll, created)
+            aspect = _add_camera_and_world(scene, traj, mirror, coll, created,
+                                           extents if drawn != parts else ())
             _render_still(scene, filepath, aspect)
         return frames
     finally:

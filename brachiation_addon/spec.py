@@ -25,6 +25,7 @@ from ..physics.optimise import OptimiserConfig
 from ..physics.simulator import start_qpos_qvel
 from . import controllers as registry
 from .bounds import show_value as _show
+from .character_spec import CharacterSpec, parse_character, resolve_blend
 from .bounds import (number_problem, frame_problem, int32_problem,
                      optimiser_size_problem, run_size_problem)
 from .errors import BrachiationError, read_json_file
@@ -77,7 +78,7 @@ TORQUE_INTERPOLATIONS = ("BEZIER", "LINEAR", "CONSTANT")
 MAX_TORQUE_KEY_NM = 1e6
 
 _TOP_FIELDS = ("description", "primate", "holders", "holder_radius_m", "start",
-               "controller", "sim", "fps", "frame_start", "frame_end")
+               "controller", "sim", "fps", "frame_start", "frame_end", "character")
 _START_FIELDS = ("holding_hand", "holding_arm_angle_deg", "holding_arm_rate_deg_s",
                  "joint_angles_deg", "joint_velocities_deg_s")
 _SIM_FIELDS = ("timestep_s", "integrator", "grasp_tolerance_m", "grasp_max_speed_m_s")
@@ -118,6 +119,8 @@ class Spec:
     #: +1.0 for holders listed along +x, -1.0 along -x (the rig is built turned round);
     #: ``holders`` is in the physics frame, x mirrored for -1 (world x = direction * x)
     direction: float = 1.0
+    #: the character built (gibbon) or bound (an armature) after the rig (character_spec.py)
+    character: Optional[CharacterSpec] = None
 
     @property
     def duration_s(self) -> float:
@@ -501,16 +504,21 @@ def parse_spec(data: Any, controller: Optional[str] = None,
     mid = _parse_mid(top.get("controller", {}), params) if _first_stage(kind) == "mid" else {}
     high = _parse_high(top.get("controller", {})) if _first_stage(kind) == "high" else {}
     others = _parse_settings(kind, top.get("controller", {}))
+    character = (parse_character(top["character"], top.get("primate"))
+                 if "character" in top else None)
     return Spec(primate=params, holders=holders, start=start, settings=settings,
                 controller=kind, torque=torque, fps=fps, frame_start=frame_start,
                 frame_end=frame_end, description=description, raw=dict(top), mid=mid,
-                high=high, controller_settings=others, direction=direction)
+                high=high, controller_settings=others, direction=direction, character=character)
 
 
 def load_spec(path: str, controller: Optional[str] = None,
               controllers: Optional[Sequence[str]] = None) -> Spec:
-    """Read and validate SPEC.json at ``path``."""
-    return parse_spec(read_json_file(path, "spec", SpecError), controller, controllers)
+    """Read and validate SPEC.json at ``path`` (``character.blend`` relative to its folder)."""
+    spec = parse_spec(read_json_file(path, "spec", SpecError), controller, controllers)
+    if spec.character is not None:
+        spec = dataclasses.replace(spec, character=resolve_blend(spec.character, path))
+    return spec
 
 
 def build_scene(scene, spec: Spec):
@@ -519,7 +527,8 @@ def build_scene(scene, spec: Spec):
     Sets the frame rate and range, adds the holders (holder 0 becomes the start holder), the
     primate (placed at its start pose's shoulder point), its start state, simulation settings and
     controller, and, for the low controller, the torque F-curves from ``spec.torque`` (keys at
-    ``frame_start + time_s * fps``).
+    ``frame_start + time_s * fps``); then the character of ``spec.character`` (the gibbon
+    built, or an armature bound: character_spec.build_character).
     """
     # lazy: the builders need bpy, and this module imports without it (see the module docstring)
     from . import holders as _holders, rig as _rig, torque as _torque
@@ -574,4 +583,7 @@ def build_scene(scene, spec: Spec):
             frames = [spec.frame_start + time_s * spec.fps for time_s, _ in keys]
             _torque.write_torque_keys(rig, key_hand, frames, [torque for _, torque in keys],
                                       interpolation=spec.torque.interpolation)
+    if spec.character is not None:
+        from .character_spec import build_character
+        build_character(scene, rig, spec)
     return rig

@@ -1,6 +1,7 @@
 """Bind Character / Bake to Character on Blender's human meta-rig (the Rigify add-on's, generated
 in the test), export through glTF and FBX, and the errors that name the problem."""
 import importlib
+import json
 import math
 import pathlib
 
@@ -52,20 +53,7 @@ RIGIFY_OK = bpy.app.version[:2] != (4, 2)
 
 def _metarig(scene):
     if not RIGIFY_OK:
-        arm = bpy.data.armatures.new("metarig")
-        obj = bpy.data.objects.new("metarig", arm)
-        scene.collection.objects.link(obj)
-        rig_mod = importlib.import_module("bl_ext.dev.brachiation.brachiation_addon.rig")
-        with rig_mod._edit_mode(scene, obj) as ebones:
-            for name, head, tail, roll, parent, connect in METARIG_BONES:
-                eb = ebones.new(name)
-                eb.head, eb.tail, eb.roll = head, tail, roll
-            for name, head, tail, roll, parent, connect in METARIG_BONES:
-                if parent:
-                    ebones[name].parent = ebones[parent]
-                    ebones[name].use_connect = connect
-        bpy.context.view_layer.objects.active = obj
-        return obj
+        return _metarig_from_table(scene)
     if not addon_utils.check("rigify")[1]:
         addon_utils.enable("rigify", default_set=True, handle_error=None)
     vl = bpy.context.view_layer
@@ -73,6 +61,24 @@ def _metarig(scene):
         assert bpy.ops.object.armature_human_metarig_add() == {'FINISHED'}
     obj = vl.objects.active
     assert obj.type == 'ARMATURE' and obj.data.bones.get("upper_arm.L") is not None
+    return obj
+
+
+def _metarig_from_table(scene):
+    """The bones of Rigify's human meta-rig listed in METARIG_BONES (without Rigify)."""
+    arm = bpy.data.armatures.new("metarig")
+    obj = bpy.data.objects.new("metarig", arm)
+    scene.collection.objects.link(obj)
+    rig_mod = importlib.import_module("bl_ext.dev.brachiation.brachiation_addon.rig")
+    with rig_mod._edit_mode(scene, obj) as ebones:
+        for name, head, tail, roll, parent, connect in METARIG_BONES:
+            eb = ebones.new(name)
+            eb.head, eb.tail, eb.roll = head, tail, roll
+        for name, head, tail, roll, parent, connect in METARIG_BONES:
+            if parent:
+                ebones[name].parent = ebones[parent]
+                ebones[name].use_connect = connect
+    bpy.context.view_layer.objects.active = obj
     return obj
 
 
@@ -620,3 +626,275 @@ def test_gibbon_on_the_demo_row(mods, empty_scene):
     print(f"demo row: {len(grasps)} grasps, palm-holder {worst:.2e} m")
     assert worst < PALM_HOLDER_TOL_M
     assert abs(info.palm_holder_error_m - worst) < 1e-5
+
+
+# -- SPEC.json's character, the preview and REPORT.json's character section (headless) ---------
+LOW_SPEC = pathlib.Path(__file__).resolve().parents[2] / "demo" / "low_spec.json"
+SPEC_FRAME_END = 41  # 1.67 s at 24 fps: past the low demo's grasp of holder 1 (about 1.01 s)
+
+
+def _short_spec(**extra):
+    import json
+    spec = json.loads(LOW_SPEC.read_text())
+    spec["frame_end"] = SPEC_FRAME_END
+    spec.update(extra)
+    return spec
+
+
+def _png(path):
+    img = bpy.data.images.load(str(path))
+    try:
+        px = np.empty(len(img.pixels), dtype=np.float32)
+        img.pixels.foreach_get(px)
+        return px.reshape(img.size[1], img.size[0], 4)[:, :, :3]
+    finally:
+        bpy.data.images.remove(img)
+
+
+def _pixel_counts(px):
+    """(pixels of the rig's arm hues: orange r > g > b or blue b > g > r, at least 0.25 apart;
+    dark pixels, every channel under 0.5: outlines, the trunk, the gibbon's fur)."""
+    r, g, b = px[:, :, 0], px[:, :, 1], px[:, :, 2]
+    arms = ((r - b > 0.25) & (r >= g) & (g >= b)) | ((b - r > 0.25) & (b >= g) & (g >= r))
+    return int(arms.sum()), int((px.max(axis=2) < 0.5).sum())
+
+
+def _curve_keys(obj, bone):
+    return {fc.data_path.rsplit(".", 1)[1]: len(fc.keyframe_points)
+            for fc in _fcurves(obj) if fc.data_path.startswith(f'pose.bones["{bone}"]')}
+
+
+def _fcurves(obj):
+    mods = importlib.import_module("bl_ext.dev.brachiation.brachiation_addon.compat")
+    return list(mods.fcurves_of(obj))
+
+
+def test_spec_gibbon_baked_rendered_and_reported(mods, tmp_path, write_json, run_cli, monkeypatch):
+    """``"character": "gibbon"``: the headless bake builds the gibbon, keys its bones, draws it in
+    the preview instead of the capsules and reports it; a .blend with a bound character
+    (the OUT.blend) bakes it again without a spec."""
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli("bake", "--spec", write_json("plain.json", _short_spec()),
+                              "--out", out / "plain.blend", "--report", out / "plain.json",
+                              "--render", out / "plain.png")
+    assert rc == 0, err
+    plain = json.loads((out / "plain.json").read_text())
+    assert "character" not in plain
+    seen = []  # at the preview's render: the meshes that render
+    render_still = mods.preview._render_still
+
+    def recording(scene, filepath, aspect):
+        seen.extend(o.name for o in scene.objects if o.type == 'MESH' and not o.hide_render)
+        render_still(scene, filepath, aspect)
+    monkeypatch.setattr(mods.preview, "_render_still", recording)
+    rc, stdout, err = run_cli("bake", "--spec", write_json("gibbon.json", _short_spec(character="gibbon")),
+                              "--out", out / "gibbon.blend", "--report", out / "gibbon.json",
+                              "--render", out / "gibbon.png")
+    assert rc == 0, err
+    assert "character 'Gibbon' (gibbon" in stdout
+    report = json.loads((out / "gibbon.json").read_text())
+    c = report["character"]
+    mapped = ["hips", "spine", "chest", "head"] + [f"{r}.{s}" for s in "LR"
+                                                   for r in ("upper_arm", "forearm", "hand", "fingers")]
+    assert c["kind"] == "gibbon" and c["preset"] == "GIBBON" and c["blend"] is None
+    assert sorted(c["bones_keyed"]) == sorted(mapped)
+    frames = SPEC_FRAME_END
+    assert (c["frame_start"], c["frame_end"]) == (1, frames)
+    assert c["keys_written"] == c["channels"] * frames and c["channels"] >= 4 * len(mapped)
+    assert c["held_frames"]["L"] > 10 and c["held_frames"]["R"] > 5  # holder 0, then holder 1
+    assert c["palm_holder_error_m"] < PALM_HOLDER_TOL_M            # issue 13 asks 1 cm
+    assert c["palm_rig_error_m"] < PALM_SIM_TOL_M
+    for side in "LR":  # never bent backwards, never folded beyond the IK's limit
+        e = c["elbow_angle_deg"][side]
+        assert mods.character.ELBOW_MIN_DEG - 1e-6 <= e["min"] <= e["max"] <= 180.0
+    assert c["proportions"]["arm_rest_m"] == pytest.approx(0.6, abs=1e-6)
+    assert c["proportions"]["trunk_length_m"] == pytest.approx(0.45, abs=1e-6)
+    assert c["rig"]["arm_length_m"] == pytest.approx(0.6, abs=1e-6)      # the spec's, unchanged
+    assert c["mass"]["volume_m3"] > 0.005 and c["mass"]["mass_kg"] == pytest.approx(
+        1000.0 * c["mass"]["volume_m3"], rel=1e-5)
+    assert report["model"]["total_mass_kg"] == pytest.approx(6.0, rel=1e-6)  # estimate only
+    assert c["proxy_visible"] is False
+    # the summary, events and frames are the rig's bake, as without the character
+    assert report["summary"]["holders_reached"] == plain["summary"]["holders_reached"] == [1]
+
+    # the preview: copies of the gibbon's mesh at the sampled frames, the capsules and the
+    # gibbon itself hidden; in the image the capsules' orange and blue arms are gone (the palm
+    # paths stay) and the gibbon's dark fur is there (measured on bpy 5.0.1: arm hues 13,755 ->
+    # 4,180 pixels, dark pixels 43,902 -> 88,208)
+    ghosts = [n for n in seen if n.startswith("Gibbon.body@")]
+    assert len(ghosts) >= 6 and not [n for n in seen if "@" not in n and "holder" not in n.lower()], seen
+    (arms_plain, dark_plain), (arms_gibbon, dark_gibbon) = (
+        _pixel_counts(_png(out / "plain.png")), _pixel_counts(_png(out / "gibbon.png")))
+    print(f"preview: arm hues {arms_plain} (capsules) -> {arms_gibbon} (gibbon) pixels, dark "
+          f"{dark_plain} -> {dark_gibbon}")
+    assert arms_gibbon < 0.5 * arms_plain and dark_gibbon > 1.4 * dark_plain
+
+    # OUT.blend: the gibbon keyed at every frame, the capsules hidden
+    bpy.ops.wm.open_mainfile(filepath=str(out / "gibbon.blend"))
+    scene = bpy.context.scene
+    gibbon = bpy.data.objects["Gibbon"]
+    rig = gibbon.brachiation_character.sim_rig
+    for bone in mapped:
+        keys = _curve_keys(gibbon, bone)
+        assert keys.get("rotation_quaternion") == frames, (bone, keys)
+    for bone in ("neck", "thigh.L", "shin.R"):
+        assert not _curve_keys(gibbon, bone), bone
+    assert [o.name for o in mods.preview.preview_meshes(scene, rig)] == ["Gibbon.body"]
+    assert all(o.hide_render for o in rig.children if o.get("brachiation_part"))
+
+    # the baked .blend (a bound character, no spec): its bake keys the character again
+    rc, stdout, err = run_cli("bake", out / "gibbon.blend", "--controller", "low",
+                              "--out", out / "again.blend", "--report", out / "again.json")
+    assert rc == 0, err
+    again = json.loads((out / "again.json").read_text())["character"]
+    assert again["name"] == "Gibbon" and again["keys_written"] == c["keys_written"]
+    assert again["palm_holder_error_m"] < PALM_HOLDER_TOL_M
+
+
+def _character_blend(mods, scene, path, scale=1.0):
+    """A .blend holding the meta-rig's bones with a 30 L box skinned to it, and a stray cube."""
+    character = _metarig_from_table(scene)
+    character.scale = (scale,) * 3
+    _body_mesh(scene, character)
+    stray = bpy.data.objects.new("Stray", bpy.data.meshes.new("Stray"))
+    scene.collection.objects.link(stray)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    return character
+
+
+def test_spec_binds_an_armature_from_a_blend(mods, empty_scene, tmp_path, write_json, run_cli):
+    """``{"blend": ..., "armature": ..., "preset": "metarig"}``: the armature and its mesh appended
+    (nothing else), bound with the preset, its proportions and mass setting the primate, its
+    mapped bones keyed (the others not), the palms pinned on the holders."""
+    _character_blend(mods, empty_scene, tmp_path / "chars" / "human.blend")
+    spec = _short_spec(character={"blend": "chars/human.blend", "armature": "metarig",
+                                  "preset": "metarig"})
+    del spec["primate"]  # the character sets the lengths and masses
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli("bake", "--spec", write_json("spec.json", spec), "--controller", "low",
+                              "--out", out / "b.blend", "--report", out / "r.json",
+                              "--render", out / "p.png")
+    assert rc == 0, err
+    report = json.loads((out / "r.json").read_text())
+    c = report["character"]
+    shoulder = (np.array(METARIG_BONES[8][1]) + np.array(METARIG_BONES[16][1])) / 2
+    trunk = float(np.linalg.norm(shoulder - np.array(METARIG_BONES[0][1])))
+    assert c["kind"] == "armature" and c["preset"] == "METARIG"
+    assert c["blend"] == str(tmp_path / "chars" / "human.blend")
+    assert c["proportions"]["trunk_length_m"] == pytest.approx(trunk, abs=1e-5)
+    links = report["model"]["links"]
+    assert links["trunk"]["length_m"] == pytest.approx(trunk, abs=1e-5)
+    assert links["arm.L"]["length_m"] == pytest.approx(c["rig"]["arm_length_m"], abs=1e-6)
+    assert c["rig"]["arm_length_m"] <= c["proportions"]["arm_rest_m"] + 1e-6
+    assert c["mass"]["volume_m3"] == pytest.approx(0.03, rel=1e-5)
+    assert report["model"]["total_mass_kg"] == pytest.approx(30.0, rel=1e-4)
+    mapped = ["spine", "spine.001", "spine.002", "spine.003"] + [
+        f"{r}.{s}" for s in "LR" for r in ("upper_arm", "forearm", "hand")]
+    assert sorted(c["bones_keyed"]) == sorted(mapped)
+    assert c["held_frames"]["L"] > 0 and c["palm_holder_error_m"] < PALM_HOLDER_TOL_M
+    assert c["palm_rig_error_m"] < PALM_SIM_TOL_M
+
+    bpy.ops.wm.open_mainfile(filepath=str(out / "b.blend"))
+    names = {o.name for o in bpy.data.objects}
+    assert {"metarig", "Body"} <= names and "Stray" not in names
+    character = bpy.data.objects["metarig"]
+    assert character.brachiation_character.is_bound
+    for bone in mapped:
+        assert _curve_keys(character, bone).get("rotation_quaternion") == SPEC_FRAME_END, bone
+    for bone in ("shoulder.L", "thigh.R", "spine.004"):
+        assert not _curve_keys(character, bone), bone
+    scene = bpy.context.scene
+    rig = character.brachiation_character.sim_rig
+    assert [o.name for o in mods.preview.preview_meshes(scene, rig)] == ["Body"]
+
+
+def test_spec_binds_an_armature_of_the_blend(mods, empty_scene, tmp_path, write_json, run_cli):
+    """Without ``blend`` the armature is the --blend's own; set_proportions / set_mass false keep
+    the spec's primate."""
+    _character_blend(mods, empty_scene, tmp_path / "scene.blend")
+    spec = _short_spec(character={"armature": "metarig", "set_proportions": False,
+                                  "set_mass": False})
+    rc, stdout, err = run_cli("bake", "--blend", tmp_path / "scene.blend",
+                              "--spec", write_json("spec.json", spec),
+                              "--out", tmp_path / "o.blend", "--report", tmp_path / "r.json")
+    assert rc == 0, err
+    report = json.loads((tmp_path / "r.json").read_text())
+    c = report["character"]
+    assert c["name"] == "metarig" and c["blend"] is None and c["preset"] == "METARIG"  # auto
+    assert report["model"]["links"]["arm.L"]["length_m"] == pytest.approx(0.6, abs=1e-6)
+    assert report["model"]["total_mass_kg"] == pytest.approx(6.0, rel=1e-6)
+    assert c["mass"]["mass_kg"] == pytest.approx(30.0, rel=1e-4)  # estimated, not applied
+    # the meta-rig's arms reach less than the rig's 0.6 m plus the grasp tolerance (a grip closes
+    # up to 3 cm off the bar): the IK straightens them, the palm stays short of the bar by at
+    # most the difference, and the bake says so (measured: reach 0.591 m, palm 3.1 cm off)
+    short = c["rig"]["arm_length_m"] + 0.03 - c["proportions"]["arm_reach_m"]
+    print(f"arms {c['proportions']['arm_reach_m']:.4f} m on a 0.6 m rig: palm "
+          f"{c['palm_holder_error_m']:.4f} m from the holder")
+    assert 0.01 < c["palm_holder_error_m"] <= short + 1e-4
+    assert 179.9 < c["elbow_angle_deg"]["L"]["max"] <= 180.0  # straight, not beyond
+    warning = [w for w in report["summary"]["warnings"] if w.startswith("Character 'metarig'")]
+    assert len(warning) == 1 and "set_proportions" in warning[0], report["summary"]["warnings"]
+    assert "warning: Character 'metarig': a palm stays" in err
+
+
+def test_spec_character_errors_name_the_field(mods, empty_scene, tmp_path, write_json, run_cli,
+                                              error_line):
+    _character_blend(mods, empty_scene, tmp_path / "human.blend")
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    small = tmp_path / "tiny.blend"
+    _character_blend(mods, bpy.context.scene, small, scale=0.5)  # arms reach 0.5 m: too short
+    no_primate = {"primate": None}
+    human = str(tmp_path / "human.blend")
+    cases = [
+        ({"character": "monkey"}, "spec.character: expected \"gibbon\" or an object"),
+        ({"character": {"kind": "robot"}}, "spec.character.kind: expected one of gibbon, armature"),
+        ({"character": {}}, "spec.character.kind: required"),
+        ({"character": {"kind": "gibbon", "set_mass": False}},
+         "spec.character.set_mass: unknown field for kind gibbon"),
+        ({"character": {"kind": "gibbon", "head_level": 2}},
+         "spec.character.head_level: expected a number from 0 to 1, got 2"),
+        ({"character": {"kind": "armature"}}, "spec.character.armature: required"),
+        ({"character": {"armature": "metarig", "preset": "maya"}},
+         "spec.character.preset: expected one of auto, metarig, rigify, gibbon, custom"),
+        ({"character": {"armature": "metarig", "bone_map": {"spine": "a"}}},
+         "spec.character.bone_map.spine: unknown field"),
+        ({"character": {"armature": "metarig", "bone_map": {"trunk": []}}},
+         "spec.character.bone_map.trunk: expected a list of bone names"),
+        ({"character": {"armature": "metarig", "preset": "custom"}},
+         "spec.character.bone_map: required by preset \"custom\""),
+        ({"character": {"armature": "metarig", "density_kg_m3": -3}},
+         "spec.character.density_kg_m3: expected a positive number"),
+        ({**no_primate, "character": {"armature": "metarig", "blend": "nowhere.blend"}},
+         "spec.character.blend: no such .blend file"),
+        ({"character": {"armature": "metarig", "blend": human}},
+         "spec.character.set_proportions: the character sets trunk_length_m, arm_length_m, and "
+         "spec.primate gives them too"),
+        ({"character": {"armature": "metarig", "blend": human, "set_proportions": False}},
+         "spec.character.set_mass: the character sets trunk_mass_kg, arm_mass_kg"),
+        ({**no_primate, "character": {"armature": "nobody", "blend": human}},
+         "spec.character.armature: no object 'nobody' in"),
+        ({**no_primate, "character": {"armature": "Body", "blend": human}},
+         "spec.character.armature: 'Body' in"),
+        ({**no_primate, "character": {"armature": "metarig"}},
+         "spec.character.armature: no object 'metarig' in the scene"),
+        ({**no_primate, "character": {"armature": "metarig", "blend": human, "preset": "custom",
+                                      "bone_map": {"trunk": ["spine"], "upper_arm_L": "arm.L"}}},
+         "spec.character.bone_map: character 'metarig'"),
+        ({**no_primate, "character": {"armature": "metarig", "blend": human, "preset": "rigify"}},
+         "spec.character.preset: character 'metarig' has no bone 'torso'"),
+        ({**no_primate, "character": {"armature": "metarig", "blend": str(small)}},
+         "spec.character: with the character's proportions"),
+    ]
+    for extra, expected in cases:
+        spec = _short_spec(**extra)
+        if spec.get("primate") is None:
+            del spec["primate"]
+        out = tmp_path / "out"
+        rc, stdout, err = run_cli("bake", "--spec", write_json("spec.json", spec), "--controller",
+                                  "low", "--out", out / "o.blend", "--report", out / "r.json")
+        line = error_line(err)
+        print(line)
+        assert rc == 2, (extra, line)
+        assert expected in line, (expected, line)
+        assert not out.exists() or not any(out.iterdir()), line
