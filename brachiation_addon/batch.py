@@ -133,6 +133,12 @@ def _derived_spec(spec_path: str, edit) -> Tuple[Optional[str], Optional[str]]:
         edit(data)
     except (OSError, ValueError, TypeError, KeyError) as err:
         return None, f"{spec_path}: {' '.join(str(err).split())}"
+    character = data.get("character")
+    if isinstance(character, dict) and isinstance(character.get("blend"), str) and \
+            character["blend"] and not os.path.isabs(character["blend"]):
+        # the derived spec is written elsewhere: its character file relative to the original's
+        character["blend"] = os.path.join(os.path.dirname(os.path.abspath(spec_path)),
+                                          character["blend"])
     return json.dumps(data, indent=1), None
 
 

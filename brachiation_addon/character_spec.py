@@ -118,7 +118,7 @@ def parse_character(value: Any, primate: Optional[Dict[str, Any]] = None) -> Cha
     if kind is None:
         raise _error(f"{path}.kind", "required: \"gibbon\", or \"armature\" with the armature's "
                      "name in spec.character.armature")
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise _error(f"{path}.kind", f"expected one of {', '.join(KINDS)}, got {_show(kind)}")
     known = GIBBON_FIELDS if kind == "gibbon" else ARMATURE_FIELDS
     for key in value:
@@ -140,7 +140,7 @@ def parse_character(value: Any, primate: Optional[Dict[str, Any]] = None) -> Cha
         if not blend.lower().endswith(".blend"):
             raise _error(f"{path}.blend", f"expected a .blend file, got {_show(blend)}")
     preset_name = value.get("preset", "custom" if "bone_map" in value else "auto")
-    if preset_name not in PRESETS:
+    if not isinstance(preset_name, str) or preset_name not in PRESETS:
         raise _error(f"{path}.preset", f"expected one of {', '.join(PRESETS)}, got {_show(preset_name)}")
     bone_map = _parse_bone_map(value["bone_map"]) if "bone_map" in value else {}
     if preset_name == "custom" and not bone_map:
@@ -195,7 +195,8 @@ def _scene_armature(scene, name: str):
 
 def _append_armature(scene, path: str, name: str):
     """Append the object ``name`` from ``path`` with the meshes it deforms (parented to it or
-    with an Armature modifier on it); the file's other objects are not kept."""
+    with an Armature modifier on it); the file's other objects are not kept, but for those the
+    kept ones use (bone shapes, constraint targets: not linked to the scene)."""
     import bpy
     from .character import character_meshes
     try:
@@ -217,7 +218,7 @@ def _append_armature(scene, path: str, name: str):
     for o in keep:
         scene.collection.objects.link(o)
     for o in loaded:
-        if o not in keep:
+        if o not in keep and o.users == 0:
             bpy.data.objects.remove(o)
     if obj is not None:
         obj["brachiation_appended_from"] = path

@@ -857,6 +857,8 @@ def test_spec_character_errors_name_the_field(mods, empty_scene, tmp_path, write
         ({"character": {"kind": "armature"}}, "spec.character.armature: required"),
         ({"character": {"armature": "metarig", "preset": "maya"}},
          "spec.character.preset: expected one of auto, metarig, rigify, gibbon, custom"),
+        ({"character": {"armature": "metarig", "preset": ["metarig"]}},
+         "spec.character.preset: expected one of auto"),
         ({"character": {"armature": "metarig", "bone_map": {"spine": "a"}}},
          "spec.character.bone_map.spine: unknown field"),
         ({"character": {"armature": "metarig", "bone_map": {"trunk": []}}},
@@ -898,3 +900,18 @@ def test_spec_character_errors_name_the_field(mods, empty_scene, tmp_path, write
         assert rc == 2, (extra, line)
         assert expected in line, (expected, line)
         assert not out.exists() or not any(out.iterdir()), line
+
+
+def test_batch_derived_spec_keeps_the_character_file(mods, tmp_path):
+    """A batch row's derived spec (a seed or sweep value) is written into the row's own folder:
+    its character.blend, relative to the original spec, becomes absolute."""
+    path = tmp_path / "shots" / "spec.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps(_short_spec(character={"blend": "chars/hero.blend",
+                                                      "armature": "hero"})))
+    text, err = mods.batch._derived_spec(str(path), lambda data: None)
+    assert err is None
+    assert json.loads(text)["character"]["blend"] == str(tmp_path / "shots" / "chars" / "hero.blend")
+    path.write_text(json.dumps(_short_spec(character="gibbon")))
+    text, err = mods.batch._derived_spec(str(path), lambda data: None)
+    assert err is None and json.loads(text)["character"] == "gibbon"
