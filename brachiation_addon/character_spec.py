@@ -251,10 +251,11 @@ def build_character(scene, rig, spec) -> object:
                          "character")
         s = obj.brachiation_character
         if s.is_bound:
-            if c.blend is None:
+            if c.blend is None and s.sim_rig is not None:
                 raise _error("spec.character.armature", f"'{obj.name}' is already bound to "
-                             f"'{s.sim_rig.name if s.sim_rig else '?'}'")
-            ch.unbind_character(obj)  # bound in its own file, to a rig not appended
+                             f"'{s.sim_rig.name}' (in another scene of the file): unbind it "
+                             "there first")
+            ch.unbind_character(obj)  # bound to a rig that is gone (or not appended)
         preset = c.preset
         if preset == 'AUTO':
             preset = ch.detect_preset(obj)

@@ -808,6 +808,20 @@ def test_spec_binds_an_armature_from_a_blend(mods, empty_scene, tmp_path, write_
     rig = character.brachiation_character.sim_rig
     assert [o.name for o in mods.preview.preview_meshes(scene, rig)] == ["Body"]
 
+    # the baked file as the character's source: the armature comes bound to that file's rig,
+    # which is not appended; it is unbound and bound to the new one
+    spec["character"]["blend"] = str(out / "b.blend")
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)  # no file loaded
+    rc, stdout, err = run_cli("bake", "--spec", write_json("again.json", spec), "--controller", "low",
+                              "--out", out / "again.blend", "--report", out / "again.json")
+    assert rc == 0, err
+    again = json.loads((out / "again.json").read_text())["character"]
+    assert again["blend"] == str(out / "b.blend") and sorted(again["bones_keyed"]) == sorted(mapped)
+    assert again["palm_holder_error_m"] < PALM_HOLDER_TOL_M
+    bpy.ops.wm.open_mainfile(filepath=str(out / "again.blend"))
+    rigs = [o for o in bpy.data.objects if mods.rig.is_rig(o)]
+    assert len(rigs) == 1 and bpy.data.objects["metarig"].brachiation_character.sim_rig == rigs[0]
+
 
 def test_spec_binds_an_armature_of_the_blend(mods, empty_scene, tmp_path, write_json, run_cli):
     """Without ``blend`` the armature is the --blend's own; set_proportions / set_mass false keep
