@@ -860,7 +860,10 @@ def test_spec_character_errors_name_the_field(mods, empty_scene, tmp_path, write
     _character_blend(mods, bpy.context.scene, small, scale=0.5)  # arms reach 0.5 m: too short
     no_primate = {"primate": None}
     human = str(tmp_path / "human.blend")
+    (tmp_path / "text.blend").write_text("not a .blend")
     cases = [
+        ({**no_primate, "character": {"armature": "metarig", "blend": str(tmp_path / "text.blend")}},
+         "spec.character.blend: cannot read"),
         ({"character": "monkey"}, "spec.character: expected \"gibbon\" or an object"),
         ({"character": {"kind": "robot"}}, "spec.character.kind: expected one of gibbon, armature"),
         ({"character": {}}, "spec.character.kind: required"),
