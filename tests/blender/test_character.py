@@ -932,3 +932,24 @@ def test_batch_derived_spec_keeps_the_character_file(mods, tmp_path):
     path.write_text(json.dumps(_short_spec(character="gibbon")))
     text, err = mods.batch._derived_spec(str(path), lambda data: None)
     assert err is None and json.loads(text)["character"] == "gibbon"
+
+
+def test_two_characters_on_one_rig(mods, grasp_scene):
+    """The gibbon and a bound meta-rig on one rig: both baked, the report's section is the first
+    by name with the other under ``others``; the preview draws both characters' meshes."""
+    scene, rig, hs = grasp_scene
+    gibbon = mods.gibbon.build_gibbon(scene, rig)
+    human = _metarig_from_table(scene)
+    _body_mesh(scene, human)
+    mods.character.apply_preset(human, 'METARIG')
+    mods.character.bind_character(scene, human, rig, set_proportions=False, set_mass=False)
+    mods.bake.simulate_and_bake(scene, rig, "free")
+    section = mods.character_spec.bake_characters(scene, rig)["character"]
+    assert section["name"] == "Gibbon" and [o["name"] for o in section["others"]] == ["metarig"]
+    for c in (section, section["others"][0]):
+        assert c["keys_written"] == c["channels"] * 49 and c["held_frames"]["L"] > 0
+    assert section["palm_holder_error_m"] < PALM_HOLDER_TOL_M
+    assert [o.name for o in mods.preview.preview_meshes(scene, rig)] == ["Gibbon.body", "Body"]
+    for name in ("hips", "upper_arm.R"):
+        assert _curve_keys(gibbon, name).get("rotation_quaternion") == 49
+    assert _curve_keys(human, "spine").get("rotation_quaternion") == 49
