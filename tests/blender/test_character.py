@@ -953,3 +953,38 @@ def test_two_characters_on_one_rig(mods, grasp_scene):
     for name in ("hips", "upper_arm.R"):
         assert _curve_keys(gibbon, name).get("rotation_quaternion") == 49
     assert _curve_keys(human, "spine").get("rotation_quaternion") == 49
+
+
+@pytest.mark.skipif(
+    bpy.app.version[:2] in ((4, 5), (4, 2)),
+    reason="Rigify generation: see test_rigify_generated_rig_bound_and_baked")
+def test_spec_binds_a_rigify_rig_from_a_blend(mods, empty_scene, tmp_path, write_json, run_cli):
+    """A Rigify-generated rig appended from its .blend with ``"preset": "rigify"``: the torso and
+    FK controls keyed, the palms on the holders, its bone shapes (objects not linked to the
+    scene) kept with it."""
+    scene = empty_scene
+    metarig = _metarig(scene)
+    metarig.select_set(True)
+    bpy.context.view_layer.objects.active = metarig
+    assert bpy.ops.pose.rigify_generate() == {'FINISHED'}
+    generated = next(o for o in scene.objects if o.type == 'ARMATURE' and o is not metarig
+                     and o.data.bones.get("torso") is not None)
+    name = generated.name
+    assert generated.pose.bones["torso"].custom_shape is not None
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "rigify.blend"), copy=True)
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    spec = _short_spec(character={"blend": "rigify.blend", "armature": name, "preset": "rigify"})
+    del spec["primate"]
+    rc, stdout, err = run_cli("bake", "--spec", write_json("spec.json", spec), "--controller", "low",
+                              "--out", tmp_path / "o.blend", "--report", tmp_path / "r.json")
+    assert rc == 0, err
+    c = json.loads((tmp_path / "r.json").read_text())["character"]
+    assert c["preset"] == "RIGIFY" and c["name"] == name
+    assert sorted(c["bones_keyed"]) == sorted(["torso"] + [f"{r}_fk.{s}" for s in "LR"
+                                                           for r in ("upper_arm", "forearm", "hand")])
+    assert c["held_frames"]["L"] > 0 and c["palm_holder_error_m"] < PALM_HOLDER_TOL_M
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "o.blend"))
+    character = bpy.data.objects[name]
+    assert character.pose.bones["torso"].custom_shape is not None
+    assert character.pose.bones["upper_arm_parent.L"]["IK_FK"] == 1.0  # FK while bound
+    assert "metarig" not in bpy.data.objects
