@@ -357,6 +357,10 @@ def bake(args: argparse.Namespace, log=print) -> Dict[str, object]:
     check_arguments(args, paths)
     # Validate the spec (and the refinement file) before touching the Blender file.
     spec = load_spec(paths.spec, args.controller, controller_names()) if paths.spec else None
+    character_blend = getattr(getattr(spec, "character", None), "blend", None)
+    if character_blend:  # an input named inside the spec: never an output either
+        check_distinct({"spec.character.blend": character_blend},
+                       {"--out": paths.out, "--report": paths.report, "--render": paths.render})
     edits = load_refine(paths.refine) if paths.refine is not None else None
     scene, rig, controller = open_scene(args, paths, spec)
     if edits:  # edits beyond the torque limit's order of magnitude: refused before the bake

@@ -360,14 +360,44 @@ def _file_sha(path: Optional[str]) -> Optional[str]:
     return digest.hexdigest()
 
 
+def _spec_data(u: Unit) -> Any:
+    try:
+        if u.spec_text is not None:
+            return json.loads(u.spec_text)
+        with open(u.spec, encoding="utf-8") as handle:
+            return json.load(handle)
+    except (OSError, TypeError, ValueError):
+        return None  # (the bake names the problem)
+
+
+def _spec_hash_and_character(u: Unit) -> Tuple[Optional[str], Optional[str]]:
+    """(sha256 of the unit's spec, that of the character .blend the spec names, or None).  A
+    derived spec carries the character's path made absolute (_derived_spec): it is hashed with
+    that path left out, so that the hash does not depend on where the files are."""
+    data = _spec_data(u) if (u.spec or u.spec_text is not None) else None
+    character = data.get("character") if isinstance(data, dict) else None
+    blend = character.get("blend") if isinstance(character, dict) else None
+    blend_sha = None
+    if isinstance(blend, str) and blend:
+        path = os.path.join(os.path.dirname(u.spec or ""), blend)
+        blend_sha = _file_sha(path) if os.path.isfile(path) else None
+    if u.spec_text is None:
+        return _file_sha(u.spec), blend_sha
+    if blend_sha is not None:
+        character["blend"] = None
+    text = json.dumps(data, sort_keys=True) if data is not None else u.spec_text
+    return hashlib.sha256(text.encode()).hexdigest(), blend_sha
+
+
 def _row_hash(row: Row) -> str:
     """sha256 of what the row's outputs depend on: the controller, render, policy and seeds, and
-    the bytes of each input file (or of the derived spec).  Paths are not part of it."""
+    the bytes of each input file (or of the derived spec), the character .blend a spec names
+    included.  Paths are not part of it."""
     units = []
     for u in row.units:
+        spec_sha, character_sha = _spec_hash_and_character(u)
         units.append({"controller": u.controller, "render": u.render, "seed": u.seed,
-                      "spec": (hashlib.sha256(u.spec_text.encode()).hexdigest()
-                               if u.spec_text is not None else _file_sha(u.spec)),
+                      "spec": spec_sha, "character_blend": character_sha,
                       "blend": _file_sha(u.blend), "refine": _file_sha(u.refine),
                       "prep_error": u.prep_error})
     text = json.dumps({"v": RESULTS_VERSION, "policy": row.policy, "units": units},

@@ -2,6 +2,7 @@
 in the test), export through glTF and FBX, and the errors that name the problem."""
 import importlib
 import json
+import os
 import math
 import pathlib
 
@@ -761,6 +762,26 @@ def _character_blend(mods, scene, path, scale=1.0):
     path.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
     return character
+
+
+def test_the_characters_blend_is_an_input_never_an_output(mods, empty_scene, tmp_path, write_json,
+                                                         run_cli, error_line):
+    """``--out`` (or any output) naming the spec's ``character.blend``, also through a symbolic
+    link: refused before any work (exit 2), the character's file untouched."""
+    source = tmp_path / "chars" / "hero.blend"
+    _character_blend(mods, empty_scene, source)
+    before = source.read_bytes()
+    link = tmp_path / "link.blend"
+    os.symlink(source, link)
+    spec = _short_spec(character={"blend": "chars/hero.blend", "armature": "metarig",
+                                  "preset": "metarig"})
+    del spec["primate"]
+    for out in (source, link):
+        rc, _, err = run_cli("bake", "--spec", write_json("spec.json", spec), "--controller", "low",
+                             "--out", out, "--report", tmp_path / "r.json")
+        assert rc == 2, err
+        assert "is the input spec.character.blend" in error_line(err)
+    assert source.read_bytes() == before and not (tmp_path / "r.json").exists()
 
 
 def test_spec_binds_an_armature_from_a_blend(mods, empty_scene, tmp_path, write_json, run_cli):

@@ -445,3 +445,29 @@ def test_bad_jobs_file_fails_before_any_bake_with_the_field_named(tmp_path):
     assert proc.returncode == 2 and not (tmp_path / "out").exists()
     assert proc.stderr.strip() == ("brachiation: error: jobs.json.jobs[0].controller: expected "
                                    'one of free, low, mid, high, mid-low, high-low, got "fast"')
+
+
+def test_the_content_hash_covers_the_character_blend_and_not_where_files_are(tmp_path):
+    """A rerun must bake again when the character .blend a spec names changed (its bytes are in
+    the hash), and a job whose files moved elsewhere unchanged is still the same job; the same
+    for a derived (seeded) spec, which carries the character's path made absolute."""
+    def job_folder(name, blend_bytes):
+        folder = tmp_path / name
+        (folder / "chars").mkdir(parents=True)
+        (folder / "chars" / "hero.blend").write_bytes(blend_bytes)
+        spec = dict(_spec(-50.0), character={"blend": "chars/hero.blend", "armature": "metarig"})
+        (folder / "s.json").write_text(json.dumps(spec))
+        (folder / "h.json").write_text(json.dumps(dict(spec, controller={"type": "high"})))
+        return batch.parse_jobs({"jobs": [
+            {"name": "a", "spec": "s.json", "controller": "mid"},
+            {"name": "b", "spec": "h.json", "controller": "high", "seeds": [1, 2], "policy": "all"},
+        ]}, str(folder))
+
+    def hashes(rows):
+        return [batch._row_hash(r) for r in rows]
+
+    here, moved, edited = (job_folder("x", b"v1"), job_folder("y", b"v1"),
+                           job_folder("z", b"v2"))
+    assert any(u.spec_text is not None for r in here for u in r.units)  # (derived specs tested)
+    assert hashes(here) == hashes(moved)
+    assert all(a != b for a, b in zip(hashes(here), hashes(edited)))
