@@ -9,9 +9,11 @@ release-check``, part of ``make test``):
 2. in that environment, with fresh user resources, installs the zip with Blender's own
    *Install from Disk* (``bpy.ops.extensions.package_install_files``) into the user repository
    and enables it, as an animator would;
-3. bakes the demo row with the mid level through the installed extension's command handler
-   (the one ``blender --command brachiation`` calls), and checks that mujoco and scipy came from
-   the extension's bundled wheels, that the bake grasped holders and wrote its outputs.
+3. bakes the demo row (demo/demo_spec.json, six holders) with the mid level and renders its
+   preview through the installed extension's command handler (the one ``blender --command
+   brachiation`` calls), and checks that mujoco and scipy came from the extension's bundled
+   wheels, that the bake grasped every holder of the row and wrote the .blend, the report and
+   the preview.
 
 Exit status 0 when all holds; otherwise a line naming what failed.
 """
@@ -71,7 +73,8 @@ def _child(zip_path: str, spec_path: str, out_dir: str) -> int:
     out = pathlib.Path(out_dir)
     status = cli.handle(["bake", "--spec", spec_path, "--controller", "mid",
                          "--out", str(out / "release.blend"),
-                         "--report", str(out / "release_report.json")])
+                         "--report", str(out / "release_report.json"),
+                         "--render", str(out / "release.png")])
     if status != 0:
         print(f"release check: the bake exited {status}", file=sys.stderr)
         return 1
@@ -83,14 +86,16 @@ def _child(zip_path: str, spec_path: str, out_dir: str) -> int:
             return 1
     report = json.loads((out / "release_report.json").read_text())
     reached = report["summary"]["holders_reached"]
-    if not reached or not (out / "release.blend").is_file():
+    row = list(range(1, len(report["model"]["holders"]["positions_m"])))
+    if reached != row or not all((out / f).is_file() for f in ("release.blend", "release.png")):
         print(f"release check: the bake grasped {reached}; outputs {sorted(os.listdir(out))}",
               file=sys.stderr)
         return 1
     print(f"release check: installed {os.path.basename(zip_path)} into a bpy "
           f"{bpy.app.version_string} environment without mujoco and scipy; the mid-level bake "
-          f"grasped holders {reached}; mujoco {sys.modules['mujoco'].__version__} and scipy "
-          f"{sys.modules['scipy'].__version__} from the extension's wheels")
+          f"of demo/demo_spec.json grasped holders {reached}, preview rendered; mujoco "
+          f"{sys.modules['mujoco'].__version__} and scipy {sys.modules['scipy'].__version__} "
+          "from the extension's wheels")
     return 0
 
 
