@@ -17,6 +17,7 @@ import contextlib
 import os
 import signal
 import tempfile
+import threading
 from typing import Dict, Iterator, List, Optional, Tuple
 
 from .command import UsageError, check_interrupted
@@ -30,16 +31,32 @@ class OutputError(BrachiationError):
 
 
 @contextlib.contextmanager
-def held_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM held back (delivered on exit) for a few system calls that must not be
-    cut in two, e.g. creating a temporary file and noting its name."""
+def held_signals() -> Iterator[List[int]]:
+    """SIGINT and SIGTERM held back for a few system calls that must not be cut in two (e.g.
+    creating a temporary file and noting its name, or moving the outputs into place); yields the
+    list of the signals that arrived meanwhile, and delivers them again on exit.
+
+    Two layers, since blocking alone does not hold a signal back in a process with other
+    threads (Blender has them: the kernel hands a process's signal to any thread that does not
+    block it, and Python then runs its handler in the main thread at once): in the main thread
+    the Python handlers are replaced by one that only notes the signal, and the signals are
+    blocked in this thread as well."""
+    pending: List[int] = []
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in _SIGNALS:
+            handlers[signum] = signal.signal(signum, lambda n, _f: pending.append(n))
     mask = hasattr(signal, "pthread_sigmask")
     old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS) if mask else None
     try:
-        yield
+        yield pending
     finally:
         if mask:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)  # (a blocked one is delivered now)
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+        if pending:
+            signal.raise_signal(pending[0])  # to the handler that was in place before
 
 
 def _same_file(a: str, b: str) -> bool:
@@ -103,10 +120,6 @@ def _remove(path: str) -> None:
         pass
 
 
-def _pending_signal() -> bool:
-    return hasattr(signal, "sigpending") and bool(signal.sigpending() & _SIGNALS)
-
-
 class OutputSet:
     """The outputs of one command, written to temporary files first.
 
@@ -149,7 +162,7 @@ class OutputSet:
                 raise OSError(f"the output {final} was not written (no {tmp})")
         placed: List[str] = []
         aside: List[Tuple[str, str]] = []  # (old file's hidden name, final)
-        with held_signals():
+        with held_signals() as pending:
             final = ""
             try:
                 for tmp, final in self.pairs:
@@ -159,7 +172,8 @@ class OutputSet:
                         aside.append((backup, final))
                     os.replace(tmp, final)
                     placed.append(final)
-                interrupted = _pending_signal()
+                interrupted = bool(pending) or (hasattr(signal, "sigpending")
+                                                and bool(signal.sigpending() & _SIGNALS))
             except OSError as err:
                 self._roll_back(placed, aside)
                 option = self.options.get(final, "")

@@ -210,8 +210,9 @@ def test_output_set_rolls_back_when_a_move_fails(mods, tmp_path):
 # for the test's signal, so that the signal lands in that phase however loaded the machine is.
 #   writing:    the .blend and the preview are written (hidden files), the report is being written;
 #               signals are not held back, the handler interrupts the wait.
-#   committing: the first move into place; SIGINT / SIGTERM are held back there, the wait ends once
-#               one is pending, and the commit must roll back.
+#   committing: the second move into place (one new output is in place already); SIGINT / SIGTERM
+#               must be held back there (READY.held notes that the signal arrived and the commit
+#               went on), and the commit must roll back.
 _PAUSE_HOOK = '''
 import os, signal, time
 _phase, _folder, _ready = os.environ["BRACHIATION_TEST_PAUSE"].split(os.pathsep)
@@ -234,10 +235,27 @@ if _phase == "writing":
     os.fdopen = fdopen
 else:
     _replace = os.replace
+    _placed = []
     def replace(src, dst, *args, **kwargs):
-        if (not os.path.exists(_ready) and os.path.dirname(os.path.abspath(src)) == _folder
-                and os.path.basename(src).startswith(".") and not os.path.basename(dst).startswith(".")):
-            _wait(lambda: bool(signal.sigpending() & {signal.SIGINT, signal.SIGTERM}))
+        if (os.path.dirname(os.path.abspath(src)) == _folder and os.path.basename(src).startswith(".")
+                and not os.path.basename(dst).startswith(".")):
+            if len(_placed) == 1 and not os.path.exists(_ready):  # one new output already in place
+                got = []
+                saved = {n: signal.getsignal(n) for n in (signal.SIGINT, signal.SIGTERM)}
+                def note(n, frame):  # then the handler in place: the commit's must only note it
+                    got.append(n)
+                    if callable(saved[n]):
+                        saved[n](n, frame)
+                for n in saved:
+                    signal.signal(n, note)
+                try:
+                    _wait(lambda: bool(got))
+                finally:
+                    for n, handler in saved.items():
+                        signal.signal(n, handler)
+                if got:  # it arrived and the commit went on: held back, note it for the test
+                    open(_ready + ".held", "w").close()
+            _placed.append(dst)
         return _replace(src, dst, *args, **kwargs)
     os.replace = replace
 '''
@@ -306,6 +324,8 @@ def test_interrupt_leaves_old_outputs_and_no_temporary_file(tmp_path, short_spec
     finally:
         if proc.poll() is None:
             proc.kill()
+    if when == "committing":
+        assert (tmp_path / "ready.held").exists(), "the signal was not held back during the commit"
     assert proc.returncode == 128 + int(signum), stderr
     assert error_line(stderr) == "brachiation: error: interrupted"
     assert _state(old.values()) == before
