@@ -55,6 +55,7 @@ from mathutils import Euler, Matrix, Quaternion
 
 from ..physics.params import PrimateParams
 from . import compat
+from .command import check_interrupted
 from .errors import BrachiationError
 from .fcurve_io import read_keys, sample_fcurve, write_keys
 from .holders import find_holders, holder_position_m
@@ -932,6 +933,7 @@ def _solve_evaluated(scene, character, bmap, geo, frames, W, D, holds, params_ar
         if live:
             s.live = False
         for i, frame in enumerate(frames):
+            check_interrupted()  # (the command line's SIGINT / SIGTERM: a rig's frame can be slow)
             scene.frame_set(int(frame))
             for level in levels:
                 for name in level:
