@@ -25,7 +25,7 @@ from . import preview
 from . import controllers
 from .bake import first_edited_frame, simulate_and_bake, simulate_and_bake_combination
 from .bake_warnings import bake_warnings
-from .character_spec import bake_characters, character_warnings, describe as describe_character
+from .character_scene import bake_characters, character_warnings, describe as describe_character
 from .command import COMMAND, CommandParser, UsageError, abs_path, check_interrupted
 from .errors import BrachiationError
 from .midlevel_bake import replay_deviation, torque_keys_section

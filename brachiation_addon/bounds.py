@@ -20,7 +20,7 @@ import json
 import math
 from typing import Any, Dict, Mapping, Optional
 
-from .errors import BrachiationError
+from .errors import BrachiationError, SpecError
 
 #: Blender's frame range (MINFRAME, MAXFRAME in DNA_scene_types.h).
 MIN_FRAME = 0
@@ -134,3 +134,14 @@ def number_problem(value: Any, not_a_number: str = "expected a number") -> Optio
         return f"expected a finite number, got {show_value(value)}"
     return float32_problem(float(value))
 
+
+
+def spec_number(path: str, value: Any, *, positive: bool = False) -> float:
+    """A finite number that a float32 property holds as given (Blender stores floats in 32
+    bits and would clamp a larger one silently); SpecError naming ``path`` otherwise."""
+    problem = number_problem(value)
+    if problem:
+        raise SpecError(f"{path}: {problem}")
+    if positive and value <= 0:
+        raise SpecError(f"{path}: expected a positive number, got {show_value(value)}")
+    return float(value)

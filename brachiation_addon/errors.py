@@ -15,6 +15,10 @@ class BrachiationError(Exception):
     """Bad or missing input in the scene (no rig, a deleted holder, a NaN torque key, ...)."""
 
 
+class SpecError(BrachiationError):
+    """SPEC.json is malformed; the message names the offending field (spec.py, character_spec.py)."""
+
+
 def json_depth_exceeds(value, limit: int = MAX_JSON_DEPTH) -> bool:
     """True when ``value`` (decoded JSON) nests objects / lists deeper than ``limit``."""
     stack = [(value, 1)]

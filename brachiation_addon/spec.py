@@ -25,16 +25,13 @@ from ..physics.optimise import OptimiserConfig
 from ..physics.simulator import start_qpos_qvel
 from . import controllers as registry
 from .bounds import show_value as _show
+from .bounds import spec_number as _number
 from .character_spec import CharacterSpec, parse_character, resolve_blend
-from .bounds import (number_problem, frame_problem, int32_problem,
+from .bounds import (frame_problem, int32_problem,
                      optimiser_size_problem, run_size_problem)
-from .errors import BrachiationError, read_json_file
+from .errors import SpecError, read_json_file
 from .highlevel_bake import BAKE_FIELDS as HIGH_BAKE_FIELDS, CONFIG_FIELDS as HIGH_CONFIG_FIELDS
 from .highlevel_bake import WARM_STARTS
-
-
-class SpecError(BrachiationError):
-    """SPEC.json is malformed; the message names the offending field."""
 
 
 # Extra fields each controller accepts in ``spec.controller`` (besides "type").  The controller
@@ -128,17 +125,6 @@ class Spec:
 
 
 # -- small typed readers -------------------------------------------------------------------------
-def _number(path: str, value: Any, *, positive: bool = False) -> float:
-    """A finite number that a float32 property holds as given (Blender stores floats in 32
-    bits and would clamp a larger one silently)."""
-    problem = number_problem(value)
-    if problem:
-        raise SpecError(f"{path}: {problem}")
-    if positive and value <= 0:
-        raise SpecError(f"{path}: expected a positive number, got {_show(value)}")
-    return float(value)
-
-
 def _integer(path: str, value: Any) -> int:
     """An integer that a 32-bit integer property holds (a float with an integer value counts)."""
     if isinstance(value, bool) or not isinstance(value, int):
@@ -521,6 +507,19 @@ def load_spec(path: str, controller: Optional[str] = None,
     return spec
 
 
+def _check_character_fits(spec: "Spec", params: PrimateParams) -> None:
+    """The spec's holders (and mid-level settings) checked again with the primate that the
+    character's proportions made (the same checks as parse_spec, with spec.character named)."""
+    try:
+        _parse_holders(spec.raw, params, spec.holders.start_hand)
+        if _first_stage(spec.controller) == "mid":
+            _parse_mid(spec.raw.get("controller", {}), params)
+    except SpecError as err:
+        raise SpecError(f"spec.character: with the character's proportions (trunk_length_m "
+                        f"{params.trunk_length_m:.3f}, arm_length_m {params.arm_length_m:.3f}): "
+                        f"{err}") from None
+
+
 def build_scene(scene, spec: Spec):
     """Build ``spec`` into ``scene`` with the extension's builders; return the rig object.
 
@@ -528,10 +527,10 @@ def build_scene(scene, spec: Spec):
     primate (placed at its start pose's shoulder point), its start state, simulation settings and
     controller, and, for the low controller, the torque F-curves from ``spec.torque`` (keys at
     ``frame_start + time_s * fps``); then the character of ``spec.character`` (the gibbon
-    built, or an armature bound: character_spec.build_character).
+    built, or an armature bound: character_scene.build_character).
     """
     # lazy: the builders need bpy, and this module imports without it (see the module docstring)
-    from . import holders as _holders, rig as _rig, torque as _torque
+    from . import character_scene as _character, holders as _holders, rig as _rig, torque as _torque
 
     scene.render.fps = spec.fps
     scene.render.fps_base = 1.0
@@ -584,6 +583,5 @@ def build_scene(scene, spec: Spec):
             _torque.write_torque_keys(rig, key_hand, frames, [torque for _, torque in keys],
                                       interpolation=spec.torque.interpolation)
     if spec.character is not None:
-        from .character_spec import build_character
-        build_character(scene, rig, spec)
+        _character.build_character(scene, rig, spec, check_fits=_check_character_fits)
     return rig

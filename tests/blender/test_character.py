@@ -965,7 +965,7 @@ def test_two_characters_on_one_rig(mods, grasp_scene):
     mods.character.apply_preset(human, 'METARIG')
     mods.character.bind_character(scene, human, rig, set_proportions=False, set_mass=False)
     mods.bake.simulate_and_bake(scene, rig, "free")
-    section = mods.character_spec.bake_characters(scene, rig)["character"]
+    section = mods.character_scene.bake_characters(scene, rig)["character"]
     assert section["name"] == "Gibbon" and [o["name"] for o in section["others"]] == ["metarig"]
     for c in (section, section["others"][0]):
         assert c["keys_written"] == c["channels"] * 49 and c["held_frames"]["L"] > 0
