@@ -92,6 +92,52 @@ def flow_knots(distance_m: float, params) -> Optional[Tuple[float, ...]]:
     return tuple(math.radians(v) for v in table[-1][1])
 
 
+#: Per shoulder range (its upper end, deg): (spacing / arm length, the grasp pose's potential
+#: energy minus the body's energy, J, both relative to the held holder, at the start of a flowing
+#: swing on a flat row), the median over the steady flowing swings (holders 3-7 of a flat row of
+#: 8 from rest, 40 N m, measured by ``bench/fit_flow_energy.py``).  A flowing swing that starts
+#: with less energy than that, for its own holder's grasp pose, is short by the difference:
+#: :func:`flow_start_energy`.
+FLOW_START_OFFSETS: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
+    (240.0, ((1.3333, -3.81), (1.5, 0.18))),
+    (270.0, ((1.3333, 0.86), (1.5, 0.70), (1.6667, -8.27), (1.8333, -1.84))),
+)
+
+
+#: Per shoulder range (deg): (spacing / arm length, share of the rise's potential energy
+#: m g dz added to the goal of a flowing swing toward a higher holder), fitted on rows not in
+#: the sweep (``bench/fit_flow_energy.py``: 8 holders alternating +-15 deg steps at 0.85, 0.95
+#: and 1.05 m, 40 N m; per spacing the middle of the shares, 0-0.5 in steps of 0.1, that took
+#: the most holders in one forward swing).
+FLOW_RISE_SHARES: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
+    (240.0, ((1.4167, 0.25),)),
+    (270.0, ((1.4167, 0.3), (1.5833, 0.25), (1.75, 0.0))),
+)
+
+
+def _table_for(tables, params):
+    fits = [t for smax, t in tables if smax <= params.shoulder_max_deg + 1e-9]
+    return fits[-1] if fits else tables[0][1]
+
+
+def _interp(table, r: float) -> float:
+    return float(np.interp(r, [a for a, _ in table], [b for _, b in table]))
+
+
+def flow_start_energy(distance_m: float, rise_m: float, grasp_pe_j: float, params) -> float:
+    """The energy (relative to the held holder) a flowing swing toward a holder ``distance_m``
+    away and ``rise_m`` higher, whose grasp pose has the potential energy ``grasp_pe_j``,
+    should start with: as the flat rows' flowing swings of that spacing start, that pose's
+    energy minus ``FLOW_START_OFFSETS``, plus for a higher holder ``FLOW_RISE_SHARES`` of
+    ``m g rise_m`` (both interpolated linearly in the spacing, held beyond their ends)."""
+    r = distance_m / params.arm_length_m
+    goal = grasp_pe_j - _interp(_table_for(FLOW_START_OFFSETS, params), r)
+    if rise_m > 0.0:
+        goal += (_interp(_table_for(FLOW_RISE_SHARES, params), r)
+                 * GRAVITY_M_S2 * params.total_mass_kg * rise_m)
+    return goal
+
+
 def _wrap(a: float) -> float:
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 

@@ -148,6 +148,11 @@ class MidLevelParams:
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
     flow_resume_tolerance_deg: float = 10.0  # a run resumed mid-swing flows if on the profile within this
+    # per-holder adaptation of a flowing swing (physics/gait.py, flow_energy_goal): the trunk
+    # leans off its profile by gain x (goal - energy), clipped, faded out toward the catch
+    flow_energy_gain_rad_per_j: float = 0.09
+    flow_lean_max_deg: float = 30.0
+    flow_lean_fade_progress: float = 0.6  # the lean fades linearly to 0 from this progress to the catch
     # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
     trunk_kp_1_s2: float = 150.0
     trunk_kd_1_s: float = 25.0
@@ -330,6 +335,9 @@ class MidLevelController:
         self._flow = False
         self._flow_theta0 = 0.0
         self._flow_knots = None
+        self._flow_goal_j = None
+        self._flow_lean_rad = 0.0
+        self._resume_lean = 0.0
         self._after_catch = False
         self._catch_theta = None
         self._flow_prev_state = None
@@ -376,6 +384,8 @@ class MidLevelController:
         self._grasp_pe = pose[2]
         self._grasp_theta = pose[0]
         self._flow_knots = gait_mod.flow_knots(dist, self.params)
+        self._flow_goal_j = gait_mod.flow_start_energy(dist, float(txz[1] - hxz[1]), pose[2],
+                                                       self.params)
         self._flow_theta0 = gait_mod.swing_start_angle(self.params, self.holder_xz, held, pose[0])
         self._swing_min_d = math.inf
         self._swing_fast = False
@@ -530,7 +540,7 @@ class MidLevelController:
             # profile (a resumed flowing swing) flows; any other start is the pumping's
             if (s.phase.direction > 0 and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j
                     and self._on_profile(s)):
-                self._start_flow(s)
+                self._start_flow(s, self._resume_lean)
             return
         if self._after_catch:
             # right after a catch the body hangs behind the new holder, so gravity turns even a
@@ -567,18 +577,29 @@ class MidLevelController:
             self._start_flow(s)
 
     def _on_profile(self, s: "_Step") -> bool:
-        """Both shoulders within ``flow_resume_tolerance_deg`` of the flowing swing's targets."""
-        tol = math.radians(self.mid.flow_resume_tolerance_deg)
+        """Both shoulders within ``flow_resume_tolerance_deg`` of the flowing swing's targets.
+        The swing's lean is read back from the posture (the trunk tracks its target closely):
+        the holding shoulder's offset from the profile over the lean's weight at this progress,
+        within the lean's range; it is kept in ``_resume_lean`` for the resumed swing."""
+        mid = self.mid
+        tol = math.radians(mid.flow_resume_tolerance_deg)
         q_h, _ = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
                                             self._grasp_theta, self._flow_knots)
         q_h = self._in_range(q_h, s.q_h)
+        w = self._flow_weight(s)
+        lean = 0.0
+        if mid.flow_energy_gain_rad_per_j > 0.0 and w > 0.05:
+            lean = min(max((q_h - s.q_h) / w, -math.radians(mid.flow_lean_max_deg)), 0.0)
+        self._resume_lean = lean
+        q_h -= w * lean
         q_f = self._in_range(s.aim - s.phi, s.q_f)
         return abs(q_h - s.q_h) <= tol and abs(q_f - s.q_f) <= tol
 
-    def _start_flow(self, s: "_Step") -> None:
+    def _start_flow(self, s: "_Step", lean: Optional[float] = None) -> None:
         self._flow = True
         self._flow_theta_max = s.theta
         self.flow_swings += 1
+        self._flow_lean_rad = self._flow_lean_amplitude(s) if lean is None else lean
         self.mode = FLOW
         self.lean_rad = 0.0
 
@@ -699,10 +720,42 @@ class MidLevelController:
         mid = self.mid
         qh_t, ff_h = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
                                                 self._grasp_theta, self._flow_knots)
+        qh_t -= self._flow_lean(s)
         qf_t, ff_f = s.aim - s.phi, s.aim_rate - s.phid
         self.state = GRP if self._in_grp else s.phase.state
         self.substate = s.phase.substate if self.state == s.phase.state else self.state
         return qh_t, ff_h, qf_t, ff_f, mid.grp_kp_1_s2, mid.grp_kd_1_s
+
+    def _flow_lean(self, s: "_Step") -> float:
+        """The per-holder adaptation of a flowing swing: the trunk leans off its profile by the
+        swing's lean (set at its start, :meth:`_start_flow`), faded out linearly from
+        ``flow_lean_fade_progress`` of the swing to the catch pose, so the catch keeps the
+        profile's posture."""
+        if self._flow_lean_rad == 0.0:
+            return 0.0
+        return self._flow_weight(s) * self._flow_lean_rad
+
+    def _flow_weight(self, s: "_Step") -> float:
+        """The lean's weight at the swing's progress u: 1 up to ``flow_lean_fade_progress``,
+        then linearly down to 0 at the catch pose (u = 1)."""
+        span = self._grasp_theta - self._flow_theta0
+        u = (s.theta - self._flow_theta0) / span if abs(span) > 1e-6 else 1.0
+        u0 = min(self.mid.flow_lean_fade_progress, 1.0)
+        return 1.0 if u <= u0 else max(0.0, (1.0 - u) / max(1.0 - u0, 1e-6))
+
+    def _flow_lean_amplitude(self, s: "_Step") -> float:
+        """The lean of a flowing swing starting now (radians, positive = hip ahead): by
+        ``flow_energy_gain_rad_per_j`` per joule the body's energy differs from the energy with
+        which the flat rows' flowing swings of this spacing start, for this holder's grasp pose
+        (:func:`physics.gait.flow_start_energy`): back (hip trailing further, which pumps: the
+        centre of mass stays behind the hand longer, gravity turns the body forward longer)
+        when short, forward (a brake) when above; clipped to ``flow_lean_max_deg``."""
+        mid = self.mid
+        if mid.flow_energy_gain_rad_per_j <= 0.0 or self._flow_goal_j is None:
+            return 0.0
+        lim = math.radians(mid.flow_lean_max_deg)
+        lean = -mid.flow_energy_gain_rad_per_j * (self._flow_goal_j - self.energy_j)
+        return min(max(lean, -lim), 0.0)
 
     def _torques(self, s: "_Step", qh_t, ff_h, qf_t, ff_f, kp_f, kd_f):
         """Targets -> torques (L, R): the speed-capped PD in acceleration form, collocated
