@@ -75,6 +75,12 @@ DESCRIPTIONS = {
                            "within this of the grasp pose's",
     "flow_resume_tolerance_deg": "Continuous gait: a run started mid-swing flows if both shoulders "
                                  "are within this of the profile's targets",
+    "flow_energy_gain_rad_per_j": "Continuous gait, per-holder adaptation: the trunk leans back "
+                                  "(a pump) by this per joule a swing starts short of the energy "
+                                  "the next holder's geometry asks (0 = off)",
+    "flow_lean_max_deg": "Continuous gait: largest lean of that adaptation",
+    "flow_lean_fade_progress": "Continuous gait: the lean fades out from this share of the swing's "
+                               "progress to the catch",
     "torque_tolerance_nm": "The baked torque keys stay within this of the controller's torque at "
                            "every physics step (fewer keys with a larger tolerance)",
     "settle_s": "The traverse stops this long after the last holder is grasped (or at the end of "

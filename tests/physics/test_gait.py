@@ -137,3 +137,33 @@ def test_the_continuous_gaits_torque_keys_replay_its_first_swing():
     before = traj.time_s[:n] < first.time_s
     err = np.linalg.norm(traj.palm_pos_m[:n] - replay.palm_pos_m[:n], axis=2).max(axis=1)
     assert err[before].max() < 0.003
+
+
+def _layout(spacings_m, steps_deg):
+    pts = [(0.0, 0.0)]
+    for s, a in zip(spacings_m, steps_deg):
+        x, z = pts[-1]
+        pts.append((x + s * math.cos(math.radians(a)), z + s * math.sin(math.radians(a))))
+    return physics.HolderLayout(tuple(pts))
+
+
+def test_spacing_and_height_changes_are_crossed_a_holder_per_swing():
+    """Per-holder adaptation (issue 11 item 3): a row whose spacing (0.85-0.95 m) and height
+    (+-15 deg steps) change at every holder, from rest, at a gibbon's 270 deg shoulder range:
+    with the lean toward each holder's energy goal every later holder takes one forward swing
+    (measured 0.66-0.77 s each); without it (gain 0) the up-steps after a wider or narrower
+    step fall short and pump a second swing."""
+    wide = PARAMS.with_overrides(shoulder_max_deg=270.0)
+    holders = _layout((0.9, 0.85, 0.9, 0.95, 0.9, 0.85, 0.9), (15, -15, 15, -15, 15, -15, 15))
+    runs = {}
+    for gain in (MidLevelParams().flow_energy_gain_rad_per_j, 0.0):
+        mid = MidLevelParams(gait=gait.CONTINUOUS, flow_energy_gain_rad_per_j=gain)
+        runs[gain] = run_traverse(wide, holders, None, mid, SETTINGS, max_duration_s=40.0,
+                                  sample_dt_s=0.02, raise_on_unreachable=False)
+    traj, st = runs[MidLevelParams().flow_energy_gain_rad_per_j]
+    assert st["success"], st["failure"]
+    assert st["forward_swings_later"] == [1] * 6
+    per_holder = np.diff([e.time_s for e in traj.grasp_events()])[1:]
+    assert np.all((per_holder > 0.6) & (per_holder < 1.0)), per_holder
+    assert max(e.palm_speed_m_s for e in traj.grasp_events()) < 2.0
+    assert max(runs[0.0][1]["forward_swings_later"]) >= 2
