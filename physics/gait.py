@@ -32,6 +32,13 @@ the spacing in arm lengths and were found by a CMA-ES search on flat rows of thi
 spacing at a time (each row a start at the mirrored catch pose, the score the holders caught in
 one forward swing each, the palm speed and the impact loss): see ``bench/bench_gait.py`` for
 what they do on the sweep's rows.
+
+Per-holder adaptation (issue 11 item 3): the profiles are flat-row profiles, and a higher
+holder or another spacing asks another energy.  :func:`flow_start_energy` gives the energy a
+flowing swing toward a holder should start with (the grasp pose's, minus the flat rows' offset
+``FLOW_START_OFFSETS``, plus ``FLOW_RISE_SHARES`` of the rise's m g dz); the mid level leans the
+trunk back off the profile in proportion to the shortfall (``physics.midlevel`` addition 8).
+Both tables are measured offline by ``bench/fit_flow_energy.py``.
 """
 from __future__ import annotations
 

@@ -92,6 +92,21 @@ body, the figures here are from this model)
    back short of the holder hands over to the states above (pumping) for the rest of that
    holder; at the last holder the body brakes and hangs as in 6.  ``gait="pumping"`` is the
    state machine of 1-6 alone.
+8. **Per-holder adaptation of the continuous gait** (issue 11 item 3).  The profile (7) is
+   found on flat rows; a higher holder needs more energy than the swing brings (a +15 deg
+   step at 0.9 m: m g dz = 13.7 J), a different spacing another start energy.  At the start of
+   each flowing swing the controller compares the body's energy with the goal for the next
+   holder's geometry (:func:`physics.gait.flow_start_energy`: the grasp pose's energy minus the
+   flat rows' offset at that spacing, plus a fitted share of m g dz for a higher holder) and
+   leans the trunk back off its profile (hip trailing further: the centre of mass stays
+   behind the hand longer, so gravity turns the body forward longer; measured on a flat
+   0.9 m row: about 0.2 J more at the catch per degree) by ``flow_energy_gain_rad_per_j`` per
+   joule short, up to ``flow_lean_max_deg``, faded out from ``flow_lean_fade_progress`` of
+   the swing to the catch so that the catch keeps the profile's posture.  It only pumps: a
+   forward lean (a brake) made the flat rows' catches swing back (measured: +10 deg, two
+   swings per holder at 0.9 m), so a swing with energy to spare flows on the profile alone.
+   A run resumed mid-swing reads the lean back from its posture (the holding shoulder's
+   offset from the profile over the lean's weight), so it continues the same way.
 """
 from __future__ import annotations
 
