@@ -71,6 +71,12 @@ FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ..
              (1.8333, (-6.4, 13.0, 9.5, -7.0, -22.7)))),
 )
 
+#: The pace (seconds per holder, catch to catch) this body's continuous gait was measured to do
+#: on flat rows of 8 holders at a 270 deg shoulder range, 40 N m, the goal raised by 0-12 J
+#: (physics.midlevel: flow_pace_s_per_holder): 0.8 m 0.60-0.84 s, 0.9 m 0.62-0.82 s, 1.0 m
+#: 0.76-0.87 s (its lean at the limit from 8 J on); the band is their union.
+PACE_BAND_S = (0.60, 0.87)
+
 #: How far (in arm lengths) past the table's widest spacing its last profile still serves.
 FLOW_EXTRAPOLATION = 0.05
 

@@ -168,6 +168,13 @@ class MidLevelParams:
     flow_energy_gain_rad_per_j: float = 0.09
     flow_lean_max_deg: float = 30.0
     flow_lean_fade_progress: float = 0.6  # the lean fades linearly to 0 from this progress to the catch
+    # pace of the continuous gait (seconds from catch to catch; 0 = the gait's own, about 0.8 s):
+    # the energy goal of the flowing swings rises by flow_pace_gain_j_per_s per second a one-swing
+    # holder took longer than the pace (falls per second shorter; never below 0, at most
+    # flow_pace_max_energy_j), carried from holder to holder
+    flow_pace_s_per_holder: float = 0.0
+    flow_pace_gain_j_per_s: float = 25.0
+    flow_pace_max_energy_j: float = 12.0
     # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
     trunk_kp_1_s2: float = 150.0
     trunk_kd_1_s: float = 25.0
@@ -227,6 +234,13 @@ class MidLevelParams:
                      "grp_d_gt_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        pace = self.flow_pace_s_per_holder
+        lo, hi = gait_mod.PACE_BAND_S
+        if pace != 0.0 and not lo <= pace <= hi:
+            raise ValueError(
+                f"flow_pace_s_per_holder must be 0 (the continuous gait's own pace) or within the "
+                f"band this body's continuous gait was measured to do, {lo:.2f}-{hi:.2f} s per holder "
+                f"(flat rows of 0.8-1.0 m at a 270 deg shoulder range), got {pace!r}")
         if not isinstance(self.swing_budget, int) or self.swing_budget < 1:
             raise ValueError(f"swing_budget must be a positive integer, got {self.swing_budget!r}")
 
@@ -353,6 +367,8 @@ class MidLevelController:
         self._flow_goal_j = None
         self._flow_lean_rad = 0.0
         self._resume_lean = 0.0
+        self.pace_energy_j = 0.0  # the pace's extra energy goal, carried from holder to holder
+        self._last_catch_s = None
         self._after_catch = False
         self._catch_theta = None
         self._flow_prev_state = None
@@ -407,6 +423,21 @@ class MidLevelController:
         self.energy_target_j = self._grasp_pe + self.mid.energy_margin_j
         self._cur["energy_target_j"] = self.energy_target_j
 
+    def _pace_update(self, time_s: float) -> None:
+        """The pace (``flow_pace_s_per_holder``): after a holder taken in one forward swing by a
+        flowing swing, the time since the previous catch against the pace raises (slower) or
+        lowers (faster) the extra energy of the next flowing swings' goal; more energy, a faster
+        swing (measured on a flat 0.9 m row at 270 deg: 0 / 2 / 4 / 8 J extra, 0.82 / 0.76 /
+        0.71 / 0.65 s per holder)."""
+        mid = self.mid
+        last, self._last_catch_s = self._last_catch_s, time_s
+        if (mid.flow_pace_s_per_holder <= 0.0 or last is None or not self.swings
+                or self._cur.get("forward_swings") != 1 or not self._flow):
+            return
+        err = (time_s - last) - mid.flow_pace_s_per_holder
+        self.pace_energy_j = min(max(self.pace_energy_j + mid.flow_pace_gain_j_per_s * err, 0.0),
+                                 mid.flow_pace_max_energy_j)
+
     def _fail(self, sim, target, dist, reach, reason) -> None:
         md = self._cur.get("min_d_gt_m") if self.swings else None
         md = None if md is None or not math.isfinite(md) else float(md)
@@ -420,6 +451,7 @@ class MidLevelController:
                 self._cur["palm_speed_m_s"] = float(event.palm_speed_m_s)
                 self._cur["kinetic_energy_lost_j"] = float(event.kinetic_energy_lost_j)
                 self._cur["energy_at_grasp_j"] = float(self.energy_j)
+            self._pace_update(float(event.time_s))
             # a hard arrival lowers the energy target of the next holders
             if event.palm_speed_m_s > self.mid.grasp_palm_speed_goal_m_s:
                 self._raise_j = max(self._raise_j - self.mid.miss_energy_step_j,
@@ -769,7 +801,7 @@ class MidLevelController:
         if mid.flow_energy_gain_rad_per_j <= 0.0 or self._flow_goal_j is None:
             return 0.0
         lim = math.radians(mid.flow_lean_max_deg)
-        lean = -mid.flow_energy_gain_rad_per_j * (self._flow_goal_j - self.energy_j)
+        lean = -mid.flow_energy_gain_rad_per_j * (self._flow_goal_j + self.pace_energy_j - self.energy_j)
         return min(max(lean, -lim), 0.0)
 
     def _torques(self, s: "_Step", qh_t, ff_h, qf_t, ff_f, kp_f, kd_f):

@@ -81,6 +81,12 @@ DESCRIPTIONS = {
     "flow_lean_max_deg": "Continuous gait: largest lean of that adaptation",
     "flow_lean_fade_progress": "Continuous gait: the lean fades out from this share of the swing's "
                                "progress to the catch",
+    "flow_pace_s_per_holder": "Continuous gait: seconds per holder, catch to catch (0 = the gait's "
+                              "own, about 0.8 s; otherwise 0.60-0.87 s, the band measured; a pace "
+                              "faster than a spacing allows is approached as far as it goes)",
+    "flow_pace_gain_j_per_s": "Continuous gait pace: energy-goal change per second a holder took "
+                              "longer (or shorter) than the pace",
+    "flow_pace_max_energy_j": "Continuous gait pace: largest extra energy goal",
     "torque_tolerance_nm": "The baked torque keys stay within this of the controller's torque at "
                            "every physics step (fewer keys with a larger tolerance)",
     "settle_s": "The traverse stops this long after the last holder is grasped (or at the end of "

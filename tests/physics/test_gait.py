@@ -167,3 +167,22 @@ def test_spacing_and_height_changes_are_crossed_a_holder_per_swing():
     assert np.all((per_holder > 0.6) & (per_holder < 1.0)), per_holder
     assert max(e.palm_speed_m_s for e in traj.grasp_events()) < 2.0
     assert max(runs[0.0][1]["forward_swings_later"]) >= 2
+
+
+def test_the_pace_is_honoured_and_a_pace_outside_the_band_refused():
+    """Pace (issue 11 item 2): 0.70 s per holder on a flat 0.9 m row at 270 deg (the gait's own
+    pace there is 0.81-0.85 s): from the fifth holder on every catch-to-catch time within
+    0.03 s of it (measured 0.69-0.71 s); paces outside the measured band are refused."""
+    wide = PARAMS.with_overrides(shoulder_max_deg=270.0)
+    mid = MidLevelParams(gait=gait.CONTINUOUS, flow_pace_s_per_holder=0.70)
+    traj, st = run_traverse(wide, row_of_holders(8, 0.9), None, mid, SETTINGS, max_duration_s=40.0,
+                            sample_dt_s=0.02)
+    assert st["success"]
+    assert st["forward_swings_later"][1:] == [1] * 5
+    per_holder = np.diff([e.time_s for e in traj.grasp_events()])
+    assert np.all(np.abs(per_holder[3:] - 0.70) < 0.03), per_holder
+    lo, hi = gait.PACE_BAND_S
+    for pace in (lo - 0.05, hi + 0.1, 0.3, 1.2):
+        with pytest.raises(ValueError, match="flow_pace_s_per_holder must be 0"):
+            MidLevelParams(flow_pace_s_per_holder=pace)
+    assert MidLevelParams(flow_pace_s_per_holder=0.0).flow_pace_s_per_holder == 0.0
