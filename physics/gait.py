@@ -76,6 +76,9 @@ FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ..
 #: (physics.midlevel: flow_pace_s_per_holder): 0.8 m 0.60-0.84 s, 0.9 m 0.62-0.82 s, 1.0 m
 #: 0.76-0.87 s (its lean at the limit from 8 J on); the band is their union.
 PACE_BAND_S = (0.60, 0.87)
+#: The pace setting needs at least this shoulder range: at 240 deg the pace stayed 0.93-0.94 s on
+#: a flat 0.9 m row with 0 or 12 J extra (the gait leans on the shoulder stop).
+PACE_SHOULDER_MAX_DEG = 270.0
 
 #: How far (in arm lengths) past the table's widest spacing its last profile still serves.
 FLOW_EXTRAPOLATION = 0.05

@@ -259,6 +259,13 @@ class MidLevelParams:
             raise ValueError(
                 f"max_joint_speed_rad_s ({self.max_joint_speed_rad_s!r}) exceeds the model's joint-speed "
                 f"limit PrimateParams.max_joint_speed_rad_s ({params.max_joint_speed_rad_s!r})")
+        if (self.flow_pace_s_per_holder > 0.0
+                and params.shoulder_max_deg < gait_mod.PACE_SHOULDER_MAX_DEG - 1e-9):
+            raise ValueError(
+                f"flow_pace_s_per_holder needs a shoulder range up to at least "
+                f"{gait_mod.PACE_SHOULDER_MAX_DEG:.0f} deg (this body's is {params.shoulder_max_deg:g}): "
+                "below it the continuous gait leans on the shoulder stop and its pace does not follow "
+                "the energy (measured at 240 deg, 0.9 m: 0.93-0.94 s per holder with 0 or 12 J extra)")
 
 
 # -- dynamics of the body pinned at the holding hand --------------------------------------------

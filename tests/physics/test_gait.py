@@ -186,3 +186,6 @@ def test_the_pace_is_honoured_and_a_pace_outside_the_band_refused():
         with pytest.raises(ValueError, match="flow_pace_s_per_holder must be 0"):
             MidLevelParams(flow_pace_s_per_holder=pace)
     assert MidLevelParams(flow_pace_s_per_holder=0.0).flow_pace_s_per_holder == 0.0
+    # at the default 240 deg shoulder range the pace does not follow the energy: refused
+    with pytest.raises(ValueError, match="needs a shoulder range"):
+        MidLevelController(PARAMS, row_of_holders(3, 0.9), mid)
