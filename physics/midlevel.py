@@ -107,6 +107,16 @@ body, the figures here are from this model)
    swings per holder at 0.9 m), so a swing with energy to spare flows on the profile alone.
    A run resumed mid-swing reads the lean back from its posture (the holding shoulder's
    offset from the profile over the lean's weight), so it continues the same way.
+9. **Pace of the continuous gait** (issue 11 item 2, ``flow_pace_s_per_holder``; 0 = the gait's
+   own, 0.80-0.87 s per holder on flat 0.8-1.0 m rows at 270 deg).  More energy at the start
+   of a flowing swing makes it faster (flat 0.9 m row, 270 deg: 0 / 2 / 4 / 8 / 12 J more,
+   0.82 / 0.76 / 0.71 / 0.65 / 0.62 s per holder); after each holder taken in one flowing
+   swing the catch-to-catch time against the pace raises or lowers an extra energy goal by
+   ``flow_pace_gain_j_per_s`` per second (0 to ``flow_pace_max_energy_j``, carried from holder
+   to holder; a run resumed mid-row starts it afresh).  The lean only pumps, so a pace slower
+   than the gait's own at a spacing is not reached.  Paces outside ``gait.PACE_BAND_S`` (the
+   measured band, 0.60-0.87 s) are refused, and any pace below a 270 deg shoulder range
+   (:meth:`MidLevelParams.check_against`).
 """
 from __future__ import annotations
 
