@@ -92,6 +92,31 @@ body, the figures here are from this model)
    back short of the holder hands over to the states above (pumping) for the rest of that
    holder; at the last holder the body brakes and hangs as in 6.  ``gait="pumping"`` is the
    state machine of 1-6 alone.
+8. **Per-holder adaptation of the continuous gait** (issue 11 item 3).  The profile (7) is
+   found on flat rows; a higher holder needs more energy than the swing brings (a +15 deg
+   step at 0.9 m: m g dz = 13.7 J), a different spacing another start energy.  At the start of
+   each flowing swing the controller compares the body's energy with the goal for the next
+   holder's geometry (:func:`physics.gait.flow_start_energy`: the grasp pose's energy minus the
+   flat rows' offset at that spacing, plus a fitted share of m g dz for a higher holder) and
+   leans the trunk back off its profile (hip trailing further: the centre of mass stays
+   behind the hand longer, so gravity turns the body forward longer; measured on a flat
+   0.9 m row: about 0.2 J more at the catch per degree) by ``flow_energy_gain_rad_per_j`` per
+   joule short, up to ``flow_lean_max_deg``, faded out from ``flow_lean_fade_progress`` of
+   the swing to the catch so that the catch keeps the profile's posture.  It only pumps: a
+   forward lean (a brake) made the flat rows' catches swing back (measured: +10 deg, two
+   swings per holder at 0.9 m), so a swing with energy to spare flows on the profile alone.
+   A run resumed mid-swing reads the lean back from its posture (the holding shoulder's
+   offset from the profile over the lean's weight), so it continues the same way.
+9. **Pace of the continuous gait** (issue 11 item 2, ``flow_pace_s_per_holder``; 0 = the gait's
+   own, 0.80-0.87 s per holder on flat 0.8-1.0 m rows at 270 deg).  More energy at the start
+   of a flowing swing makes it faster (flat 0.9 m row, 270 deg: 0 / 2 / 4 / 8 / 12 J more,
+   0.82 / 0.76 / 0.71 / 0.65 / 0.62 s per holder); after each holder taken in one flowing
+   swing the catch-to-catch time against the pace raises or lowers an extra energy goal by
+   ``flow_pace_gain_j_per_s`` per second (0 to ``flow_pace_max_energy_j``, carried from holder
+   to holder; a run resumed mid-row starts it afresh).  The lean only pumps, so a pace slower
+   than the gait's own at a spacing is not reached.  Paces outside ``gait.PACE_BAND_S`` (the
+   measured band, 0.60-0.87 s) are refused, and any pace below a 270 deg shoulder range
+   (:meth:`MidLevelParams.check_against`).
 """
 from __future__ import annotations
 
@@ -148,6 +173,18 @@ class MidLevelParams:
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
     flow_resume_tolerance_deg: float = 10.0  # a run resumed mid-swing flows if on the profile within this
+    # per-holder adaptation of a flowing swing (physics/gait.py, flow_energy_goal): the trunk
+    # leans off its profile by gain x (goal - energy), clipped, faded out toward the catch
+    flow_energy_gain_rad_per_j: float = 0.09
+    flow_lean_max_deg: float = 30.0
+    flow_lean_fade_progress: float = 0.6  # the lean fades linearly to 0 from this progress to the catch
+    # pace of the continuous gait (seconds from catch to catch; 0 = the gait's own, about 0.8 s):
+    # the energy goal of the flowing swings rises by flow_pace_gain_j_per_s per second a one-swing
+    # holder took longer than the pace (falls per second shorter; never below 0, at most
+    # flow_pace_max_energy_j), carried from holder to holder
+    flow_pace_s_per_holder: float = 0.0
+    flow_pace_gain_j_per_s: float = 25.0
+    flow_pace_max_energy_j: float = 12.0
     # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
     trunk_kp_1_s2: float = 150.0
     trunk_kd_1_s: float = 25.0
@@ -207,6 +244,13 @@ class MidLevelParams:
                      "grp_d_gt_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        pace = self.flow_pace_s_per_holder
+        lo, hi = gait_mod.PACE_BAND_S
+        if pace != 0.0 and not lo <= pace <= hi:
+            raise ValueError(
+                f"flow_pace_s_per_holder must be 0 (the continuous gait's own pace) or within the "
+                f"band this body's continuous gait was measured to do, {lo:.2f}-{hi:.2f} s per holder "
+                f"(flat rows of 0.8-1.0 m at a 270 deg shoulder range), got {pace!r}")
         if not isinstance(self.swing_budget, int) or self.swing_budget < 1:
             raise ValueError(f"swing_budget must be a positive integer, got {self.swing_budget!r}")
 
@@ -225,6 +269,13 @@ class MidLevelParams:
             raise ValueError(
                 f"max_joint_speed_rad_s ({self.max_joint_speed_rad_s!r}) exceeds the model's joint-speed "
                 f"limit PrimateParams.max_joint_speed_rad_s ({params.max_joint_speed_rad_s!r})")
+        if (self.flow_pace_s_per_holder > 0.0
+                and params.shoulder_max_deg < gait_mod.PACE_SHOULDER_MAX_DEG - 1e-9):
+            raise ValueError(
+                f"flow_pace_s_per_holder needs a shoulder range up to at least "
+                f"{gait_mod.PACE_SHOULDER_MAX_DEG:.0f} deg (this body's is {params.shoulder_max_deg:g}): "
+                "below it the continuous gait leans on the shoulder stop and its pace does not follow "
+                "the energy (measured at 240 deg, 0.9 m: 0.93-0.94 s per holder with 0 or 12 J extra)")
 
 
 # -- dynamics of the body pinned at the holding hand --------------------------------------------
@@ -330,6 +381,11 @@ class MidLevelController:
         self._flow = False
         self._flow_theta0 = 0.0
         self._flow_knots = None
+        self._flow_goal_j = None
+        self._flow_lean_rad = 0.0
+        self._resume_lean = 0.0
+        self.pace_energy_j = 0.0  # the pace's extra energy goal, carried from holder to holder
+        self._last_catch_s = None
         self._after_catch = False
         self._catch_theta = None
         self._flow_prev_state = None
@@ -376,11 +432,28 @@ class MidLevelController:
         self._grasp_pe = pose[2]
         self._grasp_theta = pose[0]
         self._flow_knots = gait_mod.flow_knots(dist, self.params)
+        self._flow_goal_j = gait_mod.flow_start_energy(dist, float(txz[1] - hxz[1]), pose[2],
+                                                       self.params)
         self._flow_theta0 = gait_mod.swing_start_angle(self.params, self.holder_xz, held, pose[0])
         self._swing_min_d = math.inf
         self._swing_fast = False
         self.energy_target_j = self._grasp_pe + self.mid.energy_margin_j
         self._cur["energy_target_j"] = self.energy_target_j
+
+    def _pace_update(self, time_s: float) -> None:
+        """The pace (``flow_pace_s_per_holder``): after a holder taken in one forward swing by a
+        flowing swing, the time since the previous catch against the pace raises (slower) or
+        lowers (faster) the extra energy of the next flowing swings' goal; more energy, a faster
+        swing (measured on a flat 0.9 m row at 270 deg: 0 / 2 / 4 / 8 J extra, 0.82 / 0.76 /
+        0.71 / 0.65 s per holder)."""
+        mid = self.mid
+        last, self._last_catch_s = self._last_catch_s, time_s
+        if (mid.flow_pace_s_per_holder <= 0.0 or last is None or not self.swings
+                or self._cur.get("forward_swings") != 1 or not self._flow):
+            return
+        err = (time_s - last) - mid.flow_pace_s_per_holder
+        self.pace_energy_j = min(max(self.pace_energy_j + mid.flow_pace_gain_j_per_s * err, 0.0),
+                                 mid.flow_pace_max_energy_j)
 
     def _fail(self, sim, target, dist, reach, reason) -> None:
         md = self._cur.get("min_d_gt_m") if self.swings else None
@@ -395,6 +468,7 @@ class MidLevelController:
                 self._cur["palm_speed_m_s"] = float(event.palm_speed_m_s)
                 self._cur["kinetic_energy_lost_j"] = float(event.kinetic_energy_lost_j)
                 self._cur["energy_at_grasp_j"] = float(self.energy_j)
+            self._pace_update(float(event.time_s))
             # a hard arrival lowers the energy target of the next holders
             if event.palm_speed_m_s > self.mid.grasp_palm_speed_goal_m_s:
                 self._raise_j = max(self._raise_j - self.mid.miss_energy_step_j,
@@ -530,7 +604,7 @@ class MidLevelController:
             # profile (a resumed flowing swing) flows; any other start is the pumping's
             if (s.phase.direction > 0 and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j
                     and self._on_profile(s)):
-                self._start_flow(s)
+                self._start_flow(s, self._resume_lean)
             return
         if self._after_catch:
             # right after a catch the body hangs behind the new holder, so gravity turns even a
@@ -567,18 +641,29 @@ class MidLevelController:
             self._start_flow(s)
 
     def _on_profile(self, s: "_Step") -> bool:
-        """Both shoulders within ``flow_resume_tolerance_deg`` of the flowing swing's targets."""
-        tol = math.radians(self.mid.flow_resume_tolerance_deg)
+        """Both shoulders within ``flow_resume_tolerance_deg`` of the flowing swing's targets.
+        The swing's lean is read back from the posture (the trunk tracks its target closely):
+        the holding shoulder's offset from the profile over the lean's weight at this progress,
+        within the lean's range; it is kept in ``_resume_lean`` for the resumed swing."""
+        mid = self.mid
+        tol = math.radians(mid.flow_resume_tolerance_deg)
         q_h, _ = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
                                             self._grasp_theta, self._flow_knots)
         q_h = self._in_range(q_h, s.q_h)
+        w = self._flow_weight(s)
+        lean = 0.0
+        if mid.flow_energy_gain_rad_per_j > 0.0 and w > 0.05:
+            lean = min(max((q_h - s.q_h) / w, -math.radians(mid.flow_lean_max_deg)), 0.0)
+        self._resume_lean = lean
+        q_h -= w * lean
         q_f = self._in_range(s.aim - s.phi, s.q_f)
         return abs(q_h - s.q_h) <= tol and abs(q_f - s.q_f) <= tol
 
-    def _start_flow(self, s: "_Step") -> None:
+    def _start_flow(self, s: "_Step", lean: Optional[float] = None) -> None:
         self._flow = True
         self._flow_theta_max = s.theta
         self.flow_swings += 1
+        self._flow_lean_rad = self._flow_lean_amplitude(s) if lean is None else lean
         self.mode = FLOW
         self.lean_rad = 0.0
 
@@ -699,10 +784,42 @@ class MidLevelController:
         mid = self.mid
         qh_t, ff_h = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
                                                 self._grasp_theta, self._flow_knots)
+        qh_t -= self._flow_lean(s)
         qf_t, ff_f = s.aim - s.phi, s.aim_rate - s.phid
         self.state = GRP if self._in_grp else s.phase.state
         self.substate = s.phase.substate if self.state == s.phase.state else self.state
         return qh_t, ff_h, qf_t, ff_f, mid.grp_kp_1_s2, mid.grp_kd_1_s
+
+    def _flow_lean(self, s: "_Step") -> float:
+        """The per-holder adaptation of a flowing swing: the trunk leans off its profile by the
+        swing's lean (set at its start, :meth:`_start_flow`), faded out linearly from
+        ``flow_lean_fade_progress`` of the swing to the catch pose, so the catch keeps the
+        profile's posture."""
+        if self._flow_lean_rad == 0.0:
+            return 0.0
+        return self._flow_weight(s) * self._flow_lean_rad
+
+    def _flow_weight(self, s: "_Step") -> float:
+        """The lean's weight at the swing's progress u: 1 up to ``flow_lean_fade_progress``,
+        then linearly down to 0 at the catch pose (u = 1)."""
+        span = self._grasp_theta - self._flow_theta0
+        u = (s.theta - self._flow_theta0) / span if abs(span) > 1e-6 else 1.0
+        u0 = min(self.mid.flow_lean_fade_progress, 1.0)
+        return 1.0 if u <= u0 else max(0.0, (1.0 - u) / max(1.0 - u0, 1e-6))
+
+    def _flow_lean_amplitude(self, s: "_Step") -> float:
+        """The lean of a flowing swing starting now (radians, positive = hip ahead): by
+        ``flow_energy_gain_rad_per_j`` per joule the body's energy differs from the energy with
+        which the flat rows' flowing swings of this spacing start, for this holder's grasp pose
+        (:func:`physics.gait.flow_start_energy`): back (hip trailing further, which pumps: the
+        centre of mass stays behind the hand longer, gravity turns the body forward longer)
+        when short, forward (a brake) when above; clipped to ``flow_lean_max_deg``."""
+        mid = self.mid
+        if mid.flow_energy_gain_rad_per_j <= 0.0 or self._flow_goal_j is None:
+            return 0.0
+        lim = math.radians(mid.flow_lean_max_deg)
+        lean = -mid.flow_energy_gain_rad_per_j * (self._flow_goal_j + self.pace_energy_j - self.energy_j)
+        return min(max(lean, -lim), 0.0)
 
     def _torques(self, s: "_Step", qh_t, ff_h, qf_t, ff_f, kp_f, kd_f):
         """Targets -> torques (L, R): the speed-capped PD in acceleration form, collocated
