@@ -107,6 +107,9 @@ from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
 from .swing_states import GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams
 
 PUMP, NEUTRAL, BRAKE, FLOW = "pump", "neutral", "brake", "flow"
+#: The gaits with flight (physics/ricochet.py, whose RicochetController runs them; this
+#: controller alone treats them as the pumping gait)
+FLIGHT_GAITS = ("ricochetal", "auto")
 TWO_PI = 2.0 * math.pi
 
 
@@ -192,8 +195,8 @@ class MidLevelParams:
     com_offset_deadband_m: float = 0.005
 
     def __post_init__(self) -> None:
-        if self.gait not in gait_mod.GAITS:
-            raise ValueError(f"gait must be one of {gait_mod.GAITS}, got {self.gait!r}")
+        if self.gait not in gait_mod.GAITS + FLIGHT_GAITS:
+            raise ValueError(f"gait must be one of {gait_mod.GAITS + FLIGHT_GAITS}, got {self.gait!r}")
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or f.name == "gait":

@@ -14,6 +14,7 @@ from typing import Dict, Optional, Sequence, Tuple
 
 
 from .midlevel import MidLevelController, MidLevelParams
+from .ricochet import make_controller
 from .params import HolderLayout, PrimateParams, SimSettings, StartState
 from .simulator import Simulator
 from .swing_states import state_intervals
@@ -51,7 +52,7 @@ def run_traverse(params: PrimateParams, holders: HolderLayout, start: Optional[S
     settings = settings or SimSettings()
     mid = mid_params or MidLevelParams()
     sim = Simulator(params, holders, settings, start)
-    ctrl = controller or MidLevelController(params, holders, mid, settings, record_torques=record_torques)
+    ctrl = controller or make_controller(params, holders, mid, settings, record_torques=record_torques)
     done_at = [None]
 
     def stop(s: Simulator) -> bool:
@@ -65,7 +66,7 @@ def run_traverse(params: PrimateParams, holders: HolderLayout, start: Optional[S
 
     traj = sim.run(ctrl, max_duration_s, sample_dt_s=sample_dt_s, stop=stop)
     stats = traverse_stats(traj, ctrl)
-    stats["timed_out"] = ctrl.failure is None and not stats["success"]
+    stats["timed_out"] = ctrl.failure is None and not stats["success"] and stats["fall"] is None
     if ctrl.record_torques:
         stats["step_times_s"], stats["step_torques_nm"] = ctrl.torque_log()
     if ctrl.failure is not None and raise_on_unreachable:
@@ -100,4 +101,7 @@ def traverse_stats(traj: Trajectory, ctrl: MidLevelController) -> Dict[str, obje
         "intervals": [iv.as_dict() for iv in state_intervals(traj.time_s, traj.state)],
         "duration_s": float(traj.time_s[-1] - traj.time_s[0]),
         "summary": summary,
+        # flight (physics/ricochet.py): per release, and the fall that ended a missed flight
+        "flights": summary.get("flights", []),
+        "fall": summary.get("fall"),
     }

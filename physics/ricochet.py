@@ -1,0 +1,520 @@
+"""Ricochetal brachiation (issue 12, item 2): flight from holder to holder over wide gaps.
+
+Gibbons at speed let go and fly to the next handhold.  :class:`RicochetController` is the
+mid-level controller (:class:`physics.midlevel.MidLevelController`, whose swing-state machine
+it reuses while a hand holds) with a flight phase for the holders it flies to:
+
+1. **Pump** on the held holder toward a release energy (kinetic + potential relative to the
+   held holder): the mid level's pumping (its energy regulation with the flight's target, the
+   free arm aimed at the next holder in the forward swing).  The target starts at
+   :meth:`FlightParams.release_energy_j` (a linear function of the gap and the height step) and
+   is raised by ``energy_step_j`` after every forward swing that did not release; the mid
+   level's over-the-top brake is moved to ``over_top_energy_j`` / ``over_top_theta_deg``.
+2. **Release by prediction.**  On each forward up-swing, past ``release_min_theta_deg`` and
+   within ``energy_slack_j`` of the target, every ``plan_every_steps`` physics steps the
+   controller simulates *releasing now* on a shadow copy of the simulator (the same model, the
+   state restored from ``sim.save_state()``) under the flight policy of step 3, once for each
+   posture of the released arm in ``other_arm_deg``.  The first prediction that catches the
+   target with the palm at most ``catch_palm_speed_m_s`` lets go now with that posture.  The
+   flight policy is deterministic and the shadow steps the identical physics, so the real
+   flight is the predicted one.  No release is ever made without a predicted catch, so the
+   gait hangs on (and pumps on) rather than jumping blind; a forward swing budget ends in
+   :class:`physics.midlevel.UnreachableHolder` as for the contact gaits.
+3. **Aim in flight** (closed-loop posture control while airborne): the catching (free) arm is
+   driven onto the line from its shoulder to the target with the line's rate fed forward (the
+   paper's GRP alpha -> 0, in the air), the released arm to a fixed shoulder angle.  Torques
+   come from the free-floating chain's own dynamics (MuJoCo's inertia and bias of the current
+   state; collocated partial feedback linearisation with the trunk's position and angle
+   passive), clipped to the torque limit with the commanded joint speed capped at the mid
+   level's ``max_joint_speed_rad_s``; targets stay inside the shoulder range.  The arms' motion
+   turns the body through its conserved angular momentum; the COM's parabola is fixed at the
+   release.  The palm reaches the target as the shoulder crosses the arm-length circle
+   around it, at the shoulder's radial speed.
+4. **Catch or fall.**  The simulator's grasp rule closes the grip; after a catch the arms swap
+   roles and the swing goes on under the new holder (the next flight's pump starts from the
+   energy it brought).  A flight that does not catch ends in the simulator's fall event (the
+   run ends there): it never hangs in the air.
+
+Which holders are flown to: ``gait="ricochetal"`` every one; ``gait="auto"`` those farther
+from the held one than two arm lengths plus the mid level's ``reach_tolerance_m`` (beyond
+contact reach); nearer ones are taken in continuous contact by the mid level's pumping gait.
+A holder beyond :func:`ballistic_reach_m` is refused (UnreachableHolder naming the reach).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Dict, Optional, Tuple
+
+import mujoco
+import numpy as np
+
+from . import gait as gait_mod
+from .midlevel import FLIGHT_GAITS, MidLevelController, MidLevelParams, _wrap
+from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
+from .simulator import Simulator
+from .swing_states import SBD, SFU
+
+RICOCHETAL, AUTO = FLIGHT_GAITS
+#: Every mid-level gait: the contact gaits of physics/gait.py and the two with flight.
+GAITS = tuple(gait_mod.GAITS) + FLIGHT_GAITS
+FLIGHT = "FLIGHT"
+#: a prediction ends once the catching shoulder is this much beyond an arm length from the
+#: target and moving away (see FlightPolicy.passed)
+PASSED_MARGIN_M = 0.25
+
+
+@dataclass(frozen=True)
+class FlightParams:
+    """Settings of the flight phase (units in the names)."""
+
+    #: release energy target (E_K + E_P relative to the held holder):
+    #: energy_base_j + energy_per_m_j * (gap - 1.6 m) + m g (target height - held height)
+    energy_base_j: float = 8.0
+    energy_per_m_j: float = 15.0
+    energy_step_j: float = 2.0        # raised after each forward swing without a release
+    energy_slack_j: float = 2.0       # predictions start this far below the target
+    max_release_energy_j: float = 35.0  # the target is never above this (also the reach)
+    over_top_energy_j: float = 45.0   # the mid level's over-the-top brake, on flight holders
+    over_top_theta_deg: float = 150.0
+    brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
+    release_min_theta_deg: float = 10.0  # predictions only with the holding arm past this
+    release_max_theta_deg: float = 120.0
+    plan_every_steps: int = 5         # predictions every this many steps ...
+    close_m: float = 0.1              # ... and every step once one came this close
+    swing_prediction_budget: int = 60  # at most this many predictions per forward swing
+    other_arm_deg: Tuple[float, ...] = (180.0, 90.0, 0.0)  # released arm's shoulder angle in flight
+    catch_palm_speed_m_s: float = 1.6  # a predicted catch faster than this is not taken
+    catch_shoulder_min_deg: float = -60.0  # nor one with the catching shoulder below this
+    unfold_speed_rad_s: float = 5.0   # after a catch: the joint-speed cap until the trunk hangs
+    unfold_done_deg: float = 20.0     # ... within this of the extended posture
+    max_flight_s: float = 1.0         # the prediction's horizon
+    aim_kp_1_s2: float = 400.0
+    aim_kd_1_s: float = 40.0
+    other_kp_1_s2: float = 150.0
+    other_kd_1_s: float = 25.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            vals = v if isinstance(v, tuple) else (v,)
+            for x in vals:
+                if not (isinstance(x, (int, float)) and math.isfinite(x)):
+                    raise ValueError(f"{f.name} must be finite numbers, got {v!r}")
+        if not self.other_arm_deg:
+            raise ValueError("other_arm_deg needs at least one posture")
+        if not isinstance(self.plan_every_steps, int) or self.plan_every_steps < 1:
+            raise ValueError(f"plan_every_steps must be a positive integer, got {self.plan_every_steps!r}")
+        for name in ("max_flight_s", "catch_palm_speed_m_s", "aim_kd_1_s", "other_kd_1_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+
+    def release_energy_j(self, params: PrimateParams, held_xz, target_xz) -> float:
+        gap = float(np.hypot(*(np.asarray(target_xz, float) - np.asarray(held_xz, float))))
+        dz = float(target_xz[1]) - float(held_xz[1])
+        e = (self.energy_base_j + self.energy_per_m_j * (gap - 1.6)
+             + params.total_mass_kg * GRAVITY_M_S2 * dz)
+        return min(e, self.max_release_energy_j)
+
+    def as_dict(self) -> Dict[str, object]:
+        return asdict(self)
+
+
+def ballistic_reach_m(params: PrimateParams, flight: Optional[FlightParams] = None,
+                      rise_m: float = 0.0) -> float:
+    """How far (straight-line distance) the flight gait can reach: two arm lengths (one to let
+    go, one to catch) plus the range of the COM thrown from the held holder's height at the
+    speed of the release energy cap (all of it kinetic, E = 1/2 m v^2, at the best angle:
+    v^2/g on the level), for a target ``rise_m`` higher reduced to the range at that height
+    (the 45 degree throw's reach along the line, ``v^2/g - rise`` as a first-order bound)."""
+    flight = flight or FlightParams()
+    v2 = 2.0 * flight.max_release_energy_j / params.total_mass_kg
+    return 2.0 * params.arm_length_m + max(v2 / GRAVITY_M_S2 - max(rise_m, 0.0), 0.0)
+
+
+def flies_to(gait: str, params: PrimateParams, mid: MidLevelParams, held_xz, target_xz) -> bool:
+    """Whether ``gait`` flies from the holder at ``held_xz`` to the one at ``target_xz``."""
+    if gait == RICOCHETAL:
+        return True
+    if gait != AUTO:
+        return False
+    gap = float(np.hypot(*(np.asarray(target_xz, float) - np.asarray(held_xz, float))))
+    return gap > 2.0 * params.arm_length_m + mid.reach_tolerance_m
+
+
+def _solve(A, b):
+    """Solve the small dense system ``A x = b`` (lists) by Gaussian elimination with partial
+    pivoting.  Plain Python: for 3x3 and 4x4 systems it is much faster than
+    numpy.linalg.solve's call overhead (and needs no BLAS threads)."""
+    n = len(A)
+    a = [list(map(float, row)) + [float(b[i])] for i, row in enumerate(A)]
+    for c in range(n):
+        p = max(range(c, n), key=lambda r: abs(a[r][c]))
+        if p != c:
+            a[c], a[p] = a[p], a[c]
+        row_c = a[c]
+        piv = row_c[c]
+        for r in range(c + 1, n):
+            row_r = a[r]
+            f = row_r[c] / piv
+            if f:
+                for k in range(c, n + 1):
+                    row_r[k] -= f * row_c[k]
+    x = [0.0] * n
+    for r in range(n - 1, -1, -1):
+        row = a[r]
+        x[r] = (row[n] - sum(row[k] * x[k] for k in range(r + 1, n))) / row[r]
+    return x
+
+
+class FlightPolicy:
+    """The airborne torque source: the catching arm aimed at the target, the other arm held at
+    ``other_q_rad`` (see the module docstring, step 3).  Deterministic: the prediction and the
+    real flight run the same one."""
+
+    def __init__(self, params: PrimateParams, model, flight: FlightParams, catch_hand: str,
+                 target_xz, other_q_rad: float, vcap_rad_s: float, q_lo: float, q_hi: float):
+        self.params, self.flight = params, flight
+        self.catch_hand = catch_hand
+        self.ic, self.io = (3, 4) if catch_hand == "L" else (4, 3)
+        self.target = np.asarray(target_xz, dtype=float)
+        self.other_q = other_q_rad
+        self.vcap, self.q_lo, self.q_hi = vcap_rad_s, q_lo, q_hi
+        self.model = model
+        self.scratch = mujoco.MjData(model)
+        self.M = np.zeros((model.nv, model.nv))
+        self.caught = False
+        self.caught_q = None
+        self.dmin = math.inf
+        self.state = FLIGHT
+
+    def on_event(self, event, sim) -> None:
+        if event.type == "grasp":
+            self.caught = True
+            self.caught_q = math.degrees(float(sim.data.qpos[self.ic]))
+
+    def passed(self, sim) -> bool:
+        """The prediction's early end: airborne, the catching shoulder farther from the target
+        than an arm length plus ``PASSED_MARGIN_M`` and moving away from it (the shoulder sits
+        within 0.2 m of the COM on this body, so its distance no longer comes back)."""
+        if sim.holding_hand:
+            return False
+        qp, qv = sim.data.qpos, sim.data.qvel
+        rx, rz = float(qp[0]) - self.target[0], float(qp[1]) - self.target[1]
+        far = self.params.arm_length_m + PASSED_MARGIN_M
+        return rx * rx + rz * rz > far * far and rx * float(qv[0]) + rz * float(qv[1]) > 0.0
+
+    def in_range(self, target: float, current: float) -> float:
+        target = current + _wrap(target - current)
+        lo, hi = self.q_lo, self.q_hi
+        if target > hi and target - 2.0 * math.pi >= lo:
+            target -= 2.0 * math.pi
+        elif target < lo and target + 2.0 * math.pi <= hi:
+            target += 2.0 * math.pi
+        return min(max(target, lo), hi)
+
+    def pd(self, q_t, q, qd, ff, kp, kd) -> float:
+        v = ff + kp / kd * (q_t - q)
+        v = min(max(v, -self.vcap), self.vcap)
+        return kd * (v - qd)
+
+    def __call__(self, t_s, sim):
+        if self.caught or sim.holding_hand:
+            return 0.0, 0.0
+        qp, qv = sim.data.qpos, sim.data.qvel
+        phi, phid = float(qp[2]), float(qv[2])
+        rx, rz = self.target[0] - float(qp[0]), self.target[1] - float(qp[1])
+        svx, svz = float(qv[0]), float(qv[1])
+        aim = math.atan2(rx, -rz)
+        aim_rate = (rz * svx - rx * svz) / (rx * rx + rz * rz)
+        ic, io = self.ic, self.io
+        f = self.flight
+        a_c = phi + float(qp[ic])
+        la = self.params.arm_length_m
+        dm = math.hypot(float(qp[0]) + la * math.sin(a_c) - self.target[0],
+                        float(qp[1]) - la * math.cos(a_c) - self.target[1])
+        if dm < self.dmin:
+            self.dmin = dm
+        acc_c = self.pd(self.in_range(aim - phi, float(qp[ic])), float(qp[ic]), float(qv[ic]),
+                        aim_rate - phid, f.aim_kp_1_s2, f.aim_kd_1_s)
+        acc_o = self.pd(self.in_range(self.other_q, float(qp[io])), float(qp[io]), float(qv[io]),
+                        0.0, f.other_kp_1_s2, f.other_kd_1_s)
+        d = self.scratch
+        d.qpos[:] = qp
+        d.qvel[:] = qv
+        mujoco.mj_forward(self.model, d)
+        mujoco.mj_fullM(self.model, d, self.M)
+        h = d.qfrc_bias
+        M = self.M.tolist()
+        h = h.tolist()
+        acc = [0.0, 0.0]
+        acc[ic - 3], acc[io - 3] = acc_c, acc_o
+        # collocated partial feedback linearisation: x, z and the trunk angle passive:
+        # a_p = -M_pp^-1 (M_pa acc + h_p), tau = M_ap a_p + M_aa acc + h_a
+        Mpp = [row[:3] for row in M[:3]]
+        rhs = [-(M[i][3] * acc[0] + M[i][4] * acc[1] + h[i]) for i in range(3)]
+        a_p = _solve(Mpp, rhs)
+        tau = [sum(M[j][i] * a_p[i] for i in range(3)) + M[j][3] * acc[0] + M[j][4] * acc[1] + h[j]
+               for j in (3, 4)]
+        lim = self.params.torque_limit_nm
+        if abs(tau[0]) > lim or abs(tau[1]) > lim:
+            # the catching arm first: clip the other arm's torque and solve for the catching
+            # arm's torque that still gives its commanded acceleration under the coupling
+            # (unknowns: the passive accelerations and the other arm's)
+            t_o = min(max(tau[io - 3], -lim), lim)
+            A = [M[i][:3] + [M[i][io]] for i in range(3)] + [M[io][:3] + [M[io][io]]]
+            b = [-h[i] - M[i][ic] * acc_c for i in range(3)] + [t_o - h[io] - M[io][ic] * acc_c]
+            sol = _solve(A, b)
+            t_c = sum(M[ic][i] * sol[i] for i in range(3)) + M[ic][io] * sol[3] + M[ic][ic] * acc_c + h[ic]
+            tau = [0.0, 0.0]
+            tau[io - 3], tau[ic - 3] = t_o, min(max(t_c, -lim), lim)
+        return float(tau[0]), float(tau[1])
+
+
+class RicochetController(MidLevelController):
+    """The mid-level controller with flight to the holders ``gait`` flies to (module docstring).
+
+    ``RicochetController(params, holders, mid=None, settings=None, flight=None)``; ``mid.gait``
+    is ``"ricochetal"`` or ``"auto"`` (any other gait: the plain mid level, no flight).  After a
+    run: ``flights`` (one dict per release: holder, target, release time and energy, the
+    released arm's posture, predictions made, and the predicted catch), ``predictions`` (count),
+    ``prediction_s`` (wall time spent predicting)."""
+
+    def __init__(self, params: PrimateParams, holders: HolderLayout, mid: Optional[MidLevelParams] = None,
+                 settings: Optional[SimSettings] = None, flight: Optional[FlightParams] = None,
+                 record_torques: bool = False, gait: Optional[str] = None):
+        mid = mid or MidLevelParams()
+        self.gait = gait or mid.gait
+        super().__init__(params, holders, mid, settings, record_torques=record_torques)
+        self.flight = flight or FlightParams()
+        self._mid_contact = self.mid
+        self._mid_flight = replace(self.mid, over_top_energy_j=self.flight.over_top_energy_j,
+                                   over_top_theta_deg=self.flight.over_top_theta_deg,
+                                   brake_band_j=self.flight.brake_band_j)
+        self._mid_unfold = replace(self._mid_flight, max_joint_speed_rad_s=self.flight.unfold_speed_rad_s)
+        self._unfold = False       # after a catch in flight, until the trunk hangs again
+        self._fly = False          # the current target is flown to
+        self._policy: Optional[FlightPolicy] = None
+        self._shadow: Optional[Simulator] = None
+        self._step_k = 0
+        self._flight_raise_j = 0.0
+        self._swing_tried = False
+        self._last_other = None
+        self._close = False
+        self._swing_predictions = 0
+        self.flight_log = []
+        self.predictions = 0
+        self.prediction_s = 0.0
+        self.debug = None  # a list: every predicted catch is appended (time, posture, dict)
+
+    # -- per target ---------------------------------------------------------------------------
+    def _new_target(self, sim, target, held) -> None:
+        self._policy = None
+        fly = target is not None and flies_to(self.gait, self.params, self._mid_contact,
+                                              self.holder_xz[held], self.holder_xz[target])
+        self._fly = fly
+        self.mid = self._mid_flight if fly else self._mid_contact
+        if self._unfold:
+            self.mid = self._mid_unfold
+        if not fly:
+            super()._new_target(sim, target, held)
+            return
+        # the contact bookkeeping with a far target: set what the pumping reads
+        self._target = target
+        self.classifier.reset()
+        self._in_grp = False
+        self._prev_state = None
+        self._flow = False
+        self._flow_prev_state = None
+        self._flow_tried = True
+        self._flow_knots = None
+        hxz, txz = self.holder_xz[held], self.holder_xz[target]
+        dist = float(np.hypot(*(txz - hxz)))
+        reach = ballistic_reach_m(self.params, self.flight, float(txz[1] - hxz[1]))
+        self._cur = {"holder": int(target), "from_holder": int(held), "distance_m": dist,
+                     "start_s": float(sim.time_s), "forward_swings": 0, "misses_short": 0,
+                     "misses_fast": 0, "min_d_gt_m": math.inf, "grasp_s": None,
+                     "energy_target_j": None, "flight": True}
+        self.swings.append(self._cur)
+        self._swing_min_d = math.inf
+        self._swing_fast = False
+        self._flight_raise_j = 0.0
+        self._grasp_theta = 0.0
+        self._flow_theta0 = 0.0
+        if dist > reach:
+            self._fail(sim, target, dist, reach, "farther than the flight's ballistic reach")
+            return
+        self._flight_base_j = self.flight.release_energy_j(self.params, hxz, txz)
+        self._grasp_pe = self._flight_base_j - self.mid.energy_margin_j - self._raise_j
+        self._set_flight_target()
+
+    def _set_flight_target(self) -> None:
+        self.energy_target_j = min(self._flight_base_j + self._flight_raise_j,
+                                   self.flight.max_release_energy_j)
+        self._cur["energy_target_j"] = self.energy_target_j
+
+    def _decide_mode(self, s) -> None:
+        """The mid level's energy regulation, except that on a flight holder a forward swing
+        within the energy slack of the release target is held in the neutral posture (body
+        extended, the free arm aimed at the target): the release posture the predictions
+        start from."""
+        super()._decide_mode(s)
+        if (self._fly and not s.hanging and s.phase.direction > 0 and self.mode != "brake"
+                and self.energy_j >= self.energy_target_j - self.flight.energy_slack_j):
+            self.mode = "neutral"
+            self.lean_rad = 0.0
+
+    def _book_swing(self, sim, s) -> None:
+        prev = self._prev_state
+        super()._book_swing(sim, s)
+        if self._unfold and abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg))) \
+                < math.radians(self.flight.unfold_done_deg):
+            self._unfold = False
+            self.mid = self._mid_flight if self._fly else self._mid_contact
+        if self._fly:
+            if prev == SFU and s.phase.state == SBD and self._swing_tried:
+                # a forward swing that reached the release window ended without a release:
+                # a higher release energy
+                self._flight_raise_j += self.flight.energy_step_j
+            if prev == SFU and s.phase.state == SBD:
+                self._swing_tried = False
+                self._swing_predictions = 0
+            self._set_flight_target()
+
+    # -- the torque source --------------------------------------------------------------------
+    def __call__(self, t_s: float, sim):
+        if self._policy is not None and not sim.holding_hand:
+            self.state = self.substate = FLIGHT
+            out = self._policy(t_s, sim)
+            self._log(t_s, out)
+            sp = max(abs(float(sim.data.qvel[3])), abs(float(sim.data.qvel[4])))
+            self.peak_joint_speed_rad_s = max(self.peak_joint_speed_rad_s, sp)
+            return out
+        if not sim.holding_hand:
+            return 0.0, 0.0
+        out = super().__call__(t_s, sim)
+        if self._fly and self.failure is None and self._target is not None and sim.holding_hand:
+            self._step_k += 1
+            every = 1 if self._close else self.flight.plan_every_steps
+            if not self._release_window(sim):
+                self._close = False
+            elif self._step_k % every == 0 and self._swing_predictions < self.flight.swing_prediction_budget:
+                self._swing_tried = True
+                pick = self._predict(sim)
+                if pick is not None:
+                    self._release(sim, *pick)
+                    out = self._policy(t_s, sim)
+                    self.state = self.substate = FLIGHT
+                    if self.record_torques:  # the parent logged the torque it would have used
+                        self._log_t.pop()
+                        self._log_u.pop()
+                        self._log(t_s, out)
+        return out
+
+    def _log(self, t_s, out) -> None:
+        if self.record_torques:
+            lim = self.params.torque_limit_nm
+            self._log_t.append(t_s)
+            self._log_u.append((min(max(out[0], -lim), lim), min(max(out[1], -lim), lim)))
+
+    def _release_window(self, sim) -> bool:
+        """Forward up-swing (or forward past the vertical) within the release angles and the
+        energy slack of the target."""
+        hand = sim.holding_hand
+        qp, qv = sim.data.qpos, sim.data.qvel
+        ih = 3 if hand == "L" else 4
+        theta = _wrap(float(qp[2]) + float(qp[ih]) + math.pi)
+        thetad = float(qv[2]) + float(qv[ih])
+        f = self.flight
+        return (thetad > 0.0 and math.radians(f.release_min_theta_deg) <= theta
+                <= math.radians(f.release_max_theta_deg)
+                and self.energy_j >= self.energy_target_j - f.energy_slack_j)
+
+    def _make_policy(self, sim, catch_hand: str, other_deg: float) -> FlightPolicy:
+        return FlightPolicy(self.params, sim.model, self.flight, catch_hand,
+                            self.holder_xz[self._target], math.radians(other_deg),
+                            self._mid_contact.max_joint_speed_rad_s, self._q_lo, self._q_hi)
+
+    def _predict(self, sim):
+        """Simulate releasing now for each released-arm posture; the first that catches the
+        target slowly enough: ``(other_deg, predicted catch dict)``, else None."""
+        import time
+        t0 = time.perf_counter()
+        if self._shadow is None:
+            self._shadow = Simulator(self.params, self.holders, self.settings)
+        sh = self._shadow
+        saved = sim.save_state()
+        hand = sim.holding_hand
+        catch_hand = "R" if hand == "L" else "L"
+        target = self._target
+        close = False
+        try:
+            order = sorted(self.flight.other_arm_deg, key=lambda o: o != self._last_other)
+            for other in order:
+                sh.fall_z_m = sim.fall_z_m
+                sh.restore_state(saved)
+                pol = self._make_policy(sh, catch_hand, other)
+                sh.release(hand, pol)
+                self.predictions += 1
+                self._swing_predictions += 1
+                tr = sh.run(pol, self.flight.max_flight_s, sample_dt_s=0.01,
+                            stop=lambda s: pol.caught or s.fallen is not None or pol.passed(s))
+                grasps = [e for e in tr.events if e.type == "grasp"]
+                if not (grasps and grasps[0].holder == target):
+                    if self.debug is not None:
+                        self.debug.append((float(sim.time_s), other, {"miss_m": pol.dmin, "energy": self.energy_j}))
+                    if pol.dmin < self.flight.close_m:
+                        close = True
+                    continue
+                g = grasps[0]
+                close = True
+                ic = 3 if catch_hand == "L" else 4
+                q_catch = math.degrees(float(sh.data.qpos[ic])) if pol.caught_q is None else pol.caught_q
+                pred = {"time_s": float(g.time_s), "palm_speed_m_s": float(g.palm_speed_m_s),
+                        "kinetic_energy_lost_j": float(g.kinetic_energy_lost_j),
+                        "catch_shoulder_deg": q_catch}
+                if self.debug is not None:
+                    self.debug.append((float(sim.time_s), other, pred))
+                if (g.palm_speed_m_s <= self.flight.catch_palm_speed_m_s
+                        and q_catch >= self.flight.catch_shoulder_min_deg):
+                    return other, pred
+            return None
+        finally:
+            self._close = close
+            self.prediction_s += time.perf_counter() - t0
+
+    def _release(self, sim, other_deg: float, predicted) -> None:
+        hand = sim.holding_hand
+        catch_hand = "R" if hand == "L" else "L"
+        self._policy = self._make_policy(sim, catch_hand, other_deg)
+        self._last_other = other_deg
+        self.flight_log.append({"from_holder": int(sim.holding[hand]), "holder": int(self._target),
+                                "release_s": float(sim.time_s), "release_energy_j": float(self.energy_j),
+                                "energy_target_j": float(self.energy_target_j),
+                                "other_arm_deg": float(other_deg), "predicted": predicted})
+        self._cur["release_s"] = float(sim.time_s)
+        self._cur["release_energy_j"] = float(self.energy_j)
+        sim.release(hand, self)
+        self._tau_prev = None
+
+    def on_event(self, event, sim) -> None:
+        if self._policy is not None:
+            self._policy.on_event(event, sim)
+        if event.type == "grasp":
+            if self._policy is not None:
+                self._unfold = True
+            self._policy = None
+            self._step_k = 0
+        super().on_event(event, sim)
+
+
+def make_controller(params: PrimateParams, holders: HolderLayout, mid: Optional[MidLevelParams] = None,
+                    settings: Optional[SimSettings] = None, record_torques: bool = False,
+                    cls=None) -> MidLevelController:
+    """The mid-level controller for ``mid.gait``: a :class:`RicochetController` for the gaits
+    with flight, else the plain :class:`MidLevelController` (``cls``: a subclass of either to
+    use instead, e.g. one that records; it must accept the same arguments)."""
+    mid = mid or MidLevelParams()
+    if mid.gait in FLIGHT_GAITS:
+        return (cls or RicochetController)(params, holders, mid, settings, record_torques=record_torques)
+    return (cls or MidLevelController)(params, holders, mid, settings, record_torques=record_torques)
