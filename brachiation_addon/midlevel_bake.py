@@ -35,7 +35,8 @@ import numpy as np
 
 from ..physics.curve_fit import BezierKeys, fit_bezier
 from ..physics.handback import run_keyed
-from ..physics.midlevel import MidLevelController, MidLevelParams, UnreachableHolder
+from ..physics.midlevel import FLIGHT_GAITS, MidLevelController, MidLevelParams, UnreachableHolder
+from ..physics.ricochet import RicochetController
 from ..physics.traverse import run_traverse, traverse_stats
 from . import compat
 from .errors import BrachiationError
@@ -49,6 +50,7 @@ JUMP_RATIO = 3.0
 
 STOP_SETTLED = "last holder grasped + settle time"
 STOP_RANGE_END = "end of the frame range"
+STOP_FALL = "fall after a missed catch in flight"
 
 
 def state_label(state: str, substate: str) -> str:
@@ -56,10 +58,10 @@ def state_label(state: str, substate: str) -> str:
     return substate if state == "SFD" and substate in ("SFD-U", "SFD-L") else state
 
 
-class RecordingController(MidLevelController):
-    """The mid-level controller, recording what it commands at every physics step:
-    ``steps_t`` (s), ``steps_u`` ((tau_L, tau_R), clipped to the torque limit as the simulator
-    applies them) and ``steps_label`` (:func:`state_label`)."""
+class _Recording:
+    """Records what the controller commands at every physics step: ``steps_t`` (s),
+    ``steps_u`` ((tau_L, tau_R), clipped to the torque limit as the simulator applies them) and
+    ``steps_label`` (:func:`state_label`)."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -75,6 +77,15 @@ class RecordingController(MidLevelController):
         self.steps_u.append((min(max(float(u[0]), -lim), lim), min(max(float(u[1]), -lim), lim)))
         self.steps_label.append(state_label(self.state, getattr(self, "substate", "")))
         return u
+
+
+class RecordingController(_Recording, MidLevelController):
+    """The mid-level controller, recording what it commands at every physics step (see
+    :class:`_Recording`)."""
+
+
+class RecordingRicochetController(_Recording, RicochetController):
+    """The mid level with flight (gait "ricochetal" / "auto"), recording likewise."""
 
 
 def _breaks(u: np.ndarray) -> np.ndarray:
@@ -185,9 +196,14 @@ class MidLevelRun:
             self.mid.check_against(problem.params)
         except ValueError as err:
             raise BrachiationError(f"mid-level settings: {err}") from None
+        flight = self.mid.gait in FLIGHT_GAITS
+        if self.sparse and flight:
+            raise BrachiationError(f"mid-level settings: sparse_keys does not run the gait "
+                                   f"{self.mid.gait!r} (flight) yet; turn sparse_keys off")
         if self.sparse:
             return self._run_keyed(problem, duration_s, sample_dt_s)
-        ctrl = RecordingController(problem.params, problem.holders, self.mid, problem.settings)
+        cls = RecordingRicochetController if flight else RecordingController
+        ctrl = cls(problem.params, problem.holders, self.mid, problem.settings)
         try:
             traj, stats = run_traverse(problem.params, problem.holders, problem.start,
                                        self.mid, problem.settings, max_duration_s=duration_s,
@@ -211,6 +227,11 @@ class MidLevelRun:
                             if i == 0 or labels[i] != labels[i - 1]]
         ended_early = traj.time_s[-1] < duration_s - 0.5 * sample_dt_s
         self.stop_reason = STOP_SETTLED if (ended_early and stats.get("success")) else STOP_RANGE_END
+        fall = stats.get("fall")
+        if fall:
+            x, z = fall["position_m"]
+            self.stop_reason = (f"{STOP_FALL} at t={fall['time_s']:.2f} s (COM at x {x:.2f} m, "
+                                f"z {z:.2f} m)")
         return traj
 
     def _run_keyed(self, problem, duration_s: float, sample_dt_s: float):

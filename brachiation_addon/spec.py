@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from ..physics import HolderLayout, PrimateParams, SimSettings, StartState
-from ..physics.midlevel import MidLevelParams
+from ..physics.midlevel import FLIGHT_GAITS, MidLevelParams
+from ..physics.ricochet import ballistic_reach_m
 from ..physics.optimise import OptimiserConfig
 from ..physics.simulator import start_qpos_qvel
 from . import controllers as registry
@@ -246,9 +247,24 @@ def _split_body_mass(clean: Dict[str, Any]) -> Dict[str, float]:
     return {"arm_mass_kg": rest}
 
 
-def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> Tuple[HolderLayout, float]:
+def _can_fly(data: Dict[str, Any], override: Optional[str]) -> bool:
+    """Whether the spec's controller flies to far holders: the mid level (first stage) with a
+    gait that has flight (``physics.ricochet``: "auto" or "ricochetal").  A malformed
+    controller is left to ``_parse_controller`` / ``_parse_mid`` to report."""
+    value = data.get("controller", {})
+    if not isinstance(value, dict):
+        return False
+    kind = override or value.get("type", "")
+    if not isinstance(kind, str) or kind not in registry.choices() or _first_stage(kind) != "mid":
+        return False
+    return value.get("gait", MidLevelParams().gait) in FLIGHT_GAITS
+
+
+def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str,
+                   can_fly: bool = False) -> Tuple[HolderLayout, float]:
     """The holders in the physics frame and the direction they are listed in (+1 along +x,
-    -1 along -x: then the x are mirrored)."""
+    -1 along -x: then the x are mirrored).  ``can_fly``: a holder beyond two arm lengths is
+    accepted up to the flight's ballistic reach (``physics.ricochet.ballistic_reach_m``)."""
     if "holders" not in data:
         raise SpecError("spec.holders: required field is missing (a list of [x_m, z_m])")
     items = _list("spec.holders", data["holders"])
@@ -268,9 +284,16 @@ def _parse_holders(data: Dict[str, Any], params: PrimateParams, hand: str) -> Tu
                             f"{sign}x as holders[0] -> holders[1]; x = {x1:g} m is not "
                             f"{'beyond' if direction > 0 else 'before'} holders[{i - 1}] x = {x0:g} m")
         gap_m = math.hypot(x1 - x0, z1 - z0)
-        if gap_m > reach_m:
+        flight_m = ballistic_reach_m(params, rise_m=z1 - z0)
+        if gap_m > reach_m and can_fly and gap_m > flight_m:
             raise SpecError(f"spec.holders[{i}]: {gap_m:.3f} m from holders[{i - 1}], beyond the "
-                            f"primate's reach of {reach_m:.3f} m (2 x arm_length_m)")
+                            f"primate's ballistic reach of {flight_m:.3f} m (2 x arm_length_m plus "
+                            f"the flight's throw; physics/ricochet.py ballistic_reach_m)")
+        if gap_m > reach_m and not can_fly:
+            fly = (f"; a mid-level gait with flight (gait \"auto\" or \"ricochetal\") reaches "
+                   f"{flight_m:.3f} m" if gap_m <= flight_m else "")
+            raise SpecError(f"spec.holders[{i}]: {gap_m:.3f} m from holders[{i - 1}], beyond the "
+                            f"primate's reach of {reach_m:.3f} m (2 x arm_length_m){fly}")
         if gap_m < 2 * radius_m:
             raise SpecError(f"spec.holders[{i}]: overlaps holders[{i - 1}] ({gap_m:.3f} m apart)")
     try:
@@ -492,7 +515,7 @@ def parse_spec(data: Any, controller: Optional[str] = None,
         if not params.shoulder_min_deg <= angle_deg <= params.shoulder_max_deg:
             raise SpecError(f"spec.start.joint_angles_deg[{i}]: {angle_deg:g} deg is outside the "
                             f"shoulder range {params.shoulder_min_deg:g}..{params.shoulder_max_deg:g} deg")
-    holders, direction = _parse_holders(top, params, hand)
+    holders, direction = _parse_holders(top, params, hand, _can_fly(top, controller))
     settings = _parse_sim(top.get("sim", {}))
     too_large = run_size_problem(frame_start, frame_end, fps, settings.timestep_s)
     if too_large:

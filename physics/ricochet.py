@@ -80,15 +80,20 @@ class FlightParams:
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
     release_min_theta_deg: float = 10.0  # predictions only with the holding arm past this
     release_max_theta_deg: float = 120.0
-    plan_every_steps: int = 5         # predictions every this many steps ...
-    close_m: float = 0.1              # ... and every step once one came this close
-    swing_prediction_budget: int = 60  # at most this many predictions per forward swing
+    plan_every_steps: int = 10        # predictions every this many steps ...
+    close_m: float = 0.1              # ... and every close_every_steps once one came this close
+    close_every_steps: int = 2
+    swing_prediction_budget: int = 45  # at most this many predictions per forward swing
     other_arm_deg: Tuple[float, ...] = (180.0, 90.0, 0.0)  # released arm's shoulder angle in flight
     catch_palm_speed_m_s: float = 1.6  # a predicted catch faster than this is not taken
     catch_shoulder_min_deg: float = -60.0  # nor one with the catching shoulder below this
     unfold_speed_rad_s: float = 5.0   # after a catch: the joint-speed cap until the trunk hangs
     unfold_done_deg: float = 20.0     # ... within this of the extended posture
     max_flight_s: float = 1.0         # the prediction's horizon
+    #: a chosen release instead of the predicted one: let go at the first forward swing whose
+    #: holding arm passes this angle (deg), with the first posture of ``other_arm_deg``, caught
+    #: or not (a flight that does not catch ends in the fall)
+    release_theta_deg: Optional[float] = None
     aim_kp_1_s2: float = 400.0
     aim_kd_1_s: float = 40.0
     other_kp_1_s2: float = 150.0
@@ -97,6 +102,8 @@ class FlightParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if v is None and f.name == "release_theta_deg":
+                continue
             vals = v if isinstance(v, tuple) else (v,)
             for x in vals:
                 if not (isinstance(x, (int, float)) and math.isfinite(x)):
@@ -298,6 +305,7 @@ class RicochetController(MidLevelController):
         self._shadow: Optional[Simulator] = None
         self._step_k = 0
         self._flight_raise_j = 0.0
+        self._flight_base_j = 0.0
         self._swing_tried = False
         self._last_other = None
         self._close = False
@@ -371,7 +379,7 @@ class RicochetController(MidLevelController):
                 < math.radians(self.flight.unfold_done_deg):
             self._unfold = False
             self.mid = self._mid_flight if self._fly else self._mid_contact
-        if self._fly:
+        if self._fly and self.failure is None:
             if prev == SFU and s.phase.state == SBD and self._swing_tried:
                 # a forward swing that reached the release window ended without a release:
                 # a higher release energy
@@ -395,8 +403,18 @@ class RicochetController(MidLevelController):
         out = super().__call__(t_s, sim)
         if self._fly and self.failure is None and self._target is not None and sim.holding_hand:
             self._step_k += 1
-            every = 1 if self._close else self.flight.plan_every_steps
-            if not self._release_window(sim):
+            every = self.flight.close_every_steps if self._close else self.flight.plan_every_steps
+            forced = self.flight.release_theta_deg
+            if forced is not None:
+                if self._forced_release_due(sim, forced):
+                    self._release(sim, self.flight.other_arm_deg[0], None)
+                    out = self._policy(t_s, sim)
+                    self.state = self.substate = FLIGHT
+                    if self.record_torques:
+                        self._log_t.pop()
+                        self._log_u.pop()
+                        self._log(t_s, out)
+            elif not self._release_window(sim):
                 self._close = False
             elif self._step_k % every == 0 and self._swing_predictions < self.flight.swing_prediction_budget:
                 self._swing_tried = True
@@ -430,6 +448,13 @@ class RicochetController(MidLevelController):
                 <= math.radians(f.release_max_theta_deg)
                 and self.energy_j >= self.energy_target_j - f.energy_slack_j)
 
+    def _forced_release_due(self, sim, theta_deg: float) -> bool:
+        hand = sim.holding_hand
+        qp, qv = sim.data.qpos, sim.data.qvel
+        ih = 3 if hand == "L" else 4
+        theta = _wrap(float(qp[2]) + float(qp[ih]) + math.pi)
+        return float(qv[2]) + float(qv[ih]) > 0.0 and theta >= math.radians(theta_deg)
+
     def _make_policy(self, sim, catch_hand: str, other_deg: float) -> FlightPolicy:
         return FlightPolicy(self.params, sim.model, self.flight, catch_hand,
                             self.holder_xz[self._target], math.radians(other_deg),
@@ -457,9 +482,7 @@ class RicochetController(MidLevelController):
                 sh.release(hand, pol)
                 self.predictions += 1
                 self._swing_predictions += 1
-                tr = sh.run(pol, self.flight.max_flight_s, sample_dt_s=0.01,
-                            stop=lambda s: pol.caught or s.fallen is not None or pol.passed(s))
-                grasps = [e for e in tr.events if e.type == "grasp"]
+                grasps = self._fly_shadow(sh, pol)
                 if not (grasps and grasps[0].holder == target):
                     if self.debug is not None:
                         self.debug.append((float(sim.time_s), other, {"miss_m": pol.dmin, "energy": self.energy_j}))
@@ -482,6 +505,32 @@ class RicochetController(MidLevelController):
         finally:
             self._close = close
             self.prediction_s += time.perf_counter() - t0
+
+    def _fly_shadow(self, sh: Simulator, pol: FlightPolicy):
+        """The flight on the shadow simulator under ``pol``, step by step as
+        :meth:`Simulator.run` steps an airborne body (torque, fall test, MuJoCo step, grasp
+        test) without recording: until a catch, the fall, the catching shoulder passing the
+        target (:meth:`FlightPolicy.passed`, tested every 5 steps) or ``max_flight_s``.
+        Returns the grasp events."""
+        m, d = sh.model, sh.data
+        dt = sh.settings.timestep_s
+        t0 = sh.time_s
+        lim = self.params.torque_limit_nm
+        n = int(round(self.flight.max_flight_s / dt))
+        n_events = len(sh.events)
+        for k in range(n):
+            sh.time_s = t0 + k * dt
+            u = pol(sh.time_s, sh)
+            d.ctrl[0] = min(max(float(u[0]), -lim), lim)
+            d.ctrl[1] = min(max(float(u[1]), -lim), lim)
+            if sh._check_fall(pol):
+                break
+            mujoco.mj_step(m, d)
+            sh.time_s = t0 + (k + 1) * dt
+            sh._check_grasp(pol)
+            if pol.caught or (k % 5 == 0 and pol.passed(sh)):
+                break
+        return [e for e in sh.events[n_events:] if e.type == "grasp"]
 
     def _release(self, sim, other_deg: float, predicted) -> None:
         hand = sim.holding_hand

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Dict, List
 
-from ...physics.gait import GAITS
+from ...physics.ricochet import GAITS
 from ...physics.midlevel import MidLevelParams
 from ..errors import BrachiationError
 from ..midlevel_bake import MidLevelRun, torque_keys_section
@@ -69,7 +69,9 @@ DESCRIPTIONS = {
     "angular_momentum_deadband_kgm2_s": "Swing-phase classifier: dead band of the angular momentum",
     "com_offset_deadband_m": "Swing-phase classifier: dead band of the COM offset (down -> up)",
     "gait": "Continuous: one forward swing per holder once moving (physics/gait.py); Pumping: "
-            "a fresh pumped swing for every holder (the paper's state machine alone)",
+            "a fresh pumped swing for every holder (the paper's state machine alone); "
+            "Ricochetal: flight to every holder (physics/ricochet.py); Auto: flight to the "
+            "holders beyond two arm lengths, the pumping gait to the others",
     "flow_turn_back_deg": "Continuous gait: a catch flows on unless the body swings back this far",
     "flow_energy_slack_j": "Continuous gait: from rest, a forward swing flows once the energy is "
                            "within this of the grasp pose's",

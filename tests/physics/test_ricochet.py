@@ -1,0 +1,117 @@
+"""Ricochetal brachiation (issue 12, item 2): the mid level with flight (physics/ricochet.py).
+
+A release into flight and a catch across a 1.6 m gap with the controller (the predicted catch is
+the one that happens, the limits hold), a chosen release that cannot catch and falls (the run
+ends at the fall, no hang), and a holder beyond the ballistic reach refused with the reach in
+the message.
+"""
+import math
+
+import numpy as np
+import pytest
+
+import physics
+from physics.midlevel import MidLevelParams, UnreachableHolder
+from physics.ricochet import (FlightParams, RicochetController, ballistic_reach_m, flies_to,
+                              make_controller)
+from physics.traverse import run_traverse
+
+PARAMS = physics.PrimateParams()
+#: a forward swing under holder 0 (about 10 J relative to it): the release comes in its first
+#: up-swing, so the test takes one flight, not the pumping from rest
+def swinging(rate_deg_s):
+    return physics.StartState(theta_h_deg=-30.0, shoulder_deg=(180.0, 90.0), theta_h_rate_deg_s=rate_deg_s)
+
+
+
+def _row(*gaps, rise_m=0.0):
+    pts = [(0.0, 0.0)]
+    for g in gaps:
+        pts.append((pts[-1][0] + g, pts[-1][1] + rise_m))
+    return physics.HolderLayout(tuple(pts))
+
+
+def _caught_once(ctrl):
+    return lambda sim: any(e.type == "grasp" for e in sim.events) and ctrl.state != "FLIGHT"
+
+
+@pytest.mark.parametrize("gap_m,rate_deg_s", [(1.4, 300.0), (1.6, 290.0)])
+def test_release_into_flight_then_catch(gap_m, rate_deg_s):
+    """From a forward swing on holder 0, the controller releases into flight on a predicted catch
+    and the R hand catches holder 1 (1.4 / 1.6 m away) in the air: the events are release then
+    grasp, the catch is the predicted one (same time, palm speed and loss), within the catch's
+    palm-speed goal; the body was airborne (no hand) between them, the shoulders stayed in
+    range and the joint speeds under the model's cap."""
+    holders = _row(gap_m, 1.0)
+    mid = MidLevelParams(gait="ricochetal")
+    ctrl = make_controller(PARAMS, holders, mid)
+    assert isinstance(ctrl, RicochetController)
+    sim = physics.Simulator(PARAMS, holders, start=swinging(rate_deg_s))
+    traj = sim.run(ctrl, 3.0, sample_dt_s=0.002,
+                   stop=lambda s: any(e.type == "grasp" for e in s.events))
+    types = [e.type for e in traj.events]
+    assert types[:2] == ["release", "grasp"], types
+    rel, grasp = traj.events[0], traj.events[1]
+    assert rel.hand == "L" and rel.holder == 0 and grasp.hand == "R" and grasp.holder == 1
+    (log,) = ctrl.flight_log
+    pred = log["predicted"]
+    assert pred["time_s"] == pytest.approx(grasp.time_s, abs=1e-9)
+    assert pred["palm_speed_m_s"] == pytest.approx(grasp.palm_speed_m_s, rel=1e-9)
+    assert pred["kinetic_energy_lost_j"] == pytest.approx(grasp.kinetic_energy_lost_j, rel=1e-9)
+    assert grasp.palm_speed_m_s <= ctrl.flight.catch_palm_speed_m_s
+    (flight,) = traj.flights
+    assert flight.catch_holder == 1 and flight.catch_time_s == grasp.time_s
+    airborne = (traj.time_s > rel.time_s + 1e-9) & (traj.time_s < grasp.time_s - 1e-9)
+    assert airborne.sum() > 50 and all(traj.holding_hand[k] == "" for k in np.flatnonzero(airborne))
+    assert all(traj.state[k] == "FLIGHT" for k in np.flatnonzero(airborne))
+    lo, hi = PARAMS.shoulder_range_rad
+    q = traj.qpos[:, 3:5]
+    assert q.min() >= lo - math.radians(1.0) and q.max() <= hi + math.radians(1.0)
+    assert np.abs(traj.qvel[:, 3:5]).max() <= PARAMS.max_joint_speed_rad_s
+    print(f"\n{gap_m} m gap: release at {rel.time_s:.3f} s ({log['release_energy_j']:.1f} J), "
+          f"catch at {grasp.time_s:.3f} s after {grasp.time_s - rel.time_s:.3f} s airborne, palm "
+          f"{grasp.palm_speed_m_s:.2f} m/s, {grasp.kinetic_energy_lost_j:.2f} J lost; "
+          f"{ctrl.predictions} predictions in {ctrl.prediction_s:.2f} s")
+
+
+def test_missed_flight_falls_and_ends_the_run():
+    """A chosen release (``release_theta_deg``) with too little energy for the 1.7 m gap: no
+    catch, the body falls, the run ends at the fall (long before the requested 10 s) with the
+    fall in the traverse's statistics; never a hang in the air."""
+    holders = _row(1.7, 1.0)
+    mid = MidLevelParams(gait="ricochetal")
+    ctrl = RicochetController(PARAMS, holders, mid, flight=FlightParams(release_theta_deg=5.0))
+    traj, stats = run_traverse(PARAMS, holders, physics.hanging_start("L", -20.0), mid,
+                               max_duration_s=10.0, controller=ctrl, raise_on_unreachable=False)
+    types = [e.type for e in traj.events]
+    assert "release" in types and "grasp" not in types and types[-1] == "fall", types
+    fall = traj.events[-1]
+    assert traj.time_s[-1] == pytest.approx(fall.time_s) and fall.time_s < 5.0
+    assert stats["fall"] is not None and stats["fall"]["time_s"] == fall.time_s
+    assert not stats["success"] and not stats["timed_out"]
+    (flight,) = traj.flights
+    assert flight.fall_time_s == fall.time_s and flight.catch_time_s is None
+    assert ctrl.flight_log[0]["predicted"] is None
+
+
+def test_holder_beyond_the_ballistic_reach_is_refused():
+    """A holder farther than the ballistic reach: UnreachableHolder naming the holder and the
+    reach; the reach is two arm lengths plus the throw of the release energy cap."""
+    flight = FlightParams()
+    reach = ballistic_reach_m(PARAMS, flight)
+    v2 = 2.0 * flight.max_release_energy_j / PARAMS.total_mass_kg
+    assert reach == pytest.approx(2.0 * PARAMS.arm_length_m + v2 / physics.GRAVITY_M_S2)
+    assert ballistic_reach_m(PARAMS, flight, rise_m=0.3) == pytest.approx(reach - 0.3)
+    holders = _row(reach + 0.1)
+    with pytest.raises(UnreachableHolder, match=rf"holder 1 is unreachable: farther than the "
+                                                rf"flight's ballistic reach .*reach {reach:.3f} m"):
+        run_traverse(PARAMS, holders, None, MidLevelParams(gait="auto"), max_duration_s=1.0)
+
+
+def test_auto_flies_only_beyond_contact_reach():
+    mid = MidLevelParams(gait="auto")
+    assert not flies_to("auto", PARAMS, mid, (0.0, 0.0), (1.2, 0.0))
+    assert flies_to("auto", PARAMS, mid, (0.0, 0.0), (1.3, 0.0))
+    assert flies_to("ricochetal", PARAMS, mid, (0.0, 0.0), (0.9, 0.0))
+    assert not flies_to("pumping", PARAMS, mid, (0.0, 0.0), (1.9, 0.0))
+    assert type(make_controller(PARAMS, _row(0.9), MidLevelParams())) is physics.MidLevelController
