@@ -85,7 +85,7 @@ class FlightParams:
     close_every_steps: int = 2
     swing_prediction_budget: int = 45  # at most this many predictions per forward swing
     other_arm_deg: Tuple[float, ...] = (180.0, 90.0, 0.0)  # released arm's shoulder angle in flight
-    catch_palm_speed_m_s: float = 1.6  # a predicted catch faster than this is not taken
+    catch_palm_speed_m_s: float = 1.9  # a predicted catch faster than this is not taken
     catch_shoulder_min_deg: float = -60.0  # nor one with the catching shoulder below this
     unfold_speed_rad_s: float = 5.0   # after a catch: the joint-speed cap until the trunk hangs
     unfold_done_deg: float = 20.0     # ... within this of the extended posture
