@@ -13,7 +13,8 @@ comes on top) and the share of it spent predicting.
 
 The issue's acceptance is 36 of 40 rows; ``--rows`` takes fewer (the bench prints how many it
 ran).  Run: ``nice .venv/bin/python bench/bench_flight.py [--rows 40] [--seed 12]
-[--max-s 120]`` (or ``make bench``: 4 rows, to keep the suite's time bounded).  One process.
+[--max-s 120] [--probe]`` (or ``make bench``: 4 rows, to keep the suite's time bounded).  One
+process.  ``--probe`` first runs single flights from a swing over level gaps of 1.3-1.9 m.
 """
 from __future__ import annotations
 
@@ -79,6 +80,40 @@ def run_row(holders, max_s: float):
     return out
 
 
+PROBE_GAPS_M = (1.3, 1.45, 1.6, 1.75, 1.9)
+PROBE_RATES_DEG_S = (280.0, 300.0, 320.0, 340.0)
+
+
+def probe():
+    """Single flights: from a forward swing on holder 0 (holding arm at -30 deg, turning at
+    280-340 deg/s, about 7-24 J relative to the holder; shoulders 180 / 90 deg) with
+    ``gait="ricochetal"``, is the level holder 1.3-1.9 m away caught within 3 s?  Prints the
+    count, the palm speeds, the flight times and the wall time per case."""
+    params = physics.PrimateParams()
+    caught, palm, air, wall, preds = 0, [], [], 0.0, 0
+    for gap in PROBE_GAPS_M:
+        for rate in PROBE_RATES_DEG_S:
+            holders = physics.HolderLayout(((0.0, 0.0), (gap, 0.0), (gap + 1.0, 0.0)))
+            ctrl = RicochetController(params, holders, MidLevelParams(gait="ricochetal"))
+            sim = physics.Simulator(params, holders, start=physics.StartState(
+                theta_h_deg=-30.0, shoulder_deg=(180.0, 90.0), theta_h_rate_deg_s=rate))
+            t0 = time.perf_counter()
+            traj = sim.run(ctrl, 3.0, sample_dt_s=0.01,
+                           stop=lambda s: any(e.type == "grasp" for e in s.events))
+            wall += time.perf_counter() - t0
+            preds += ctrl.predictions
+            g = traj.grasp_events()
+            if g:
+                caught += 1
+                palm.append(g[0].palm_speed_m_s)
+                air.append(g[0].time_s - traj.flights[0].release_time_s)
+    n = len(PROBE_GAPS_M) * len(PROBE_RATES_DEG_S)
+    print(f"probe: {caught}/{n} single flights caught within 3 s (gaps {PROBE_GAPS_M[0]}-{PROBE_GAPS_M[-1]} m, "
+          f"start rates {PROBE_RATES_DEG_S[0]:.0f}-{PROBE_RATES_DEG_S[-1]:.0f} deg/s); palm {_stat(palm)} m/s; "
+          f"airborne {min(air, default=float('nan')):.2f}-{max(air, default=float('nan')):.2f} s; "
+          f"{preds} predictions, wall {wall / n:.1f} s per case", flush=True)
+
+
 def _stat(v):
     return (f"median {np.median(v):.2f}, max {np.max(v):.2f}") if len(v) else "none"
 
@@ -89,7 +124,10 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=SEED)
     ap.add_argument("--holders", type=int, default=HOLDERS)
     ap.add_argument("--max-s", type=float, default=120.0, help="simulated time per row at most")
+    ap.add_argument("--probe", action="store_true", help="also the single-flight probe (about 1.5 min)")
     args = ap.parse_args(argv if argv is not None else [])
+    if args.probe:
+        probe()
     rng = np.random.default_rng(args.seed)
     params = physics.PrimateParams()
     rows = []

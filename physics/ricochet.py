@@ -75,8 +75,8 @@ class FlightParams:
     energy_step_j: float = 2.0        # raised after each forward swing without a release
     energy_slack_j: float = 2.0       # predictions start this far below the target
     max_release_energy_j: float = 35.0  # the target is never above this (also the reach)
-    over_top_energy_j: float = 45.0   # the mid level's over-the-top brake, on flight holders
-    over_top_theta_deg: float = 150.0
+    over_top_energy_j: float = 25.0   # the mid level's over-the-top brake, on flight holders
+    over_top_theta_deg: float = 120.0
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
     release_min_theta_deg: float = 10.0  # predictions only with the holding arm past this
     release_max_theta_deg: float = 120.0
@@ -401,6 +401,18 @@ class RicochetController(MidLevelController):
         if not sim.holding_hand:
             return 0.0, 0.0
         out = super().__call__(t_s, sim)
+        if self._unfold and sim.holding_hand:
+            # after a catch in flight the trunk swings back under the holding arm passively:
+            # the holding shoulder only brakes it (no positive work; an active unfold from a
+            # flipped catch pumped some 30 J into the swing and whirled the body over the bar)
+            j = 0 if sim.holding_hand == "L" else 1
+            qd = float(sim.data.qvel[3 + j])
+            if out[j] * qd > 0.0:
+                out = list(out)
+                out[j] = 0.0
+                if self.record_torques:
+                    self._log_u[-1] = tuple(out)
+                self._tau_prev = list(out)
         if self._fly and self.failure is None and self._target is not None and sim.holding_hand:
             self._step_k += 1
             every = self.flight.close_every_steps if self._close else self.flight.plan_every_steps
