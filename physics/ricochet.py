@@ -32,8 +32,14 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    around it, at the shoulder's radial speed.
 4. **Catch or fall.**  The simulator's grasp rule closes the grip; after a catch the arms swap
    roles and the swing goes on under the new holder (the next flight's pump starts from the
-   energy it brought).  A flight that does not catch ends in the simulator's fall event (the
-   run ends there): it never hangs in the air.
+   energy it brought).  The body usually arrives rotated forward, the catching shoulder well
+   below the hanging posture's 180 degrees (the angular momentum of the swing turns it in the
+   air); until the holding shoulder is back within ``unfold_done_deg`` of the extended posture
+   its speed cap is ``unfold_speed_rad_s`` and it may only brake (no positive work: an active
+   unfold pumped some 30 J into the swing on a measured row and whirled the body over the
+   bar).  A flight that does not catch ends in the simulator's fall event (the run ends
+   there): it never hangs in the air.  ``release_theta_deg`` replaces the predicted release by
+   a chosen one (let go at that holding-arm angle, caught or not).
 
 Which holders are flown to: ``gait="ricochetal"`` every one; ``gait="auto"`` those farther
 from the held one than two arm lengths plus the mid level's ``reach_tolerance_m`` (beyond
@@ -283,9 +289,10 @@ class RicochetController(MidLevelController):
 
     ``RicochetController(params, holders, mid=None, settings=None, flight=None)``; ``mid.gait``
     is ``"ricochetal"`` or ``"auto"`` (any other gait: the plain mid level, no flight).  After a
-    run: ``flights`` (one dict per release: holder, target, release time and energy, the
-    released arm's posture, predictions made, and the predicted catch), ``predictions`` (count),
-    ``prediction_s`` (wall time spent predicting)."""
+    run: ``flight_log`` (one dict per release: the holder let go and the target, release time,
+    energy and energy target, the released arm's posture, and the predicted catch: time, palm
+    speed, impact loss, catching shoulder angle; None for a chosen release), ``predictions``
+    (count), ``prediction_s`` (wall time spent predicting)."""
 
     def __init__(self, params: PrimateParams, holders: HolderLayout, mid: Optional[MidLevelParams] = None,
                  settings: Optional[SimSettings] = None, flight: Optional[FlightParams] = None,
