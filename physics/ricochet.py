@@ -84,6 +84,8 @@ class FlightParams:
     over_top_energy_j: float = 25.0   # the mid level's over-the-top brake, on flight holders
     over_top_theta_deg: float = 120.0
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
+    swing_budget: int = 60            # ... and its swing budget (from rest the pumping alone
+    # takes about 25 forward swings to the release energy of a 1.9 m gap)
     release_min_theta_deg: float = 10.0  # predictions only with the holding arm past this
     release_max_theta_deg: float = 120.0
     plan_every_steps: int = 10        # predictions every this many steps ...
@@ -304,7 +306,8 @@ class RicochetController(MidLevelController):
         self._mid_contact = self.mid
         self._mid_flight = replace(self.mid, over_top_energy_j=self.flight.over_top_energy_j,
                                    over_top_theta_deg=self.flight.over_top_theta_deg,
-                                   brake_band_j=self.flight.brake_band_j)
+                                   brake_band_j=self.flight.brake_band_j,
+                                   swing_budget=max(self.mid.swing_budget, self.flight.swing_budget))
         self._mid_unfold = replace(self._mid_flight, max_joint_speed_rad_s=self.flight.unfold_speed_rad_s)
         self._unfold = False       # after a catch in flight, until the trunk hangs again
         self._fly = False          # the current target is flown to
