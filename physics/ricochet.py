@@ -8,8 +8,14 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    held holder): the mid level's pumping (its energy regulation with the flight's target, the
    free arm aimed at the next holder in the forward swing).  The target starts at
    :meth:`FlightParams.release_energy_j` (a linear function of the gap and the height step) and
-   is raised by ``energy_step_j`` after every forward swing that did not release; the mid
-   level's over-the-top brake is moved to ``over_top_energy_j`` / ``over_top_theta_deg``.
+   is raised by ``energy_step_j`` after every forward swing that reached the release window
+   without letting go; on flight holders the mid level's brake band, over-the-top brake and
+   swing budget are ``brake_band_j``, ``over_top_energy_j`` / ``over_top_theta_deg`` and
+   ``swing_budget``.  A forward swing within ``energy_slack_j`` of the target is held in the
+   neutral posture (body extended, free arm aimed at the target).
+   Like the mid level, the controller picks up a run resumed from a recorded holding state
+   (``Simulator.resume``: the target and the swing are read afresh); a run cannot be resumed
+   in mid-air.
 2. **Release by prediction.**  On each forward up-swing, past ``release_min_theta_deg`` and
    within ``energy_slack_j`` of the target, every ``plan_every_steps`` physics steps the
    controller simulates *releasing now* on a shadow copy of the simulator (the same model, the
@@ -49,6 +55,7 @@ A holder beyond :func:`ballistic_reach_m` is refused (UnreachableHolder naming t
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Dict, Optional, Tuple
 
@@ -323,7 +330,9 @@ class RicochetController(MidLevelController):
         self.flight_log = []
         self.predictions = 0
         self.prediction_s = 0.0
-        self.debug = None  # a list: every predicted catch is appended (time, posture, dict)
+        #: set to a list to record every prediction: (time, posture, the predicted catch's
+        #: dict, or {"miss_m": closest palm distance, "energy": the release energy})
+        self.debug = None
 
     # -- per target ---------------------------------------------------------------------------
     def _new_target(self, sim, target, held) -> None:
@@ -485,7 +494,6 @@ class RicochetController(MidLevelController):
     def _predict(self, sim):
         """Simulate releasing now for each released-arm posture; the first that catches the
         target slowly enough: ``(other_deg, predicted catch dict)``, else None."""
-        import time
         t0 = time.perf_counter()
         if self._shadow is None:
             self._shadow = Simulator(self.params, self.holders, self.settings)
