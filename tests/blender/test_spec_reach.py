@@ -32,3 +32,25 @@ def test_contact_gait_still_refuses_beyond_two_arm_lengths_and_names_the_flight_
                 f"(2 x arm_length_m); a mid-level gait with flight (gait \"auto\" or \"ricochetal\") "
                 f"reaches {reach:.3f} m")):
             mods.spec.parse_spec(_spec([[0.0, 0.0], [1.7, 0.0]], controller))
+
+
+def test_mid_bake_with_the_ricochetal_gait_flies_and_catches(mods, tmp_path, write_json, run_cli):
+    """The bake runs the flight gait end to end: from a forward swing the mid level with
+    ``gait="ricochetal"`` releases into flight and catches holder 1, 1.6 m away; the report
+    has the release and the catch, and the per-holder record the flight's release."""
+    import json
+    spec = {"holders": [[0.0, 2.0], [1.6, 2.0], [2.6, 2.0]],
+            "start": {"holding_hand": "L", "holding_arm_angle_deg": -30.0, "holding_arm_rate_deg_s": 290.0,
+                      "joint_angles_deg": [180.0, 90.0]},
+            "controller": {"type": "mid", "gait": "ricochetal"}, "fps": 24, "frame_start": 1, "frame_end": 25}
+    out, report_path = tmp_path / "out.blend", tmp_path / "report.json"
+    rc, _, err = run_cli("bake", "--spec", write_json("spec.json", spec), "--out", out,
+                         "--report", report_path)
+    assert rc == 0, err
+    report = json.loads(report_path.read_text())
+    types = [e["type"] for e in report["events"]]
+    assert types[:2] == ["release", "grasp"], types
+    grasp = report["events"][1]
+    assert grasp["holder"] == 1 and grasp["hand"] == "R" and grasp["palm_speed_m_s"] <= 2.0
+    first = report["midlevel"]["per_holder"][0]
+    assert first["flight"] is True and first["release_s"] == report["events"][0]["time_s"]
