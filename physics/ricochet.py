@@ -41,7 +41,7 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    energy it brought).  The body usually arrives rotated forward, the catching shoulder well
    below the hanging posture's 180 degrees (the angular momentum of the swing turns it in the
    air); until the holding shoulder is back within ``unfold_done_deg`` of the extended posture
-   its speed cap is ``unfold_speed_rad_s`` and it may only brake (no positive work: an active
+   (or the swing turns back) its speed cap is ``unfold_speed_rad_s`` and it may only brake (no positive work: an active
    unfold pumped some 30 J into the swing on a measured row and whirled the body over the
    bar).  A flight that does not catch ends in the simulator's fall event (the run ends
    there): it never hangs in the air.  ``release_theta_deg`` replaces the predicted release by
@@ -394,8 +394,10 @@ class RicochetController(MidLevelController):
     def _book_swing(self, sim, s) -> None:
         prev = self._prev_state
         super()._book_swing(sim, s)
-        if self._unfold and abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg))) \
-                < math.radians(self.flight.unfold_done_deg):
+        if self._unfold and (abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
+                             < math.radians(self.flight.unfold_done_deg) or s.phase.direction < 0):
+            # back near the extended posture, or the swing turned back (the passive unfold may
+            # stop short of it: the pumping takes over then)
             self._unfold = False
             self.mid = self._mid_flight if self._fly else self._mid_contact
         if self._fly and self.failure is None:
