@@ -19,7 +19,6 @@ process.  ``--probe`` first runs single flights from a swing over level gaps of 
 from __future__ import annotations
 
 import argparse
-import math
 import pathlib
 import sys
 import time
@@ -31,24 +30,18 @@ if str(HERE.parent) not in sys.path:
     sys.path.insert(0, str(HERE.parent))
 
 import physics  # noqa: E402
+from physics.canopy import MAX_STEP_DEG, SPACING_M, canopy_points  # noqa: E402
 from physics.midlevel import MidLevelParams  # noqa: E402
 from physics.ricochet import RicochetController  # noqa: E402
 from physics.traverse import run_traverse  # noqa: E402
 
 HOLDERS = 12
-SPACING_M = (1.2, 2.0)
-MAX_STEP_DEG = 15.0
 SEED = 12
 BENCH_ROWS = 4  # make bench
 
 
 def random_row(rng: np.random.Generator, holders: int = HOLDERS):
-    spacing = rng.uniform(*SPACING_M, size=holders - 1)
-    angles = rng.uniform(-MAX_STEP_DEG, MAX_STEP_DEG, size=holders - 1)
-    pts = [(0.0, 0.0)]
-    for d, a in zip(spacing, np.radians(angles)):
-        x, z = pts[-1]
-        pts.append((x + d * math.cos(a), z + d * math.sin(a)))
+    pts, spacing, angles = canopy_points(rng, holders, SPACING_M, MAX_STEP_DEG)
     return physics.HolderLayout(tuple(pts)), spacing, angles
 
 

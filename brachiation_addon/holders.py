@@ -14,6 +14,7 @@ from typing import List
 import bpy
 import numpy as np
 
+from ..physics.canopy import canopy_points
 from .errors import BrachiationError
 from .orientation import facing
 
@@ -94,6 +95,22 @@ def add_holder_row(scene, count: int, spacing_m: float, height_m: float,
         out.append(add_holder(scene, start_x_m + (1.0 if direction >= 0 else -1.0) * i * spacing_m,
                               height_m + dz, radius_m))
     return out
+
+
+def add_canopy_row(scene, count: int, spacing_min_m: float, spacing_max_m: float,
+                   max_step_deg: float, height_m: float, radius_m: float = 0.02, seed: int = 0,
+                   start_x_m: float = 0.0, direction: float = 1.0) -> List["bpy.types.Object"]:
+    """*Add Holders*' Canopy preset: ``count`` holders from (``start_x_m``, ``height_m``) along
+    +x (``direction`` -1: -x), each gap uniform in ``spacing_min_m .. spacing_max_m`` and each
+    step at an angle uniform within +-``max_step_deg`` (physics/canopy.py; reproducible with
+    ``seed``)."""
+    try:
+        pts, _gaps, _angles = canopy_points(np.random.default_rng(int(seed)), int(count),
+                                            (spacing_min_m, spacing_max_m), max_step_deg)
+    except ValueError as err:
+        raise BrachiationError(str(err)) from None
+    sign = 1.0 if direction >= 0 else -1.0
+    return [add_holder(scene, start_x_m + sign * x, height_m + z, radius_m) for x, z in pts]
 
 
 def is_holder(obj) -> bool:

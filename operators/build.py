@@ -9,7 +9,7 @@ from bpy.types import Context, Operator
 
 from ..brachiation_addon.errors import BrachiationError
 from ..brachiation_addon.gibbon import build_gibbon
-from ..brachiation_addon.holders import add_holder_row
+from ..brachiation_addon.holders import add_canopy_row, add_holder_row
 from ..brachiation_addon.problem import pose_at_start
 from ..brachiation_addon.rig import build_primate, facing, find_rig, is_rig, scale_primate
 from ..physics.params import PrimateParams
@@ -109,8 +109,20 @@ class BRACHIATION_OT_add_holders(Operator):
         name="Direction", default='POS_X', options={'SKIP_SAVE'},
         items=[('POS_X', "+X", "The row runs along +X (the rig as built swings that way)"),
                ('NEG_X', "-X", "The row runs along -X: for a rig turned round (180 deg about Z)")])
+    preset: EnumProperty(
+        name="Preset", default='ROW',
+        items=[('ROW', "Row", "Holders evenly spaced, heights varied at random within Height "
+                "Variation"),
+               ('CANOPY', "Canopy", "Random gaps between Spacing and Spacing Max, each step rising "
+                "or falling at up to Max Step Angle (seeded): the ricochetal bench's terrain "
+                "with 1.2-2.0 m and 15 deg")])
     count: IntProperty(name="Count", default=4, min=1, max=100)
     spacing_m: FloatProperty(name="Spacing (m)", default=0.9, min=0.05, max=10.0)
+    spacing_max_m: FloatProperty(name="Spacing Max (m)", default=2.0, min=0.05, max=10.0,
+                                 description="Canopy: the largest gap")
+    max_step_deg: FloatProperty(name="Max Step Angle (deg)", default=15.0, min=0.0, max=80.0,
+                                description="Canopy: the steepest rise or fall from one holder "
+                                "to the next")
     height_m: FloatProperty(name="Height (m)", default=0.0, soft_min=-10.0, soft_max=10.0)
     height_variation_m: FloatProperty(name="Height Variation (m)", default=0.0, min=0.0, max=5.0)
     radius_m: FloatProperty(name="Radius (m)", default=0.02, min=0.002, max=0.5, precision=3)
@@ -131,19 +143,45 @@ class BRACHIATION_OT_add_holders(Operator):
                 self.direction = 'NEG_X' if facing(rig) < 0 else 'POS_X'
             except BrachiationError:
                 pass
+        where = dict(start_x_m=context.scene.cursor.location.x,
+                     direction=-1.0 if self.direction == 'NEG_X' else 1.0)
         try:
-            objs = add_holder_row(context.scene, self.count, self.spacing_m, self.height_m,
-                                  self.height_variation_m, self.radius_m, self.seed,
-                                  start_x_m=context.scene.cursor.location.x,
-                                  direction=-1.0 if self.direction == 'NEG_X' else 1.0)
+            if self.preset == 'CANOPY':
+                objs = add_canopy_row(context.scene, self.count, self.spacing_m, self.spacing_max_m,
+                                      self.max_step_deg, self.height_m, self.radius_m, self.seed,
+                                      **where)
+            else:
+                objs = add_holder_row(context.scene, self.count, self.spacing_m, self.height_m,
+                                      self.height_variation_m, self.radius_m, self.seed, **where)
         except BrachiationError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         for obj in context.scene.objects:
             if is_rig(obj) and obj.animation_data is None:
                 pose_at_start(context.scene, obj)
-        self.report({'INFO'}, f"Added {len(objs)} holders")
+        self.report({'INFO'}, f"Added {len(objs)} holders"
+                    + (" (canopy)" if self.preset == 'CANOPY' else ""))
         return {'FINISHED'}
+
+    def draw(self, context: Context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(self, "preset")
+        layout.prop(self, "direction")
+        layout.prop(self, "count")
+        canopy = self.preset == 'CANOPY'
+        if canopy:
+            layout.prop(self, "spacing_m", text="Spacing Min (m)")
+            layout.prop(self, "spacing_max_m")
+        else:
+            layout.prop(self, "spacing_m")
+        if canopy:
+            layout.prop(self, "max_step_deg")
+        layout.prop(self, "height_m")
+        if not canopy:
+            layout.prop(self, "height_variation_m")
+        layout.prop(self, "radius_m")
+        layout.prop(self, "seed")
 
 
 def menu_add(self, context: Context) -> None:

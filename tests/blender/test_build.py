@@ -2,6 +2,7 @@
 import math
 
 import bpy
+import numpy as np
 import pytest
 
 
@@ -214,3 +215,22 @@ def test_scale_primate_scales_body_and_course_and_the_bigger_body_crosses(mods, 
     assert r.holders_reached == 3 and r.grasp_success, r.message
     with pytest.raises(mods.errors.BrachiationError, match="scale: factor must be a positive"):
         mods.rig.scale_primate(empty_scene, rig, 0.0)
+
+
+def test_canopy_preset_adds_seeded_random_gaps_and_steps(mods, empty_scene):
+    """*Add Holders* > Canopy: gaps uniform in Spacing..Spacing Max, steps within +-Max Step
+    Angle, the same row for the same seed (physics/canopy.py's), a bad range refused by name."""
+    kw = dict(preset='CANOPY', count=12, spacing_m=1.2, spacing_max_m=2.0, max_step_deg=15.0,
+              height_m=2.0, seed=3)
+    assert bpy.ops.brachiation.add_holders(**kw) == {'FINISHED'}
+    hs = mods.holders.find_holders(empty_scene)
+    pts = [mods.holders.holder_position_m(h) for h in hs]
+    assert len(pts) == 12 and pts[0] == pytest.approx((0.0, 2.0))
+    gaps = [math.dist(a, b) for a, b in zip(pts, pts[1:])]
+    steps = [math.degrees(math.atan2(b[1] - a[1], b[0] - a[0])) for a, b in zip(pts, pts[1:])]
+    assert all(1.2 - 1e-6 <= g <= 2.0 + 1e-6 for g in gaps) and max(gaps) - min(gaps) > 0.2
+    assert all(abs(s) <= 15.0 + 1e-4 for s in steps) and max(map(abs, steps)) > 3.0
+    want, _, _ = mods.physics.canopy.canopy_points(np.random.default_rng(3), 12, (1.2, 2.0), 15.0)
+    assert np.allclose(pts, [(x, 2.0 + z) for x, z in want], atol=1e-6)
+    with pytest.raises(RuntimeError, match="spacing min <= max"):
+        bpy.ops.brachiation.add_holders(**dict(kw, spacing_m=2.5))
