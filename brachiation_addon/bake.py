@@ -42,19 +42,20 @@ import json
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import bpy
 import numpy as np
 
 from ..physics import kinematics as kin
 from ..physics.simulator import SimulationDiverged, Simulator
-from ..physics.trajectory import Event, Trajectory
+from ..physics.trajectory import Event, Flight, Trajectory
 from . import compat, controllers
 from .com_path import update_com_path
 from .bounds import check_run_size
 from .errors import BrachiationError
 from .fcurve_io import read_keys, write_bezier_keys, write_keys
+from .channels import OUT_PATH
 from .midlevel_bake import curve_in_frames, transition_markers
 from .problem import Problem, frame_range, read_problem
 from .channels import BY_NAME, output_values
@@ -69,7 +70,6 @@ STOP_LOSS_WARN_J = 0.05
 
 MOTION_GROUP = "Brachiation Motion"
 OUTPUT_GROUP = "Brachiation Outputs"
-OUT_PATH = "brachiation.out."
 
 
 
@@ -116,8 +116,20 @@ def event_frame(event: Event, frame_start: int, fps: float) -> int:
     return int(frame_start + round(event.time_s * fps))
 
 
-def event_marker_name(event: Event) -> str:
-    return f"{event.type} {event.hand}->{event.holder}"
+def event_marker_name(event: Event, flights: Sequence[Flight] = ()) -> str:
+    """``grasp R->2``, ``release L->1``, ``miss R->2``; a release into flight (no hand holding
+    after it) is ``release L->1 (flight)``, the grasp that ends a flight ``grasp R->2 (catch)``,
+    and the end of a run in a fall ``fall``."""
+    if event.type == "fall":
+        return "fall"
+    name = f"{event.type} {event.hand}->{event.holder}"
+    for f in flights:
+        if event.type == "release" and abs(f.release_time_s - event.time_s) < 1e-9:
+            return f"{name} (flight)"
+        if (event.type == "grasp" and f.catch_time_s is not None
+                and abs(f.catch_time_s - event.time_s) < 1e-9):
+            return f"{name} (catch)"
+    return name
 
 
 # -- running -----------------------------------------------------------------------------------
@@ -531,7 +543,7 @@ def bake_trajectory(scene, rig, traj: Trajectory, frames: np.ndarray, problem: P
         scene.timeline_markers.new(name, frame=frame)
         markers.append((name, frame))
     for event in traj.events:
-        name = event_marker_name(event)
+        name = event_marker_name(event, traj.flights or ())
         frame = event_frame(event, problem.frame_start, problem.fps)
         scene.timeline_markers.new(name, frame=frame)
         markers.append((name, frame))

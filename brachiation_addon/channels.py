@@ -12,6 +12,9 @@ from typing import Callable, Dict, Optional, Sequence
 
 import numpy as np
 
+#: the output channels' data path prefix on the rig (``brachiation.out.<name>``)
+OUT_PATH = "brachiation.out."
+
 #: Controller states of the per-frame state output ``state_code`` (code, label).
 STATE_LEGEND = [(0, "none"), (1, "SFD"), (2, "SFD-U"), (3, "SFD-L"), (4, "SFU"), (5, "SBD"),
                 (6, "SBU"), (7, "GRP"), (8, "HANG")]

@@ -8,7 +8,8 @@ changed; *Restore Pre-Bake Action* swaps them, as it swaps the actions.  Both ar
 curve objects (``<rig> COM Path``, ``<rig> COM Path (previous)``) in the rig's collections,
 referenced by ``rig.brachiation.com_path`` / ``com_path_previous``, hidden from renders;
 ``show_com_path`` / ``show_previous_com_path`` turn them off (the next bake removes them).
-Only this module creates, changes or removes them.
+The stretches in flight (no hand on a holder, from ``brachiation.out.holding_holder``) are
+drawn :data:`FLIGHT_RADIUS` times thicker.  Only this module creates, changes or removes them.
 """
 from __future__ import annotations
 
@@ -20,12 +21,14 @@ import numpy as np
 from ..physics import kinematics as kin
 from ..physics.params import PrimateParams
 from . import compat
+from .channels import OUT_PATH
 from .errors import BrachiationError
 from .fcurve_io import read_keys
 from .rig import facing, motion_map
 
 PATH_TAG = "brachiation_com_path_of"   # custom property on the path objects: their rig's name
 BEVEL_DEPTH_M = 0.004                  # a thin tube, visible in solid shading
+FLIGHT_RADIUS = 3.0                    # the tube's thickness (x the bevel) while no hand holds
 
 
 def baked_motion(rig) -> Optional[Tuple[np.ndarray, np.ndarray]]:
@@ -48,14 +51,31 @@ def baked_motion(rig) -> Optional[Tuple[np.ndarray, np.ndarray]]:
     return frames, qpos
 
 
+def flight_mask(rig, frames: np.ndarray) -> np.ndarray:
+    """True at the ``frames`` where the baked ``brachiation.out.holding_holder`` is -1 (no hand
+    on a holder: flight); all False without that channel."""
+    fc = compat.find_fcurve(rig, OUT_PATH + "holding_holder", 0)
+    if fc is None or not len(fc.keyframe_points):
+        return np.zeros(len(frames), dtype=bool)
+    f, v = read_keys(fc)  # (CONSTANT keys: the value holds from each key to the next)
+    at = np.clip(np.searchsorted(f, np.asarray(frames) + 1e-6, side="right") - 1, 0, len(v) - 1)
+    return v[at] < 0.0
+
+
 def com_path_points(rig, params: PrimateParams) -> Optional[np.ndarray]:
     """World positions (n, 3) of the baked centre of mass, or None (see :func:`baked_motion`)."""
+    baked = com_path_frames_points(rig, params)
+    return None if baked is None else baked[1]
+
+
+def com_path_frames_points(rig, params: PrimateParams) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """``(frames, world positions (n, 3))`` of the baked centre of mass, or None."""
     baked = baked_motion(rig)
     if baked is None:
         return None
     com = kin.com_pos(baked[1], params)
     y = float(rig.location[1])
-    return np.stack([facing(rig) * com[:, 0], np.full(len(com), y), com[:, 1]], axis=1)
+    return baked[0], np.stack([facing(rig) * com[:, 0], np.full(len(com), y), com[:, 1]], axis=1)
 
 
 CURRENT = ("com_path", " COM Path", BEVEL_DEPTH_M, (0.9, 0.75, 0.1, 1.0))
@@ -87,10 +107,12 @@ def _style(rig, obj, which) -> None:
     setattr(rig.brachiation, which[0], obj)
 
 
-def draw_points(rig, obj, name: str, points: np.ndarray, bevel_depth: float, color):
+def draw_points(rig, obj, name: str, points: np.ndarray, bevel_depth: float, color,
+                radius: Optional[np.ndarray] = None):
     """Fill the curve object ``obj`` (None or not a curve: a new one, linked to the rig's
     collections, hidden from renders) with one POLY spline through ``points`` (n, 3) in world
-    space; name, bevel and colour it.  Returns the object.  (The COM paths and Live's ghost.)"""
+    space; name, bevel and colour it; ``radius`` (n,): the tube's thickness per point (x the
+    bevel).  Returns the object.  (The COM paths and Live's ghost.)"""
     if obj is None or obj.type != 'CURVE':
         curve = bpy.data.curves.new(name, 'CURVE')
         curve.dimensions = '3D'
@@ -111,13 +133,15 @@ def draw_points(rig, obj, name: str, points: np.ndarray, bevel_depth: float, col
     co = np.ones((len(points), 4), dtype=np.float32)
     co[:, :3] = points
     spline.points.foreach_set("co", co.ravel())
+    if radius is not None:
+        spline.points.foreach_set("radius", np.asarray(radius, dtype=np.float32))
     curve.update_tag()
     return obj
 
 
-def _draw(rig, points: np.ndarray):
+def _draw(rig, points: np.ndarray, radius: Optional[np.ndarray] = None):
     obj = draw_points(rig, rig.brachiation.com_path, f"{rig.name}{CURRENT[1]}", points,
-                      CURRENT[2], CURRENT[3])
+                      CURRENT[2], CURRENT[3], radius)
     _style(rig, obj, CURRENT)
     return obj
 
@@ -148,10 +172,11 @@ def update_com_path(rig, params: PrimateParams, previous: str = "keep"):
     if not s.show_previous_com_path:
         _remove(rig, PREVIOUS)
     try:
-        points = com_path_points(rig, params)
+        baked = com_path_frames_points(rig, params)
     except BrachiationError:  # turned out of the swing plane: nothing meaningful to draw
-        points = None
-    if points is None or len(points) < 2:
+        baked = None
+    if baked is None or len(baked[1]) < 2:
         _remove(rig, CURRENT)
         return None
-    return _draw(rig, points)
+    # the flight stretches (no hand on a holder) drawn thicker
+    return _draw(rig, baked[1], np.where(flight_mask(rig, baked[0]), FLIGHT_RADIUS, 1.0))

@@ -30,6 +30,7 @@ from .rig import facing
 PREVIEW_COLLECTION = "Brachiation Preview (temporary)"
 BACKGROUND_RGB = (0.96, 0.96, 0.94)
 COM_PATH_RGB = (0.15, 0.15, 0.18)
+FLIGHT_PATH_RADIUS = 2.5  # the COM path's thickness in flight (no hand on a holder), x its own
 HOLDER_RGB = (0.10, 0.35, 0.12)
 #: Pose colours per rig part (``brachiation_part``): trunk dark, left arm orange, right arm blue;
 #: the palm paths use the arm colours.
@@ -55,6 +56,16 @@ def sample_frames(frame_start: int, frame_end: int, fps: float, samples: Optiona
     return sorted(frames)
 
 
+def _event_frames(traj, frame_start: int, fps: float) -> List[int]:
+    """The frames the preview always draws: every grasp, and for each flight its release and
+    the middle of its time in the air (where the COM parabola is near its apex)."""
+    times = [e.time_s for e in traj.events if e.type == "grasp"]
+    t_end = float(traj.time_s[-1])
+    for f in traj.flights or ():
+        times += [f.release_time_s, 0.5 * (f.release_time_s + f.end_time_s(t_end))]
+    return [int(round(frame_start + t * fps)) for t in times]  # (event times: from frame_start)
+
+
 def _mix(rgb, amount: float) -> Tuple[float, float, float, float]:
     r = [BACKGROUND_RGB[i] + (rgb[i] - BACKGROUND_RGB[i]) * amount for i in range(3)]
     return (r[0], r[1], r[2], 1.0)
@@ -65,7 +76,7 @@ def _rig_parts(rig) -> List["bpy.types.Object"]:
 
 
 def _path_object(name: str, points_xz: np.ndarray, y_m: float, radius_m: float, rgb,
-                 collection) -> "bpy.types.Object":
+                 collection, radius: Optional[np.ndarray] = None) -> "bpy.types.Object":
     curve = bpy.data.curves.new(name, type='CURVE')
     curve.dimensions = '3D'
     curve.bevel_depth = radius_m
@@ -78,6 +89,8 @@ def _path_object(name: str, points_xz: np.ndarray, y_m: float, radius_m: float, 
     co[:, 2] = points_xz[:, 1]
     co[:, 3] = 1.0
     spline.points.foreach_set("co", co.ravel())
+    if radius is not None:  # per point, x radius_m
+        spline.points.foreach_set("radius", np.asarray(radius, dtype=np.float32))
     obj = bpy.data.objects.new(name, curve)
     obj.color = (*rgb, 1.0)
     collection.objects.link(obj)
@@ -204,7 +217,9 @@ def _add_paths_and_holders(traj, mirror: np.ndarray, coll, created: list) -> Non
     q = np.asarray(traj.qpos, dtype=float)
     y_back = 0.5
     com = kin.com_pos(q, traj.params) * mirror
-    obj = _path_object("COM path", com, y_back, 0.006, COM_PATH_RGB, coll)
+    airborne = np.array([not h for h in traj.holding_hand], dtype=bool)  # flight: drawn thicker
+    obj = _path_object("COM path", com, y_back, 0.006, COM_PATH_RGB, coll,
+                       np.where(airborne, FLIGHT_PATH_RADIUS, 1.0) if airborne.any() else None)
     created += [(bpy.data.curves, obj.data), (bpy.data.objects, obj)]
     for hand, rgb in PALM_PATH_RGB.items():
         palm = kin.palm_pos(q, traj.params, hand) * mirror
@@ -311,9 +326,7 @@ def render_preview(scene, rig, traj, filepath: str, *, frame_start: int, fps: fl
     if not parts:
         raise BrachiationError(f"rig '{rig.name}' has no mesh parts to draw in the preview")
     frame_end = int(round(frame_start + (traj.time_s[-1] - traj.time_s[0]) * fps))
-    grasp_frames = [int(round(frame_start + e.time_s * fps)) for e in traj.events
-                    if e.type == "grasp"]
-    frames = sample_frames(frame_start, frame_end, fps, samples, grasp_frames)
+    frames = sample_frames(frame_start, frame_end, fps, samples, _event_frames(traj, frame_start, fps))
     drawn = preview_meshes(scene, rig)
     hide = parts + [o for o in drawn if o not in parts]
     hidden = {o.name: o.hide_render for o in hide}

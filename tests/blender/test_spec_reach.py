@@ -44,9 +44,11 @@ def test_mid_bake_with_the_ricochetal_gait_flies_and_catches(mods, tmp_path, wri
                       "joint_angles_deg": [180.0, 90.0]},
             "controller": {"type": "mid", "gait": "ricochetal"}, "fps": 24, "frame_start": 1, "frame_end": 25}
     out, report_path = tmp_path / "out.blend", tmp_path / "report.json"
+    png = tmp_path / "preview.png"
     rc, _, err = run_cli("bake", "--spec", write_json("spec.json", spec), "--out", out,
-                         "--report", report_path)
+                         "--report", report_path, "--render", png)
     assert rc == 0, err
+    assert png.stat().st_size > 0  # (the preview draws the flight: its COM path thicker)
     report = json.loads(report_path.read_text())
     types = [e["type"] for e in report["events"]]
     assert types[:2] == ["release", "grasp"], types
@@ -54,3 +56,23 @@ def test_mid_bake_with_the_ricochetal_gait_flies_and_catches(mods, tmp_path, wri
     assert grasp["holder"] == 1 and grasp["hand"] == "R" and grasp["palm_speed_m_s"] <= 2.0
     first = report["midlevel"]["per_holder"][0]
     assert first["flight"] is True and first["release_s"] == report["events"][0]["time_s"]
+    # in Blender: the release into flight and the catch are marked as such, and the COM path
+    # is drawn thicker over the flight (the frames with no hand on a holder), thin elsewhere
+    import bpy
+    import numpy as np
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    release, catch = report["events"][0], report["events"][1]
+    names = {m.name: m.frame for m in bpy.context.scene.timeline_markers}
+    assert names.get(f"release {release['hand']}->{release['holder']} (flight)") == \
+        round(release["frame"])
+    assert names.get("grasp R->1 (catch)") == round(catch["frame"])
+    rig = mods.rig.find_rig(bpy.context.scene)
+    spline = rig.brachiation.com_path.data.splines[0]
+    radius = np.empty(len(spline.points), dtype=np.float32)
+    spline.points.foreach_get("radius", radius)
+    frames, _ = mods.com_path.baked_motion(rig)
+    airborne = (frames > release["frame"] + 1e-6) & (frames < catch["frame"] - 1e-6)
+    assert airborne.sum() >= 3  # (0.3-0.6 s of flight at 24 fps)
+    assert np.all(radius[airborne] == mods.com_path.FLIGHT_RADIUS)
+    assert np.all(radius[frames < release["frame"] - 1e-6] == 1.0)
+    assert np.all(radius[frames > catch["frame"] + 1e-6] == 1.0)
