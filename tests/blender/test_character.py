@@ -49,12 +49,7 @@ METARIG_BONES = [
     ('shin.R', (-0.098, -0.0286, 0.5372), (-0.098, 0.0162, 0.0852), 0.0, 'thigh.R', True),
 ]
 
-RIGIFY_OK = bpy.app.version[:2] != (4, 2)
-
-
 def _metarig(scene):
-    if not RIGIFY_OK:
-        return _metarig_from_table(scene)
     if not addon_utils.check("rigify")[1]:
         addon_utils.enable("rigify", default_set=True, handle_error=None)
     vl = bpy.context.view_layer
@@ -440,11 +435,6 @@ def test_export_and_reimport_gives_the_same_motion(mods, bound, tmp_path, fmt):
     assert dpos < 1e-5 and float(angle.max()) < 1e-5
 
 
-@pytest.mark.skipif(
-    bpy.app.version[:2] in ((4, 5), (4, 2)),
-    reason="bpy 4.5.15 never exits after a Rigify generation (a deadlock in bpy's delayed-close "
-           "thread at interpreter exit, also in a plain script without this extension) and bpy "
-           "4.2.23 crashes at exit once Rigify was imported; the test passed on both before that")
 def test_rigify_generated_rig_bound_and_baked(mods, empty_scene):
     """A rig Rigify generates from the human meta-rig: the torso and FK arm controls are keyed
     (solved through Blender's evaluation: the FK arms hang from constrained MCH bones), the deform
@@ -976,9 +966,6 @@ def test_two_characters_on_one_rig(mods, grasp_scene):
     assert _curve_keys(human, "spine").get("rotation_quaternion") == 49
 
 
-@pytest.mark.skipif(
-    bpy.app.version[:2] in ((4, 5), (4, 2)),
-    reason="Rigify generation: see test_rigify_generated_rig_bound_and_baked")
 def test_spec_binds_a_rigify_rig_from_a_blend(mods, empty_scene, tmp_path, write_json, run_cli):
     """A Rigify-generated rig appended from its .blend with ``"preset": "rigify"``: the torso and
     FK controls keyed, the palms on the holders, its bone shapes (objects not linked to the
