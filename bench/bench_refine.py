@@ -124,6 +124,8 @@ def _one_row(args):
                 "openloop_all": _all_held_prefix(tr, ol.trajectory, t_r, holders.count),
                 "palm_change_m": float(dpalm), "keys_hold": bool(hold),
                 "resim_s": hb_s, "stepped_in": hb.handback_time_s is not None,
+                "closest": float(hb.info.get("closest_to_bake", float("inf"))),
+                "coincide": hb.info.get("coincide_time_s") is not None,
             })
             e = out["edits"][-1]
             print(f"   {out['row']}: {e['what']:>22}  hand-back {'keeps' if e['handback_all'] else 'LOSES'} the row, "
@@ -171,6 +173,12 @@ def main(per_size: int = 0):
               f"{100 * np.mean([e['handback_all'] for e in edits]):.0f}%, open loop in "
               f"{100 * np.mean([e['openloop_all'] for e in edits]):.0f}% ({len(edits)} edits); "
               f"re-simulation median {np.median([e['resim_s'] for e in edits]):.2f} s")
+        # could the rest be the bake's?  after the hand-back, the re-simulated state at a key
+        # against the bake's at the same step (qpos, qvel; the controller's memory besides)
+        cl = np.array([e["closest"] for e in edits])
+        print(f"after the hand-back the state coincided with the bake's (<= 1e-9, same memory) in "
+              f"{sum(e['coincide'] for e in edits)} of {len(edits)} edits; closest approach at a key "
+              f"median {np.median(cl):.1e}, min {cl.min():.1e} (rad, rad/s, m)")
     print(f"({time.perf_counter() - t0:.0f} s wall, {workers} processes)")
 
 

@@ -49,6 +49,33 @@ MIN_GAP_S = 0.26
 MAX_GAP_S = 0.3
 #: A catch may take its key after half MIN_GAP_S while the keys so far stay within this rate.
 KEY_BUDGET_PER_S = 3.9
+#: After a hand-back, the re-simulated state "coincides" with the bake's at a key when qpos and
+#: qvel agree to this (and the controller's memory is the same); see KeyedRun.info["coincide_time_s"].
+COINCIDE_TOL = 1e-9
+
+
+def _same_memory(a, b) -> bool:
+    """The controllers' memories (their attributes, recursively) are the same."""
+    def eq(x, y, depth=0):
+        if depth > 6:
+            return True
+        if type(x) is not type(y):
+            return False
+        if isinstance(x, np.ndarray):
+            return x.shape == y.shape and bool(np.array_equal(x, y))
+        if isinstance(x, dict):
+            return x.keys() == y.keys() and all(eq(x[k], y[k], depth + 1) for k in x)
+        if isinstance(x, (list, tuple)):
+            return len(x) == len(y) and all(eq(u, v, depth + 1) for u, v in zip(x, y))
+        if isinstance(x, float) and math.isnan(x):
+            return math.isnan(y)
+        if hasattr(x, "__dict__") and not isinstance(x, type):
+            return eq(vars(x), vars(y), depth + 1)
+        try:
+            return bool(x == y)
+        except Exception:  # noqa: BLE001 (an attribute that does not compare: not the same)
+            return False
+    return eq(a, b)
 
 
 def state_label(ctrl) -> str:
@@ -131,6 +158,14 @@ class _KeyedSource:
         self.shoot_iters = 3
         self.shoot_tol = 0.003  # rad (the features' largest miss accepted without shooting)
         self.shoot_stats: List[float] = []
+        #: (hand-back) the bake's snapshots by step: at every key planned after the hand-back the
+        #: re-simulated state is compared with the bake's at the same step (``closest``: the
+        #: smallest max |dqpos|, |dqvel| met; ``coincide_step``: the first step where it is within
+        #: COINCIDE_TOL with the controller's memory the same, None if never)
+        self.reference: Optional[Dict[int, tuple]] = None
+        self.closest = math.inf
+        self.coincide_step: Optional[int] = None
+        self._roller = None  # (one mujoco.rollout.Rollout for the run's shooting)
         # cumulative actuator and damping work since the run's start (kept in the snapshots)
         self.work = np.zeros(2)
         self._q_prev = None
@@ -210,8 +245,20 @@ class _KeyedSource:
             ps._check_grasp(pc)
         return end, np.asarray(us, dtype=float), np.asarray(qs[:end + 1])
 
+    def _compare_with_bake(self, k0: int, sim) -> None:
+        ref = self.reference.get(k0)
+        if ref is None:
+            return
+        d = float(max(np.abs(sim.data.qpos - ref[0][0]).max(), np.abs(sim.data.qvel - ref[0][1]).max()))
+        self.closest = min(self.closest, d)
+        if d <= COINCIDE_TOL and self.coincide_step is None and \
+                _same_memory(self.ctrl, ref[1]) and ref[0][5] == sim.holding:
+            self.coincide_step = k0
+
     def _plan_segment(self, k0: int, sim) -> None:
         t_k = self.t0 + k0 * self.dt
+        if self.reference is not None:
+            self._compare_with_bake(k0, sim)
         self.snapshots.append((sim.save_state(), copy.deepcopy(self.ctrl), len(self.kt),
                                self.work.copy(), None if self._q_prev is None else self._q_prev.copy(),
                                None if self._u_prev is None else self._u_prev.copy(),
@@ -282,23 +329,34 @@ class _KeyedSource:
         ref = np.concatenate([qs[j, 2:nq] for j in picks] + [0.15 * qs[n, nq + 2:2 * nq]])
         P = np.array(P0, dtype=float)
         eps = 0.05
-        F0 = feats(self._rollout(x0, c0, self._segment_torques(v0, P[None], n)))[0]
+        # one batched rollout: the fit's values and their six finite-difference neighbours (the
+        # Jacobian is taken once per segment; later iterations update it by Broyden's rank-one
+        # rule from the one rollout each makes, instead of six new neighbours)
+        cand = np.repeat(P[None], 7, axis=0)
+        for i in range(6):
+            cand[1 + i, i // 2, i % 2] += eps
+        F = feats(self._rollout(x0, c0, self._segment_torques(v0, cand, n)))
+        F0 = F[0]
+        J = (F[1:] - F0).T / eps  # (nf, 6)
+        best_P, best_err = P, float(np.abs(ref - F0).max())
         for it in range(self.shoot_iters):
             r = ref - F0
             if float(np.abs(r).max()) < self.shoot_tol:
                 break
-            cand = np.repeat(P[None], 6, axis=0)
-            for i in range(6):
-                cand[i, i // 2, i % 2] += eps
-            F = feats(self._rollout(x0, c0, self._segment_torques(v0, cand, n)))
-            J = (F - F0).T / eps  # (nf, 6)
             step = np.linalg.solve(J.T @ J + 1e-4 * np.eye(6), J.T @ r)
-            P = P + step.reshape(3, 2)
-            P[2] = np.clip(P[2], -self.lim, self.lim)  # (the key; handles may reach beyond)
-            if it + 1 < self.shoot_iters:
-                F0 = feats(self._rollout(x0, c0, self._segment_torques(v0, P[None], n)))[0]
-        self.shoot_stats.append(float(np.abs(ref - F0).max()))
-        return P
+            Pn = P + step.reshape(3, 2)
+            Pn[2] = np.clip(Pn[2], -self.lim, self.lim)  # (the key; handles may reach beyond)
+            Fn = feats(self._rollout(x0, c0, self._segment_torques(v0, Pn[None], n)))[0]
+            dp = (Pn - P).ravel()
+            den = float(dp @ dp)
+            if den > 0.0:
+                J = J + np.outer((Fn - F0) - J @ dp, dp) / den
+            P, F0 = Pn, Fn
+            err = float(np.abs(ref - F0).max())
+            if err < best_err:
+                best_P, best_err = P, err
+        self.shoot_stats.append(best_err)
+        return best_P
 
     def _rollout(self, x0, c0, torques):
         m, d = self.psim.model, self.psim.data
@@ -306,8 +364,9 @@ class _KeyedSource:
         control = np.repeat(np.repeat(c0[None, None, :], n, axis=1), nroll, axis=0)
         control[:, :, :2] = np.clip(torques, -self.lim, self.lim)
         out = np.empty((nroll, n, x0.size))
-        with mj_rollout.Rollout(nthread=0) as roller:
-            roller.rollout([m] * nroll, [d], np.repeat(x0[None], nroll, axis=0), control,
+        if self._roller is None:
+            self._roller = mj_rollout.Rollout(nthread=0)
+        self._roller.rollout([m] * nroll, [d], np.repeat(x0[None], nroll, axis=0), control,
                            control_spec=int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
                            | int(mujoco.mjtState.mjSTATE_MOCAP_POS), skip_checks=True, nstep=n,
                            initial_warmstart=None, state=out, sensordata=np.empty((nroll, n, 0)),
@@ -338,6 +397,9 @@ def _stop(ctrl, settle_s: float):
 
 
 def _finish(src: _KeyedSource, traj: Trajectory, **extra) -> KeyedRun:
+    if src._roller is not None:
+        src._roller.close()
+        src._roller = None
     return KeyedRun(curves=src.curves(), trajectory=traj, snapshots=src.snapshots,
                     step_times_s=np.asarray(src.step_t), step_torques_nm=np.asarray(src.step_u).reshape(-1, 2),
                     step_labels=src.step_label, controller=src.ctrl, failure=src.ctrl.failure, **extra)
@@ -408,7 +470,11 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     duration = max(max_duration_s - t_r, dt)
     # the animator's curves at the step times of the run (on the bake's step grid, k dt)
     k_r = int(round(t_r / dt))
-    times = (k_r + np.arange(int(round(duration / dt)) + 2)) * dt
+    n_fixed = int(round(duration / dt)) + 2
+    if handback and not (h == len(edited[0]) - 1 and last == h):
+        # (the controller plans from the hand-back key on: the animator's curve is needed up to it)
+        n_fixed = min(n_fixed, int(round(float(edited[0].times_s[h]) / dt)) - k_r + 2)
+    times = (k_r + np.arange(max(n_fixed, 2))) * dt
     if fixed_torques is not None:
         fixed = np.asarray(fixed_torques(times), dtype=float).reshape(-1, 2)
     else:
@@ -428,6 +494,8 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     src.work, src._q_prev, src._u_prev = snap[3].copy(), snap[4], snap[5]
     if not handback or not math.isfinite(t_h):
         src.next_step = 1 << 60
+    else:
+        src.reference = {int(round(s[0][7] / dt)): s for s in bake.snapshots if s[0][7] > t_h - 0.5 * dt}
     stop = _stop(ctrl, settle_s)
     n_before = len(sim.events)  # the bake's, restored with the state
     if sample_dt_s:
@@ -457,7 +525,9 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     else:
         # keys before the resume key are the bake's (= the animator's: not edited)
         run.curves = tuple(_splice(e, c) for e, c in zip(edited, run.curves))
-    run.info.update(first_edited_key=first, last_edited_key=last, resume_time_s=t_r)
+    run.info.update(first_edited_key=first, last_edited_key=last, resume_time_s=t_r,
+                    closest_to_bake=src.closest,
+                    coincide_time_s=None if src.coincide_step is None else src.coincide_step * dt)
     return run
 
 
