@@ -52,6 +52,8 @@ KEY_BUDGET_PER_S = 3.9
 #: After a hand-back, the re-simulated state "coincides" with the bake's at a key when qpos and
 #: qvel agree to this (and the controller's memory is the same); see KeyedRun.info["coincide_time_s"].
 COINCIDE_TOL = 1e-9
+#: How the shooting takes its Jacobian ("fd" or "broyden", see _KeyedSource._shoot).
+SHOOT_JACOBIAN = "broyden"
 
 
 def _same_memory(a, b) -> bool:
@@ -166,6 +168,9 @@ class _KeyedSource:
         self.closest = math.inf
         self.coincide_step: Optional[int] = None
         self._roller = None  # (one mujoco.rollout.Rollout for the run's shooting)
+        #: the shooting's Jacobian: "fd" (finite differences every iteration, 7 rollouts each)
+        #: or "broyden" (finite differences once, then one rollout per iteration)
+        self.jacobian = SHOOT_JACOBIAN
         # cumulative actuator and damping work since the run's start (kept in the snapshots)
         self.work = np.zeros(2)
         self._q_prev = None
@@ -329,23 +334,43 @@ class _KeyedSource:
         ref = np.concatenate([qs[j, 2:nq] for j in picks] + [0.15 * qs[n, nq + 2:2 * nq]])
         P = np.array(P0, dtype=float)
         eps = 0.05
-        # one batched rollout: the fit's values and their six finite-difference neighbours (the
-        # Jacobian is taken once per segment; later iterations update it by Broyden's rank-one
-        # rule from the one rollout each makes, instead of six new neighbours)
-        cand = np.repeat(P[None], 7, axis=0)
-        for i in range(6):
-            cand[1 + i, i // 2, i % 2] += eps
-        F = feats(self._rollout(x0, c0, self._segment_torques(v0, cand, n)))
-        F0 = F[0]
-        J = (F[1:] - F0).T / eps  # (nf, 6)
+
+        def with_neighbours(P):  # P and its six finite-difference neighbours, one batched rollout
+            cand = np.repeat(P[None], 7, axis=0)
+            for i in range(6):
+                cand[1 + i, i // 2, i % 2] += eps
+            F = feats(self._rollout(x0, c0, self._segment_torques(v0, cand, n)))
+            return F[0], (F[1:] - F[0]).T / eps  # features at P, Jacobian (nf, 6)
+
+        def step_from(P, J, r):
+            Pn = P + np.linalg.solve(J.T @ J + 1e-4 * np.eye(6), J.T @ r).reshape(3, 2)
+            Pn[2] = np.clip(Pn[2], -self.lim, self.lim)  # (the key; handles may reach beyond)
+            return Pn
+
+        if self.jacobian == "fd":
+            # Gauss-Newton with a fresh finite-difference Jacobian each iteration (as the
+            # first version; the same numbers, the base and its neighbours in one call)
+            F0 = J = None
+            for it in range(self.shoot_iters):
+                if J is None:
+                    F0, J = with_neighbours(P)
+                r = ref - F0
+                if float(np.abs(r).max()) < self.shoot_tol:
+                    break
+                P = step_from(P, J, r)
+                J = None
+            if F0 is None:  # (no iteration)
+                F0 = feats(self._rollout(x0, c0, self._segment_torques(v0, P[None], n)))[0]
+            self.shoot_stats.append(float(np.abs(ref - F0).max()))
+            return P
+        # Broyden: the Jacobian once per segment, rank-one updates from one rollout per iteration
+        F0, J = with_neighbours(P)
         best_P, best_err = P, float(np.abs(ref - F0).max())
         for it in range(self.shoot_iters):
             r = ref - F0
             if float(np.abs(r).max()) < self.shoot_tol:
                 break
-            step = np.linalg.solve(J.T @ J + 1e-4 * np.eye(6), J.T @ r)
-            Pn = P + step.reshape(3, 2)
-            Pn[2] = np.clip(Pn[2], -self.lim, self.lim)  # (the key; handles may reach beyond)
+            Pn = step_from(P, J, r)
             Fn = feats(self._rollout(x0, c0, self._segment_torques(v0, Pn[None], n)))[0]
             dp = (Pn - P).ravel()
             den = float(dp @ dp)

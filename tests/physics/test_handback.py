@@ -108,3 +108,21 @@ def test_handback_keeps_the_edited_keys_and_bakes_the_rest(bake):
 def test_unchanged_curves_are_refused(bake):
     with pytest.raises(ValueError, match="no key was edited"):
         resimulate(bake, bake.curves, PARAMS, HOLDERS)
+
+
+def test_controller_memory_comparison(bake):
+    import copy
+    from physics.handback import _same_memory
+    c = bake.controller
+    twin = copy.deepcopy(c)
+    assert _same_memory(c, twin)
+    twin.energy_j = c.energy_j + 1e-12  # one bit of the memory differs: not the same
+    assert not _same_memory(c, twin)
+
+
+def test_handback_reports_how_close_it_came_to_the_bake(bake):
+    k = len(bake.curves[0]) // 2
+    hb = resimulate(bake, _edited(bake, k, 1.0), PARAMS, HOLDERS, max_duration_s=6.0, settle_s=0.2)
+    # a 1 N m edit moves the motion for good: no key after the hand-back meets the bake's state
+    assert hb.info["coincide_time_s"] is None
+    assert hb.info["closest_to_bake"] > 1e-9
