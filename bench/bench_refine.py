@@ -15,7 +15,7 @@ time of the bake and of the re-simulations (median).
 
 Run: ``.venv/bin/python bench/bench_refine.py [edits_per_size]`` (default 0: each row gets half
 the edit sizes, one edit each, so every size is tried on two rows; BENCH_REFINE_WORKERS worker
-processes, default 2).
+processes, default 2; BENCH_REFINE_JACOBIAN=fd measures the first version's shooting).
 """
 from __future__ import annotations
 
@@ -69,7 +69,10 @@ def _one_row(args):
     spacing, slope, per_size, seed = args
     import physics
     from physics.curve_fit import keys_to_sampled_torque
+    import physics.handback as handback
     from physics.handback import resimulate, run_keyed
+    # BENCH_REFINE_JACOBIAN=fd: the first version's shooting (bit for bit), to compare with
+    handback.SHOOT_JACOBIAN = os.environ.get("BENCH_REFINE_JACOBIAN", handback.SHOOT_JACOBIAN)
     params = physics.PrimateParams()
     holders = _row(spacing, slope)
     start = physics.StartState(theta_h_deg=-50.0, shoulder_deg=(180.0, 120.0))
