@@ -105,6 +105,10 @@ class FlightParams:
     unfold_speed_rad_s: float = 5.0   # after a catch: the joint-speed cap until the trunk hangs
     unfold_done_deg: float = 20.0     # ... within this of the extended posture
     max_flight_s: float = 1.0         # the prediction's horizon
+    #: skip the shadow flight when the COM's parabola (fixed at the release) never comes within
+    #: the catch's reach of the target (see RicochetController._out_of_reach): the same
+    #: outcome, a miss, without simulating it
+    parabola_screen: bool = True
     #: a chosen release instead of the predicted one: let go at the first forward swing whose
     #: holding arm passes this angle (deg), with the first posture of ``other_arm_deg``, caught
     #: or not (a flight that does not catch ends in the fall)
@@ -329,7 +333,9 @@ class RicochetController(MidLevelController):
         self._swing_predictions = 0
         self.flight_log = []
         self.predictions = 0
+        self.predictions_screened = 0
         self.prediction_s = 0.0
+        self._screen_data = None
         #: set to a list to record every prediction: (time, posture, the predicted catch's
         #: dict, or {"miss_m": closest palm distance, "energy": the release energy})
         self.debug = None
@@ -507,6 +513,15 @@ class RicochetController(MidLevelController):
         close = False
         try:
             order = sorted(self.flight.other_arm_deg, key=lambda o: o != self._last_other)
+            if self.flight.parabola_screen and self._out_of_reach(sim):
+                # no posture can catch: counted against the swing's budget as the simulated
+                # misses would be, so the releases are those of the unscreened predictions
+                self._swing_predictions += len(order)
+                self.predictions_screened += len(order)
+                if self.debug is not None:
+                    for other in order:
+                        self.debug.append((float(sim.time_s), other, {"miss_m": math.inf, "energy": self.energy_j}))
+                return None
             for other in order:
                 sh.fall_z_m = sim.fall_z_m
                 sh.restore_state(saved)
@@ -537,6 +552,35 @@ class RicochetController(MidLevelController):
         finally:
             self._close = close
             self.prediction_s += time.perf_counter() - t0
+
+    def _out_of_reach(self, sim) -> bool:
+        """Whether releasing now cannot catch the target (nor come within ``close_m`` of it)
+        under any flight policy: in flight the COM follows the parabola of its position and
+        velocity now (the arms' torques are internal), the shoulder stays within
+        ``(m_t c_t + 2 m_a c_a) / m`` of the COM (every posture), and the palm within an arm
+        length of the shoulder; so if the parabola stays farther from the target than an arm
+        length plus that radius plus the larger of the grasp tolerance and ``close_m`` for the
+        whole horizon (``max_flight_s``), every simulated flight would miss it."""
+        m = sim.model
+        if self._screen_data is None:
+            self._screen_data = mujoco.MjData(m)
+        d = self._screen_data
+        d.qpos[:] = sim.data.qpos
+        d.qvel[:] = sim.data.qvel
+        mujoco.mj_forward(m, d)
+        mujoco.mj_subtreeVel(m, d)
+        root = int(m.jnt_bodyid[0])
+        c = np.array([d.subtree_com[root][0], d.subtree_com[root][2]])
+        v = np.array([d.subtree_linvel[root][0], d.subtree_linvel[root][2]])
+        p = self.params
+        t, a = p.trunk, p.arm
+        r_com = (t.mass_kg * t.com_m + 2.0 * a.mass_kg * a.com_m) / p.total_mass_kg
+        reach = p.arm_length_m + r_com + max(self.settings.grasp_tolerance_m, self.flight.close_m)
+        ts = np.arange(0.0, self.flight.max_flight_s + 1e-9, 0.002)
+        rel = c - self.holder_xz[self._target]
+        x = rel[0] + v[0] * ts
+        z = rel[1] + v[1] * ts - 0.5 * GRAVITY_M_S2 * ts * ts
+        return bool(np.min(x * x + z * z) > reach * reach)
 
     def _fly_shadow(self, sh: Simulator, pol: FlightPolicy):
         """The flight on the shadow simulator under ``pol``, step by step as

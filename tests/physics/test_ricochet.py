@@ -115,3 +115,24 @@ def test_auto_flies_only_beyond_contact_reach():
     assert flies_to("ricochetal", PARAMS, mid, (0.0, 0.0), (0.9, 0.0))
     assert not flies_to("pumping", PARAMS, mid, (0.0, 0.0), (1.9, 0.0))
     assert type(make_controller(PARAMS, _row(0.9), MidLevelParams())) is physics.MidLevelController
+
+
+def test_parabola_screen_skips_only_flights_that_cannot_catch():
+    """The screen (FlightParams.parabola_screen) skips predictions whose COM parabola never comes
+    within the catch's reach of the target: on a 1.6 m gap from a slow swing (a first up-swing
+    too weak, the release in a later one) some predictions are screened, and the releases, the
+    catch and its time are those of the unscreened controller."""
+    runs = {}
+    for screen in (False, True):
+        holders = _row(1.6, 1.0)
+        ctrl = RicochetController(PARAMS, holders, MidLevelParams(gait="ricochetal"),
+                                  flight=FlightParams(parabola_screen=screen))
+        sim = physics.Simulator(PARAMS, holders, start=swinging(280.0))
+        traj = sim.run(ctrl, 3.0, sample_dt_s=0.01,
+                       stop=lambda s: any(e.type == "grasp" for e in s.events))
+        runs[screen] = (ctrl, [(e.type, e.time_s) for e in traj.events])
+    off, on = runs[False][0], runs[True][0]
+    assert on.predictions_screened > 0 and off.predictions_screened == 0
+    assert on.predictions + on.predictions_screened == off.predictions
+    assert runs[True][1] == runs[False][1] and ("grasp", runs[True][1][-1][1]) == runs[True][1][-1]
+    assert [f["release_s"] for f in on.flight_log] == [f["release_s"] for f in off.flight_log]
