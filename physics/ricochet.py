@@ -98,7 +98,7 @@ class FlightParams:
     plan_every_steps: int = 10        # predictions every this many steps ...
     close_m: float = 0.1              # ... and every close_every_steps once one came this close
     close_every_steps: int = 2
-    swing_prediction_budget: int = 45  # at most this many predictions per forward swing
+    swing_prediction_budget: int = 90  # at most this many predictions per forward swing
     other_arm_deg: Tuple[float, ...] = (180.0, 90.0, 0.0)  # released arm's shoulder angle in flight
     catch_palm_speed_m_s: float = 1.9  # a predicted catch faster than this is not taken
     catch_shoulder_min_deg: float = -60.0  # nor one with the catching shoulder below this
