@@ -345,6 +345,12 @@ class RicochetController(MidLevelController):
         self._policy = None
         fly = target is not None and flies_to(self.gait, self.params, self._mid_contact,
                                               self.holder_xz[held], self.holder_xz[target])
+        if (target is not None and not fly and self.gait == AUTO and sim.holding_hand
+                and flies_to(AUTO, self.params, self._mid_contact, sim.palm_xz(sim.holding_hand),
+                             self.holder_xz[target])):
+            # the grip closed up to the grasp tolerance off the held holder: from the palm the
+            # next holder is beyond contact reach (the contact gaits would refuse it), so fly
+            fly = True
         self._fly = fly
         self.mid = self._mid_flight if fly else self._mid_contact
         if self._unfold:
@@ -383,7 +389,8 @@ class RicochetController(MidLevelController):
 
     def _set_flight_target(self) -> None:
         self.energy_target_j = min(self._flight_base_j + self._flight_raise_j,
-                                   self.flight.max_release_energy_j)
+                                   self.flight.max_release_energy_j,
+                                   self.flight.over_top_energy_j - self.flight.energy_slack_j)
         self._cur["energy_target_j"] = self.energy_target_j
 
     def _decide_mode(self, s) -> None:
