@@ -9,7 +9,8 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    free arm aimed at the next holder in the forward swing).  The target starts at
    :meth:`FlightParams.release_energy_j` (a linear function of the gap and the height step) and
    is raised by ``energy_step_j`` after every forward swing that reached the release window
-   without letting go; on flight holders the mid level's brake band, over-the-top brake and
+   without letting go (never above ``max_release_energy_j`` nor the over-the-top brake less
+   ``energy_slack_j``, which the pump could not get past); on flight holders the mid level's brake band, over-the-top brake and
    swing budget are ``brake_band_j``, ``over_top_energy_j`` / ``over_top_theta_deg`` and
    ``swing_budget``.  A forward swing within ``energy_slack_j`` of the target is held in the
    neutral posture (body extended, free arm aimed at the target).
@@ -48,8 +49,9 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    a chosen one (let go at that holding-arm angle, caught or not).
 
 Which holders are flown to: ``gait="ricochetal"`` every one; ``gait="auto"`` those farther
-from the held one than two arm lengths plus the mid level's ``reach_tolerance_m`` (beyond
-contact reach); nearer ones are taken in continuous contact by the mid level's pumping gait.
+from the held one (or from the holding palm, which may have closed up to the grasp tolerance
+off it) than two arm lengths plus the mid level's ``reach_tolerance_m`` (beyond contact
+reach); nearer ones are taken in continuous contact by the mid level's pumping gait.
 A holder beyond :func:`ballistic_reach_m` is refused (UnreachableHolder naming the reach).
 """
 from __future__ import annotations
