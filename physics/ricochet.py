@@ -9,8 +9,9 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    free arm aimed at the next holder in the forward swing).  The target starts at
    :meth:`FlightParams.release_energy_j` (a linear function of the gap and the height step) and
    is raised by ``energy_step_j`` after every forward swing that reached the release window
-   without letting go (never above ``max_release_energy_j`` nor the over-the-top brake less
-   ``energy_slack_j``, which the pump could not get past); on flight holders the mid level's brake band, over-the-top brake and
+   without letting go (never above ``max_release_energy_j``; with ``target_below_brake`` nor
+   above the over-the-top brake less ``energy_slack_j``, which the pump cannot get past);
+   on flight holders the mid level's brake band, over-the-top brake and
    swing budget are ``brake_band_j``, ``over_top_energy_j`` / ``over_top_theta_deg`` and
    ``swing_budget``.  A forward swing within ``energy_slack_j`` of the target is held in the
    neutral posture (body extended, free arm aimed at the target).
@@ -92,6 +93,10 @@ class FlightParams:
     max_release_energy_j: float = 35.0  # the target is never above this (also the reach)
     over_top_energy_j: float = 25.0   # the mid level's over-the-top brake, on flight holders
     over_top_theta_deg: float = 120.0
+    #: cap the release target at the over-the-top brake less the energy slack (a target above
+    #: the brake is never reached).  Off by default: on the 4-row bench it took 32 of 44 holders
+    #: (16 without) but a joint reached 21 rad/s, over the model's 15 rad/s cap
+    target_below_brake: bool = False
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
     swing_budget: int = 60            # ... and its swing budget (from rest the pumping alone
     # takes about 25 forward swings to the release energy of a 1.9 m gap)
@@ -390,9 +395,10 @@ class RicochetController(MidLevelController):
         self._set_flight_target()
 
     def _set_flight_target(self) -> None:
-        self.energy_target_j = min(self._flight_base_j + self._flight_raise_j,
-                                   self.flight.max_release_energy_j,
-                                   self.flight.over_top_energy_j - self.flight.energy_slack_j)
+        cap = self.flight.max_release_energy_j
+        if self.flight.target_below_brake:
+            cap = min(cap, self.flight.over_top_energy_j - self.flight.energy_slack_j)
+        self.energy_target_j = min(self._flight_base_j + self._flight_raise_j, cap)
         self._cur["energy_target_j"] = self.energy_target_j
 
     def _decide_mode(self, s) -> None:

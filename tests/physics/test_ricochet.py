@@ -136,3 +136,23 @@ def test_parabola_screen_skips_only_flights_that_cannot_catch():
     assert on.predictions + on.predictions_screened == off.predictions
     assert runs[True][1] == runs[False][1] and ("grasp", runs[True][1][-1][1]) == runs[True][1][-1]
     assert [f["release_s"] for f in on.flight_log] == [f["release_s"] for f in off.flight_log]
+
+
+def test_release_target_stays_below_the_over_the_top_brake():
+    """A rising step (1.5 m on, 0.4 m up): the linear release energy (about 31 J) is above the
+    over-the-top brake on flight holders, which the pump cannot pass; with
+    ``target_below_brake`` the target is capped at the brake less the energy slack (without it,
+    not), and the holder is still flown to (within the reach)."""
+    holders = physics.HolderLayout(((0.0, 0.0), (1.5, 0.4), (2.5, 0.4)))
+    flight = FlightParams(target_below_brake=True)
+    ctrl = RicochetController(PARAMS, holders, MidLevelParams(gait="auto"), flight=flight)
+    sim = physics.Simulator(PARAMS, holders)
+    ctrl(0.0, sim)
+    plain = RicochetController(PARAMS, holders, MidLevelParams(gait="auto"))
+    plain(0.0, physics.Simulator(PARAMS, holders))
+    assert plain.energy_target_j == pytest.approx(min(flight.release_energy_j(PARAMS, (0.0, 0.0), (1.5, 0.4)),
+                                                      flight.max_release_energy_j))
+    raw = flight.release_energy_j(PARAMS, (0.0, 0.0), (1.5, 0.4))
+    assert raw > flight.over_top_energy_j
+    assert ctrl.failure is None and ctrl._fly
+    assert ctrl.energy_target_j == pytest.approx(flight.over_top_energy_j - flight.energy_slack_j)
