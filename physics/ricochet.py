@@ -9,7 +9,9 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    free arm aimed at the next holder in the forward swing).  The target starts at
    :meth:`FlightParams.release_energy_j` (a linear function of the gap and the height step) and
    is raised by ``energy_step_j`` after every forward swing that reached the release window
-   without letting go; on flight holders the mid level's brake band, over-the-top brake and
+   without letting go (never above ``max_release_energy_j``; with ``target_below_brake`` nor
+   above the over-the-top brake less ``energy_slack_j``, which the pump cannot get past);
+   on flight holders the mid level's brake band, over-the-top brake and
    swing budget are ``brake_band_j``, ``over_top_energy_j`` / ``over_top_theta_deg`` and
    ``swing_budget``.  A forward swing within ``energy_slack_j`` of the target is held in the
    neutral posture (body extended, free arm aimed at the target).
@@ -48,8 +50,9 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    a chosen one (let go at that holding-arm angle, caught or not).
 
 Which holders are flown to: ``gait="ricochetal"`` every one; ``gait="auto"`` those farther
-from the held one than two arm lengths plus the mid level's ``reach_tolerance_m`` (beyond
-contact reach); nearer ones are taken in continuous contact by the mid level's pumping gait.
+from the held one (or from the holding palm, which may have closed up to the grasp tolerance
+off it) than two arm lengths plus the mid level's ``reach_tolerance_m`` (beyond contact
+reach); nearer ones are taken in continuous contact by the mid level's pumping gait.
 A holder beyond :func:`ballistic_reach_m` is refused (UnreachableHolder naming the reach).
 """
 from __future__ import annotations
@@ -90,6 +93,10 @@ class FlightParams:
     max_release_energy_j: float = 35.0  # the target is never above this (also the reach)
     over_top_energy_j: float = 25.0   # the mid level's over-the-top brake, on flight holders
     over_top_theta_deg: float = 120.0
+    #: cap the release target at the over-the-top brake less the energy slack (a target above
+    #: the brake is never reached).  Off by default: on the 4-row bench it took 32 of 44 holders
+    #: (16 without) but a joint reached 21 rad/s, over the model's 15 rad/s cap
+    target_below_brake: bool = False
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
     swing_budget: int = 60            # ... and its swing budget (from rest the pumping alone
     # takes about 25 forward swings to the release energy of a 1.9 m gap)
@@ -98,13 +105,17 @@ class FlightParams:
     plan_every_steps: int = 10        # predictions every this many steps ...
     close_m: float = 0.1              # ... and every close_every_steps once one came this close
     close_every_steps: int = 2
-    swing_prediction_budget: int = 45  # at most this many predictions per forward swing
+    swing_prediction_budget: int = 90  # at most this many predictions per forward swing
     other_arm_deg: Tuple[float, ...] = (180.0, 90.0, 0.0)  # released arm's shoulder angle in flight
     catch_palm_speed_m_s: float = 1.9  # a predicted catch faster than this is not taken
     catch_shoulder_min_deg: float = -60.0  # nor one with the catching shoulder below this
     unfold_speed_rad_s: float = 5.0   # after a catch: the joint-speed cap until the trunk hangs
     unfold_done_deg: float = 20.0     # ... within this of the extended posture
     max_flight_s: float = 1.0         # the prediction's horizon
+    #: skip the shadow flight when the COM's parabola (fixed at the release) never comes within
+    #: the catch's reach of the target (see RicochetController._out_of_reach): the same
+    #: outcome, a miss, without simulating it
+    parabola_screen: bool = True
     #: a chosen release instead of the predicted one: let go at the first forward swing whose
     #: holding arm passes this angle (deg), with the first posture of ``other_arm_deg``, caught
     #: or not (a flight that does not catch ends in the fall)
@@ -329,7 +340,9 @@ class RicochetController(MidLevelController):
         self._swing_predictions = 0
         self.flight_log = []
         self.predictions = 0
+        self.predictions_screened = 0
         self.prediction_s = 0.0
+        self._screen_data = None
         #: set to a list to record every prediction: (time, posture, the predicted catch's
         #: dict, or {"miss_m": closest palm distance, "energy": the release energy})
         self.debug = None
@@ -339,6 +352,12 @@ class RicochetController(MidLevelController):
         self._policy = None
         fly = target is not None and flies_to(self.gait, self.params, self._mid_contact,
                                               self.holder_xz[held], self.holder_xz[target])
+        if (target is not None and not fly and self.gait == AUTO and sim.holding_hand
+                and flies_to(AUTO, self.params, self._mid_contact, sim.palm_xz(sim.holding_hand),
+                             self.holder_xz[target])):
+            # the grip closed up to the grasp tolerance off the held holder: from the palm the
+            # next holder is beyond contact reach (the contact gaits would refuse it), so fly
+            fly = True
         self._fly = fly
         self.mid = self._mid_flight if fly else self._mid_contact
         if self._unfold:
@@ -376,8 +395,10 @@ class RicochetController(MidLevelController):
         self._set_flight_target()
 
     def _set_flight_target(self) -> None:
-        self.energy_target_j = min(self._flight_base_j + self._flight_raise_j,
-                                   self.flight.max_release_energy_j)
+        cap = self.flight.max_release_energy_j
+        if self.flight.target_below_brake:
+            cap = min(cap, self.flight.over_top_energy_j - self.flight.energy_slack_j)
+        self.energy_target_j = min(self._flight_base_j + self._flight_raise_j, cap)
         self._cur["energy_target_j"] = self.energy_target_j
 
     def _decide_mode(self, s) -> None:
@@ -507,6 +528,15 @@ class RicochetController(MidLevelController):
         close = False
         try:
             order = sorted(self.flight.other_arm_deg, key=lambda o: o != self._last_other)
+            if self.flight.parabola_screen and self._out_of_reach(sim):
+                # no posture can catch: counted against the swing's budget as the simulated
+                # misses would be, so the releases are those of the unscreened predictions
+                self._swing_predictions += len(order)
+                self.predictions_screened += len(order)
+                if self.debug is not None:
+                    for other in order:
+                        self.debug.append((float(sim.time_s), other, {"miss_m": math.inf, "energy": self.energy_j}))
+                return None
             for other in order:
                 sh.fall_z_m = sim.fall_z_m
                 sh.restore_state(saved)
@@ -537,6 +567,35 @@ class RicochetController(MidLevelController):
         finally:
             self._close = close
             self.prediction_s += time.perf_counter() - t0
+
+    def _out_of_reach(self, sim) -> bool:
+        """Whether releasing now cannot catch the target (nor come within ``close_m`` of it)
+        under any flight policy: in flight the COM follows the parabola of its position and
+        velocity now (the arms' torques are internal), the shoulder stays within
+        ``(m_t c_t + 2 m_a c_a) / m`` of the COM (every posture), and the palm within an arm
+        length of the shoulder; so if the parabola stays farther from the target than an arm
+        length plus that radius plus the larger of the grasp tolerance and ``close_m`` for the
+        whole horizon (``max_flight_s``), every simulated flight would miss it."""
+        m = sim.model
+        if self._screen_data is None:
+            self._screen_data = mujoco.MjData(m)
+        d = self._screen_data
+        d.qpos[:] = sim.data.qpos
+        d.qvel[:] = sim.data.qvel
+        mujoco.mj_forward(m, d)
+        mujoco.mj_subtreeVel(m, d)
+        root = int(m.jnt_bodyid[0])
+        c = np.array([d.subtree_com[root][0], d.subtree_com[root][2]])
+        v = np.array([d.subtree_linvel[root][0], d.subtree_linvel[root][2]])
+        p = self.params
+        t, a = p.trunk, p.arm
+        r_com = (t.mass_kg * t.com_m + 2.0 * a.mass_kg * a.com_m) / p.total_mass_kg
+        reach = p.arm_length_m + r_com + max(self.settings.grasp_tolerance_m, self.flight.close_m)
+        ts = np.arange(0.0, self.flight.max_flight_s + 1e-9, 0.002)
+        rel = c - self.holder_xz[self._target]
+        x = rel[0] + v[0] * ts
+        z = rel[1] + v[1] * ts - 0.5 * GRAVITY_M_S2 * ts * ts
+        return bool(np.min(x * x + z * z) > reach * reach)
 
     def _fly_shadow(self, sh: Simulator, pol: FlightPolicy):
         """The flight on the shadow simulator under ``pol``, step by step as
