@@ -75,4 +75,7 @@ def test_mid_bake_with_the_ricochetal_gait_flies_and_catches(mods, tmp_path, wri
     assert airborne.sum() >= 3  # (0.3-0.6 s of flight at 24 fps)
     assert np.all(radius[airborne] == mods.com_path.FLIGHT_RADIUS)
     assert np.all(radius[frames < release["frame"] - 1e-6] == 1.0)
-    assert np.all(radius[frames > catch["frame"] + 1e-6] == 1.0)
+    releases = [e["frame"] for e in report["events"][2:] if e["type"] == "release"]
+    next_release = releases[0] if releases else np.inf  # (the gait may fly on at once)
+    held = (frames > catch["frame"] + 1e-6) & (frames < next_release - 1e-6)
+    assert held.any() and np.all(radius[held] == 1.0)
