@@ -42,6 +42,7 @@ from .midlevel import MidLevelController, MidLevelParams, UnreachableHolder
 from .params import HolderLayout, PrimateParams, SimSettings, StartState
 from .simulator import Simulator
 from .trajectory import Trajectory
+from .traverse import settle_stop
 
 #: Keys are at least this far apart (so at most 1/MIN_GAP_S + 1 keys per shoulder per second)...
 MIN_GAP_S = 0.26
@@ -407,20 +408,6 @@ class _KeyedSource:
         return tuple(out)
 
 
-def _stop(ctrl, settle_s: float):
-    done_at = [None]
-
-    def stop(s: Simulator) -> bool:
-        if ctrl.failure is not None:
-            return True
-        if ctrl.done or s.target is None:
-            if done_at[0] is None:
-                done_at[0] = s.time_s
-            return s.time_s - done_at[0] >= settle_s
-        return False
-    return stop
-
-
 def _finish(src: _KeyedSource, traj: Trajectory, **extra) -> KeyedRun:
     if src._roller is not None:
         src._roller.close()
@@ -446,7 +433,7 @@ def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[Star
     src = _KeyedSource(ctrl, psim, 0.0, settings.timestep_s, min_gap_s, max_gap_s,
                        evaluator=evaluator)
     src.shoot_iters, src.shoot_tol = shoot_iters, shoot_tol
-    traj = sim.run(src, max_duration_s, sample_dt_s=sample_dt_s, stop=_stop(ctrl, settle_s))
+    traj = sim.run(src, max_duration_s, sample_dt_s=sample_dt_s, stop=settle_stop(ctrl, settle_s))
     return _finish(src, traj)
 
 
@@ -521,7 +508,7 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
         src.next_step = 1 << 60
     else:
         src.reference = {int(round(s[0][7] / dt)): s for s in bake.snapshots if s[0][7] > t_h - 0.5 * dt}
-    stop = _stop(ctrl, settle_s)
+    stop = settle_stop(ctrl, settle_s)
     n_before = len(sim.events)  # the bake's, restored with the state
     if sample_dt_s:
         # the samples fall on the bake's grid (the frames): run to the first grid step first

@@ -395,14 +395,18 @@ class MidLevelController:
         self.flow_swings = 0  # forward swings run with the continuous gait's profile
 
     # -- bookkeeping per target ---------------------------------------------------------------
-    def _new_target(self, sim, target: Optional[int], held: int) -> None:
+    def _reset_for_target(self, target: Optional[int], flow_tried: bool = False) -> None:
+        """The per-target bookkeeping reset when a new target is taken (also the flight gait's)."""
         self._target = target
         self.classifier.reset()
         self._in_grp = False
         self._prev_state = None
         self._flow = False
         self._flow_prev_state = None
-        self._flow_tried = False
+        self._flow_tried = flow_tried
+
+    def _new_target(self, sim, target: Optional[int], held: int) -> None:
+        self._reset_for_target(target)
         if target is None:
             self.done = True
             self._grasp_pe = None

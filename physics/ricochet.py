@@ -366,13 +366,7 @@ class RicochetController(MidLevelController):
             super()._new_target(sim, target, held)
             return
         # the contact bookkeeping with a far target: set what the pumping reads
-        self._target = target
-        self.classifier.reset()
-        self._in_grp = False
-        self._prev_state = None
-        self._flow = False
-        self._flow_prev_state = None
-        self._flow_tried = True
+        self._reset_for_target(target, flow_tried=True)
         self._flow_knots = None
         hxz, txz = self.holder_xz[held], self.holder_xz[target]
         dist = float(np.hypot(*(txz - hxz)))

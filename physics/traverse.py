@@ -33,6 +33,22 @@ def row_of_holders(count: int = 6, spacing_m: float = 0.9, offsets_deg: Sequence
     return HolderLayout(tuple(pts), **layout_kwargs)
 
 
+def settle_stop(ctrl, settle_s: float):
+    """``stop(sim)`` for ``Simulator.run``: true once the controller failed, or ``settle_s``
+    after it was done (the last holder grasped) or the row ran out of targets."""
+    done_at = [None]
+
+    def stop(s: Simulator) -> bool:
+        if ctrl.failure is not None:
+            return True
+        if ctrl.done or s.target is None:
+            if done_at[0] is None:
+                done_at[0] = s.time_s
+            return s.time_s - done_at[0] >= settle_s
+        return False
+    return stop
+
+
 def run_traverse(params: PrimateParams, holders: HolderLayout, start: Optional[StartState] = None,
                  mid_params: Optional[MidLevelParams] = None, settings: Optional[SimSettings] = None,
                  max_duration_s: float = 120.0, sample_dt_s: Optional[float] = 0.01,
@@ -53,18 +69,7 @@ def run_traverse(params: PrimateParams, holders: HolderLayout, start: Optional[S
     mid = mid_params or MidLevelParams()
     sim = Simulator(params, holders, settings, start)
     ctrl = controller or make_controller(params, holders, mid, settings, record_torques=record_torques)
-    done_at = [None]
-
-    def stop(s: Simulator) -> bool:
-        if ctrl.failure is not None:
-            return True
-        if ctrl.done or s.target is None:
-            if done_at[0] is None:
-                done_at[0] = s.time_s
-            return s.time_s - done_at[0] >= settle_s
-        return False
-
-    traj = sim.run(ctrl, max_duration_s, sample_dt_s=sample_dt_s, stop=stop)
+    traj = sim.run(ctrl, max_duration_s, sample_dt_s=sample_dt_s, stop=settle_stop(ctrl, settle_s))
     stats = traverse_stats(traj, ctrl)
     stats["timed_out"] = ctrl.failure is None and not stats["success"] and stats["fall"] is None
     if ctrl.record_torques:
