@@ -4,12 +4,13 @@ The Live mode (brachiation_addon/live.py) poses the rig from simulator states ca
 For the live pose to equal a bake's (``Simulator.run`` over the whole clip with a
 ``SampledTorque`` sampled on the step grid, ``sample_dt_s = 1 / fps``) to the last bit, the
 cache steps the SAME arithmetic: ``Simulator.run`` feeds open-loop torques to MuJoCo's
-``rollout`` in chunks of ``simulator.ROLLOUT_CHUNK`` steps, each chunk starting with a zero
-constraint-solver warm start, and a grasp ends a chunk (the next one starts right after it).
-The warm start changes the solver's answer within its tolerance and the swing amplifies that
+``rollout`` in chunks of ``simulator.ROLLOUT_CHUNK`` steps, each chunk starting from the
+constraint-solver warm start the step before left, and a grasp ends a chunk (the next one starts
+right after it).  The chunking and the warm start change the solver's answer within its
+tolerance and the swing amplifies that
 (chunk boundaries 237 steps apart instead of 250 leave the 10 s clip 1e-6 m off; measured
 while writing this module).  So :class:`LiveRun` runs one chunk at a time, from a checkpoint
-(the simulator's ``save_state``) at every chunk boundary of the bake's run, and records the
+(the simulator's ``save_state``, the warm start included) at every chunk boundary of the bake's run, and records the
 frames inside each chunk: then the states are the bake's exactly (tests/physics/test_live.py).
 
 Editing the torque from step ``p`` on (:meth:`LiveRun.set_plan`) keeps every frame at or before

@@ -163,19 +163,26 @@ class Simulator:
 
     def save_state(self) -> tuple:
         """Everything :meth:`restore_state` needs to put this simulator back where it is now
-        (physics state, grips, target, time, events, losses)."""
+        (physics state, the constraint solver's warm start, grips, target, time, events, losses).
+
+        The warm start is part of it: the solver's answer depends on it within its tolerance and
+        a swing amplifies that, so a run restored without it parts from the original in the last
+        bits (the live cache restored after a grasp inside a chunk differed from the bake by
+        2e-9 rad over a 10 s clip)."""
         d = self.data
         return (d.qpos.copy(), d.qvel.copy(), d.eq_active.copy(), d.mocap_pos.copy(), float(d.time),
                 dict(self.holding), self.target, self.time_s, list(self.events), self.primary_hand,
                 self.last_holder, dict(self._miss_latched), self.impact_loss_j,
-                list(self.flights), self.airborne, self.fallen, self.fall_level_m)
+                list(self.flights), self.airborne, self.fallen, self.fall_level_m,
+                d.qacc_warmstart.copy())
 
     def restore_state(self, saved: tuple) -> None:
         """Back to a :meth:`save_state` (of this simulator or one with the same model)."""
         (qp, qv, eq, mp, t_data, holding, target, t, events, ph, lh, latch, loss,
-         flights, airborne, fallen, fall_level) = saved
+         flights, airborne, fallen, fall_level, warm) = saved
         d = self.data
         d.qpos[:] = qp; d.qvel[:] = qv; d.eq_active[:] = eq; d.mocap_pos[:] = mp; d.time = t_data
+        d.qacc_warmstart[:] = warm
         self.holding, self.target, self.time_s, self.events = dict(holding), target, t, list(events)
         self.primary_hand, self.last_holder, self._miss_latched = ph, lh, dict(latch)
         self.impact_loss_j = loss
@@ -597,7 +604,7 @@ class Simulator:
         return n_acc, grasp_hand
 
 
-ROLLOUT_CHUNK = 250  # open-loop steps per mujoco.rollout call (each starts with a zero warm start)
+ROLLOUT_CHUNK = 250  # open-loop steps per mujoco.rollout call (each carries the warm start in)
 
 
 class StepRecord:

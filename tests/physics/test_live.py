@@ -19,12 +19,11 @@ N_FRAMES = 96  # 4 s
 SETTINGS = physics.SimSettings()
 
 
-#: live frames against a fresh bake (the issue: within 1e-9 in the joint coordinates)
-TOL_RAD = 1e-9
-
-
 def _close(a, b):
-    np.testing.assert_allclose(a, b, rtol=0, atol=TOL_RAD)
+    """Live frames against a fresh bake: equal to the bit (the issue asks within 1e-9 in the joint
+    coordinates; a tolerance hid a restore that dropped the solver's warm start after a grasp
+    inside a chunk, 2e-9 rad off after 10 s and growing with the swing)."""
+    np.testing.assert_array_equal(a, b)
 
 def _plan(scale=1.0):
     nsteps, _ = frame_steps(N_FRAMES, FPS, SETTINGS.timestep_s)
@@ -61,7 +60,7 @@ def test_frame_by_frame_equals_the_bake(reference):
     for j in range(N_FRAMES + 1):
         assert live.ensure(j)
     assert live.complete and live.error is None
-    _close(live.qpos, ref.qpos)   # within 1e-9 (the rollout chunks of a bake carry the solver warm start)
+    _close(live.qpos, ref.qpos)   # (the rollout chunks of a bake carry the solver warm start)
     _close(live.qvel, ref.qvel)
     assert live.holding_hand == list(ref.holding_hand)
     np.testing.assert_array_equal(live.holding_holder, ref.holding_holder)
