@@ -151,6 +151,18 @@ def _set_seed(seed: int):
     return edit
 
 
+def _controller_and_render(entry: Dict[str, Any], where: str) -> Tuple[Optional[str], bool]:
+    """A job's (or a sweep's) ``controller`` (None: the spec's) and ``render`` fields, checked."""
+    controller = entry.get("controller")
+    if controller is not None and controller not in CONTROLLERS:
+        raise _fail(f"{where}.controller", f"expected one of {', '.join(CONTROLLERS)}, got "
+                    f"{json.dumps(controller)}")
+    render = entry.get("render", False)
+    if not isinstance(render, bool):
+        raise _fail(f"{where}.render", f"expected true or false, got {json.dumps(render)}")
+    return controller, render
+
+
 def parse_jobs(data: Any, base: str, label: str = "jobs") -> List[Row]:
     """The rows of a JOBS.json document (``{"jobs": [...]}``); paths relative to ``base``.
     Raises BatchError naming the field at fault."""
@@ -178,13 +190,7 @@ def parse_jobs(data: Any, base: str, label: str = "jobs") -> List[Row]:
         spec = _input_path(base, job["spec"], f"{where}.spec") if "spec" in job else None
         blend = _input_path(base, job["blend"], f"{where}.blend") if "blend" in job else None
         refine = _input_path(base, job["refine"], f"{where}.refine") if "refine" in job else None
-        controller = job.get("controller")
-        if controller is not None and controller not in CONTROLLERS:
-            raise _fail(f"{where}.controller", f"expected one of {', '.join(CONTROLLERS)}, got "
-                        f"{json.dumps(controller)}")
-        render = job.get("render", False)
-        if not isinstance(render, bool):
-            raise _fail(f"{where}.render", f"expected true or false, got {json.dumps(render)}")
+        controller, render = _controller_and_render(job, where)
         seeds = job.get("seeds")
         policy = job.get("policy")
         if seeds is None:
@@ -300,13 +306,7 @@ def parse_sweep(data: Any, base: str, label: str = "sweep") -> Tuple[List[Row], 
         raise _fail(f"{label}.name", f"expected a file-name-safe name, got {json.dumps(name)}")
     spec = _input_path(base, data.get("spec"), f"{label}.spec")
     refine = _input_path(base, data["refine"], f"{label}.refine") if "refine" in data else None
-    controller = data.get("controller")
-    if controller is not None and controller not in CONTROLLERS:
-        raise _fail(f"{label}.controller", f"expected one of {', '.join(CONTROLLERS)}, got "
-                    f"{json.dumps(controller)}")
-    render = data.get("render", False)
-    if not isinstance(render, bool):
-        raise _fail(f"{label}.render", f"expected true or false, got {json.dumps(render)}")
+    controller, render = _controller_and_render(data, label)
     grid = data.get("grid")
     if not isinstance(grid, dict) or not grid:
         raise _fail(f"{label}.grid", "expected {axis: [values], ...} with at least one axis")
