@@ -45,7 +45,51 @@ def frame_steps(n_frames: int, fps: float, dt: float) -> Tuple[int, np.ndarray]:
     return nsteps, steps
 
 
-class LiveRun:
+class _FrameCache:
+    """What both caches hold and how they are read: the simulator, the clip's frame steps and,
+    per frame, ``qpos``, ``qvel`` (5,), ``time_s``, ``holding_hand`` ("L", "R", ""),
+    ``holding_holder`` (-1: none) and ``state`` (the controller's state label; "" for open
+    loop); frame 0 is the start state.  ``valid``: frames ``0 .. valid - 1`` are computed.
+    ``error``: the message of the step that failed, else None (``error_frame`` where)."""
+
+    def __init__(self, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
+                 start: StartState, n_frames: int, fps: float):
+        self.sim = Simulator(params, holders, settings, start)
+        self.dt = self.sim.settings.timestep_s
+        self.nsteps, self.steps = frame_steps(int(n_frames), float(fps), self.dt)
+        n = self.steps.size
+        self.qpos = np.full((n, 5), np.nan)
+        self.qvel = np.full((n, 5), np.nan)
+        self.time_s = self.steps * self.dt
+        self.holding_hand: List[str] = [""] * n
+        self.holding_holder = np.full(n, -1, dtype=int)
+        self.state: List[str] = [""] * n
+        self.error: Optional[str] = None
+        self.error_frame: Optional[int] = None
+        d, sim = self.sim.data, self.sim
+        self._put(0, d.qpos, d.qvel, sim.holding_hand,
+                  sim.holding[sim.holding_hand] if sim.holding_hand else -1, "")
+        self.valid = 1
+        #: chunks (frames, for the closed loop) simulated since construction: the work done
+        self.chunks_run = 0
+
+    def _put(self, j, qpos, qvel, hand, holder, state) -> None:
+        self.qpos[j] = qpos
+        self.qvel[j] = qvel
+        self.holding_hand[j] = hand
+        self.holding_holder[j] = holder
+        self.state[j] = state
+
+    def frame_state(self, frame: int) -> dict:
+        """The cached state of frame ``frame`` (it must be valid)."""
+        if not 0 <= frame < self.valid:
+            raise IndexError(f"frame {frame} is not computed (valid: 0..{self.valid - 1})")
+        return {"qpos": self.qpos[frame].copy(), "qvel": self.qvel[frame].copy(),
+                "time_s": float(self.time_s[frame]), "holding_hand": self.holding_hand[frame],
+                "holding_holder": int(self.holding_holder[frame]), "state": self.state[frame]}
+
+
+class LiveRun(_FrameCache):
     """The states of an open-loop run at every frame of a clip, computed on demand.
 
     ``plan`` (nsteps + 1, 2): the shoulder torques per step (N m, clipped to the torque limit
@@ -59,30 +103,13 @@ class LiveRun:
 
     def __init__(self, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
                  start: StartState, n_frames: int, fps: float, plan: Optional[np.ndarray] = None):
-        self.sim = Simulator(params, holders, settings, start)
-        self.dt = self.sim.settings.timestep_s
-        self.nsteps, self.steps = frame_steps(int(n_frames), float(fps), self.dt)
+        super().__init__(params, holders, settings, start, n_frames, fps)
         if plan is None:
             plan = np.zeros((self.nsteps + 1, 2))
         self.plan = self._clip(plan)
-        n = self.steps.size
-        self.qpos = np.full((n, 5), np.nan)
-        self.qvel = np.full((n, 5), np.nan)
-        self.time_s = self.steps * self.dt
-        self.holding_hand: List[str] = [""] * n
-        self.holding_holder = np.full(n, -1, dtype=int)
-        self.state: List[str] = [""] * n
-        self.error: Optional[str] = None
-        self.error_frame: Optional[int] = None
         # checkpoints at the chunk boundaries of the bake's run: (step, Simulator.save_state())
         self._checkpoints: List[Tuple[int, tuple]] = [(0, self.sim.save_state())]
         self._sim_at_frontier = True  # the simulator stands at the last checkpoint
-        d = self.sim.data
-        self._put(0, d.qpos, d.qvel, self.sim.holding_hand,
-                  self.sim.holding[self.sim.holding_hand] if self.sim.holding_hand else -1, "")
-        self.valid = 1
-        #: chunks simulated since construction (a measure of the work done)
-        self.chunks_run = 0
 
     # -- the torque plan -----------------------------------------------------------------------
     def _clip(self, plan) -> np.ndarray:
@@ -179,22 +206,6 @@ class LiveRun:
         inside = self.steps[(self.steps > a) & (self.steps <= b)] - a
         return self.sim.rollout_steps(self.plan[a:b + 1], np.concatenate([[0], inside]).astype(int))
 
-    def _put(self, j, qpos, qvel, hand, holder, state) -> None:
-        self.qpos[j] = qpos
-        self.qvel[j] = qvel
-        self.holding_hand[j] = hand
-        self.holding_holder[j] = holder
-        self.state[j] = state
-
-    def frame_state(self, frame: int) -> dict:
-        """The cached state of frame ``frame`` (it must be valid)."""
-        if not 0 <= frame < self.valid:
-            raise IndexError(f"frame {frame} is not computed (valid: 0..{self.valid - 1})")
-        return {"qpos": self.qpos[frame].copy(), "qvel": self.qvel[frame].copy(),
-                "time_s": float(self.time_s[frame]), "holding_hand": self.holding_hand[frame],
-                "holding_holder": int(self.holding_holder[frame]), "state": self.state[frame]}
-
-
 class _Replay:
     """Wraps a closed-loop controller for a run paused at a frame and resumed: the simulator
     calls its torque source again at the step it paused on; the wrapper answers that call with
@@ -223,7 +234,7 @@ class _Replay:
             hook(event, sim)
 
 
-class LiveClosedLoop:
+class LiveClosedLoop(_FrameCache):
     """The per-frame cache of a closed-loop run (the mid-level controller running live), filled
     forward only: the controller object is stateful and nothing but a change of its settings or
     the setup (which rebuilds the cache) invalidates it, so no earlier state is ever needed.
@@ -240,30 +251,13 @@ class LiveClosedLoop:
 
     def __init__(self, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
                  start: StartState, n_frames: int, fps: float, controller, stop=None):
-        self.sim = Simulator(params, holders, settings, start)
-        self.dt = self.sim.settings.timestep_s
-        self.nsteps, self.steps = frame_steps(int(n_frames), float(fps), self.dt)
+        super().__init__(params, holders, settings, start, n_frames, fps)
         self.controller = controller
         self._source = _Replay(controller)
         dt = self.dt
         self._stop = None if stop is None else (
             lambda sim: stop(sim, 0.0 + int(round(sim.time_s / dt)) * dt))
-        n = self.steps.size
-        self.qpos = np.full((n, 5), np.nan)
-        self.qvel = np.full((n, 5), np.nan)
-        self.time_s = self.steps * self.dt
-        self.holding_hand: List[str] = [""] * n
-        self.holding_holder = np.full(n, -1, dtype=int)
-        self.state: List[str] = [""] * n
-        self.error: Optional[str] = None
-        self.error_frame: Optional[int] = None
         self.ended = False
-        d = self.sim.data
-        self.qpos[0], self.qvel[0] = d.qpos, d.qvel
-        self.holding_hand[0] = self.sim.holding_hand
-        self.holding_holder[0] = self.sim.holding[self.sim.holding_hand] if self.sim.holding_hand else -1
-        self.valid = 1
-        self.chunks_run = 0
 
     @property
     def complete(self) -> bool:
