@@ -69,6 +69,19 @@ from .torque import sample_torque
 OPEN_LOOP = ("free", "low")
 CLOSED_LOOP = ("mid",)
 LIVE_CONTROLLERS = OPEN_LOOP + CLOSED_LOOP
+#: What the live pose follows, per controller (the sidebar's status line says it: a mid-level rig
+#: runs its controller, so edits of its torque curves do not show until it is set to Low level).
+DRIVEN_BY = {
+    "free": "No torque: a free swing",
+    "low": "The torque curves drive it",
+    "mid": "The mid-level controller drives it; edited curves play with Low level",
+}
+
+
+def driven_by(rig) -> Optional[str]:
+    """The sidebar's line saying what the live pose follows (None before a cache exists)."""
+    st = _STATES.get(int(rig.session_uid))
+    return None if st is None or st.run is None else DRIVEN_BY.get(st.controller)
 GHOST_TAG = "brachiation_live_ghost_of"   # custom property on the ghost curve: its rig's name
 GHOST_SUFFIX = " COM Path (live ghost)"
 GHOST_STYLE = (0.5 * com_path.BEVEL_DEPTH_M, (0.2, 0.6, 1.0, 1.0))

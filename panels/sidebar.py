@@ -7,7 +7,7 @@ from bpy.types import Context, Panel, UIList
 from ..brachiation_addon import controllers
 from ..brachiation_addon.bake import STOP_LOSS_WARN_J
 from ..brachiation_addon.errors import BrachiationError
-from ..brachiation_addon.live import status as live_status
+from ..brachiation_addon.live import driven_by as live_driven_by, status as live_status
 from ..brachiation_addon.rig import find_rig
 from ..brachiation_addon.torque import torque_fcurve
 
@@ -149,6 +149,9 @@ class BRACHIATION_PT_bake(_RigPanel, Panel):
         if s.live:
             line, error = live_status(_rig(context))
             box.label(text=line, icon='TIME')
+            source = live_driven_by(_rig(context))
+            if source:
+                box.label(text=source, icon='DRIVER')
             if error:
                 box.label(text=error, icon='ERROR')
             box.operator("brachiation.live_bake_to_keys", icon='KEYINGSET')

@@ -334,6 +334,7 @@ def test_mid_level_runs_live_and_equals_its_bake(mods, live_scene):
     st = mods.live.state_of(rig)
     assert st.run.error is None and st.run.complete
     assert any(s for s in st.run.state[:st.run.valid])          # the controller's states
+    assert "mid-level controller drives it" in mods.live.driven_by(rig)  # the panel says so
     baked = _fresh_bake_poses(mods, scene, rig, FRAMES)
     _assert_same(seen, baked, FRAMES)
     st = mods.live.state_of(rig)
@@ -403,6 +404,7 @@ def test_the_sidebar_shows_the_toggle_the_cache_and_the_error(mods, live_scene, 
     log = draw_panel("BRACHIATION_PT_bake")
     assert "brachiation.live_bake_to_keys" in log
     assert any(str(t).startswith("Live: ") and "frames cached" in str(t) for t in log)
+    assert "The torque curves drive it" in [str(t) for t in log]   # what the pose follows
     rig.brachiation.start.holder = None                 # bad input: the error line
     scene.frame_set(21)
     log = draw_panel("BRACHIATION_PT_bake")
