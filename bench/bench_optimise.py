@@ -1,6 +1,11 @@
 """High-level controller (physics/optimise/): candidate evaluations per second with 1 and 2
 threads (native mujoco.rollout), and the wall time to the first grasping solution in the
-single-swing setup (physics.optimise.single_swing_setup)."""
+single-swing setup (physics.optimise.single_swing_setup).
+
+``BENCH_OPTIMISE_ROW=0,1,2,3,4`` adds the demo row (6 holders 0.9 m apart) for those seeds at the
+default time budget (``BENCH_OPTIMISE_BUDGET_S`` to change it): holders grasped, optimisation
+seconds per holder, and the forward swings per transition (the paper's SFD runs classified from
+the optimised motion), with the share taken in one forward swing (issue 11: at least 80 %)."""
 import multiprocessing
 import os
 import statistics
@@ -12,6 +17,7 @@ import numpy as np
 import physics
 from physics import batch_eval as be
 from physics import optimise as op
+from physics.swing_states import SFD, segment_trajectory
 
 CANDIDATES = 32          # one batch = 2 CMA-ES generations of 16
 STEPS = 400              # 0.8 s of swing at 2 ms (a typical state interval plus horizon)
@@ -121,16 +127,39 @@ def main():
     if os.environ.get("BENCH_OPTIMISE_ROW"):
         row_seeds = [int(a) for a in os.environ["BENCH_OPTIMISE_ROW"].split(",")]
         holders = physics.HolderLayout(tuple((0.9 * i, 0.0) for i in range(6)))
-        cfg = op.OptimiserConfig(time_budget_s=1500.0)
-        print("demo row: 6 holders 0.9 m apart, gibbon body, start as the single-swing setup, "
-              "warm start: the previous swing's curve")
+        budget = float(os.environ.get("BENCH_OPTIMISE_BUDGET_S", op.OptimiserConfig().time_budget_s))
+        cfg = op.OptimiserConfig(time_budget_s=budget)
+        print(f"demo row: 6 holders 0.9 m apart, gibbon body, start as the single-swing setup, "
+              f"warm start: the previous swing's curve, budget {budget:.0f} s "
+              f"(BENCH_OPTIMISE_BUDGET_S; the default is the sidebar's)")
+        one, transitions = 0, 0
         for seed in row_seeds:
             r = op.optimise(setup.params, holders, start=setup.start, config=cfg, seed=seed, nthread=2,
                             warm_start="previous")
+            swings = forward_swings_per_transition(r)
+            one += sum(1 for n in swings if n == 1)
+            transitions += len(swings)
+            per = r.wall_time_s / len(r.grasps) if r.grasps else float("nan")
             print(f"  seed {seed}: success {r.success}, holders grasped {[e.holder for e in r.grasps]}, "
-                  f"{r.wall_time_s:.0f} s, {r.evaluations} evaluations, {r.backtracks} backtracks, "
-                  f"constraints feasible {r.constraints.get('feasible')}" + (f" ({r.message})" if r.message else ""), flush=True)
+                  f"{r.wall_time_s:.0f} s ({per:.0f} s of optimisation per holder; goal <= 5 s), "
+                  f"{r.evaluations} evaluations, {r.backtracks} backtracks, forward swings per "
+                  f"transition {swings}, constraints feasible {r.constraints.get('feasible')}"
+                  + (f" ({r.message})" if r.message else ""), flush=True)
+        if transitions:
+            print(f"  one forward swing per holder in {one} of {transitions} transitions "
+                  f"({100.0 * one / transitions:.0f} %; issue 11 asks at least 80 %)")
     sys.stdout.flush()
+
+
+def forward_swings_per_transition(result) -> list:
+    """Forward swings (runs of the paper's SFD state, classified from the optimised motion) from
+    the start, or a grasp, up to each next grasp."""
+    traj = result.trajectory
+    if traj is None or not result.grasps:
+        return []
+    sfd_starts = [iv.start_s for iv in segment_trajectory(traj) if iv.state == SFD]
+    edges = [0.0] + [g.time_s for g in result.grasps]
+    return [sum(1 for t in sfd_starts if a <= t < b) for a, b in zip(edges[:-1], edges[1:])]
 
 
 if __name__ == "__main__":
