@@ -14,7 +14,7 @@ contact brachiation in siamangs", Biology Open 1:411-421); shoulder range, joint
 torque limit as held.  Then the wall time of a 20-holder row (0.9 m, flat).
 
 Run: ``nice .venv/bin/python bench/bench_gait.py [--gait pumping] [--shoulder-max-deg 270]
-[--quick]`` (or ``make bench``, the defaults).  Two worker processes.
+[--quick] [--set NAME=VALUE ...] [--no-long-row]`` (or ``make bench``, the defaults).  Two worker processes.
 """
 from __future__ import annotations
 
@@ -60,13 +60,14 @@ def offsets(pattern: str, n: int = HOLDERS - 1):
 
 
 def run_case(case):
-    """One row: (spacing_m, pattern, torque_limit_nm, gait, shoulder_max_deg[, holders]) -> a
-    dict of figures."""
+    """One row: (spacing_m, pattern, torque_limit_nm, gait, shoulder_max_deg[, overrides[,
+    holders]]) -> a dict of figures; ``overrides`` a tuple of (MidLevelParams field, value)."""
     spacing, pattern, limit, gait, shoulder_max = case[:5]
-    count = case[5] if len(case) > 5 else HOLDERS
+    overrides = dict(case[5]) if len(case) > 5 else {}
+    count = case[6] if len(case) > 6 else HOLDERS
     params = P.PrimateParams(torque_limit_nm=limit, shoulder_max_deg=shoulder_max)
     holders = row_of_holders(count, spacing, offsets(pattern, count - 1))
-    mid = MidLevelParams(gait=gait)
+    mid = MidLevelParams(gait=gait, **overrides)
     ctrl = MidLevelController(params, holders, mid)
     ke_after = {}
     hook = ctrl.on_event
@@ -103,13 +104,15 @@ def run_case(case):
         "limit_nm": limit,
         "failure": st["failure"],
         "reached": len(grasps),
+        "stop_loss_j": max(0.0, -float(st["summary"]["energy_unaccounted_j"])),
+        "flow_fallbacks": getattr(ctrl, "flow_fallbacks", 0),
     }
 
 
-def cases(gait: str, shoulder_max_deg: float, quick: bool = False):
+def cases(gait: str, shoulder_max_deg: float, quick: bool = False, overrides=()):
     spacings = (0.9,) if quick else SPACINGS_M
-    return [(s, p, lim, gait, shoulder_max_deg) for lim in TORQUE_LIMITS_NM for s in spacings
-            for p in PATTERNS]
+    return [(s, p, lim, gait, shoulder_max_deg, tuple(overrides)) for lim in TORQUE_LIMITS_NM
+            for s in spacings for p in PATTERNS]
 
 
 def sweep(case_list, workers: int = 2):
@@ -177,15 +180,21 @@ def summarise(results):
     print(f"held: shoulders {lo:.1f}..{hi:.1f} deg (range {rng[0]:.0f}..{rng[1]:.0f}; the stop is a "
           f"soft constraint); peak joint speed minus the commanded cap {over_cap:+.2f} rad/s "
           f"(cap {results[0]['cap_rad_s']:.0f}); peak torque minus the limit {over_tau:+.2f} N m")
+    stop = [r["stop_loss_j"] for r in results]
+    print(f"energy taken by the shoulder stops per row median {np.median(stop):.2f} max {max(stop):.2f} J "
+          f"(a bake warns above 0.05 J); rows with any: {sum(1 for x in stop if x > 0.05)}/{len(stop)}; "
+          f"catches after which the flow was out of reach (pumped instead): "
+          f"{sum(r['flow_fallbacks'] for r in results)}")
 
 
-def time_long_row(gait: str, shoulder_max_deg: float, count: int = 20):
+def time_long_row(gait: str, shoulder_max_deg: float, count: int = 20, overrides=()):
     """Wall time of a ``count``-holder mid-level row (0.9 m, flat), as the bake runs it
     (samples at 24 fps, every step's torque recorded for the curve fit)."""
     params = P.PrimateParams(shoulder_max_deg=shoulder_max_deg)
     c0 = time.process_time()
     t0 = time.perf_counter()
-    traj, st = run_traverse(params, row_of_holders(count, 0.9), None, MidLevelParams(gait=gait),
+    traj, st = run_traverse(params, row_of_holders(count, 0.9), None,
+                            MidLevelParams(gait=gait, **dict(overrides)),
                             max_duration_s=120.0, sample_dt_s=1.0 / 24.0, record_torques=True,
                             raise_on_unreachable=False)
     wall = time.perf_counter() - t0
@@ -201,13 +210,21 @@ def main(argv=None):
     gait = argv[argv.index("--gait") + 1] if "--gait" in argv else "continuous"
     smax = (float(argv[argv.index("--shoulder-max-deg") + 1]) if "--shoulder-max-deg" in argv
             else physics.PrimateParams().shoulder_max_deg)
-    print(f"gait {gait}, shoulder range up to {smax:.0f} deg")
+    overrides = []
+    for i, a in enumerate(argv):
+        if a == "--set":  # --set NAME=VALUE: a MidLevelParams field for every row
+            name, value = argv[i + 1].split("=", 1)
+            kind = type(getattr(MidLevelParams(), name))
+            overrides.append((name, kind(value) if kind is not bool else value in ("1", "true", "True")))
+    print(f"gait {gait}, shoulder range up to {smax:.0f} deg"
+          + (f", {', '.join(f'{k}={v}' for k, v in overrides)}" if overrides else ""))
     t0 = time.perf_counter()
-    results = sweep(cases(gait, smax, quick="--quick" in argv), workers=2)
+    results = sweep(cases(gait, smax, quick="--quick" in argv, overrides=overrides), workers=2)
     report(results)
     summarise(results)
     print(f"sweep wall time {time.perf_counter() - t0:.1f} s")
-    time_long_row(gait, smax)
+    if "--no-long-row" not in argv:
+        time_long_row(gait, smax, overrides=overrides)
 
 
 if __name__ == "__main__":
