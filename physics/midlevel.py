@@ -90,7 +90,13 @@ body, the figures here are from this model)
    grasp pose's (once per holder); a run started or resumed mid-swing flows when its posture is
    on the profile within ``flow_resume_tolerance_deg`` (a resumed flowing swing).  A flowing swing that turns
    back short of the holder hands over to the states above (pumping) for the rest of that
-   holder; at the last holder the body brakes and hangs as in 6.  ``gait="pumping"`` is the
+   holder, and so does a catch after which the next holder's energy goal (8) is out of the
+   flow's reach: more than ``flow_max_shortfall_j`` short (the lean at its limit brings 5-8 J,
+   a +15 deg step after a +15 deg step asks 12-15 J), the body pumps from the catch on
+   instead of spending a flowing swing that falls short (``flow_fallbacks`` counts them); the
+   pumped holder still flows once its energy is within ``flow_energy_slack_j`` of the grasp
+   pose's, and the swing after its catch flows again.  At the last holder the body brakes and
+   hangs as in 6.  ``gait="pumping"`` is the
    state machine of 1-6 alone.
 8. **Per-holder adaptation of the continuous gait** (issue 11 item 3).  The profile (7) is
    found on flat rows; a higher holder needs more energy than the swing brings (a +15 deg
@@ -188,6 +194,9 @@ class MidLevelParams:
     flow_pace_s_per_holder: float = 0.0
     flow_pace_gain_j_per_s: float = 25.0
     flow_pace_max_energy_j: float = 12.0
+    # a catch after which the next holder's energy goal is more than this out of reach pumps
+    # (the paper's states) instead of flowing (0 = always flow on)
+    flow_max_shortfall_j: float = 10.0
     # joint-space PD (paper 4.2.1): holding shoulder (trunk posture) and free arm
     trunk_kp_1_s2: float = 150.0
     trunk_kd_1_s: float = 25.0
@@ -393,6 +402,7 @@ class MidLevelController:
         self._catch_theta = None
         self._flow_prev_state = None
         self.flow_swings = 0  # forward swings run with the continuous gait's profile
+        self.flow_fallbacks = 0  # catches after which the flow was out of reach (pumped instead)
 
     # -- bookkeeping per target ---------------------------------------------------------------
     def _reset_for_target(self, target: Optional[int], flow_tried: bool = False) -> None:
@@ -624,7 +634,10 @@ class MidLevelController:
                 self._after_catch = False
             elif s.phase.direction > 0:
                 self._after_catch = False
-                self._start_flow(s)
+                if self._flow_within_reach():
+                    self._start_flow(s)
+                else:
+                    self.flow_fallbacks += 1
             return
         if self._flow:
             # the swing may turn back just before the palm arrives (the shoulder at the top of
@@ -646,6 +659,15 @@ class MidLevelController:
                 and not self._flow_tried):
             self._flow_tried = True
             self._start_flow(s)
+
+    def _flow_within_reach(self) -> bool:
+        """Whether a flowing swing starting now can bring the energy its holder asks: the
+        shortfall against :func:`physics.gait.flow_start_energy` (plus the pace's extra) at most
+        ``flow_max_shortfall_j`` (0 = always try)."""
+        lim = self.mid.flow_max_shortfall_j
+        if lim <= 0.0 or self._flow_goal_j is None:
+            return True
+        return self._flow_goal_j + self.pace_energy_j - self.energy_j <= lim
 
     def _on_profile(self, s: "_Step") -> bool:
         """Both shoulders within ``flow_resume_tolerance_deg`` of the flowing swing's targets.

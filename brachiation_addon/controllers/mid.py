@@ -89,6 +89,9 @@ DESCRIPTIONS = {
     "flow_pace_gain_j_per_s": "Continuous gait pace: energy-goal change per second a holder took "
                               "longer (or shorter) than the pace",
     "flow_pace_max_energy_j": "Continuous gait pace: largest extra energy goal",
+    "flow_max_shortfall_j": "Continuous gait: after a catch, pump (the paper's states) instead of "
+                            "flowing when the next holder's energy goal is more than this out of "
+                            "reach (0 = always flow on)",
     "torque_tolerance_nm": "The baked torque keys stay within this of the controller's torque at "
                            "every physics step (fewer keys with a larger tolerance)",
     "settle_s": "The traverse stops this long after the last holder is grasped (or at the end of "

@@ -57,6 +57,7 @@ def test_a_row_is_crossed_a_holder_per_forward_swing(flowing):
     # it brakes and hangs at the last holder
     assert traj.state[-1] == "HANG" and traj.holding_holder[-1] == 7
     assert ctrl.flow_swings >= 7
+    assert ctrl.flow_fallbacks == 0  # every flat holder's goal is within the flow's reach
 
 
 def test_the_released_arm_is_under_control(flowing):
@@ -97,6 +98,34 @@ def test_the_pumping_gait_still_crosses_its_rows():
         assert all(n <= 7 for n in st["forward_swings_later"])
         # the paper's catch at the top of the swing: the body swings back after most catches
         assert max(st["forward_swings_later"]) >= 2
+
+
+def test_a_flow_out_of_reach_pumps_instead_and_crosses_what_pumping_crosses():
+    """The fallback (physics/midlevel.py addition 7): on a +15 deg staircase at 0.8 m (6 holders
+    from rest, the default 240 deg range) every up-step after an up-step asks more energy than a
+    flowing swing brings (the shortfall against its goal above ``flow_max_shortfall_j``).  After
+    those catches the controller pumps with the paper's states from the catch on, and the row is
+    crossed sooner than by the pumping gait and than by trying the flow at every catch
+    (measured: last grasp at 35.8 s, 4 forward swings per later holder; pumping 42.6 s, 5 each;
+    the flow tried at every catch 39.3 s)."""
+    holders = row_of_holders(6, 0.8, (15.0,) * 5)
+    last = {}
+    for name, mid in (("pumping", MidLevelParams(gait=gait.PUMPING)),
+                      ("continuous", MidLevelParams(gait=gait.CONTINUOUS)),
+                      ("always flow", MidLevelParams(gait=gait.CONTINUOUS, flow_max_shortfall_j=0.0))):
+        ctrl = MidLevelController(PARAMS, holders, mid)
+        traj, st = run_traverse(PARAMS, holders, None, mid, SETTINGS, max_duration_s=50.0,
+                                sample_dt_s=0.02, controller=ctrl)
+        assert st["success"], (name, st["failure"])
+        assert st["holders_reached"] == [1, 2, 3, 4, 5]
+        assert max(st["palm_speeds_m_s"]) < SETTINGS.grasp_max_speed_m_s
+        last[name] = traj.grasp_events()[-1].time_s
+        if name == "continuous":
+            assert ctrl.flow_fallbacks >= 3, ctrl.flow_fallbacks
+            assert max(st["forward_swings_later"]) <= 4, st["forward_swings_later"]
+        elif name == "always flow":
+            assert ctrl.flow_fallbacks == 0
+    assert last["continuous"] < last["always flow"] < last["pumping"], last
 
 
 def test_profiles_from_the_geometry():
