@@ -135,7 +135,7 @@ def _later(r):
 def report(results):
     print(f"{'spacing':>7} {'pattern':>7} {'N m':>4} {'ok':>3} {'held':>5} {'swings from the 2nd':>22} "
           f"{'s/holder':>8} {'palm max':>8} {'loss med':>8} {'q range deg':>13} {'qd max':>6} "
-          f"{'tau max':>7} {'wall s':>6}")
+          f"{'tau max':>7} {'stop J':>6} {'wall s':>6}")
     for r in results:
         s, p, lim = r["case"][:3]
         sw, dt, _ = _later(r)
@@ -145,7 +145,7 @@ def report(results):
               f"{(max(r['palm_m_s']) if r['palm_m_s'] else float('nan')):8.2f} "
               f"{(np.median(r['lost_share']) if r['lost_share'] else float('nan')):8.2f} "
               f"{r['q_min_deg']:6.1f}..{r['q_max_deg']:5.1f} {r['peak_qd_rad_s']:6.2f} "
-              f"{r['peak_torque_nm']:7.2f} {r['wall_s']:6.1f}")
+              f"{r['peak_torque_nm']:7.2f} {r['stop_loss_j']:6.2f} {r['wall_s']:6.1f}")
         if not r["success"] and r["failure"]:
             print(f"        stopped at holder {r['failure']['holder']}: {r['failure']['reason']}")
 

@@ -39,6 +39,11 @@ flowing swing toward a holder should start with (the grasp pose's, minus the fla
 ``FLOW_START_OFFSETS``, plus ``FLOW_RISE_SHARES`` of the rise's m g dz); the mid level leans the
 trunk back off the profile in proportion to the shortfall (``physics.midlevel`` addition 8).
 Both tables are measured offline by ``bench/fit_flow_energy.py``.
+
+When the flow cannot reach the next holder (a flowing swing turns back without a catch, or
+after a catch the energy is more than ``MidLevelParams.flow_max_shortfall_j`` short of
+:func:`flow_start_energy`), the mid level pumps with the paper's states for that holder and
+flows again after its catch (``physics.midlevel`` addition 7).
 """
 from __future__ import annotations
 

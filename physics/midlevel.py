@@ -176,8 +176,10 @@ class MidLevelParams:
     # the gait (physics/gait.py): "continuous" (one forward swing per holder once moving) or
     # "pumping" (a fresh pumped swing for every holder, the paper's state machine alone)
     # The default stays "pumping": at the default shoulder range (240 deg) the continuous gait
-    # leans on the holding shoulder's stop before each catch (18-23 J taken by the stop on 0.9 m
-    # demo rows: the bake warns); with a gibbon's wider range (270 deg) it flows cleanly there.
+    # leans on the holding shoulder's stop before each catch (bench/bench_gait.py: 12-38 J taken
+    # by the stop per 10-holder row at 0.8-0.9 m, the pumping gait's rows at most 0.03 J; the
+    # bake warns above 0.05 J), though it crosses every row the pumping gait crosses (22 and 20
+    # of the bench's 32 rows); with a gibbon's wider range (270 deg) it flows cleanly there.
     gait: str = gait_mod.PUMPING
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
