@@ -282,6 +282,34 @@ class MidLevelParams:
 
 
 # -- dynamics of the body pinned at the holding hand --------------------------------------------
+#: ``id(params) -> (params, constants)``: the per-body constants of :func:`pinned_dynamics` and
+#: :meth:`MidLevelController._potential`, computed once per PrimateParams (frozen), outside the
+#: controller so that its attributes stay what they were
+_PINNED_CONSTS: Dict[int, tuple] = {}
+
+
+def _pinned_consts(params: PrimateParams) -> tuple:
+    entry = _PINNED_CONSTS.get(id(params))
+    if entry is None or entry[0] is not params:
+        t, a = params.trunk, params.arm
+        la = params.arm_length_m
+        ma, ca, ia = a.mass_kg, a.com_m, a.inertia_kgm2
+        mt, ct, it = t.mass_kg, t.com_m, t.inertia_kgm2
+        r1 = la - ca
+        g = GRAVITY_M_S2
+        m22 = mt * ct * ct + it
+        m33 = ma * ca * ca + ia
+        # (the same expressions, in the same order, as evaluated per step before)
+        consts = (mt * la * ct, ma * la * ca, ma * r1 * r1 + ia + (mt + ma) * la * la, m22, m33,
+                  g * (ma * r1 + (mt + ma) * la), g * mt * ct, g * ma * ca,
+                  -(-m22) - (-m33), -0.0 - m33, mt, ct, ma, ca)
+        if len(_PINNED_CONSTS) >= 256:
+            _PINNED_CONSTS.clear()
+        entry = (params, consts)
+        _PINNED_CONSTS[id(params)] = entry
+    return entry[1]
+
+
 def pinned_dynamics(params: PrimateParams, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
     """Inertia ``M`` (3x3 list) and bias ``h`` (3 list) of the body hanging from its holding hand.
 
@@ -291,38 +319,26 @@ def pinned_dynamics(params: PrimateParams, theta, q_h, q_f, theta_dot, q_h_dot, 
     a_free = phi + q_free, where the chain's inertia has entries K cos(b_i - b_j) and the
     velocity terms K sin(b_i - b_j) b_j_dot^2; ``M_x = A^T M_b A``, ``h_x = A^T h_b``.
     """
-    t, a = params.trunk, params.arm
-    la = params.arm_length_m
-    ma, ca, ia = a.mass_kg, a.com_m, a.inertia_kgm2
-    mt, ct, it = t.mass_kg, t.com_m, t.inertia_kgm2
-    r1 = la - ca
-    g = GRAVITY_M_S2
+    k12, k13, m11, m22, m33, g1, g2, g3, m1_1, m2_1 = _pinned_consts(params)[:10]
     phi = theta - q_h - math.pi
     af = phi + q_f
     phi_dot = theta_dot - q_h_dot
     af_dot = phi_dot + q_f_dot
-    k12 = mt * la * ct
-    k13 = ma * la * ca
     c12 = k12 * math.cos(theta - phi)
     c13 = k13 * math.cos(theta - af)
     s12 = k12 * math.sin(theta - phi)
     s13 = k13 * math.sin(theta - af)
-    m11 = ma * r1 * r1 + ia + (mt + ma) * la * la
-    m22 = mt * ct * ct + it
-    m33 = ma * ca * ca + ia
-    hb1 = s12 * phi_dot * phi_dot + s13 * af_dot * af_dot + g * (ma * r1 + (mt + ma) * la) * math.sin(theta)
-    hb2 = -s12 * theta_dot * theta_dot + g * mt * ct * math.sin(phi)
-    hb3 = -s13 * theta_dot * theta_dot + g * ma * ca * math.sin(af)
+    hb1 = s12 * phi_dot * phi_dot + s13 * af_dot * af_dot + g1 * math.sin(theta)
+    hb2 = -s12 * theta_dot * theta_dot + g2 * math.sin(phi)
+    hb3 = -s13 * theta_dot * theta_dot + g3 * math.sin(af)
     # A = [[1,0,0],[1,-1,0],[1,-1,1]] maps x_dot to b_dot
     # M_b = [[m11,c12,c13],[c12,m22,0],[c13,0,m33]]
-    # M_b A columns:
-    col0 = (m11 + c12 + c13, c12 + m22, c13 + m33)
-    col1 = (-c12 - c13, -m22, -m33)
-    col2 = (c13, 0.0, m33)
-    def at(col):  # A^T col
-        return (col[0] + col[1] + col[2], -col[1] - col[2], col[2])
-    M0, M1, M2 = at(col0), at(col1), at(col2)
-    M = [[M0[0], M1[0], M2[0]], [M0[1], M1[1], M2[1]], [M0[2], M1[2], M2[2]]]
+    # M_b A columns: col0 = (m11 + c12 + c13, c12 + m22, c13 + m33), col1 = (-c12 - c13, -m22,
+    # -m33), col2 = (c13, 0, m33); M's column j is A^T col_j = (c0 + c1 + c2, -c1 - c2, c2)
+    a1, a2 = c12 + m22, c13 + m33
+    M = [[m11 + c12 + c13 + a1 + a2, (-c12 - c13) + -m22 + -m33, c13 + 0.0 + m33],
+         [-a1 - a2, m1_1, m2_1],
+         [a2, -m33, m33]]
     h = [hb1 + hb2 + hb3, -hb2 - hb3, hb3]
     return M, h
 
@@ -515,48 +531,55 @@ class MidLevelController:
         """The body's state this step: joint angles and rates, theta_h, the swing phase about
         the holding palm, the pinned dynamics, the energy and the free palm's distance to the
         target (D_gt) with the aim S -> T."""
-        qpos, qvel = sim.data.qpos, sim.data.qvel
+        # the state as Python floats (the same values as float(qpos[i]), read in one call)
+        qpos, qvel = sim.data.qpos.tolist(), sim.data.qvel.tolist()
         s = _Step()
         s.hand = hand
         ih, if_ = (3, 4) if hand == "L" else (4, 3)
-        s.q_h, s.q_f = q_h, q_f = float(qpos[ih]), float(qpos[if_])
-        s.qd_h, s.qd_f = qd_h, qd_f = float(qvel[ih]), float(qvel[if_])
-        s.phi, s.phid = phi, phid = float(qpos[2]), float(qvel[2])
+        s.q_h, s.q_f = q_h, q_f = qpos[ih], qpos[if_]
+        s.qd_h, s.qd_f = qd_h, qd_f = qvel[ih], qvel[if_]
+        s.phi, s.phid = phi, phid = qpos[2], qvel[2]
         sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
         if sp > self.peak_joint_speed_rad_s:
             self.peak_joint_speed_rad_s = sp
-        s.theta = _wrap(phi + q_h + math.pi)
-        s.thetad = phid + qd_h
+        s.theta = theta = _wrap(phi + q_h + math.pi)
+        s.thetad = thetad = phid + qd_h
         s.pivot = pivot = self.holder_xz[held]
         # the phase is read about the holding palm (the grip's anchor, within the grasp
         # tolerance of the holder), as classify_trajectory does
-        la = self.params.arm_length_m
+        params = self.params
+        la = params.arm_length_m
         a_h = phi + q_h
-        s.palm = (float(qpos[0]) + la * math.sin(a_h), float(qpos[1]) - la * math.cos(a_h))
+        sx, sz = qpos[0], qpos[1]
+        s.palm = (sx + la * math.sin(a_h), sz - la * math.cos(a_h))
         s.phase = self.classifier.update(qpos, qvel, hand, s.palm)
-        s.M, s.hb = M, _hb = pinned_dynamics(self.params, s.theta, q_h, q_f, s.thetad, qd_h, qd_f)
-        v = (s.thetad, qd_h, qd_f)
-        ke = 0.5 * sum(M[i][j] * v[i] * v[j] for i in range(3) for j in range(3))
+        s.M, s.hb = M, _hb = pinned_dynamics(params, theta, q_h, q_f, thetad, qd_h, qd_f)
+        # 1/2 v^T M v, summed in the order (and from the 0 start) that sum() over i, j used
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
+        ke = 0.5 * (0.0 + m00 * thetad * thetad + m01 * thetad * qd_h + m02 * thetad * qd_f
+                    + m10 * qd_h * thetad + m11 * qd_h * qd_h + m12 * qd_h * qd_f
+                    + m20 * qd_f * thetad + m21 * qd_f * qd_h + m22 * qd_f * qd_f)
         self.energy_j = ke + self._potential(qpos, pivot)
-        s.sx, s.sz = sx, sz = float(qpos[0]), float(qpos[1])
-        s.svx, s.svz = float(qvel[0]), float(qvel[1])
-        s.hanging = self._target is None or self.failure is not None
+        s.sx, s.sz = sx, sz
+        s.svx, s.svz = svx, svz = qvel[0], qvel[1]
+        s.hanging = hanging = self._target is None or self.failure is not None
         s.tx = s.tz = None
         s.d_gt = math.inf
         s.aim = s.aim_rate = None
-        if not s.hanging:
-            s.tx, s.tz = tx, tz = self.holder_xz[self._target]
+        if not hanging:
+            s.tx, s.tz = tx, tz = self.holder_xz[self._target].tolist()
             a_f = phi + q_f
             px, pz = sx + la * math.sin(a_f), sz - la * math.cos(a_f)
-            s.d_gt = math.hypot(px - tx, pz - tz)
-            if s.d_gt < self._cur["min_d_gt_m"]:
-                self._cur["min_d_gt_m"] = s.d_gt
-            if s.d_gt < self._swing_min_d:
-                self._swing_min_d = s.d_gt
+            s.d_gt = d_gt = math.hypot(px - tx, pz - tz)
+            cur = self._cur
+            if d_gt < cur["min_d_gt_m"]:
+                cur["min_d_gt_m"] = d_gt
+            if d_gt < self._swing_min_d:
+                self._swing_min_d = d_gt
             # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
             rx, rz = tx - sx, tz - sz
-            s.aim = _vector_angle(rx, rz)
-            s.aim_rate = (rz * s.svx - rx * s.svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
+            s.aim = math.atan2(rx, -rz)  # _vector_angle(rx, rz)
+            s.aim_rate = (rz * svx - rx * svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
         return s
 
     def _book_swing(self, sim, s: "_Step") -> None:
@@ -834,16 +857,22 @@ class MidLevelController:
         the output low-pass (additions 3 and 5)."""
         mid = self.mid
         M, hb = s.M, s.hb
-        qh_t = self._in_range(qh_t, s.q_h)
-        qf_t = self._in_range(qf_t, s.q_f)
+        q_h, q_f = s.q_h, s.q_f
+        qh_t = self._in_range(qh_t, q_h)
+        qf_t = self._in_range(qf_t, q_f)
         vcap = mid.max_joint_speed_rad_s
-        acc_h = self._pd(qh_t, s.q_h, s.qd_h, ff_h, mid.trunk_kp_1_s2, mid.trunk_kd_1_s, vcap)
-        acc_f = self._pd(qf_t, s.q_f, s.qd_f, ff_f, kp_f, kd_f, vcap)
-        mpp = M[0][0]
-        tau_h = ((M[1][1] - M[1][0] * M[0][1] / mpp) * acc_h + (M[1][2] - M[1][0] * M[0][2] / mpp) * acc_f
-                 + hb[1] - M[1][0] * hb[0] / mpp)
-        tau_f = ((M[2][1] - M[2][0] * M[0][1] / mpp) * acc_h + (M[2][2] - M[2][0] * M[0][2] / mpp) * acc_f
-                 + hb[2] - M[2][0] * hb[0] / mpp)
+        # self._pd(q_t, q, qd, ff, kp, kd, vcap) for both shoulders, written out
+        kd = mid.trunk_kd_1_s
+        v_cmd = ff_h + mid.trunk_kp_1_s2 / kd * (qh_t - q_h)
+        acc_h = kd * (min(max(v_cmd, -vcap), vcap) - s.qd_h)
+        v_cmd = ff_f + kp_f / kd_f * (qf_t - q_f)
+        acc_f = kd_f * (min(max(v_cmd, -vcap), vcap) - s.qd_f)
+        (mpp, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
+        hb0, hb1, hb2 = hb
+        tau_h = ((m11 - m10 * m01 / mpp) * acc_h + (m12 - m10 * m02 / mpp) * acc_f
+                 + hb1 - m10 * hb0 / mpp)
+        tau_f = ((m21 - m20 * m01 / mpp) * acc_h + (m22 - m20 * m02 / mpp) * acc_f
+                 + hb2 - m20 * hb0 / mpp)
         lim = self.params.torque_limit_nm
         if abs(tau_h) > lim or abs(tau_f) > lim:
             # one shoulder saturates: keep its clipped torque and give the other the torque that
@@ -863,7 +892,8 @@ class MidLevelController:
             # first-order low-pass on the output (smoother torque curves, fewer Bezier keys)
             prev = self._tau_prev
             if prev is not None:
-                a = self.settings.timestep_s / (tf + self.settings.timestep_s)
+                dt = self.settings.timestep_s
+                a = dt / (tf + dt)
                 out = [prev[0] + a * (out[0] - prev[0]), prev[1] + a * (out[1] - prev[1])]
             self._tau_prev = out
         return out
@@ -890,12 +920,12 @@ class MidLevelController:
 
     # -- helpers ------------------------------------------------------------------------------
     def _potential(self, qpos, pivot) -> float:
-        t, a = self.params.trunk, self.params.arm
+        mt, ct, ma, ca = _pinned_consts(self.params)[10:]
         sz = float(qpos[1]) - float(pivot[1])
         phi = float(qpos[2])
-        zc = ((t.mass_kg * (sz - t.com_m * math.cos(phi)))
-              + a.mass_kg * (sz - a.com_m * math.cos(phi + float(qpos[3])))
-              + a.mass_kg * (sz - a.com_m * math.cos(phi + float(qpos[4]))))
+        zc = ((mt * (sz - ct * math.cos(phi)))
+              + ma * (sz - ca * math.cos(phi + float(qpos[3])))
+              + ma * (sz - ca * math.cos(phi + float(qpos[4]))))
         return GRAVITY_M_S2 * zc
 
     def _hang_energy(self, pivot, palm) -> float:

@@ -145,17 +145,21 @@ class PrimateParams:
     # -- derived ------------------------------------------------------------------------------
     @property
     def trunk(self) -> Link:
-        com = self.trunk_length_m / 2 if self.trunk_com_m is None else self.trunk_com_m
-        inertia = (self.trunk_mass_kg * self.trunk_length_m ** 2 / 12.0
-                   if self.trunk_inertia_kgm2 is None else self.trunk_inertia_kgm2)
-        return Link(self.trunk_mass_kg, self.trunk_length_m, com, inertia)
+        return _links(self)[1]
 
     @property
     def arm(self) -> Link:
+        return _links(self)[2]
+
+    def _make_links(self) -> Tuple[Link, Link]:
+        com = self.trunk_length_m / 2 if self.trunk_com_m is None else self.trunk_com_m
+        inertia = (self.trunk_mass_kg * self.trunk_length_m ** 2 / 12.0
+                   if self.trunk_inertia_kgm2 is None else self.trunk_inertia_kgm2)
+        trunk = Link(self.trunk_mass_kg, self.trunk_length_m, com, inertia)
         com = self.arm_length_m / 2 if self.arm_com_m is None else self.arm_com_m
         inertia = (self.arm_mass_kg * self.arm_length_m ** 2 / 12.0
                    if self.arm_inertia_kgm2 is None else self.arm_inertia_kgm2)
-        return Link(self.arm_mass_kg, self.arm_length_m, com, inertia)
+        return trunk, Link(self.arm_mass_kg, self.arm_length_m, com, inertia)
 
     @property
     def total_mass_kg(self) -> float:
@@ -202,6 +206,23 @@ class PrimateParams:
     def as_dict(self) -> Dict[str, Optional[float]]:
         return asdict(self)
 
+
+
+#: ``id(params) -> (params, trunk Link, arm Link)``: the derived links of a PrimateParams, made
+#: once per object (the per-step controller code reads them thousands of times per run).  Kept
+#: outside the instance, so that its attributes (``vars``) stay its fields; the entry holds the
+#: params object itself, so its id is not reused while cached.
+_LINK_CACHE: Dict[int, tuple] = {}
+
+
+def _links(params: "PrimateParams") -> tuple:
+    entry = _LINK_CACHE.get(id(params))
+    if entry is None or entry[0] is not params:
+        if len(_LINK_CACHE) >= 256:
+            _LINK_CACHE.clear()
+        entry = (params, *params._make_links())
+        _LINK_CACHE[id(params)] = entry
+    return entry
 
 @dataclass(frozen=True)
 class HolderLayout:

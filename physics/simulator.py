@@ -194,10 +194,13 @@ class Simulator:
     @property
     def holding_hand(self) -> str:
         """The hand that holds ("" if none).  With both holding, the one that grasped last."""
-        hands = self.holding_hands()
-        if not hands:
-            return ""
-        return self.primary_hand if self.primary_hand in hands else hands[0]
+        holding = self.holding
+        if holding.get(self.primary_hand) is not None:
+            return self.primary_hand
+        for h in HANDS:
+            if holding[h] is not None:
+                return h
+        return ""
 
     @property
     def grasping_hand(self) -> str:
@@ -302,15 +305,24 @@ class Simulator:
         target_xz = self._holder_list[target]
         tol = self.settings.grasp_tolerance_m
         tol2 = tol ** 2
+        q = None
         for hand in HANDS:
             if self.holding[hand] is not None:
                 continue
-            dist2, speed, grasps = body.grasp_test_scalar(d.qpos, d.qvel, self.params, hand, target_xz, tol,
-                                                          self.settings.grasp_max_speed_m_s)
-            if speed is None:  # outside the tolerance
+            # the distance part of body.grasp_test_scalar, inlined (every step, mostly far away)
+            if q is None:
+                q = d.qpos.tolist()
+                la = self.params.arm_length_m
+            a = q[2] + q[kin.SHOULDER_QPOS[hand]]
+            gx = q[0] + la * math.sin(a) - target_xz[0]
+            gz = q[1] - la * math.cos(a) - target_xz[1]
+            dist2 = gx * gx + gz * gz
+            if dist2 > tol2:  # outside the tolerance
                 if dist2 > 4.0 * tol2:
                     self._miss_latched[hand] = False
                 continue
+            dist2, speed, grasps = body.grasp_test_scalar(d.qpos, d.qvel, self.params, hand, target_xz, tol,
+                                                          self.settings.grasp_max_speed_m_s)
             if grasps:
                 self.grasp(hand, target, controller)
                 return
@@ -428,7 +440,7 @@ class Simulator:
         lim = self.params.torque_limit_nm
         controller = fn
         ctrl, qpos = d.ctrl, d.qpos
-        is_sample = rec.is_sample
+        is_sample = rec.is_sample.tolist()
         step_q, step_u = rec.step_q, rec.step_u
         check_grasp = self._check_grasp
         mj_step = mujoco.mj_step

@@ -143,9 +143,12 @@ def trunk_line_offset(qpos, hand):
     return np.where(sign != 0, sign * s, -s)
 
 
+_SUBSTATE_OF = {(SFD, True): "SFD-U", (SFD, False): "SFD-L", (SBD, True): "SBD-U", (SBD, False): "SBD-L"}
+
+
 def _substate(state: str, offset: float) -> str:
     if state in (SFD, SBD):
-        return f"{state}-{'U' if offset > 0 else 'L'}"
+        return _SUBSTATE_OF[(state, offset > 0)]
     return state
 
 
@@ -177,28 +180,51 @@ class SwingClassifier:
             self.up = False
             self.hand = hand
         L, dx = _scalar_L_dx(self._consts, qpos, qvel, pivot_xz)
-        eps_l = self.sp.angular_momentum_deadband_kgm2_s
-        eps_x = self.sp.com_offset_deadband_m
+        sp = self.sp
+        eps_l = sp.angular_momentum_deadband_kgm2_s
+        eps_x = sp.com_offset_deadband_m
+        direction = self.direction
         if L > eps_l:
             d = 1
         elif L < -eps_l:
             d = -1
-        elif self.direction is not None:
-            d = self.direction
+        elif direction is not None:
+            d = direction
         else:
             d = _initial_direction(dx, eps_x)
-        if d != self.direction:
+        up = self.up
+        if d != direction:
             self.direction = d
-            self.up = False
-        if not self.up and d * dx > eps_x:
-            self.up = True
-        state = _STATE_OF[(d, self.up)]
-        th = qpos[2] + qpos[3 if hand == "L" else 4] + math.pi
+            up = False
+        if not up and d * dx > eps_x:
+            up = True
+        self.up = up
+        state = _STATE_OF[(d, up)]
+        q2 = qpos[2]
+        th = q2 + qpos[3 if hand == "L" else 4] + math.pi
         th = math.pi - (math.pi - th) % (2.0 * math.pi)
-        sn = math.sin(qpos[2] - th)
-        off = (sn if th > 0 else -sn) if th != 0 else -sn
-        self.phase = SwingPhase(state, _substate(state, off), d, self.up, L, dx)
-        return self.phase
+        sn = math.sin(q2 - th)
+        if state in (SFD, SBD):
+            off = (sn if th > 0 else -sn) if th != 0 else -sn
+            sub = _SUBSTATE_OF[(state, off > 0)]
+        else:
+            sub = state
+        self.phase = phase = _new_phase(state, sub, d, up, L, dx)
+        return phase
+
+
+def _new_phase(state, substate, direction, up, L, dx) -> SwingPhase:
+    """``SwingPhase(state, substate, direction, up, L, dx)``, made without the frozen
+    dataclass's per-field ``object.__setattr__`` calls (one per control step): the same
+    instance dict, so equality, hashing, ``repr`` and ``dataclasses`` see the same object."""
+    phase = _object_new(SwingPhase)
+    _object_setattr(phase, "__dict__", {"state": state, "substate": substate, "direction": direction,
+                                        "up": up, "L_kgm2_s": L, "dx_m": dx})
+    return phase
+
+
+_object_new = object.__new__
+_object_setattr = object.__setattr__
 
 
 def _scalar_L_dx(consts, qpos, qvel, pivot_xz):
@@ -206,16 +232,25 @@ def _scalar_L_dx(consts, qpos, qvel, pivot_xz):
     mt, ct, it, ma, ca, ia, mtot = consts
     sx, sz, phi = float(qpos[0]) - float(pivot_xz[0]), float(qpos[1]) - float(pivot_xz[1]), float(qpos[2])
     vx, vz, wphi = float(qvel[0]), float(qvel[1]), float(qvel[2])
-    L = 0.0
-    mx = 0.0
-    for m, c, inertia, ang, rate in ((mt, ct, it, phi, wphi),
-                                     (ma, ca, ia, phi + float(qpos[3]), wphi + float(qvel[3])),
-                                     (ma, ca, ia, phi + float(qpos[4]), wphi + float(qvel[4]))):
-        sa, ca_ = math.sin(ang), math.cos(ang)
-        rx, rz = sx + c * sa, sz - c * ca_
-        ux, uz = vx + c * rate * ca_, vz + c * rate * sa
-        L += m * (rx * uz - rz * ux) + inertia * rate
-        mx += m * rx
+    # the three links (trunk, arm L, arm R) written out, each term as the loop over them summed it
+    sin, cos = math.sin, math.cos
+    sa, ca_ = sin(phi), cos(phi)
+    rx, rz = sx + ct * sa, sz - ct * ca_
+    ux, uz = vx + ct * wphi * ca_, vz + ct * wphi * sa
+    L = 0.0 + (mt * (rx * uz - rz * ux) + it * wphi)
+    mx = 0.0 + mt * rx
+    ang, rate = phi + float(qpos[3]), wphi + float(qvel[3])
+    sa, ca_ = sin(ang), cos(ang)
+    rx, rz = sx + ca * sa, sz - ca * ca_
+    ux, uz = vx + ca * rate * ca_, vz + ca * rate * sa
+    L += ma * (rx * uz - rz * ux) + ia * rate
+    mx += ma * rx
+    ang, rate = phi + float(qpos[4]), wphi + float(qvel[4])
+    sa, ca_ = sin(ang), cos(ang)
+    rx, rz = sx + ca * sa, sz - ca * ca_
+    ux, uz = vx + ca * rate * ca_, vz + ca * rate * sa
+    L += ma * (rx * uz - rz * ux) + ia * rate
+    mx += ma * rx
     return L, mx / mtot
 
 
