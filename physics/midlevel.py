@@ -319,7 +319,12 @@ def pinned_dynamics(params: PrimateParams, theta, q_h, q_f, theta_dot, q_h_dot, 
     a_free = phi + q_free, where the chain's inertia has entries K cos(b_i - b_j) and the
     velocity terms K sin(b_i - b_j) b_j_dot^2; ``M_x = A^T M_b A``, ``h_x = A^T h_b``.
     """
-    k12, k13, m11, m22, m33, g1, g2, g3, m1_1, m2_1 = _pinned_consts(params)[:10]
+    return _pinned_dynamics(_pinned_consts(params), theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot)
+
+
+def _pinned_dynamics(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
+    """:func:`pinned_dynamics` with the body's constants (:func:`_pinned_consts`) given."""
+    k12, k13, m11, m22, m33, g1, g2, g3, m1_1, m2_1 = consts[:10]
     phi = theta - q_h - math.pi
     af = phi + q_f
     phi_dot = theta_dot - q_h_dot
@@ -553,13 +558,20 @@ class MidLevelController:
         sx, sz = qpos[0], qpos[1]
         s.palm = (sx + la * math.sin(a_h), sz - la * math.cos(a_h))
         s.phase = self.classifier.update(qpos, qvel, hand, s.palm)
-        s.M, s.hb = M, _hb = pinned_dynamics(params, theta, q_h, q_f, thetad, qd_h, qd_f)
+        consts = _pinned_consts(params)
+        s.M, s.hb = M, _hb = _pinned_dynamics(consts, theta, q_h, q_f, thetad, qd_h, qd_f)
         # 1/2 v^T M v, summed in the order (and from the 0 start) that sum() over i, j used
         (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
         ke = 0.5 * (0.0 + m00 * thetad * thetad + m01 * thetad * qd_h + m02 * thetad * qd_f
                     + m10 * qd_h * thetad + m11 * qd_h * qd_h + m12 * qd_h * qd_f
                     + m20 * qd_f * thetad + m21 * qd_f * qd_h + m22 * qd_f * qd_f)
-        self.energy_j = ke + self._potential(qpos, pivot)
+        # self._potential(qpos, pivot), written out
+        mt, ct, ma, ca = consts[10:]
+        sz_p = sz - float(pivot[1])
+        zc = ((mt * (sz_p - ct * math.cos(phi)))
+              + ma * (sz_p - ca * math.cos(phi + qpos[3]))
+              + ma * (sz_p - ca * math.cos(phi + qpos[4])))
+        self.energy_j = ke + GRAVITY_M_S2 * zc
         s.sx, s.sz = sx, sz
         s.svx, s.svz = svx, svz = qvel[0], qvel[1]
         s.hanging = hanging = self._target is None or self.failure is not None
