@@ -307,8 +307,16 @@ def _handle_table():
         vf = 1.0 - uf
         xf = 3.0 * a[:, None] * uf * vf * vf + 3.0 * (1.0 - b[:, None]) * uf * uf * vf + uf ** 3
         u0 = np.stack([np.interp(s, row, uf) for row in xf])
-        _TABLE = (a, b, _solve_param(a[:, None], b[:, None], s[None, :], u0))
-    return _TABLE
+        table = _solve_param(a[:, None], b[:, None], s[None, :], u0)
+        _TABLE = (a, b, table, np.ascontiguousarray(table.T))
+    return _TABLE[:3]
+
+
+def _handle_table_by_s():
+    """The table of :func:`_handle_table` laid out (s grid, pairs): the rows a segment's
+    samples read are contiguous."""
+    _handle_table()
+    return _TABLE[3]
 
 
 def _segment_candidates(s, r, y0, y1, h, drift=None):
@@ -319,19 +327,26 @@ def _segment_candidates(s, r, y0, y1, h, drift=None):
     and first moments over the segment vanish, so that the residual integrated once and twice
     is back at zero at the segment's end (closed-form 2x2, vectorised over the handle pairs;
     least squares where that is singular, e.g. one sample in between)."""
-    a, b, table = _handle_table()
+    a, b, _ = _handle_table()
+    table_s = _handle_table_by_s()
+    # Arrays are (samples, pairs), C-contiguous: the memory layout that the (pairs, samples)
+    # arrays gathered from the (pairs, s) table had, so every sum and cumulative sum over the
+    # samples runs in the same order (the same bits); the gather reads contiguous rows.
+    n = s.size
     p = s * (_TABLE_SIZE - 1)
     i = np.minimum(p.astype(int), _TABLE_SIZE - 2)
-    w = p - i
-    u = table[:, i] * (1.0 - w) + table[:, i + 1] * w
+    w = (p - i)[:, None]
+    u = table_s[i] * (1.0 - w) + table_s[i + 1] * w
     v = 1.0 - u
-    b1, b2 = 3.0 * v * v * u, 3.0 * v * u * u
-    res0 = r[None, :] - (y0 * (v * v * v + b1) + y1 * (b2 + u * u * u))
-    c1 = b1 * (a[:, None] * h)
-    c2 = -b2 * (b[:, None] * h)
-    q = s - 0.5
-    s11, s12, t1 = c1.sum(1), c2.sum(1), res0.sum(1)
-    s21, s22, t2 = (c1 * q).sum(1), (c2 * q).sum(1), (res0 * q).sum(1)
+    v3 = 3.0 * v
+    b1, b2 = v3 * v * u, v3 * u * u  # 3.0 * v * v * u, 3.0 * v * u * u
+    # the six sums over the samples in one reduction: (c1, c2, res0) and the same times q
+    terms = np.empty((n, 6, a.size))
+    c1 = np.multiply(b1, a * h, out=terms[:, 0])
+    c2 = np.multiply(-b2, b * h, out=terms[:, 1])
+    res0 = np.subtract(r[:, None], y0 * (v * v * v + b1) + y1 * (b2 + u * u * u), out=terms[:, 2])
+    np.multiply(terms[:, 0:3], (s - 0.5)[:, None, None], out=terms[:, 3:6])
+    s11, s12, t1, s21, s22, t2 = terms.sum(0)
     det = s11 * s22 - s12 * s21
     scale = np.abs(s11 * s22) + np.abs(s12 * s21)
     ok = np.abs(det) > 1e-9 * scale
@@ -340,20 +355,22 @@ def _segment_candidates(s, r, y0, y1, h, drift=None):
     m1 = np.where(ok, (s11 * t2 - s21 * t1) / det, 0.0)
     if not np.all(ok):
         # least squares with a tiny ridge (one interior sample, or degenerate handles)
-        l11 = (c1 * c1).sum(1) + 1e-12 * h * h
-        l12 = (c1 * c2).sum(1)
-        l22 = (c2 * c2).sum(1) + 1e-12 * h * h
-        lt1, lt2 = (c1 * res0).sum(1), (c2 * res0).sum(1)
+        l11 = (c1 * c1).sum(0) + 1e-12 * h * h
+        l12 = (c1 * c2).sum(0)
+        l22 = (c2 * c2).sum(0) + 1e-12 * h * h
+        lt1, lt2 = (c1 * res0).sum(0), (c2 * res0).sum(0)
         ld = l11 * l22 - l12 * l12
         m0 = np.where(ok, m0, (l22 * lt1 - l12 * lt2) / ld)
         m1 = np.where(ok, m1, (l11 * lt2 - l12 * lt1) / ld)
-    res = res0 - m0[:, None] * c1 - m1[:, None] * c2
-    err = np.abs(res).max(1)
+    res = res0 - m0 * c1 - m1 * c2
+    err = np.abs(res).max(0)
     if drift is not None:
         # the residual integrated twice from the segment's start (normalised time steps)
-        ds = np.diff(s, prepend=0.0)
-        e2 = np.cumsum(np.cumsum(res * ds, axis=1) * ds, axis=1) * (h * h)
-        err = np.maximum(err, np.abs(e2).max(1) * drift)
+        ds = np.empty((n, 1))
+        ds[0, 0] = s[0]
+        np.subtract(s[1:], s[:-1], out=ds[1:, 0])
+        e2 = np.cumsum(np.cumsum(res * ds, axis=0) * ds, axis=0) * (h * h)
+        err = np.maximum(err, np.abs(e2).max(0) * drift)
     return err, m0, m1, a, b
 
 
