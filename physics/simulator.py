@@ -352,9 +352,10 @@ class Simulator:
 
     def _check_finite(self) -> None:
         d = self.data
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        qvel = d.qvel.tolist()
+        if not all(map(math.isfinite, d.qpos.tolist() + qvel)):
             raise SimulationDiverged(self.time_s, "non-finite joint positions or velocities")
-        speed = float(np.abs(d.qvel[2:]).max())
+        speed = max(map(abs, qvel[2:]))
         if speed > self.settings.max_speed_rad_s:
             raise SimulationDiverged(self.time_s, f"angular speed {speed:.3g} rad/s exceeds "
                                      f"{self.settings.max_speed_rad_s:.3g} rad/s")
@@ -441,44 +442,52 @@ class Simulator:
         controller = fn
         ctrl, qpos = d.ctrl, d.qpos
         is_sample = rec.is_sample.tolist()
-        step_q, step_u = rec.step_q, rec.step_u
+        # the per-step shoulder angles and torques, as plain floats, written into
+        # rec.step_q / rec.step_u once at the end (the same values as a row per step)
+        step_vals: List[float] = []
+        put = step_vals.extend
         check_grasp = self._check_grasp
         mj_step = mujoco.mj_step
-        for k in range(nsteps + 1):
-            self.time_s = t0 + k * dt
-            if release is not None and self.time_s >= release[0] - 1e-9:
-                self.release(release[1], controller)
-                release = None
-            if fn is None:
-                uL, uR = plan[k]
-            else:
-                u = fn(self.time_s, self)
-                uL = min(max(float(u[0]), -lim), lim)
-                uR = min(max(float(u[1]), -lim), lim)
-                if uL != uL or uR != uR:
-                    raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
-            ctrl[0] = uL
-            ctrl[1] = uR
-            step_q[k] = qpos[3:5]
-            step_u[k, 0] = uL
-            step_u[k, 1] = uR
-            if self.airborne and self._check_fall(controller):
-                mujoco.mj_forward(m, d)
-                self._check_finite()
-                rec.record(k, d, str(getattr(controller, "state", "")))
-                return k
-            if is_sample[k]:
-                mujoco.mj_forward(m, d)
-                self._check_finite()
-                rec.record(k, d, str(getattr(controller, "state", "")))
-                if stop is not None and stop(self):
+        k = -1
+        try:
+            for k in range(nsteps + 1):
+                self.time_s = time_s = t0 + k * dt
+                if release is not None and time_s >= release[0] - 1e-9:
+                    self.release(release[1], controller)
+                    release = None
+                if fn is None:
+                    uL, uR = plan[k]
+                else:
+                    u = fn(time_s, self)
+                    uL = min(max(float(u[0]), -lim), lim)
+                    uR = min(max(float(u[1]), -lim), lim)
+                    if uL != uL or uR != uR:
+                        raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
+                ctrl[0] = uL
+                ctrl[1] = uR
+                put((qpos[3], qpos[4], uL, uR))
+                if self.airborne and self._check_fall(controller):
+                    mujoco.mj_forward(m, d)
+                    self._check_finite()
+                    rec.record(k, d, str(getattr(controller, "state", "")))
                     return k
-            if k == nsteps:
-                break
-            mj_step(m, d)
-            self.time_s = t0 + (k + 1) * dt
-            check_grasp(controller)
-        return nsteps
+                if is_sample[k]:
+                    mujoco.mj_forward(m, d)
+                    self._check_finite()
+                    rec.record(k, d, str(getattr(controller, "state", "")))
+                    if stop is not None and stop(self):
+                        return k
+                if k == nsteps:
+                    break
+                mj_step(m, d)
+                self.time_s = t0 + (k + 1) * dt
+                check_grasp(controller)
+            return nsteps
+        finally:
+            if step_vals:
+                vals = np.asarray(step_vals, dtype=float).reshape(-1, 4)
+                rec.step_q[:len(vals)] = vals[:, 0:2]
+                rec.step_u[:len(vals)] = vals[:, 2:4]
 
     def _run_rollout(self, plan, nsteps, t0, rec) -> int:
         """Open-loop run through ``mujoco.rollout`` in chunks; grasp test vectorised per chunk."""
