@@ -547,9 +547,11 @@ class MidLevelController:
         sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
         if sp > self.peak_joint_speed_rad_s:
             self.peak_joint_speed_rad_s = sp
-        s.theta = theta = _wrap(phi + q_h + math.pi)
+        s.theta = theta = math.pi - (math.pi - (phi + q_h + math.pi)) % TWO_PI  # _wrap(phi + q_h + pi)
         s.thetad = thetad = phid + qd_h
-        s.pivot = pivot = self.holder_xz[held]
+        # the held holder (x, z) as floats: holder_xz's row (holder_xz is holders.positions_m)
+        positions = self.holders.positions_m
+        s.pivot = pivot = positions[held]
         # the phase is read about the holding palm (the grip's anchor, within the grasp
         # tolerance of the holder), as classify_trajectory does
         params = self.params
@@ -567,7 +569,7 @@ class MidLevelController:
                     + m20 * qd_f * thetad + m21 * qd_f * qd_h + m22 * qd_f * qd_f)
         # self._potential(qpos, pivot), written out
         mt, ct, ma, ca = consts[10:]
-        sz_p = sz - float(pivot[1])
+        sz_p = sz - pivot[1]
         zc = ((mt * (sz_p - ct * math.cos(phi)))
               + ma * (sz_p - ca * math.cos(phi + qpos[3]))
               + ma * (sz_p - ca * math.cos(phi + qpos[4])))
@@ -579,7 +581,7 @@ class MidLevelController:
         s.d_gt = math.inf
         s.aim = s.aim_rate = None
         if not hanging:
-            s.tx, s.tz = tx, tz = self.holder_xz[self._target].tolist()
+            s.tx, s.tz = tx, tz = positions[self._target]
             a_f = phi + q_f
             px, pz = sx + la * math.sin(a_f), sz - la * math.cos(a_f)
             s.d_gt = d_gt = math.hypot(px - tx, pz - tz)
