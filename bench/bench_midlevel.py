@@ -10,7 +10,8 @@ row baked in at most 5 s).  No Blender: this is the physics side of the bake.
   same model, integrator and start), and against ``Simulator.run`` of a callable that returns
   those recorded torques (the simulator's per-step path without the controller).  Interleaved
   REPEATS times; per repeat the ratio of the two times; the median ratio and its range.  Times
-  are process CPU times (the machine is shared); wall-clock medians are printed too.
+  are the calling thread's CPU times (the machine is shared; numpy's BLAS threads spinning are not the
+  bake's work); wall-clock medians are printed too.
 * **fit**: ``fit_torques(step_times, step_torques, 0.5)`` (the demo's torque tolerance), the
   ~250 keys per shoulder a bake writes, median of REPEATS.
 * **20 holders**: the continuous gait (demo/gait_spec.json's body, shoulder to 270 deg) across a
@@ -65,9 +66,12 @@ def _spec(name):
 
 
 def _timed(fn):
-    w0, c0 = time.perf_counter(), time.process_time()
+    # the calling thread's CPU time: numpy's OpenBLAS worker threads spin after a call and would
+    # add their idle spinning to a process CPU time (measured: the bare loop 42 us per step by
+    # process time, 31 us with OPENBLAS_NUM_THREADS=1)
+    w0, c0 = time.perf_counter(), time.thread_time()
     out = fn()
-    return time.process_time() - c0, time.perf_counter() - w0, out
+    return time.thread_time() - c0, time.perf_counter() - w0, out
 
 
 def _bare(params, holders, start, settings, u):
@@ -114,7 +118,7 @@ def main() -> None:
     med = lambda i: statistics.median(r[i] for r in rows)  # noqa: E731
     r_med = statistics.median(ratios)
     print(f"   mid-level traverse, demo row ({n} steps of {settings.timestep_s * 1e3:g} ms, "
-          f"{traj0.time_s[-1]:.1f} s, holders {stats0['holders_reached']}), process CPU time per step, "
+          f"{traj0.time_s[-1]:.1f} s, holders {stats0['holders_reached']}), thread CPU time per step, "
           f"median of {REPEATS} interleaved repeats:")
     print(f"   bare mj_step loop {med(0) / (n - 1) * 1e6:.0f} us; Simulator.run(callable) replaying the "
           f"recorded torques {med(2) / n * 1e6:.0f} us ({statistics.median(ratios_sim):.2f}x); "
