@@ -28,6 +28,15 @@ if __name__ == "__main__":  # first of all, before the imports
 import atexit  # noqa: E402
 import importlib  # noqa: E402
 import os  # noqa: E402
+
+if __name__ == "__main__":
+    # One BLAS thread, before numpy loads (as Dask does for its workers): the physics' matrices
+    # are tiny, and numpy's OpenBLAS workers only spin beside the bake (measured on the idle
+    # 2-core machine, one run each: the demo row's mid-level bake 7.15 -> 6.51 s of user CPU at
+    # the same wall time; bench_midlevel's 20-holder traverse 2.28 s of process CPU in 1.36 s
+    # wall -> 1.20 s in 1.20 s; the demo's REPORT.json and a high-level bake's identical).  A
+    # value already set is kept.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
