@@ -179,30 +179,8 @@ class SwingClassifier:
             self.direction = None
             self.up = False
             self.hand = hand
-        # _scalar_L_dx(self._consts, qpos, qvel, pivot_xz), written out (the same arithmetic)
-        mt, ct, it, ma, ca, ia, mtot = self._consts
+        L, dx = _scalar_L_dx(self._consts, qpos, qvel, pivot_xz)
         q2 = float(qpos[2])
-        sx, sz = float(qpos[0]) - float(pivot_xz[0]), float(qpos[1]) - float(pivot_xz[1])
-        vx, vz, wphi = float(qvel[0]), float(qvel[1]), float(qvel[2])
-        sin, cos = math.sin, math.cos
-        sa, ca_ = sin(q2), cos(q2)
-        rx, rz = sx + ct * sa, sz - ct * ca_
-        ux, uz = vx + ct * wphi * ca_, vz + ct * wphi * sa
-        L = 0.0 + (mt * (rx * uz - rz * ux) + it * wphi)
-        mx = 0.0 + mt * rx
-        ang, rate = q2 + float(qpos[3]), wphi + float(qvel[3])
-        sa, ca_ = sin(ang), cos(ang)
-        rx, rz = sx + ca * sa, sz - ca * ca_
-        ux, uz = vx + ca * rate * ca_, vz + ca * rate * sa
-        L += ma * (rx * uz - rz * ux) + ia * rate
-        mx += ma * rx
-        ang, rate = q2 + float(qpos[4]), wphi + float(qvel[4])
-        sa, ca_ = sin(ang), cos(ang)
-        rx, rz = sx + ca * sa, sz - ca * ca_
-        ux, uz = vx + ca * rate * ca_, vz + ca * rate * sa
-        L += ma * (rx * uz - rz * ux) + ia * rate
-        mx += ma * rx
-        dx = mx / mtot
         sp = self.sp
         eps_l = sp.angular_momentum_deadband_kgm2_s
         eps_x = sp.com_offset_deadband_m
@@ -225,7 +203,7 @@ class SwingClassifier:
         state = _STATE_OF[(d, up)]
         th = q2 + float(qpos[3 if hand == "L" else 4]) + math.pi
         th = math.pi - (math.pi - th) % (2.0 * math.pi)
-        sn = sin(q2 - th)
+        sn = math.sin(q2 - th)
         if state in (SFD, SBD):
             off = (sn if th > 0 else -sn) if th != 0 else -sn
             sub = _SUBSTATE_OF[(state, off > 0)]
