@@ -441,6 +441,12 @@ def _run_bake(prefix: Optional[List[str]], args: List[str], workdir: str,
     """
     t0 = time.perf_counter()
     env = dict(os.environ)
+    # Dask's nanny gives its workers MALLOC_TRIM_THRESHOLD_=65536 (its memory management:
+    # "distributed.nanny.pre-spawn-environ"); inherited by a bake it makes glibc hand memory
+    # back to the kernel all the time: measured on the bench's 10 s mid-level bake, alone on the
+    # idle machine, 0.26-0.33 s -> 0.49-0.69 s of system time and 0.1-0.5 s more wall time.
+    # The bake process is not a Dask worker: it runs with glibc's defaults, as a bake by hand.
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
     if prefix is None:
         prefix = [sys.executable, "-m", "brachiation"]
         env.pop("BLENDER_USER_RESOURCES", None)
@@ -684,6 +690,13 @@ def _dask_modules():
     return dask, distributed, cloudpickle
 
 
+#: Dask settings of the local cluster (see _start_client); the README gives them for a farm.
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
+                       "distributed.worker.memory.monitor-interval": "1s",
+                       "distributed.admin.tick.interval": "1s",
+                       "distributed.admin.system-monitor.interval": "2s"}
+
+
 def _start_client(scheduler: Optional[str], workers: int):
     dask, distributed, _cloudpickle = _dask_modules()
     # The batch counts and retries worker deaths itself (MAX_RETRIES); the local scheduler
@@ -696,6 +709,12 @@ def _start_client(scheduler: Optional[str], workers: int):
         except (OSError, TimeoutError) as err:
             raise BatchError(f"--scheduler {scheduler}: cannot connect: {err}") from None
         return client, None
+    # The local workers only wait on their bake processes: Dask's own sampling of them costs
+    # the bakes CPU on a machine with one worker per core.  Measured with two workers each
+    # waiting 8 s on the idle 2-core machine: 0.55 s of CPU per worker and 0.76 s in this
+    # process with Dask's defaults (its statistical profiler every 10 ms, the memory monitor
+    # every 100 ms, the event loop's tick every 20 ms), 0.05 s and 0.12 s with these.
+    dask.config.set(LOCAL_WORKER_CONFIG)
     # Worker deaths are the batch's to report (retries, the results' faults), not the log's.
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     # Ctrl+C is the batch's: it closes the cluster, whose workers (and their restarts) ignore
