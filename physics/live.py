@@ -176,14 +176,10 @@ class LiveRun(_FrameCache):
         self._sim_at_frontier = False
         b = min(a + ROLLOUT_CHUNK, self.nsteps)
         try:
-            rec = self._chunk(a, b)
+            rec = self._chunk(a, b)  # (it stops at a grasp: the bake's chunk ends there too)
             grasp = [e for e in sim.events[len(saved[8]):] if e.type == "grasp"]
             if grasp:
-                g = int(round(grasp[0].time_s / self.dt))
-                if a < g < b:  # the bake's chunk ends at the grasp: run exactly that far
-                    sim.restore_state(saved)
-                    b = g
-                    rec = self._chunk(a, b)
+                b = min(b, int(round(grasp[0].time_s / self.dt)))
         except (SimulationDiverged, ValueError) as err:
             mujoco.mj_resetData(sim.model, sim.data)  # (clears MuJoCo's sticky warnings too)
             sim.restore_state(saved)
@@ -204,7 +200,8 @@ class LiveRun(_FrameCache):
     def _chunk(self, a: int, b: int) -> StepRecord:
         """Steps ``a .. b`` through the simulator's rollout path, recording the frames inside."""
         inside = self.steps[(self.steps > a) & (self.steps <= b)] - a
-        return self.sim.rollout_steps(self.plan[a:b + 1], np.concatenate([[0], inside]).astype(int))
+        return self.sim.rollout_steps(self.plan[a:b + 1], np.concatenate([[0], inside]).astype(int),
+                                      end_at_grasp=True)
 
 class _Replay:
     """Wraps a closed-loop controller for a run paused at a frame and resumed: the simulator

@@ -90,6 +90,7 @@ class Simulator:
         self.holder_xz = np.asarray(holders.positions_m, dtype=float)
         self._holder_list = [tuple(p) for p in holders.positions_m]
         self.fall_z_m: Optional[float] = None
+        self._scratch: Optional[mujoco.MjData] = None
         self.reset(start)
 
     # -- state --------------------------------------------------------------------------------
@@ -426,18 +427,21 @@ class Simulator:
         self._check_finite()
         return rec.trajectory(t0, k_end, self.events, self.flights)
 
-    def rollout_steps(self, plan: np.ndarray, sample_steps: np.ndarray) -> "StepRecord":
+    def rollout_steps(self, plan: np.ndarray, sample_steps: np.ndarray,
+                      end_at_grasp: bool = False) -> "StepRecord":
         """Exactly ``len(plan) - 1`` open-loop steps from the current state through the same
         path as :meth:`run` (MuJoCo's ``rollout`` in chunks, the grasp test vectorised; ``plan``
         (n + 1, 2) in N m, clipped to the torque limit), recording the states at
-        ``sample_steps`` (step indices from now, 0 first).  For a caller that runs a clip chunk
-        by chunk and must match :meth:`run` to the bit (physics/live.py); no trajectory built."""
+        ``sample_steps`` (step indices from now, 0 first); with ``end_at_grasp`` it stops right
+        after the first grasp instead (where :meth:`run`'s chunk ends too).  For a caller that
+        runs a clip chunk by chunk and must match :meth:`run` to the bit (physics/live.py); no
+        trajectory built."""
         nsteps = len(plan) - 1
         if nsteps < 1 or self.airborne:
             raise ValueError("rollout_steps needs at least one step and a hand on a holder")
         lim = self.params.torque_limit_nm
         rec = StepRecord(self, np.asarray(sample_steps, dtype=int), nsteps)
-        self._run_rollout(np.clip(plan, -lim, lim), nsteps, self.time_s, rec)
+        self._run_rollout(np.clip(plan, -lim, lim), nsteps, self.time_s, rec, end_at_grasp)
         self._check_finite()
         return rec
 
@@ -496,8 +500,19 @@ class Simulator:
                 rec.step_q[:len(vals)] = vals[:, 0:2]
                 rec.step_u[:len(vals)] = vals[:, 2:4]
 
-    def _run_rollout(self, plan, nsteps, t0, rec) -> int:
-        """Open-loop run through ``mujoco.rollout`` in chunks; grasp test vectorised per chunk."""
+    def _sample_data(self) -> mujoco.MjData:
+        """The MjData the open-loop path evaluates its samples on, made once per simulator (a
+        new one costs about 1 ms, per call of the chunked live cache).  Each sample sets its
+        whole state (STATE_SPEC, CONTROL_SPEC, ctrl) before ``mj_forward``, and ``mj_forward``
+        never writes the solver's warm start (only a step does), so a reused one evaluates
+        exactly as a new one."""
+        if self._scratch is None:
+            self._scratch = mujoco.MjData(self.model)
+        return self._scratch
+
+    def _run_rollout(self, plan, nsteps, t0, rec, end_at_grasp: bool = False) -> int:
+        """Open-loop run through ``mujoco.rollout`` in chunks; grasp test vectorised per chunk.
+        Returns the number of steps run (``nsteps``, or fewer: ``end_at_grasp``)."""
         m, d = self.model, self.data
         dt = self.settings.timestep_s
         state_spec, control_spec = STATE_SPEC, CONTROL_SPEC
@@ -505,7 +520,7 @@ class Simulator:
         ncontrol = mujoco.mj_stateSize(m, control_spec)
         qadr = QPOS_ADR
         vadr = QPOS_ADR + m.nq
-        scratch = mujoco.MjData(m)
+        scratch = self._sample_data()
         x0 = np.empty((1, nstate))
         ctl_now = np.empty(ncontrol)
         rec.step_u[:] = plan
@@ -580,7 +595,9 @@ class Simulator:
                     mujoco.mj_forward(m, d)
                     rec.record(k_new, d, "")
                 k = k_new
-        return nsteps
+                if hit is not None and end_at_grasp:
+                    break
+        return k
 
     def _scan_chunk(self, qpos_c, qvel_c, k, t0):
         """Vectorised grasp/miss test over a chunk of states (after steps k+1 .. k+n).
