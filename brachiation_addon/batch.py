@@ -47,6 +47,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from .command import Interrupted
 from .errors import BrachiationError
+from .outputs import write_atomic
 
 #: The bake's controllers (cli.controller_names(); repeated here because the registry lives in
 #: bake.py, which needs bpy).  The bake itself validates again.
@@ -482,22 +483,6 @@ def _run_bake(prefix: Optional[List[str]], args: List[str], workdir: str,
 
 
 # -- results ----------------------------------------------------------------------------------
-def _write_atomic(path: str, text: str) -> None:
-    folder = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def report_figures(report: Dict[str, Any]) -> Dict[str, Any]:
     """A row's figures from a REPORT.json: holders reached, grasps, time per holder (the time of
     the last grasp over the number of holders reached, s), energy lost (impact + damping, J)."""
@@ -524,7 +509,7 @@ def best_key(fig: Dict[str, Any]) -> Tuple[float, float]:
 
 
 def write_results(out_dir: str, rows: Sequence[Dict[str, Any]], meta: Dict[str, Any]) -> None:
-    _write_atomic(os.path.join(out_dir, "results.json"),
+    write_atomic(os.path.join(out_dir, "results.json"),
                   json.dumps({"version": RESULTS_VERSION, **meta, "jobs": list(rows)}, indent=1,
                              allow_nan=False) + "\n")
     buf = io.StringIO()
@@ -534,7 +519,7 @@ def write_results(out_dir: str, rows: Sequence[Dict[str, Any]], meta: Dict[str, 
         flat = dict(row)
         flat["holders_reached"] = " ".join(str(h) for h in row.get("holders_reached") or [])
         writer.writerow({k: ("" if flat.get(k) is None else flat.get(k)) for k in CSV_FIELDS})
-    _write_atomic(os.path.join(out_dir, "results.csv"), buf.getvalue())
+    write_atomic(os.path.join(out_dir, "results.csv"), buf.getvalue())
 
 
 def _previous_rows(out_dir: str) -> Dict[str, Dict[str, Any]]:
@@ -1150,20 +1135,7 @@ def sweep_plot(rows: Sequence[Dict[str, Any]], axes: Sequence[str], grid: Dict[s
                       (0, 0, 0))
         if len(axes) > 1:
             _text(img, x_off + pad, top - pad - 2, axes[1][-12:], (90, 90, 90), scale=1)
-    _write_atomic_bytes(path, png_bytes(img))
-
-
-def _write_atomic_bytes(path: str, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", dir=os.path.dirname(path))
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, png_bytes(img))
 
 
 # -- the command ------------------------------------------------------------------------------

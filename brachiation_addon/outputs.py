@@ -59,6 +59,30 @@ def held_signals() -> Iterator[List[int]]:
             signal.raise_signal(pending[0])  # to the handler that was in place before
 
 
+def write_atomic(path: str, data) -> None:
+    """Write ``data`` (str: UTF-8 text as it is; or bytes) to ``path`` through a temporary file
+    in the same folder, moved into place in one step, with SIGINT and SIGTERM held back
+    meanwhile (a small file: a signal then arrives before the temporary file exists or after it
+    is in place, never between, where it would leave the temporary file behind; the batch's
+    Ctrl+C test caught that window)."""
+    payload = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    with held_signals():
+        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(payload)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; an output is an ordinary file
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+
 def _same_file(a: str, b: str) -> bool:
     if os.path.realpath(a) == os.path.realpath(b):
         return True

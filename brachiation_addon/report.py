@@ -13,13 +13,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from typing import Any, Dict, List, Optional
 
 import numpy as np
 
-from .outputs import held_signals
+from .outputs import write_atomic
 
 REPORT_VERSION = 1
 
@@ -184,19 +182,4 @@ def build_report(traj, params, holders, settings, *, fps: float, frame_start: in
 
 def write_json_atomic(path: str, data: Dict[str, Any]) -> None:
     """Write ``data`` as JSON to ``path`` through a temporary file in the same folder."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    with held_signals():  # (SIGINT between creating the file and the try would leave it)
-        fd, tmp = tempfile.mkstemp(prefix=".report-", suffix=".json.tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(data, handle, indent=1, allow_nan=False)
-            handle.write("\n")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a report is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
