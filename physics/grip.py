@@ -54,3 +54,29 @@ def plastic_impact(model: mujoco.MjModel, data: mujoco.MjData,
     impulse = np.linalg.solve(J @ minv_jt, J @ v)
     v_after = v - minv_jt @ impulse
     return v_after, kinetic_energy_mass_matrix_j(M, v), kinetic_energy_mass_matrix_j(M, v_after)
+
+
+# -- seating: the grip anchor pulled from where the palm closed onto the holder's centre ----------
+def seat_fraction(j: int, n: int) -> float:
+    """How far (0..1) the anchor has moved after seating step ``j`` (0-based) of ``n``: the
+    quintic smoothstep 10 s^3 - 15 s^4 + 6 s^5 at s = (j + 1) / n, whose velocity and
+    acceleration vanish at both ends (no impulse on the body when the seating starts or ends)."""
+    s = min(max((j + 1) / n, 0.0), 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def grip_force_generalised(model: mujoco.MjModel, data: mujoco.MjData, eq_id: int) -> np.ndarray:
+    """The generalised force (nv,) of equality ``eq_id``'s constraint rows, J^T f, from the
+    constraint solver's answer in ``data`` (``mj_forward`` must have run)."""
+    rows = np.flatnonzero((data.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (data.efc_id == eq_id))
+    if rows.size == 0:
+        return np.zeros(model.nv)
+    jac = data.efc_J.reshape(-1, model.nv)[rows] if mujoco.mj_isSparse(model) == 0 else _sparse_rows(model, data, rows)
+    return jac.T @ data.efc_force[rows]
+
+
+def _sparse_rows(model: mujoco.MjModel, data: mujoco.MjData, rows: np.ndarray) -> np.ndarray:
+    dense = np.zeros((data.nefc, model.nv))
+    mujoco.mju_sparse2dense(dense, data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind)
+    return dense[rows]
+

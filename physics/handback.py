@@ -566,7 +566,8 @@ def _snapshot_at_key(bake: KeyedRun, r: int):
 
 _PER_SAMPLE = ("time_s", "qpos", "qvel", "qacc", "torque_nm", "total_energy_j", "kinetic_energy_j",
                "holding_hand", "reference_hand", "holding_holder", "reference_holder",
-               "target_holder", "state", "actuator_work_j", "damping_work_j", "impact_loss_j")
+               "target_holder", "state", "actuator_work_j", "damping_work_j", "impact_loss_j",
+               "grip_work_j")
 
 
 def _cut(traj: Trajectory, keep: np.ndarray) -> Dict[str, object]:

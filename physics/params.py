@@ -281,7 +281,14 @@ class HolderLayout:
 
 @dataclass(frozen=True)
 class SimSettings:
-    """Simulation settings: integrator, timestep and the grasp rule."""
+    """Simulation settings: integrator, timestep and the grasp rule.
+
+    ``grip_seat_s``: the grip's seating time.  0 (the default): the grip stays anchored where the
+    palm closed, up to ``grasp_tolerance_m`` short of the holder.  Above 0: after a catch the grip
+    anchor moves from there to the holder's centre over this time (a quintic smoothstep, zero
+    velocity and acceleration at both ends), as fingers closing on a bar pull the hand onto it;
+    the work the moving anchor does on the body is booked as ``Trajectory.grip_work_j``.
+    """
 
     timestep_s: float = 0.002
     integrator: str = "RK4"
@@ -290,6 +297,7 @@ class SimSettings:
     release_on_grasp: bool = True
     advance_target_on_grasp: bool = True
     max_speed_rad_s: float = 1000.0  # divergence guard, far above any real motion
+    grip_seat_s: float = 0.0  # after a catch the grip anchor slides from the palm to the holder's centre
 
     INTEGRATORS = ("RK4", "Euler", "implicit", "implicitfast")
 
@@ -306,6 +314,10 @@ class SimSettings:
                 f"{self.grasp_tolerance_m!r}")
         _check_positive("grasp_max_speed_m_s", self.grasp_max_speed_m_s)
         _check_positive("max_speed_rad_s", self.max_speed_rad_s)
+        _check_non_negative("grip_seat_s", self.grip_seat_s)
+        if self.grip_seat_s > 1.0:
+            raise ValueError(f"grip_seat_s must be at most 1 s (a hand hooks onto a bar quickly), got "
+                             f"{self.grip_seat_s!r}")
         for name in ("release_on_grasp", "advance_target_on_grasp"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")

@@ -16,7 +16,7 @@ from mujoco import rollout as mj_rollout
 from . import body
 from . import kinematics as kin
 from .batch_eval import CONTROL_SPEC, QPOS_ADR, STATE_SPEC
-from .grip import plastic_impact
+from .grip import grip_force_generalised, plastic_impact, seat_fraction
 from .model import build_model
 from .params import HANDS, HolderLayout, PrimateParams, SimSettings, StartState
 from .torque import SampledTorque
@@ -127,6 +127,8 @@ class Simulator:
             raise ValueError(f"resume: the {holding_hand} palm is {gap:.3f} m from holder {holder}, "
                              f"beyond the grasp tolerance {self.settings.grasp_tolerance_m:g} m")
         self._begin(qpos, qvel, float(time_s), holding_hand, holder, palm, None, "resume: shoulder", 1e-6)
+        self._seat_begin(holding_hand, holder, palm)
+        mujoco.mj_forward(self.model, self.data)
 
     def _begin(self, qpos, qvel, time_s: float, hand: str, holder: int, anchor_xz,
                target: Optional[int], what: str, range_tol: float) -> None:
@@ -148,6 +150,9 @@ class Simulator:
             holder + 1 if holder + 1 < self.holders.count else None)
         self._miss_latched = {h: False for h in HANDS}
         self.impact_loss_j = 0.0
+        self.grip_work_j = 0.0
+        # seating grips: hand -> (anchor where the palm closed, holder centre, steps done, steps)
+        self._seats: Dict[str, tuple] = {}
         self.flights: List[Flight] = []
         self.airborne = False
         self.fall_level_m = -math.inf
@@ -174,18 +179,19 @@ class Simulator:
                 dict(self.holding), self.target, self.time_s, list(self.events), self.primary_hand,
                 self.last_holder, dict(self._miss_latched), self.impact_loss_j,
                 list(self.flights), self.airborne, self.fallen, self.fall_level_m,
-                d.qacc_warmstart.copy())
+                d.qacc_warmstart.copy(), dict(self._seats), self.grip_work_j)
 
     def restore_state(self, saved: tuple) -> None:
         """Back to a :meth:`save_state` (of this simulator or one with the same model)."""
         (qp, qv, eq, mp, t_data, holding, target, t, events, ph, lh, latch, loss,
-         flights, airborne, fallen, fall_level, warm) = saved
+         flights, airborne, fallen, fall_level, warm, seats, grip_work) = saved
         d = self.data
         d.qpos[:] = qp; d.qvel[:] = qv; d.eq_active[:] = eq; d.mocap_pos[:] = mp; d.time = t_data
         d.qacc_warmstart[:] = warm
         self.holding, self.target, self.time_s, self.events = dict(holding), target, t, list(events)
         self.primary_hand, self.last_holder, self._miss_latched = ph, lh, dict(latch)
         self.impact_loss_j = loss
+        self._seats, self.grip_work_j = dict(seats), grip_work
         self.flights, self.airborne, self.fallen = list(flights), airborne, fallen
         self.fall_level_m = fall_level
         mujoco.mj_forward(self.model, d)
@@ -194,6 +200,105 @@ class Simulator:
         self.data.mocap_pos[self.index.grip_mocap[hand]] = (anchor_xz[0], 0.0, anchor_xz[1])
         self.data.eq_active[self.index.grip_eq[hand]] = 1
         self.holding[hand] = holder
+        self._seats.pop(hand, None)
+
+    # -- grip seating (SimSettings.grip_seat_s) ------------------------------------------------
+    def _seat_begin(self, hand: str, holder: int, anchor_xz) -> None:
+        """With seating on, start moving ``hand``'s grip anchor from ``anchor_xz`` to the centre of
+        ``holder``: only for a grip that closed within the grasp tolerance of it (a grip forced
+        elsewhere stays where it closed) and not already on the centre."""
+        seat_s = self.settings.grip_seat_s
+        if seat_s <= 0.0:
+            return
+        start = np.array(anchor_xz, dtype=float)
+        end = self.holder_xz[holder].copy()
+        gap = float(np.hypot(*(end - start)))
+        if gap < 1e-12 or gap > self.settings.grasp_tolerance_m + 1e-3:
+            return
+        n = max(1, int(round(seat_s / self.settings.timestep_s)))
+        self._seats[hand] = (start, end, 0, n)
+
+    @property
+    def seating_hands(self) -> List[str]:
+        """The hands whose grip anchor is still moving onto its holder's centre."""
+        return [h for h, (_s, _e, j, n) in self._seats.items() if j < n]
+
+    def grip_anchor_xz(self, hand: str) -> np.ndarray:
+        """Where ``hand``'s grip is anchored now (the mocap grip body)."""
+        return self.data.mocap_pos[self.index.grip_mocap[hand]][[0, 2]].copy()
+
+    def _seat_anchors(self, j_ahead: int = 0) -> Dict[str, tuple]:
+        """hand -> the anchor (x, z) of the seating step ``j_ahead`` steps from now."""
+        out = {}
+        for hand, (start, end, j, n) in self._seats.items():
+            if j + j_ahead + 1 >= n:
+                out[hand] = (end[0], end[1])  # (exactly on the centre at the end)
+                continue
+            f = seat_fraction(j + j_ahead, n)
+            out[hand] = (start[0] + f * (end[0] - start[0]), start[1] + f * (end[1] - start[1]))
+        return out
+
+    def _seat_advance(self, steps: int) -> None:
+        """``steps`` seating steps done: a seating ends ``SEAT_TAIL_STEPS`` after its anchor reached
+        the centre (the palm has caught up with it by then)."""
+        for hand, (start, end, j, n) in list(self._seats.items()):
+            if j + steps >= n + SEAT_TAIL_STEPS:
+                del self._seats[hand]
+            else:
+                self._seats[hand] = (start, end, j + steps, n)
+
+    def _grip_step_work(self, q0, v0, q1, ctrl, mocap, eq_active, hands) -> float:
+        """Work (J) the grips of ``hands`` did on the body over one step from (q0, v0) to q1
+        under ``ctrl`` with the anchors at ``mocap``: the grips' generalised constraint force
+        averaged over the step as the integrator applied it (RK4: its four stages, weights
+        1/6, 1/3, 1/3, 1/6, recomputed on a scratch MjData; other integrators: the force at the
+        step's start) against the step's displacement, the rule the actuator work follows
+        (torque held over a step times the step's angle change).  The stiff grip's force varies
+        within a step as the palm follows the anchor; the power Q . qdot at the stages instead
+        books 5 % short on a lift.  A zero warm start, so every run path books the same number
+        from the same states."""
+        m = self.model
+        s = getattr(self, "_work_data", None)
+        if s is None:
+            s = self._work_data = mujoco.MjData(m)
+        s.mocap_pos[:] = mocap
+        s.eq_active[:] = eq_active
+        s.ctrl[:] = ctrl
+        q0, v0 = np.array(q0, dtype=float), np.array(v0, dtype=float)
+
+        def stage(q, v):
+            s.qpos[:] = q
+            s.qvel[:] = v
+            s.qacc_warmstart[:] = 0.0
+            mujoco.mj_forward(m, s)
+            force = sum(grip_force_generalised(m, s, self.index.grip_eq[hand]) for hand in hands)
+            return s.qacc.copy(), force
+
+        h = self.settings.timestep_s
+        a1, f1 = stage(q0, v0)
+        if self.settings.integrator != "RK4":
+            return float(f1 @ (np.asarray(q1) - q0))
+        v2 = v0 + 0.5 * h * a1
+        a2, f2 = stage(q0 + 0.5 * h * v0, v2)
+        v3 = v0 + 0.5 * h * a2
+        a3, f3 = stage(q0 + 0.5 * h * v2, v3)
+        _, f4 = stage(q0 + h * v3, v0 + h * a3)
+        return float((f1 + 2.0 * f2 + 2.0 * f3 + f4) / 6.0 @ (np.asarray(q1) - q0))
+
+    def _seat_pre_step(self) -> tuple:
+        """Per-step path, before a step: the seating anchors of this step into ``data``; returns
+        what :meth:`_seat_post_step` needs."""
+        d = self.data
+        for hand, (x, z) in self._seat_anchors().items():
+            d.mocap_pos[self.index.grip_mocap[hand]] = (x, 0.0, z)
+        return d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.mocap_pos.copy(), d.eq_active.copy()
+
+    def _seat_post_step(self, pre: tuple) -> None:
+        """Per-step path, after a step: book the seating grips' work and advance the seatings."""
+        q0, v0, ctrl, mocap, eq = pre
+        d = self.data
+        self.grip_work_j += self._grip_step_work(q0, v0, d.qpos, ctrl, mocap, eq, list(self._seats))
+        self._seat_advance(1)
 
     def holding_hands(self) -> List[str]:
         return [h for h in HANDS if self.holding[h] is not None]
@@ -228,6 +333,7 @@ class Simulator:
             return
         self.data.eq_active[self.index.grip_eq[hand]] = 0
         self.holding[hand] = None
+        self._seats.pop(hand, None)
         if not self.holding_hands():
             self._take_off(hand, holder)
         self._emit(Event(self.time_s, "release", hand, holder), controller)
@@ -282,6 +388,7 @@ class Simulator:
             self.flights[-1] = replace(self.flights[-1], catch_time_s=self.time_s, catch_hand=hand,
                                        catch_holder=holder)
         self._close_grip(hand, holder, anchor)
+        self._seat_begin(hand, holder, anchor)
         self.primary_hand = hand
         self.last_holder = holder
         ev = Event(self.time_s, "grasp", hand, holder, speed, lost)
@@ -486,7 +593,12 @@ class Simulator:
                         return k
                 if k == nsteps:
                     break
-                mj_step(m, d)
+                if self._seats:
+                    pre = self._seat_pre_step()
+                    mj_step(m, d)
+                    self._seat_post_step(pre)
+                else:
+                    mj_step(m, d)
                 self.time_s = t0 + (k + 1) * dt
                 check_grasp(controller)
             return nsteps
@@ -527,6 +639,9 @@ class Simulator:
                 mujoco.mj_getState(m, d, ctl_now, control_spec)
                 control[0, :n] = ctl_now
                 control[0, :n, :2] = plan[k:k + n]
+                seating = bool(self._seats)
+                if seating:  # the seating anchors move with the steps (mocap is in the control spec)
+                    self._seat_controls(control[0, :n])
                 if n < chunk:
                     out = np.empty((1, n, nstate)); sens = np.empty((1, n, 0))
                     control = np.ascontiguousarray(control[:, :n])
@@ -564,15 +679,24 @@ class Simulator:
                     raise SimulationDiverged(t0 + k * dt, "MuJoCo rejected a huge or non-finite torque")
                 k_new = k + n_acc
                 self.time_s = t0 + k_new * dt
+                work0 = self.grip_work_j
+                grip_cum = (self._seat_chunk_work(x0[0], states, control[0], plan[k:k + n_acc], n_acc)
+                            if seating else None)
                 # Samples strictly inside the accepted part come from the chunk's states.
                 lo = np.searchsorted(sample_steps, k, side="right")
                 hi = np.searchsorted(sample_steps, k_new, side="left")
                 for s in sample_steps[lo:hi]:
                     mujoco.mj_setState(m, scratch, states[s - k - 1], state_spec)
-                    mujoco.mj_setState(m, scratch, ctl_now, control_spec)
+                    mujoco.mj_setState(m, scratch, control[0, s - k - 1] if seating else ctl_now, control_spec)
                     scratch.ctrl[:] = plan[s]
                     mujoco.mj_forward(m, scratch)
+                    if seating:
+                        self.grip_work_j = work0 + grip_cum[s - k - 1]
                     rec.record(int(s), scratch, "")
+                if seating:
+                    self.grip_work_j = work0 + grip_cum[n_acc - 1]
+                    mujoco.mj_setState(m, d, control[0, n_acc - 1], control_spec)
+                    self._seat_advance(n_acc)
                 if hit is not None:
                     self.grasp(hit, self.target)
                 d.ctrl[:] = plan[k_new]
@@ -581,6 +705,36 @@ class Simulator:
                     rec.record(k_new, d, "")
                 k = k_new
         return nsteps
+
+    def _seat_controls(self, rows: np.ndarray) -> None:
+        """Open-loop path: the seating anchors of the next ``len(rows)`` steps into the mocap
+        columns of the control rows (CTRL | EQ_ACTIVE | MOCAP_POS)."""
+        m = self.model
+        off = mujoco.mj_stateSize(m, int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE))
+        for hand, (start, end, j, n) in self._seats.items():
+            col = off + 3 * self.index.grip_mocap[hand]
+            f = np.array([seat_fraction(j + i, n) for i in range(len(rows))])
+            done = np.arange(len(rows)) + j + 1 >= n
+            rows[:, col] = np.where(done, end[0], start[0] + f * (end[0] - start[0]))
+            rows[:, col + 2] = np.where(done, end[1], start[1] + f * (end[1] - start[1]))
+
+    def _seat_chunk_work(self, x0, states, rows, ctrls, n_acc) -> np.ndarray:
+        """Open-loop path: the seating grips' cumulative work after each of the chunk's first
+        ``n_acc`` steps (the same per-step rule as the per-step path, :meth:`_grip_step_work`)."""
+        m = self.model
+        qadr, vadr = QPOS_ADR, QPOS_ADR + m.nq
+        off = mujoco.mj_stateSize(m, int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE))
+        eq = self.data.eq_active.copy()
+        work = np.zeros(n_acc)
+        for i in range(n_acc):
+            hands = [h for h, (_s, _e, j, n) in self._seats.items() if j + i < n + SEAT_TAIL_STEPS]
+            if not hands:
+                break
+            before = x0 if i == 0 else states[i - 1]
+            mocap = rows[i, off:off + 3 * m.nmocap].reshape(-1, 3)
+            work[i] = self._grip_step_work(before[qadr:qadr + m.nq], before[vadr:vadr + m.nv],
+                                           states[i, qadr:qadr + m.nq], ctrls[i], mocap, eq, hands)
+        return np.cumsum(work)
 
     def _scan_chunk(self, qpos_c, qvel_c, k, t0):
         """Vectorised grasp/miss test over a chunk of states (after steps k+1 .. k+n).
@@ -625,6 +779,7 @@ class Simulator:
         return n_acc, grasp_hand
 
 
+SEAT_TAIL_STEPS = 25  # steps after a seating anchor stops that still book the grip's work (the palm catching up)
 ROLLOUT_CHUNK = 250  # open-loop steps per mujoco.rollout call (each carries the warm start in)
 
 
@@ -645,7 +800,7 @@ class StepRecord:
         self.u = np.empty((ns, 2)); self.energy = np.empty((ns, 2))
         self.hold: List[str] = []; self.ref_hand: List[str] = []; self.state: List[str] = []
         self.holder = np.empty(ns, dtype=int); self.ref_holder = np.empty(ns, dtype=int)
-        self.target = np.empty(ns, dtype=int); self.impact = np.empty(ns)
+        self.target = np.empty(ns, dtype=int); self.impact = np.empty(ns); self.grip = np.empty(ns)
         self.step = np.empty(ns, dtype=int)
         self.step_q = np.empty((nsteps + 1, 2))
         self.step_u = np.empty((nsteps + 1, 2))
@@ -663,6 +818,7 @@ class StepRecord:
         self.ref_holder[i] = sim.last_holder
         self.target[i] = -1 if sim.target is None else sim.target
         self.impact[i] = sim.impact_loss_j
+        self.grip[i] = sim.grip_work_j
         self.state.append(state)
         self.step[i] = k
         self.i += 1
@@ -690,6 +846,7 @@ class StepRecord:
             holding_holder=pick(self.holder), reference_holder=pick(self.ref_holder),
             target_holder=pick(self.target), state=pick_list(self.state),
             actuator_work_j=step_work[steps], damping_work_j=step_damp[steps], impact_loss_j=pick(self.impact),
+            grip_work_j=pick(self.grip),
             events=[e for e in events if t0 - 1e-12 <= e.time_s <= t0 + k_end * dt + 1e-12],
             step_time_s=t0 + np.arange(k_end + 1) * dt, step_torque_nm=self.step_u[:k_end + 1].copy(),
             flights=[f for f in (flights or []) if f.release_time_s <= t0 + k_end * dt + 1e-12

@@ -91,7 +91,10 @@ class Trajectory:
     use the last held one while nothing is held.  ``d_gt_m`` and ``alpha_rad`` are NaN once no
     target remains.  ``step_time_s`` (m,) and ``step_torque_nm`` (m, 2) are the torques (L, R)
     applied over every physics step of the run (clipped to the limit), whatever the sampling: the
-    one record of what a controller commanded.
+    one record of what a controller commanded.  ``actuator_work_j``, ``damping_work_j`` (<= 0),
+    ``impact_loss_j`` and ``grip_work_j`` (the work a seating grip's moving anchor did on the body,
+    ``SimSettings.grip_seat_s``; zero without seating) are cumulative from the run's start: the
+    energy ledger E - E0 = actuator - impact + damping + grip.
     """
 
     params: PrimateParams
@@ -117,6 +120,11 @@ class Trajectory:
     step_time_s: Optional[np.ndarray] = None
     step_torque_nm: Optional[np.ndarray] = None
     flights: List[Flight] = field(default_factory=list)
+    grip_work_j: Optional[np.ndarray] = None
+
+    def __post_init__(self) -> None:
+        if self.grip_work_j is None:  # (a run without grip seating: the grips do no work)
+            self.grip_work_j = np.zeros(len(self.time_s))
 
     def __len__(self) -> int:
         return int(self.time_s.size)
@@ -218,14 +226,16 @@ class Trajectory:
         return [e.holder for e in self.grasp_events()]
 
     def energy_unaccounted_j(self) -> float:
-        """E(end) - E(start) - (actuator work - impact losses + damping work), J: the energy the
+        """E(end) - E(start) - (actuator work - impact losses + damping work + the work of seating
+        grips, ``grip_work_j``), J: the energy the
         bookkeeping does not count.  About 0 (1e-4 J and less) while the shoulders stay off their
         stops; a shoulder driven into a stop makes it negative (the joint limit is a soft,
         dissipative constraint), so it tells how much a bake lost there."""
         if len(self) < 2:
             return 0.0
         delta = float(self.total_energy_j[-1] - self.total_energy_j[0])
-        booked = float(self.actuator_work_j[-1] - self.impact_loss_j[-1] + self.damping_work_j[-1])
+        booked = float(self.actuator_work_j[-1] - self.impact_loss_j[-1] + self.damping_work_j[-1]
+                       + self.grip_work_j[-1])
         return delta - booked
 
     def summary(self) -> Dict[str, object]:
@@ -250,6 +260,7 @@ class Trajectory:
             "actuator_work_j": float(self.actuator_work_j[-1]),
             "impact_loss_j": float(self.impact_loss_j[-1]),
             "damping_loss_j": float(-self.damping_work_j[-1]),
+            "grip_work_j": float(self.grip_work_j[-1]),
             "energy_unaccounted_j": self.energy_unaccounted_j(),
             "duration_s": float(self.time_s[-1] - self.time_s[0]),
             **self._flight_summary(),
