@@ -97,11 +97,15 @@ def test_energy_bookkeeping_with_switches(damping):
     assert np.abs(delta_e - own).max() < 5e-3 * scale
 
 
+@pytest.mark.parametrize("seat_s", [0.0, 0.15], ids=["grip-as-closed", "grip-seating"])
 @pytest.mark.parametrize("release_on_grasp", [True, False], ids=["release-at-grasp", "both-hands-hold"])
-def test_energy_bookkeeping_open_loop_natural_grasp(release_on_grasp):
+def test_energy_bookkeeping_open_loop_natural_grasp(release_on_grasp, seat_s):
     """The open-loop (rollout) path, a grasp found by the simulator itself (target placed on the
     palm's path under the same torques), with the old grip released at the grasp or kept (then
-    the body hangs from both hands: a closed chain, whose constraint forces must do no work)."""
+    the body hangs from both hands: a closed chain, whose constraint forces must do no work).
+    With grip seating the new grip's anchor moves onto the holder's centre after the catch and
+    its work (``grip_work_j``) joins the ledger; the holder is placed 2 cm off the palm's path
+    then (beside it, so that the palm closes short of the holder and the seating has work to do)."""
     params = physics.PrimateParams()
     start = physics.StartState(theta_h_deg=-30.0, shoulder_deg=(200.0, -20.0), theta_h_rate_deg_s=80.0,
                                shoulder_rate_deg_s=(40.0, 40.0))
@@ -111,8 +115,9 @@ def test_energy_bookkeeping_open_loop_natural_grasp(release_on_grasp):
     probe = physics.Simulator(params, physics.HolderLayout(positions_m=(bar, (9.0, 9.0))), start=start).run(torque, 1.0)
     speed = np.linalg.norm(probe.palm_vel_m_s[:, 1], axis=1)
     k = np.flatnonzero((probe.time_s > 0.3) & (speed > 0.5) & (speed < 1.5))[0]
-    holders = physics.HolderLayout(positions_m=(bar, tuple(probe.palm_pos_m[k, 1])))
-    settings = physics.SimSettings(release_on_grasp=release_on_grasp)
+    target = probe.palm_pos_m[k, 1] + (np.array([0.0, 0.02]) if seat_s else 0.0)
+    holders = physics.HolderLayout(positions_m=(bar, tuple(target)))
+    settings = physics.SimSettings(release_on_grasp=release_on_grasp, grip_seat_s=seat_s)
     traj = physics.Simulator(params, holders, settings, start=start).run(torque, 0.75)
     lo, hi = params.shoulder_range_rad
     assert lo + 0.1 < traj.qpos[:, 3:5].min() and traj.qpos[:, 3:5].max() < hi - 0.1
@@ -121,13 +126,20 @@ def test_energy_bookkeeping_open_loop_natural_grasp(release_on_grasp):
     after = traj.time_s > grasps[0].time_s
     if not release_on_grasp:
         assert set(traj.holding_hand[i] for i in np.flatnonzero(after)) == {"R"}  # the last to grasp
-        assert np.ptp(traj.palm_pos_m[after], axis=0).max() < 1e-5  # both palms pinned
+        pinned = traj.palm_pos_m[after] if not seat_s else traj.palm_pos_m[after][:, :1]  # (R seats)
+        assert np.ptp(pinned, axis=0).max() < 1e-5  # both palms pinned
+    if seat_s:
+        assert abs(traj.grip_work_j[-1]) > 0.05  # the seating did work
+        assert np.linalg.norm(traj.palm_pos_m[-1, 1] - target) < 1e-4  # and seated the palm
+    else:
+        assert not traj.grip_work_j.any()
     delta_e = traj.total_energy_j - traj.total_energy_j[0]
-    residual = delta_e - (traj.actuator_work_j - traj.impact_loss_j)
+    residual = delta_e - (traj.actuator_work_j - traj.impact_loss_j + traj.grip_work_j)
     scale = max(np.abs(traj.actuator_work_j).max(), traj.impact_loss_j[-1])
     err = float(np.abs(residual).max() / scale)
-    print(f"\nbookkeeping, open loop, natural grasp ({'release' if release_on_grasp else 'both hold'}): "
-          f"W = {traj.actuator_work_j[-1]:+.3f} J, impact -{traj.impact_loss_j[-1]:.3f} J, "
+    print(f"\nbookkeeping, open loop, natural grasp ({'release' if release_on_grasp else 'both hold'}, "
+          f"seat {seat_s} s): W = {traj.actuator_work_j[-1]:+.3f} J, impact -{traj.impact_loss_j[-1]:.3f} J, "
+          f"grip {traj.grip_work_j[-1]:+.3f} J, "
           f"max |residual| {np.abs(residual).max():.2g} J = {100 * err:.2g} % of {scale:.2f} J")
     assert err < 5e-3
 

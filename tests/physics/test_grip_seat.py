@@ -12,6 +12,8 @@ import pytest
 
 import physics
 from physics import kinematics as kin
+from physics.midlevel import MidLevelParams
+from physics.traverse import row_of_holders, run_traverse
 from test_impact import BAR, GENERIC, slow_point
 
 PARAMS = physics.PrimateParams()
@@ -162,3 +164,22 @@ def test_settings_refuse_bad_seat_times():
     for bad in (-0.1, float("nan"), 2.0, "0.1"):
         with pytest.raises(ValueError):
             physics.SimSettings(grip_seat_s=bad)
+
+
+def test_a_flat_row_at_two_arm_lengths_is_crossed_with_seating():
+    """1.2 m = two arm lengths: a grip left up to 3 cm short of its holder leaves the next holder
+    out of the palm's reach (zero margin); seated on the centres, the mid level's default
+    (continuous) gait crosses a flat row of five (measured: 51.8 s, 6 / 5 / 6 forward swings
+    for holders 2-4; without seating holders 1-2 in 60 s)."""
+    holders = row_of_holders(5, 1.2)
+    traj, st = run_traverse(PARAMS, holders, None, MidLevelParams(gait="continuous"),
+                            physics.SimSettings(grip_seat_s=SEAT_S), max_duration_s=60.0,
+                            raise_on_unreachable=False)
+    print(f"\n1.2 m flat row of 5, seating {SEAT_S} s: crossed {st['success']}, holders "
+          f"{st['holders_reached']}, {st['duration_s']:.1f} s, swings {st['forward_swings_later']}")
+    assert st["success"] and st["holders_reached"] == [1, 2, 3, 4]
+    for ev in traj.grasp_events():  # each grip seated on its holder's centre
+        k = int(np.searchsorted(traj.time_s, ev.time_s + SEAT_S + 0.05))
+        if k < len(traj) and traj.holding_holder[k] == ev.holder:
+            palm = kin.palm_pos(traj.qpos[k], PARAMS, ev.hand)
+            assert np.linalg.norm(palm - np.asarray(holders.positions_m[ev.holder])) < 1e-4
