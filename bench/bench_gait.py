@@ -14,10 +14,12 @@ contact brachiation in siamangs", Biology Open 1:411-421); shoulder range, joint
 torque limit as held.  Then the wall time of a 20-holder row (0.9 m, flat).
 
 Run: ``nice .venv/bin/python bench/bench_gait.py [--gait pumping] [--shoulder-max-deg 270]
-[--quick] [--spacing 1.2 ...] [--set NAME=VALUE ...] [--sim NAME=VALUE ...] [--no-long-row]`` (or
+[--quick] [--spacing 1.2 ...] [--set NAME=VALUE ...] [--sim NAME=VALUE ...] [--max-duration-s 80]
+[--no-long-row]`` (or
 ``make bench``, the defaults).  ``--set``: a MidLevelParams field for every row; ``--sim``: a
 SimSettings field (e.g. ``--sim grip_seat_s=0.15``, the grip seating); ``--spacing``: only the rows
-of that spacing (repeatable).  Two worker processes.
+of that spacing (repeatable); ``--max-duration-s``: the simulated time a row may take (80 s).
+Two worker processes.
 """
 from __future__ import annotations
 
@@ -64,12 +66,13 @@ def offsets(pattern: str, n: int = HOLDERS - 1):
 
 def run_case(case):
     """One row: (spacing_m, pattern, torque_limit_nm, gait, shoulder_max_deg[, overrides[,
-    holders[, sim_overrides]]]) -> a dict of figures; ``overrides`` a tuple of (MidLevelParams
-    field, value), ``sim_overrides`` of (SimSettings field, value)."""
+    holders[, sim_overrides[, max_duration_s]]]]) -> a dict of figures; ``overrides`` a tuple of
+    (MidLevelParams field, value), ``sim_overrides`` of (SimSettings field, value)."""
     spacing, pattern, limit, gait, shoulder_max = case[:5]
     overrides = dict(case[5]) if len(case) > 5 else {}
     count = case[6] if len(case) > 6 and case[6] else HOLDERS
     settings = P.SimSettings(**dict(case[7])) if len(case) > 7 else P.SimSettings()
+    max_duration = case[8] if len(case) > 8 else MAX_DURATION_S
     params = P.PrimateParams(torque_limit_nm=limit, shoulder_max_deg=shoulder_max)
     holders = row_of_holders(count, spacing, offsets(pattern, count - 1))
     mid = MidLevelParams(gait=gait, **overrides)
@@ -86,7 +89,7 @@ def run_case(case):
 
     ctrl.on_event = on_event
     t0 = time.perf_counter()
-    traj, st = run_traverse(params, holders, None, mid, settings, max_duration_s=MAX_DURATION_S,
+    traj, st = run_traverse(params, holders, None, mid, settings, max_duration_s=max_duration,
                             sample_dt_s=0.01, raise_on_unreachable=False, controller=ctrl)
     wall = time.perf_counter() - t0
     grasps = traj.grasp_events()
@@ -117,9 +120,9 @@ def run_case(case):
 
 
 def cases(gait: str, shoulder_max_deg: float, quick: bool = False, overrides=(), spacings=None,
-          sim_overrides=()):
+          sim_overrides=(), max_duration_s=MAX_DURATION_S):
     spacings = spacings or ((0.9,) if quick else SPACINGS_M)
-    return [(s, p, lim, gait, shoulder_max_deg, tuple(overrides), None, tuple(sim_overrides))
+    return [(s, p, lim, gait, shoulder_max_deg, tuple(overrides), None, tuple(sim_overrides), max_duration_s)
             for lim in TORQUE_LIMITS_NM for s in spacings for p in PATTERNS]
 
 
@@ -191,8 +194,8 @@ def summarise(results):
     stop = [r["stop_loss_j"] for r in results]
     grip = [r["grip_work_j"] for r in results]
     if any(grip):
-        print(f"grip seating: work per row median {np.median(grip):.3f} J (max {max(grip):.3f}); the ledger's "
-              f"unaccounted energy per row median {np.median([r['unaccounted_j'] for r in results]):+.4f} J")
+        print(f"grip seating: work of the moving grip anchors per row median {np.median(grip):.3f} J "
+              f"(max {max(grip):.3f}; booked in the ledger, so the stops' figure below stays theirs)")
     print(f"energy taken by the shoulder stops per row median {np.median(stop):.2f} max {max(stop):.2f} J "
           f"(a bake warns above 0.05 J); rows with any: {sum(1 for x in stop if x > 0.05)}/{len(stop)}; "
           f"catches after which the flow was out of reach (pumped instead): "
@@ -235,12 +238,14 @@ def main(argv=None):
             kind = type(getattr(P.SimSettings(), name))
             sim_overrides.append((name, kind(value) if kind is not bool else value in ("1", "true", "True")))
     spacings = tuple(float(argv[i + 1]) for i, a in enumerate(argv) if a == "--spacing") or None
+    max_duration = (float(argv[argv.index("--max-duration-s") + 1]) if "--max-duration-s" in argv
+                    else MAX_DURATION_S)
     print(f"gait {gait}, shoulder range up to {smax:.0f} deg"
           + (f", {', '.join(f'{k}={v}' for k, v in overrides + sim_overrides)}"
              if overrides or sim_overrides else ""))
     t0 = time.perf_counter()
     results = sweep(cases(gait, smax, quick="--quick" in argv, overrides=overrides, spacings=spacings,
-                          sim_overrides=sim_overrides), workers=2)
+                          sim_overrides=sim_overrides, max_duration_s=max_duration), workers=2)
     report(results)
     summarise(results)
     print(f"sweep wall time {time.perf_counter() - t0:.1f} s")
