@@ -630,7 +630,6 @@ class Simulator:
         out = np.empty((1, chunk, nstate))
         sens = np.empty((1, chunk, 0))
         control = np.empty((1, chunk, ncontrol))
-        sample_steps = rec.sample_steps
         k = 0
         with mj_rollout.Rollout(nthread=0) as roller:
             while k < nsteps:
@@ -679,24 +678,7 @@ class Simulator:
                     raise SimulationDiverged(t0 + k * dt, "MuJoCo rejected a huge or non-finite torque")
                 k_new = k + n_acc
                 self.time_s = t0 + k_new * dt
-                work0 = self.grip_work_j
-                grip_cum = (self._seat_chunk_work(x0[0], states, control[0], plan[k:k + n_acc], n_acc)
-                            if seating else None)
-                # Samples strictly inside the accepted part come from the chunk's states.
-                lo = np.searchsorted(sample_steps, k, side="right")
-                hi = np.searchsorted(sample_steps, k_new, side="left")
-                for s in sample_steps[lo:hi]:
-                    mujoco.mj_setState(m, scratch, states[s - k - 1], state_spec)
-                    mujoco.mj_setState(m, scratch, control[0, s - k - 1] if seating else ctl_now, control_spec)
-                    scratch.ctrl[:] = plan[s]
-                    mujoco.mj_forward(m, scratch)
-                    if seating:
-                        self.grip_work_j = work0 + grip_cum[s - k - 1]
-                    rec.record(int(s), scratch, "")
-                if seating:
-                    self.grip_work_j = work0 + grip_cum[n_acc - 1]
-                    mujoco.mj_setState(m, d, control[0, n_acc - 1], control_spec)
-                    self._seat_advance(n_acc)
+                self._record_chunk(rec, scratch, x0[0], states, control[0], ctl_now, plan, k, n_acc, seating)
                 if hit is not None:
                     self.grasp(hit, self.target)
                 d.ctrl[:] = plan[k_new]
@@ -705,6 +687,31 @@ class Simulator:
                     rec.record(k_new, d, "")
                 k = k_new
         return nsteps
+
+    def _record_chunk(self, rec, scratch, x0, states, rows, ctl_now, plan, k, n_acc, seating) -> None:
+        """Open-loop path, after a chunk's first ``n_acc`` steps (from step ``k``) are accepted:
+        the samples strictly inside them, from the chunk's states (with the grip work booked up
+        to each), and with seating, the grip work, the anchors and the seatings' progress as of
+        the chunk's end."""
+        m, d = self.model, self.data
+        k_new = k + n_acc
+        work0 = self.grip_work_j
+        grip_cum = self._seat_chunk_work(x0, states, rows, plan[k:k_new], n_acc) if seating else None
+        sample_steps = rec.sample_steps
+        lo = np.searchsorted(sample_steps, k, side="right")
+        hi = np.searchsorted(sample_steps, k_new, side="left")
+        for s in sample_steps[lo:hi]:
+            mujoco.mj_setState(m, scratch, states[s - k - 1], STATE_SPEC)
+            mujoco.mj_setState(m, scratch, rows[s - k - 1] if seating else ctl_now, CONTROL_SPEC)
+            scratch.ctrl[:] = plan[s]
+            mujoco.mj_forward(m, scratch)
+            if seating:
+                self.grip_work_j = work0 + grip_cum[s - k - 1]
+            rec.record(int(s), scratch, "")
+        if seating:
+            self.grip_work_j = work0 + grip_cum[n_acc - 1]
+            mujoco.mj_setState(m, d, rows[n_acc - 1], CONTROL_SPEC)
+            self._seat_advance(n_acc)
 
     def _seat_controls(self, rows: np.ndarray) -> None:
         """Open-loop path: the seating anchors of the next ``len(rows)`` steps into the mocap
