@@ -24,6 +24,7 @@ if str(HERE.parent) not in sys.path:
 
 import physics  # noqa: E402
 from bench.bench_refine import SIZES, _edit, _row  # noqa: E402
+import physics.handback as handback  # noqa: E402
 from physics.handback import resimulate, run_keyed  # noqa: E402
 
 
@@ -32,8 +33,8 @@ def _arrays(prefix, run):
     tr = run.trajectory
     out = {f"{prefix}qpos": tr.qpos, f"{prefix}qvel": tr.qvel, f"{prefix}t": tr.time_s,
            f"{prefix}steps": run.step_torques_nm,
-           f"{prefix}events": np.array([(e.time_s, hash((e.type, e.holder))) for e in tr.events]
-                                       ).reshape(-1, 2)}
+           f"{prefix}events": np.array([f"{e.time_s!r} {e.type} {e.hand} {e.holder} {e.palm_speed_m_s!r} "
+                                        f"{e.kinetic_energy_lost_j!r}" for e in tr.events])}
     for j, c in enumerate(run.curves):
         out[f"{prefix}c{j}"] = np.concatenate([c.times_s[:, None], c.values[:, None],
                                                c.left_handles, c.right_handles], axis=1)
@@ -55,6 +56,8 @@ def main(spacing=0.9, slope=0.0, repeats=1):
     start = physics.StartState(theta_h_deg=-50.0, shoulder_deg=(180.0, 120.0))
     w0, c0 = time.perf_counter(), time.thread_time()
     bake = run_keyed(params, holders, start, max_duration_s=40.0, settle_s=0.5)
+    # BENCH_RESIM_JACOBIAN: the re-simulations' shooting (the bake's stays the default)
+    handback.SHOOT_JACOBIAN = os.environ.get("BENCH_RESIM_JACOBIAN", handback.SHOOT_JACOBIAN)
     tr = bake.trajectory
     print(f"{spacing:.1f} m {slope:+.0f} deg: bake of {tr.time_s[-1]:.1f} s in "
           f"{time.perf_counter() - w0:.2f} s wall, {time.thread_time() - c0:.2f} s CPU; "

@@ -115,45 +115,21 @@ def _bezier(p0, p1, p2, p3, u):
     return v * v * v * p0 + 3.0 * v * v * u * p1 + 3.0 * v * u * u * p2 + u * u * u * p3
 
 
-def evaluate_bezier(key_times, key_values, left_handles, right_handles, t) -> np.ndarray:
-    """Evaluate a Bezier F-curve at times ``t`` like Blender: constant extrapolation, handles
-    corrected, ``x(u) = t`` solved for ``u`` in [0, 1] (bracketed Newton, to 1e-13 of the
-    segment), value ``y(u)``."""
-    kt = np.asarray(key_times, dtype=float)
-    kv = np.asarray(key_values, dtype=float)
-    lh = np.asarray(left_handles, dtype=float).reshape(-1, 2)
-    rh = np.asarray(right_handles, dtype=float).reshape(-1, 2)
-    t = np.asarray(t, dtype=float)
-    flat = np.atleast_1d(t).ravel()
-    out = np.empty(flat.shape)
-    if kt.size == 1:
-        out[:] = kv[0]
-        return out.reshape(t.shape)
-    before = flat <= kt[0]
-    after = flat >= kt[-1]
-    out[before] = kv[0]
-    out[after] = kv[-1]
-    inside = ~(before | after)
-    tq = flat[inside]
-    seg = np.clip(np.searchsorted(kt, tq, side="right") - 1, 0, kt.size - 2)
-    x0, x3 = kt[seg], kt[seg + 1]
-    y0, y3 = kv[seg], kv[seg + 1]
-    x1, y1 = rh[seg, 0], rh[seg, 1]
-    x2, y2 = lh[seg + 1, 0], lh[seg + 1, 1]
-    x1, x2, y1, y2 = _correct_bezpart(x0, x1, x2, x3, y0, y1, y2, y3)
-    # solve x(u) = tq: x is monotone on [0, 1] after the correction
+def _solve_u(x0, x1, x2, x3, tq):
+    """``u`` in [0, 1] with ``x(u) = tq``, per element (bracketed Newton to 1e-14).  Each time
+    converges on its own (a converged time stops moving), so that a value does not depend on
+    which other times are evaluated with it: a curve evaluated segment by segment and all at
+    once agrees to the last bit; the converged times leave the arrays (the same arithmetic on
+    fewer elements, the same bits)."""
     lo = np.zeros_like(tq)
     hi = np.ones_like(tq)
-    h = x3 - x0
-    u = (tq - x0) / h
-    # each time converges on its own (a converged time stops moving), so that a value does not
-    # depend on which other times are evaluated with it: a curve evaluated segment by segment
-    # and all at once agrees to the last bit
-    active = np.ones(tq.shape, dtype=bool)
+    u = (tq - x0) / (x3 - x0)
+    out = u.copy()
+    idx = np.arange(tq.size)
     for _ in range(60):
         xu = _bezier(x0, x1, x2, x3, u) - tq
-        lo = np.where(active & (xu < 0), u, lo)
-        hi = np.where(active & (xu >= 0), u, hi)
+        lo = np.where(xu < 0, u, lo)
+        hi = np.where(xu >= 0, u, hi)
         v = 1.0 - u
         dx = 3.0 * (v * v * (x1 - x0) + 2.0 * v * u * (x2 - x1) + u * u * (x3 - x2))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -161,12 +137,66 @@ def evaluate_bezier(key_times, key_values, left_handles, right_handles, t) -> np
         bad = ~np.isfinite(un) | (un <= lo) | (un >= hi)
         un = np.where(bad, 0.5 * (lo + hi), un)
         done = np.abs(un - u) < 1e-14
-        u = np.where(active, un, u)
-        active &= ~done
-        if not active.any():
-            break
-    out[inside] = _bezier(y0, y1, y2, y3, u)
-    return out.reshape(t.shape)
+        u = un
+        if done.any():
+            out[idx[done]] = un[done]
+            keep = ~done
+            if not keep.any():
+                return out
+            idx, u, lo, hi, x0, x1, x2, x3, tq = (a[keep] for a in (idx, u, lo, hi, x0, x1, x2, x3, tq))
+    out[idx] = u
+    return out
+
+
+def _segments(kt, tq):
+    """The segment index of each time strictly inside the keys."""
+    return np.clip(np.searchsorted(kt, tq, side="right") - 1, 0, kt.size - 2)
+
+
+def evaluate_bezier(key_times, key_values, left_handles, right_handles, t) -> np.ndarray:
+    """Evaluate a Bezier F-curve at times ``t`` like Blender: constant extrapolation, handles
+    corrected, ``x(u) = t`` solved for ``u`` in [0, 1] (bracketed Newton, to 1e-13 of the
+    segment), value ``y(u)``."""
+    kv = np.asarray(key_values, dtype=float)
+    return evaluate_beziers(key_times, kv[:, None], np.asarray(left_handles, dtype=float).reshape(-1, 1, 2),
+                            np.asarray(right_handles, dtype=float).reshape(-1, 1, 2), t)[..., 0]
+
+
+def evaluate_beziers(key_times, key_values, left_handles, right_handles, t) -> np.ndarray:
+    """:func:`evaluate_bezier` of ``m`` curves with the same key times and the same handle
+    times (values ``(k, m)``, handles ``(k, m, 2)``; other handle times are allowed and solved
+    alike): the time equation is solved once for the curves whose handle times are the first
+    curve's; ``(t.shape) + (m,)``, each curve's column the bits :func:`evaluate_bezier` gives
+    it."""
+    kt = np.asarray(key_times, dtype=float)
+    kv = np.asarray(key_values, dtype=float).reshape(kt.size, -1)
+    lh = np.asarray(left_handles, dtype=float).reshape(kt.size, -1, 2)
+    rh = np.asarray(right_handles, dtype=float).reshape(kt.size, -1, 2)
+    t = np.asarray(t, dtype=float)
+    flat = np.atleast_1d(t).ravel()
+    out = np.empty((flat.size, kv.shape[1]))
+    if kt.size == 1:
+        out[:] = kv[0]
+        return out.reshape(t.shape + (kv.shape[1],))
+    before = flat <= kt[0]
+    after = flat >= kt[-1]
+    out[before] = kv[0]
+    out[after] = kv[-1]
+    inside = ~(before | after)
+    tq = flat[inside]
+    seg = _segments(kt, tq)
+    x0, x3 = kt[seg], kt[seg + 1]
+    u = ux = None
+    for j in range(kv.shape[1]):
+        y0, y3 = kv[seg, j], kv[seg + 1, j]
+        x1, y1 = rh[seg, j, 0], rh[seg, j, 1]
+        x2, y2 = lh[seg + 1, j, 0], lh[seg + 1, j, 1]
+        # (the correction's times depend on the times only: the same for every curve)
+        x1, x2, y1, y2 = _correct_bezpart(x0, x1, x2, x3, y0, y1, y2, y3)
+        if u is None or not (np.array_equal(x1, ux[0]) and np.array_equal(x2, ux[1])):
+            u, ux = _solve_u(x0, x1, x2, x3, tq), (x1, x2)
+        out[inside, j] = _bezier(y0, y1, y2, y3, u)
+    return out.reshape(t.shape + (kv.shape[1],))
 
 
 # -- fitting ------------------------------------------------------------------------------------

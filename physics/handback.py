@@ -37,7 +37,7 @@ import mujoco
 from mujoco import rollout as mj_rollout
 import numpy as np
 
-from .curve_fit import BezierKeys
+from .curve_fit import BezierKeys, evaluate_beziers
 from .midlevel import MidLevelController, MidLevelParams, UnreachableHolder
 from .params import HolderLayout, PrimateParams, SimSettings, StartState
 from .simulator import Simulator
@@ -131,7 +131,8 @@ class _KeyedSource:
         #: evaluator(BezierKeys, times_s) -> values: how the torque curves are evaluated (default
         #: BezierKeys.evaluate; the Blender side passes Blender's own F-curve evaluation, so that
         #: the physics applies to the last bit what the low level will read from the keys)
-        self.evaluator = evaluator or (lambda keys, t: keys.evaluate(t))
+        #: (None: both shoulders in one evaluate_beziers, the same bits as BezierKeys.evaluate each)
+        self.evaluator = evaluator
         self.fixed_k0 = int(fixed_k0)
         self.psim = psim
         self.t0 = float(t0)
@@ -297,10 +298,14 @@ class _KeyedSource:
         # what the physics applies over the segment: Blender's evaluation of these two keys
         times = self.t0 + np.arange(k0, k0 + n + 1) * self.dt
         kt2 = np.asarray(self.kt[-2:], dtype=float)
-        vals = np.stack([self.evaluator(BezierKeys(kt2, np.array([self.kv[-2][j], self.kv[-1][j]]),
-                                                   np.array([self.lh[-2][j], self.lh[-1][j]]),
-                                                   np.array([self.rh[-2][j], self.rh[-1][j]])), times)
-                         for j in range(2)], axis=1)
+        if self.evaluator is None:
+            vals = evaluate_beziers(kt2, np.stack(self.kv[-2:]), np.stack(self.lh[-2:]),
+                                    np.stack(self.rh[-2:]), times)
+        else:
+            vals = np.stack([self.evaluator(BezierKeys(kt2, np.array([self.kv[-2][j], self.kv[-1][j]]),
+                                                       np.array([self.lh[-2][j], self.lh[-1][j]]),
+                                                       np.array([self.rh[-2][j], self.rh[-1][j]])), times)
+                             for j in range(2)], axis=1)
         self.plan = (k0, vals)
         self.next_step = k0 + n
 
@@ -489,6 +494,10 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     times = (k_r + np.arange(max(n_fixed, 2))) * dt
     if fixed_torques is not None:
         fixed = np.asarray(fixed_torques(times), dtype=float).reshape(-1, 2)
+    elif evaluator is None and all(np.array_equal(c.times_s, edited[0].times_s) for c in edited):
+        fixed = evaluate_beziers(edited[0].times_s, np.stack([c.values for c in edited], axis=1),
+                                 np.stack([c.left_handles for c in edited], axis=1),
+                                 np.stack([c.right_handles for c in edited], axis=1), times)
     else:
         ev = evaluator or (lambda keys, t: keys.evaluate(t))
         fixed = np.stack([ev(c, times) for c in edited], axis=1)
