@@ -413,6 +413,15 @@ class _KeyedSource:
         return tuple(out)
 
 
+def _preview_simulator(params, holders, settings, start=None) -> Simulator:
+    """The simulator of the previews and the shooting's rollouts: MuJoCo's energy off (nothing
+    samples it there; its computation does not feed back, so qpos and qvel keep their bits, and
+    a step is about a tenth cheaper)."""
+    psim = Simulator(params, holders, settings, start)
+    psim.model.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    return psim
+
+
 def _finish(src: _KeyedSource, traj: Trajectory, **extra) -> KeyedRun:
     if src._roller is not None:
         src._roller.close()
@@ -433,7 +442,7 @@ def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[Star
     holder plus ``settle_s``, a failure, or ``max_duration_s``)."""
     settings = settings or SimSettings()
     sim = Simulator(params, holders, settings, start)
-    psim = Simulator(params, holders, settings, start)
+    psim = _preview_simulator(params, holders, settings, start)
     ctrl = controller or MidLevelController(params, holders, mid, settings)
     src = _KeyedSource(ctrl, psim, 0.0, settings.timestep_s, min_gap_s, max_gap_s,
                        evaluator=evaluator)
@@ -508,7 +517,7 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     t_h = float(edited[0].times_s[h]) if handback else math.inf
     if handback and h == len(edited[0]) - 1 and last == h:
         t_h = math.inf  # the last key was edited: the animator's curve to the end
-    psim = Simulator(params, holders, settings)
+    psim = _preview_simulator(params, holders, settings)
     src = _KeyedSource(ctrl, psim, 0.0, dt, min_gap_s, max_gap_s, fixed=fixed,
                        t_handback=t_h if math.isfinite(t_h) else t_r + 10 * max_duration_s, keys=keys,
                        evaluator=evaluator, fixed_k0=k_r)
