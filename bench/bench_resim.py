@@ -4,9 +4,11 @@ in one process: a key-synchronous bake of a row of bench/bench_refine.py, then e
 re-simulated with the hand-back; printed per edit the wall and thread CPU time, then the medians.
 
 Run: ``.venv/bin/python bench/bench_resim.py [spacing_m] [slope_deg] [repeats]``; with
-``BENCH_RESIM_DUMP=file.npz`` the results (trajectories, curves, events) are saved, to compare
-two versions bit for bit (``BENCH_RESIM_COMPARE=file.npz``); ``BENCH_RESIM_PROFILE=file``
-writes a cProfile of the re-simulations.
+``BENCH_RESIM_DUMP=file.npz`` the results (the bake's and each re-simulation's trajectory qpos,
+qvel and times, per-step torques, curves' keys and handles, events) are saved, to compare two
+versions bit for bit (``BENCH_RESIM_COMPARE=file.npz``, np.array_equal per array);
+``BENCH_RESIM_PROFILE=file`` writes a cProfile of the re-simulations; ``BENCH_RESIM_JACOBIAN=fd``
+shoots the re-simulations (not the bake) the first version's way.
 """
 from __future__ import annotations
 
