@@ -115,66 +115,92 @@ def _bezier(p0, p1, p2, p3, u):
     return v * v * v * p0 + 3.0 * v * v * u * p1 + 3.0 * v * u * u * p2 + u * u * u * p3
 
 
+def _solve_u(x0, x1, x2, x3, tq):
+    """``u`` in [0, 1] with ``x(u) = tq``, per element (bracketed Newton to 1e-14).  Each time
+    converges on its own (a converged time stops moving), so that a value does not depend on
+    which other times are evaluated with it: a curve evaluated segment by segment and all at
+    once agrees to the last bit; the converged times leave the arrays (the same arithmetic on
+    fewer elements, the same bits)."""
+    lo = np.zeros_like(tq)
+    hi = np.ones_like(tq)
+    u = (tq - x0) / (x3 - x0)
+    out = u.copy()
+    idx = np.arange(tq.size)
+    for _ in range(60):
+        xu = _bezier(x0, x1, x2, x3, u) - tq
+        lo = np.where(xu < 0, u, lo)
+        hi = np.where(xu >= 0, u, hi)
+        v = 1.0 - u
+        dx = 3.0 * (v * v * (x1 - x0) + 2.0 * v * u * (x2 - x1) + u * u * (x3 - x2))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            un = u - xu / dx
+        # (a Newton step that no longer moves u is converged, not out of the bracket: taken for
+        # a bisection it threw a converged time back by half its bracket, and 40 % of the times
+        # of a mid-level bake's torque curve then took 20-55 iterations instead of at most 11;
+        # the residual |x(u) - t| / h is now at most 1.6e-13 instead of 5.1e-13)
+        bad = ~np.isfinite(un) | (((un <= lo) | (un >= hi)) & (un != u))
+        un = np.where(bad, 0.5 * (lo + hi), un)
+        done = np.abs(un - u) < 1e-14
+        u = un
+        if done.any():
+            out[idx[done]] = un[done]
+            keep = ~done
+            if not keep.any():
+                return out
+            idx, u, lo, hi, x0, x1, x2, x3, tq = (a[keep] for a in (idx, u, lo, hi, x0, x1, x2, x3, tq))
+    out[idx] = u
+    return out
+
+
+def _segments(kt, tq):
+    """The segment index of each time strictly inside the keys."""
+    return np.clip(np.searchsorted(kt, tq, side="right") - 1, 0, kt.size - 2)
+
+
 def evaluate_bezier(key_times, key_values, left_handles, right_handles, t) -> np.ndarray:
     """Evaluate a Bezier F-curve at times ``t`` like Blender: constant extrapolation, handles
     corrected, ``x(u) = t`` solved for ``u`` in [0, 1] (bracketed Newton, to 1e-13 of the
     segment), value ``y(u)``."""
-    kt = np.asarray(key_times, dtype=float)
     kv = np.asarray(key_values, dtype=float)
-    lh = np.asarray(left_handles, dtype=float).reshape(-1, 2)
-    rh = np.asarray(right_handles, dtype=float).reshape(-1, 2)
+    return evaluate_beziers(key_times, kv[:, None], np.asarray(left_handles, dtype=float).reshape(-1, 1, 2),
+                            np.asarray(right_handles, dtype=float).reshape(-1, 1, 2), t)[..., 0]
+
+
+def evaluate_beziers(key_times, key_values, left_handles, right_handles, t) -> np.ndarray:
+    """:func:`evaluate_bezier` of ``m`` curves with the same key times and the same handle
+    times (values ``(k, m)``, handles ``(k, m, 2)``; other handle times are allowed and solved
+    alike): the time equation is solved once for the curves whose handle times are the first
+    curve's; ``(t.shape) + (m,)``, each curve's column the bits :func:`evaluate_bezier` gives
+    it."""
+    kt = np.asarray(key_times, dtype=float)
+    kv = np.asarray(key_values, dtype=float).reshape(kt.size, -1)
+    lh = np.asarray(left_handles, dtype=float).reshape(kt.size, -1, 2)
+    rh = np.asarray(right_handles, dtype=float).reshape(kt.size, -1, 2)
     t = np.asarray(t, dtype=float)
     flat = np.atleast_1d(t).ravel()
-    out = np.empty(flat.shape)
+    out = np.empty((flat.size, kv.shape[1]))
     if kt.size == 1:
         out[:] = kv[0]
-        return out.reshape(t.shape)
+        return out.reshape(t.shape + (kv.shape[1],))
     before = flat <= kt[0]
     after = flat >= kt[-1]
     out[before] = kv[0]
     out[after] = kv[-1]
     inside = ~(before | after)
     tq = flat[inside]
-    seg = np.clip(np.searchsorted(kt, tq, side="right") - 1, 0, kt.size - 2)
+    seg = _segments(kt, tq)
     x0, x3 = kt[seg], kt[seg + 1]
-    y0, y3 = kv[seg], kv[seg + 1]
-    x1, y1 = rh[seg, 0], rh[seg, 1]
-    x2, y2 = lh[seg + 1, 0], lh[seg + 1, 1]
-    x1, x2, y1, y2 = _correct_bezpart(x0, x1, x2, x3, y0, y1, y2, y3)
-    # solve x(u) = tq: x is monotone on [0, 1] after the correction
-    lo = np.zeros_like(tq)
-    hi = np.ones_like(tq)
-    h = x3 - x0
-    u = (tq - x0) / h
-    # each time converges on its own (a converged time stops moving), so that a value does not
-    # depend on which other times are evaluated with it: a curve evaluated segment by segment
-    # and all at once agrees to the last bit.  Each iteration computes only the times still
-    # moving (the same element-wise arithmetic: the same bits as iterating them all, a few
-    # times faster, since a handful of times take most of the 60 iterations)
-    idx = np.arange(tq.size)
-    for _ in range(60):
-        if not idx.size:
-            break
-        a0, a1, a2, a3 = x0[idx], x1[idx], x2[idx], x3[idx]
-        ua, la, ha = u[idx], lo[idx], hi[idx]
-        xu = _bezier(a0, a1, a2, a3, ua) - tq[idx]
-        la = np.where(xu < 0, ua, la)
-        ha = np.where(xu >= 0, ua, ha)
-        v = 1.0 - ua
-        dx = 3.0 * (v * v * (a1 - a0) + 2.0 * v * ua * (a2 - a1) + ua * ua * (a3 - a2))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            un = ua - xu / dx
-        # (a Newton step that no longer moves u is converged, not out of the bracket: taken for
-        # a bisection it threw a converged time back by half its bracket, and 40 % of the times
-        # of a mid-level bake's torque curve then took 20-55 iterations instead of at most 11;
-        # the residual |x(u) - t| / h is now at most 1.6e-13 instead of 5.1e-13)
-        bad = ~np.isfinite(un) | (((un <= la) | (un >= ha)) & (un != ua))
-        un = np.where(bad, 0.5 * (la + ha), un)
-        done = np.abs(un - ua) < 1e-14
-        u[idx], lo[idx], hi[idx] = un, la, ha
-        idx = idx[~done]
-    out[inside] = _bezier(y0, y1, y2, y3, u)
-    return out.reshape(t.shape)
+    u = ux = None
+    for j in range(kv.shape[1]):
+        y0, y3 = kv[seg, j], kv[seg + 1, j]
+        x1, y1 = rh[seg, j, 0], rh[seg, j, 1]
+        x2, y2 = lh[seg + 1, j, 0], lh[seg + 1, j, 1]
+        # (the correction's times depend on the times only: the same for every curve)
+        x1, x2, y1, y2 = _correct_bezpart(x0, x1, x2, x3, y0, y1, y2, y3)
+        if u is None or not (np.array_equal(x1, ux[0]) and np.array_equal(x2, ux[1])):
+            u, ux = _solve_u(x0, x1, x2, x3, tq), (x1, x2)
+        out[inside, j] = _bezier(y0, y1, y2, y3, u)
+    return out.reshape(t.shape + (kv.shape[1],))
 
 
 # -- fitting ------------------------------------------------------------------------------------
