@@ -259,9 +259,7 @@ class Simulator:
         books 5 % short on a lift.  A zero warm start, so every run path books the same number
         from the same states."""
         m = self.model
-        s = getattr(self, "_work_data", None)
-        if s is None:
-            s = self._work_data = mujoco.MjData(m)
+        s = self._scratch_data()
         s.mocap_pos[:] = mocap
         s.eq_active[:] = eq_active
         s.ctrl[:] = ctrl
@@ -612,12 +610,13 @@ class Simulator:
                 rec.step_q[:len(vals)] = vals[:, 0:2]
                 rec.step_u[:len(vals)] = vals[:, 2:4]
 
-    def _sample_data(self) -> mujoco.MjData:
-        """The MjData the open-loop path evaluates its samples on, made once per simulator (a
-        new one costs about 1 ms, per call of the chunked live cache).  Each sample sets its
-        whole state (STATE_SPEC, CONTROL_SPEC, ctrl) before ``mj_forward``, and ``mj_forward``
-        never writes the solver's warm start (only a step does), so a reused one evaluates
-        exactly as a new one."""
+    def _scratch_data(self) -> mujoco.MjData:
+        """The MjData for evaluations beside the run's own (the open-loop path's samples, the
+        seating grips' work), made once per simulator (a new one costs about 1 ms, per call of
+        the chunked live cache).  Each use sets the state it evaluates (qpos, qvel, ctrl, the
+        grips' anchors and activity) before ``mj_forward``, and the solver's warm start stays
+        zero (``mj_forward`` never writes it, only a step does; the grip work zeroes it itself),
+        so a reused one evaluates exactly as a new one."""
         if self._scratch is None:
             self._scratch = mujoco.MjData(self.model)
         return self._scratch
@@ -632,7 +631,7 @@ class Simulator:
         ncontrol = mujoco.mj_stateSize(m, control_spec)
         qadr = QPOS_ADR
         vadr = QPOS_ADR + m.nq
-        scratch = self._sample_data()
+        scratch = self._scratch_data()
         x0 = np.empty((1, nstate))
         ctl_now = np.empty(ncontrol)
         rec.step_u[:] = plan
