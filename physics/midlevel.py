@@ -135,7 +135,8 @@ import numpy as np
 from . import gait as gait_mod
 from .gait import _vector_angle, _wrap, grasp_pose  # noqa: F401 (grasp_pose: midlevel's API, defined in gait)
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
-from .swing_states import GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams
+from .swing_states import (GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams, link_consts,
+                           link_L_dx)
 
 PUMP, NEUTRAL, BRAKE, FLOW = "pump", "neutral", "brake", "flow"
 #: The gaits with flight (physics/ricochet.py, whose RicochetController runs them; this
@@ -299,6 +300,16 @@ class MidLevelParams:
 _PINNED_CONSTS: Dict[int, tuple] = {}
 
 
+def _clipped(out, lim: float) -> tuple:
+    """``(tau_L, tau_R)`` clipped to +-``lim`` (the values ``min(max(tau, -lim), lim)`` gives)."""
+    a, b = out[0], out[1]
+    if not -lim <= a <= lim:
+        a = min(max(a, -lim), lim)
+    if not -lim <= b <= lim:
+        b = min(max(b, -lim), lim)
+    return a, b
+
+
 def _pinned_consts(params: PrimateParams) -> tuple:
     entry = _PINNED_CONSTS.get(id(params))
     if entry is None or entry[0] is not params:
@@ -335,6 +346,12 @@ def pinned_dynamics(params: PrimateParams, theta, q_h, q_f, theta_dot, q_h_dot, 
 
 def _pinned_dynamics(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
     """:func:`pinned_dynamics` with the body's constants (:func:`_pinned_consts`) given."""
+    f = _pinned_flat(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot)
+    return [list(f[0:3]), list(f[3:6]), list(f[6:9])], list(f[9:12])
+
+
+def _pinned_flat(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
+    """:func:`_pinned_dynamics` as one flat tuple: ``M`` row by row, then ``h`` (12 floats)."""
     k12, k13, m11, m22, m33, g1, g2, g3, m1_1, m2_1 = consts[:10]
     phi = theta - q_h - math.pi
     af = phi + q_f
@@ -352,19 +369,66 @@ def _pinned_dynamics(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
     # M_b A columns: col0 = (m11 + c12 + c13, c12 + m22, c13 + m33), col1 = (-c12 - c13, -m22,
     # -m33), col2 = (c13, 0, m33); M's column j is A^T col_j = (c0 + c1 + c2, -c1 - c2, c2)
     a1, a2 = c12 + m22, c13 + m33
-    M = [[m11 + c12 + c13 + a1 + a2, (-c12 - c13) + -m22 + -m33, c13 + 0.0 + m33],
-         [-a1 - a2, m1_1, m2_1],
-         [a2, -m33, m33]]
-    h = [hb1 + hb2 + hb3, -hb2 - hb3, hb3]
-    return M, h
+    return (m11 + c12 + c13 + a1 + a2, (-c12 - c13) + -m22 + -m33, c13 + 0.0 + m33,
+            -a1 - a2, m1_1, m2_1,
+            a2, -m33, m33,
+            hb1 + hb2 + hb3, -hb2 - hb3, hb3)
+
+
+def _step_energy(consts, dyn, thetad, qd_h, qd_f, sz_p, cos_t, cos_l, cos_r) -> float:
+    """The body's energy relative to the held holder: ``1/2 v^T M v`` with ``dyn`` of
+    :func:`_pinned_flat` plus the potential (:meth:`MidLevelController._potential`) from the
+    shoulder's height over the holder ``sz_p`` and the cosines of the trunk's and the arms'
+    absolute angles."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22, _h0, _h1, _h2 = dyn
+    # summed in the order (and from the 0 start) that sum() over i, j used
+    ke = 0.5 * (0.0 + m00 * thetad * thetad + m01 * thetad * qd_h + m02 * thetad * qd_f
+                + m10 * qd_h * thetad + m11 * qd_h * qd_h + m12 * qd_h * qd_f
+                + m20 * qd_f * thetad + m21 * qd_f * qd_h + m22 * qd_f * qd_f)
+    mt, ct, ma, ca = consts[10:]
+    zc = ((mt * (sz_p - ct * cos_t)) + ma * (sz_p - ca * cos_l) + ma * (sz_p - ca * cos_r))
+    return ke + GRAVITY_M_S2 * zc
+
+
+@dataclass(frozen=True)
+class _Figures:
+    """What the per-step path reads of a :class:`MidLevelParams` in the form it uses (the
+    degree settings in radians, the PD's ``kp / kd`` ratios), made once per parameter set by
+    the controller's ``mid`` setter (the same values as computed per step before)."""
+
+    over_top_theta_rad: float
+    brake_lean_max_rad: float
+    pump_lean_max_rad: float
+    grp_theta_h_rad: float
+    upright_max_theta_rad: float
+    extended_rad: float
+    free_arm_down_rad: float
+    free_arm_up_rad: float
+    flow_turn_back_rad: float
+    trunk_ratio: float  # trunk_kp_1_s2 / trunk_kd_1_s
+    free_arm_ratio: float
+    grp_ratio: float
+
+    @staticmethod
+    def of(mid: MidLevelParams) -> "_Figures":
+        r = math.radians
+        return _Figures(r(mid.over_top_theta_deg), r(mid.brake_lean_max_deg), r(mid.pump_lean_max_deg),
+                        r(mid.grp_theta_h_deg), r(mid.upright_max_theta_deg), r(mid.extended_shoulder_deg),
+                        r(mid.free_arm_down_deg), r(mid.free_arm_up_deg), r(mid.flow_turn_back_deg),
+                        mid.trunk_kp_1_s2 / mid.trunk_kd_1_s, mid.free_arm_kp_1_s2 / mid.free_arm_kd_1_s,
+                        mid.grp_kp_1_s2 / mid.grp_kd_1_s)
+
+
+#: the brake's smallest lean
+_BRAKE_LEAN_MIN_RAD = math.radians(5.0)
 
 
 class _Step:
     """What one control step reads from the body (see :meth:`MidLevelController._read_step`)."""
 
     __slots__ = ("hand", "q_h", "q_f", "qd_h", "qd_f", "phi", "phid", "theta", "thetad", "pivot",
-                 "palm", "phase", "M", "hb", "sx", "sz", "svx", "svz", "hanging", "tx", "tz",
-                 "d_gt", "aim", "aim_rate")
+                 "palm", "state", "substate", "direction", "L", "dyn", "hanging", "d_gt", "aim",
+                 "aim_rate")
 
 
 class MidLevelController:
@@ -426,6 +490,18 @@ class MidLevelController:
         self._flow_prev_state = None
         self.flow_swings = 0  # forward swings run with the continuous gait's profile
         self.flow_fallbacks = 0  # catches after which the flow was out of reach (pumped instead)
+        self._links = link_consts(params)  # the classifier's per-body constants (link_L_dx)
+
+    @property
+    def mid(self) -> MidLevelParams:
+        """The mid-level parameters in use (the flight gaits swap them per holder); setting
+        them also sets the figures the per-step path reads of them (:class:`_Figures`)."""
+        return self._mid
+
+    @mid.setter
+    def mid(self, mid: MidLevelParams) -> None:
+        self._mid = mid
+        self._fig = _Figures.of(mid)
 
     # -- bookkeeping per target ---------------------------------------------------------------
     def _reset_for_target(self, target: Optional[int], flow_tried: bool = False) -> None:
@@ -539,9 +615,8 @@ class MidLevelController:
         targets = self._posture_targets(s)
         out = self._torques(s, *targets)
         if self.record_torques:
-            lim = self.params.torque_limit_nm
             self._log_t.append(t_s)
-            self._log_u.append((min(max(out[0], -lim), lim), min(max(out[1], -lim), lim)))
+            self._log_u.append(_clipped(out, self.params.torque_limit_nm))
         return out[0], out[1]
 
     def _read_step(self, sim, hand: str, held: int) -> "_Step":
@@ -549,70 +624,65 @@ class MidLevelController:
         the holding palm, the pinned dynamics, the energy and the free palm's distance to the
         target (D_gt) with the aim S -> T."""
         # the state as Python floats (the same values as float(qpos[i]), read in one call)
-        qpos, qvel = sim.data.qpos.tolist(), sim.data.qvel.tolist()
+        sx, sz, phi, q_l, q_r = sim.data.qpos.tolist()
+        svx, svz, phid, qd_l, qd_r = sim.data.qvel.tolist()
+        # the sines and cosines of the trunk's and the arms' absolute angles, shared by the
+        # palms, the phase and the potential (each computed from the same angle as before)
+        a_l, a_r = phi + q_l, phi + q_r
+        sin, cos = math.sin, math.cos
+        trig = (sin(phi), cos(phi), sin(a_l), cos(a_l), sin(a_r), cos(a_r))
         s = _Step()
         s.hand = hand
-        ih, if_ = (3, 4) if hand == "L" else (4, 3)
-        s.q_h, s.q_f = q_h, q_f = qpos[ih], qpos[if_]
-        s.qd_h, s.qd_f = qd_h, qd_f = qvel[ih], qvel[if_]
-        s.phi, s.phid = phi, phid = qpos[2], qvel[2]
+        if hand == "L":
+            q_h, q_f, qd_h, qd_f, i_h, i_f = q_l, q_r, qd_l, qd_r, 2, 4
+        else:
+            q_h, q_f, qd_h, qd_f, i_h, i_f = q_r, q_l, qd_r, qd_l, 4, 2
+        s.q_h, s.q_f, s.qd_h, s.qd_f, s.phi, s.phid = q_h, q_f, qd_h, qd_f, phi, phid
         sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
         if sp > self.peak_joint_speed_rad_s:
             self.peak_joint_speed_rad_s = sp
         s.theta = theta = math.pi - (math.pi - (phi + q_h + math.pi)) % TWO_PI  # _wrap(phi + q_h + pi)
         s.thetad = thetad = phid + qd_h
         # the held holder (x, z) as floats: holder_xz's row (holder_xz is holders.positions_m)
-        positions = self.holders.positions_m
-        s.pivot = pivot = positions[held]
+        s.pivot = pivot = self.holders.positions_m[held]
         # the phase is read about the holding palm (the grip's anchor, within the grasp
         # tolerance of the holder), as classify_trajectory does
-        params = self.params
-        la = params.arm_length_m
-        a_h = phi + q_h
-        sx, sz = qpos[0], qpos[1]
-        s.palm = (sx + la * math.sin(a_h), sz - la * math.cos(a_h))
-        s.phase = self.classifier.update(qpos, qvel, hand, s.palm)
-        consts = _pinned_consts(params)
-        s.M, s.hb = M, _hb = _pinned_dynamics(consts, theta, q_h, q_f, thetad, qd_h, qd_f)
-        # 1/2 v^T M v, summed in the order (and from the 0 start) that sum() over i, j used
-        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
-        ke = 0.5 * (0.0 + m00 * thetad * thetad + m01 * thetad * qd_h + m02 * thetad * qd_f
-                    + m10 * qd_h * thetad + m11 * qd_h * qd_h + m12 * qd_h * qd_f
-                    + m20 * qd_f * thetad + m21 * qd_f * qd_h + m22 * qd_f * qd_f)
-        # self._potential(qpos, pivot), written out
-        mt, ct, ma, ca = consts[10:]
-        sz_p = sz - pivot[1]
-        zc = ((mt * (sz_p - ct * math.cos(phi)))
-              + ma * (sz_p - ca * math.cos(phi + qpos[3]))
-              + ma * (sz_p - ca * math.cos(phi + qpos[4])))
-        self.energy_j = ke + GRAVITY_M_S2 * zc
-        s.sx, s.sz = sx, sz
-        s.svx, s.svz = svx, svz = qvel[0], qvel[1]
+        la = self.params.arm_length_m
+        s.palm = px, pz = sx + la * trig[i_h], sz - la * trig[i_h + 1]
+        s.L, dx = link_L_dx(self._links, sx - px, sz - pz, svx, svz, phid, qd_l, qd_r, trig)
+        s.state, s.substate, s.direction = self.classifier.advance(hand, s.L, dx, phi, theta)
+        consts = _pinned_consts(self.params)
+        s.dyn = dyn = _pinned_flat(consts, theta, q_h, q_f, thetad, qd_h, qd_f)
+        self.energy_j = _step_energy(consts, dyn, thetad, qd_h, qd_f, sz - pivot[1], trig[1], trig[3], trig[5])
         s.hanging = hanging = self._target is None or self.failure is not None
-        s.tx = s.tz = None
-        s.d_gt = math.inf
-        s.aim = s.aim_rate = None
-        if not hanging:
-            s.tx, s.tz = tx, tz = positions[self._target]
-            a_f = phi + q_f
-            px, pz = sx + la * math.sin(a_f), sz - la * math.cos(a_f)
-            s.d_gt = d_gt = math.hypot(px - tx, pz - tz)
-            cur = self._cur
-            if d_gt < cur["min_d_gt_m"]:
-                cur["min_d_gt_m"] = d_gt
-            if d_gt < self._swing_min_d:
-                self._swing_min_d = d_gt
-            # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
-            rx, rz = tx - sx, tz - sz
-            s.aim = math.atan2(rx, -rz)  # _vector_angle(rx, rz)
-            s.aim_rate = (rz * svx - rx * svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
+        if hanging:
+            s.d_gt = math.inf
+            s.aim = s.aim_rate = None
+        else:
+            self._read_target(s, sx, sz, svx, svz, sx + la * trig[i_f], sz - la * trig[i_f + 1])
         return s
+
+    def _read_target(self, s: "_Step", sx, sz, svx, svz, px, pz) -> None:
+        """The free palm's distance to the target (D_gt, kept as the holder's and the swing's
+        closest approach) and the aim S -> T with its rate, from the shoulder ``(sx, sz)``, its
+        velocity and the free palm ``(px, pz)``."""
+        tx, tz = self.holders.positions_m[self._target]
+        s.d_gt = d_gt = math.hypot(px - tx, pz - tz)
+        cur = self._cur
+        if d_gt < cur["min_d_gt_m"]:
+            cur["min_d_gt_m"] = d_gt
+        if d_gt < self._swing_min_d:
+            self._swing_min_d = d_gt
+        # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
+        rx, rz = tx - sx, tz - sz
+        s.aim = math.atan2(rx, -rz)  # _vector_angle(rx, rz)
+        s.aim_rate = (rz * svx - rx * svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
 
     def _book_swing(self, sim, s: "_Step") -> None:
         """Forward swings per holder, misses and the energy target (addition 4); the swing
         budget (addition 6)."""
         mid = self.mid
-        state = s.phase.state
+        state = s.state
         target = self._target
         if state == SFD and self._prev_state not in (SFD, None) and target is not None:
             self._cur["forward_swings"] += 1
@@ -649,7 +719,7 @@ class MidLevelController:
         target (or runs over the top) hands over to the pumping gait for the rest of that
         holder."""
         mid = self.mid
-        state = s.phase.state
+        state = s.state
         prev, self._flow_prev_state = self._flow_prev_state, state
         if mid.gait != gait_mod.CONTINUOUS or s.hanging or self._flow_knots is None:
             self._flow = self._after_catch = False
@@ -658,7 +728,7 @@ class MidLevelController:
             # the first step with this holder and not after a catch (a run started or resumed
             # mid-swing): a forward swing with the grasp pose's energy whose posture is on the
             # profile (a resumed flowing swing) flows; any other start is the pumping's
-            if (s.phase.direction > 0 and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j
+            if (s.direction > 0 and self.energy_j >= self._grasp_pe - mid.flow_energy_slack_j
                     and self._on_profile(s)):
                 self._start_flow(s, self._resume_lean)
             return
@@ -669,9 +739,9 @@ class MidLevelController:
             if self._catch_theta is None:
                 self._catch_theta = self._flow_theta_min = s.theta
             self._flow_theta_min = min(self._flow_theta_min, s.theta)
-            if self._catch_theta - self._flow_theta_min > math.radians(mid.flow_turn_back_deg):
+            if self._catch_theta - self._flow_theta_min > self._fig.flow_turn_back_rad:
                 self._after_catch = False
-            elif s.phase.direction > 0:
+            elif s.direction > 0:
                 self._after_catch = False
                 if self._flow_within_reach():
                     self._start_flow(s)
@@ -683,9 +753,9 @@ class MidLevelController:
             # its arc, the trunk still rotating forward): it has failed once the holding arm
             # has swung back by ``flow_turn_back_deg`` from the farthest it reached
             self._flow_theta_max = max(self._flow_theta_max, s.theta)
-            if ((s.phase.direction < 0
-                 and s.theta < self._flow_theta_max - math.radians(mid.flow_turn_back_deg))
-                    or abs(s.theta) > math.radians(mid.over_top_theta_deg)
+            fig = self._fig
+            if ((s.direction < 0 and s.theta < self._flow_theta_max - fig.flow_turn_back_rad)
+                    or abs(s.theta) > fig.over_top_theta_rad
                     or self.energy_j > mid.over_top_energy_j):
                 self._flow = False
                 self.mode = None  # the energy regulation decides afresh
@@ -743,7 +813,7 @@ class MidLevelController:
         if self._flow:
             return
         mid = self.mid
-        state = s.phase.state
+        state = s.state
         if s.hanging:
             etarget = self._hang_energy(s.pivot, s.palm) if mid.hang_brake else self.energy_j
         else:
@@ -755,11 +825,11 @@ class MidLevelController:
             if err > mid.energy_band_j:
                 self.mode = PUMP
                 self.lean_rad = min(mid.pump_gain_rad_per_j * (err - mid.energy_band_j),
-                                    math.radians(mid.pump_lean_max_deg))
+                                    self._fig.pump_lean_max_rad)
             elif err < -band:
                 self.mode = BRAKE
-                self.lean_rad = -min(max(mid.pump_gain_rad_per_j * (-err - band), math.radians(5.0)),
-                                     math.radians(mid.brake_lean_max_deg))
+                self.lean_rad = -min(max(mid.pump_gain_rad_per_j * (-err - band), _BRAKE_LEAN_MIN_RAD),
+                                     self._fig.brake_lean_max_rad)
             else:
                 self.mode = NEUTRAL
                 self.lean_rad = 0.0
@@ -769,47 +839,44 @@ class MidLevelController:
             # next phase change, so the palm does not arrive with the surplus
             self.mode = NEUTRAL
             self.lean_rad = 0.0
-        if abs(s.theta) > math.radians(mid.over_top_theta_deg) or self.energy_j > mid.over_top_energy_j:
+        if abs(s.theta) > self._fig.over_top_theta_rad or self.energy_j > mid.over_top_energy_j:
             self.mode = BRAKE
-            self.lean_rad = -math.radians(mid.brake_lean_max_deg)
+            self.lean_rad = -self._fig.brake_lean_max_rad
 
     def _grasp_alarm(self, s: "_Step") -> None:
         """GRP's alarms (4.2.2): D_gt and theta_h at their thresholds while swinging forward."""
         if s.hanging:
             self._in_grp = False
-        elif s.phase.direction > 0 and s.d_gt <= self.mid.grp_d_gt_m and s.theta >= math.radians(self.mid.grp_theta_h_deg):
+        elif s.direction > 0 and s.d_gt <= self.mid.grp_d_gt_m and s.theta >= self._fig.grp_theta_h_rad:
             self._in_grp = True
-        elif s.phase.direction < 0:
+        elif s.direction < 0:
             self._in_grp = False
 
     def _upright(self, s: "_Step"):
         """Holding shoulder angle (and rate) that puts the trunk vertical; beyond
         +-upright_max_theta_deg of swing the trunk only follows to that angle (keeping it
         vertical through a high, fast swing pumps tens of joules into a whirl over the top)."""
-        th_max = math.radians(self.mid.upright_max_theta_deg)
+        th_max = self._fig.upright_max_theta_rad
         if -th_max <= s.theta <= th_max:
             return s.theta + math.pi, s.thetad
         return math.copysign(th_max, s.theta) + math.pi, 0.0
 
     def _posture_targets(self, s: "_Step"):
         """The pumping gait's targets (Table 1 + additions 1 and 2): ``(q_hold, rate_hold,
-        q_free, rate_free, kp_free, kd_free)``; sets ``state`` and ``substate``."""
-        mid = self.mid
-        state = s.phase.state
+        q_free, rate_free, kp_free / kd_free, kd_free)``; sets ``state`` and ``substate``."""
         if self._flow:
             return self._flow_targets(s)
-        mode, lean, d = self.mode, self.lean_rad, s.phase.direction
-        ext = math.radians(mid.extended_shoulder_deg)
-        down = math.radians(mid.free_arm_down_deg)
-        up = math.radians(mid.free_arm_up_deg)
-        upright, upright_rate = self._upright(s)
+        mid, fig = self.mid, self._fig
+        state = s.state
+        mode, lean, d = self.mode, self.lean_rad, s.direction
+        ext, down, up = fig.extended_rad, fig.free_arm_down_rad, fig.free_arm_up_rad
         aim = s.aim
-        kp_f, kd_f = mid.free_arm_kp_1_s2, mid.free_arm_kd_1_s
+        ratio_f, kd_f = fig.free_arm_ratio, mid.free_arm_kd_1_s
         if self._in_grp and mode != BRAKE:
             self.state = GRP
-            qh_t, ff_h = upright, upright_rate    # gamma -> 0
+            qh_t, ff_h = self._upright(s)    # gamma -> 0
             qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid  # alpha -> 0
-            kp_f, kd_f = mid.grp_kp_1_s2, mid.grp_kd_1_s
+            ratio_f, kd_f = fig.grp_ratio, mid.grp_kd_1_s
         else:
             self.state = HANG if s.hanging else state
             forward = state in (SFD, SFU)
@@ -818,7 +885,7 @@ class MidLevelController:
                 if state in (SFD, SBD):
                     qh_t, ff_h = ext, 0.0
                 else:
-                    qh_t, ff_h = upright, upright_rate
+                    qh_t, ff_h = self._upright(s)
                 qh_t -= lean * d
                 if forward and aim is not None:
                     qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid
@@ -838,25 +905,24 @@ class MidLevelController:
             else:
                 # brake: body extended, leaning against the swing; the arm's schedule reversed
                 qh_t, ff_h = ext - lean * d, 0.0
-                if forward or (s.hanging and abs(s.phase.L_kgm2_s) < mid.hang_arm_brake_min_kgm2_s):
+                if forward or (s.hanging and abs(s.L) < mid.hang_arm_brake_min_kgm2_s):
                     qf_t, ff_f = down, 0.0
                 else:
                     qf_t, ff_f = up, 0.0
-        self.substate = s.phase.substate if self.state == state else self.state
-        return qh_t, ff_h, qf_t, ff_f, kp_f, kd_f
+        self.substate = s.substate if self.state == state else self.state
+        return qh_t, ff_h, qf_t, ff_f, ratio_f, kd_f
 
     def _flow_targets(self, s: "_Step"):
         """The continuous gait's targets (addition 7): the holding shoulder on the trunk
         profile of the next holder's geometry, the free arm aimed at that holder (alpha -> 0)
         with GRP's gains.  The state is GRP once its alarms fire, the swing phase before."""
-        mid = self.mid
         qh_t, ff_h = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
                                                 self._grasp_theta, self._flow_knots)
         qh_t -= self._flow_lean(s)
         qf_t, ff_f = s.aim - s.phi, s.aim_rate - s.phid
-        self.state = GRP if self._in_grp else s.phase.state
-        self.substate = s.phase.substate if self.state == s.phase.state else self.state
-        return qh_t, ff_h, qf_t, ff_f, mid.grp_kp_1_s2, mid.grp_kd_1_s
+        self.state = GRP if self._in_grp else s.state
+        self.substate = s.substate if self.state == s.state else self.state
+        return qh_t, ff_h, qf_t, ff_f, self._fig.grp_ratio, self.mid.grp_kd_1_s
 
     def _flow_lean(self, s: "_Step") -> float:
         """The per-holder adaptation of a flowing swing: the trunk leans off its profile by the
@@ -889,24 +955,22 @@ class MidLevelController:
         lean = -mid.flow_energy_gain_rad_per_j * (self._flow_goal_j + self.pace_energy_j - self.energy_j)
         return min(max(lean, -lim), 0.0)
 
-    def _torques(self, s: "_Step", qh_t, ff_h, qf_t, ff_f, kp_f, kd_f):
-        """Targets -> torques (L, R): the speed-capped PD in acceleration form, collocated
-        partial feedback linearisation (theta_h passive), saturation handled per shoulder,
-        the output low-pass (additions 3 and 5)."""
+    def _torques(self, s: "_Step", qh_t, ff_h, qf_t, ff_f, ratio_f, kd_f):
+        """Targets -> torques (L, R): the speed-capped PD in acceleration form (the free arm's
+        ``kp / kd`` is ``ratio_f``), collocated partial feedback linearisation (theta_h
+        passive), saturation handled per shoulder, the output low-pass (additions 3 and 5)."""
         mid = self.mid
-        M, hb = s.M, s.hb
         q_h, q_f = s.q_h, s.q_f
         qh_t = self._in_range(qh_t, q_h)
         qf_t = self._in_range(qf_t, q_f)
         vcap = mid.max_joint_speed_rad_s
         # self._pd(q_t, q, qd, ff, kp, kd, vcap) for both shoulders, written out
         kd = mid.trunk_kd_1_s
-        v_cmd = ff_h + mid.trunk_kp_1_s2 / kd * (qh_t - q_h)
+        v_cmd = ff_h + self._fig.trunk_ratio * (qh_t - q_h)
         acc_h = kd * (min(max(v_cmd, -vcap), vcap) - s.qd_h)
-        v_cmd = ff_f + kp_f / kd_f * (qf_t - q_f)
+        v_cmd = ff_f + ratio_f * (qf_t - q_f)
         acc_f = kd_f * (min(max(v_cmd, -vcap), vcap) - s.qd_f)
-        (mpp, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
-        hb0, hb1, hb2 = hb
+        mpp, m01, m02, m10, m11, m12, m20, m21, m22, hb0, hb1, hb2 = s.dyn
         tau_h = ((m11 - m10 * m01 / mpp) * acc_h + (m12 - m10 * m02 / mpp) * acc_f
                  + hb1 - m10 * hb0 / mpp)
         tau_f = ((m21 - m20 * m01 / mpp) * acc_h + (m22 - m20 * m02 / mpp) * acc_f
@@ -916,6 +980,8 @@ class MidLevelController:
             # one shoulder saturates: keep its clipped torque and give the other the torque that
             # still produces its own commanded acceleration under the actual coupling
             # (the free arm first: it aims and carries the speed cap)
+            dyn = s.dyn
+            M, hb = (dyn[0:3], dyn[3:6], dyn[6:9]), dyn[9:12]
             if abs(tau_h) > lim:
                 tau_h = math.copysign(lim, tau_h)
                 tau_f = self._other_torque(M, hb, 1, tau_h, 2, acc_f)
@@ -978,7 +1044,7 @@ class MidLevelController:
 
     def _in_range(self, target: float, current: float) -> float:
         """The representative of ``target`` (mod 2 pi) nearest ``current``, clipped to the range."""
-        target = current + _wrap(target - current)
+        target = current + (math.pi - (math.pi - (target - current)) % TWO_PI)  # _wrap(target - current)
         lo, hi = self._q_lo, self._q_hi
         if target > hi and target - TWO_PI >= lo:
             target -= TWO_PI

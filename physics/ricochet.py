@@ -401,7 +401,7 @@ class RicochetController(MidLevelController):
         extended, the free arm aimed at the target): the release posture the predictions
         start from."""
         super()._decide_mode(s)
-        if (self._fly and not s.hanging and s.phase.direction > 0 and self.mode != "brake"
+        if (self._fly and not s.hanging and s.direction > 0 and self.mode != "brake"
                 and self.energy_j >= self.energy_target_j - self.flight.energy_slack_j):
             self.mode = "neutral"
             self.lean_rad = 0.0
@@ -410,17 +410,17 @@ class RicochetController(MidLevelController):
         prev = self._prev_state
         super()._book_swing(sim, s)
         if self._unfold and (abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
-                             < math.radians(self.flight.unfold_done_deg) or s.phase.direction < 0):
+                             < math.radians(self.flight.unfold_done_deg) or s.direction < 0):
             # back near the extended posture, or the swing turned back (the passive unfold may
             # stop short of it: the pumping takes over then)
             self._unfold = False
             self.mid = self._mid_flight if self._fly else self._mid_contact
         if self._fly and self.failure is None:
-            if prev == SFU and s.phase.state == SBD and self._swing_tried:
+            if prev == SFU and s.state == SBD and self._swing_tried:
                 # a forward swing that reached the release window ended without a release:
                 # a higher release energy
                 self._flight_raise_j += self.flight.energy_step_j
-            if prev == SFU and s.phase.state == SBD:
+            if prev == SFU and s.state == SBD:
                 self._swing_tried = False
                 self._swing_predictions = 0
             self._set_flight_target()

@@ -156,31 +156,46 @@ def _substate(state: str, offset: float) -> str:
 class SwingClassifier:
     """Per-step swing-phase classifier with the latch (see the module docstring).
 
-    ``update(qpos, qvel, hand, pivot_xz)`` returns a :class:`SwingPhase`.  Call :meth:`reset`
-    when the holding hand changes (a grasp): the next sample starts a new half-swing.
+    ``update(qpos, qvel, hand, pivot_xz)`` returns a :class:`SwingPhase`; ``phase`` is the last
+    one (None after :meth:`reset`).  A caller that already has the step's angular momentum and
+    COM offset (the controller, which shares the links' sines and cosines with its own
+    quantities: :func:`link_L_dx`) calls :meth:`advance` instead.  Call :meth:`reset` when the
+    holding hand changes (a grasp): the next sample starts a new half-swing.
     """
 
     def __init__(self, params: PrimateParams, sp: Optional[SwingStateParams] = None):
         self.params = params
         self.sp = sp or SwingStateParams()
-        t, a = params.trunk, params.arm
-        self._consts = (t.mass_kg, t.com_m, t.inertia_kgm2, a.mass_kg, a.com_m, a.inertia_kgm2,
-                        params.total_mass_kg)
+        self._consts = link_consts(params)
         self.reset()
 
     def reset(self) -> None:
         self.direction: Optional[int] = None
         self.up = False
         self.hand: Optional[str] = None
-        self.phase: Optional[SwingPhase] = None
+        self._last: Optional[tuple] = None
+
+    @property
+    def phase(self) -> Optional[SwingPhase]:
+        """The last classification (None after :meth:`reset`)."""
+        return None if self._last is None else _new_phase(*self._last)
 
     def update(self, qpos, qvel, hand: str, pivot_xz) -> SwingPhase:
+        L, dx = _scalar_L_dx(self._consts, qpos, qvel, pivot_xz)
+        q2 = float(qpos[2])
+        th = q2 + float(qpos[3 if hand == "L" else 4]) + math.pi
+        th = math.pi - (math.pi - th) % (2.0 * math.pi)
+        self.advance(hand, L, dx, q2, th)
+        return self.phase
+
+    def advance(self, hand: str, L: float, dx: float, phi: float, theta_h: float):
+        """One step of the latch from the step's angular momentum ``L`` and COM offset ``dx``
+        about the pivot, the trunk angle ``phi`` and the holding arm's angle ``theta_h``
+        (wrapped to +-pi); returns ``(state, substate, direction)`` (the rest: ``phase``)."""
         if hand != self.hand:
             self.direction = None
             self.up = False
             self.hand = hand
-        L, dx = _scalar_L_dx(self._consts, qpos, qvel, pivot_xz)
-        q2 = float(qpos[2])
         sp = self.sp
         eps_l = sp.angular_momentum_deadband_kgm2_s
         eps_x = sp.com_offset_deadband_m
@@ -200,23 +215,22 @@ class SwingClassifier:
         if not up and d * dx > eps_x:
             up = True
         self.up = up
-        state = _STATE_OF[(d, up)]
-        th = q2 + float(qpos[3 if hand == "L" else 4]) + math.pi
-        th = math.pi - (math.pi - th) % (2.0 * math.pi)
-        sn = math.sin(q2 - th)
-        if state in (SFD, SBD):
+        if up:
+            state = sub = SFU if d > 0 else SBU
+        else:
+            state = SFD if d > 0 else SBD
+            th = theta_h
+            sn = math.sin(phi - th)
             off = (sn if th > 0 else -sn) if th != 0 else -sn
             sub = _SUBSTATE_OF[(state, off > 0)]
-        else:
-            sub = state
-        self.phase = phase = _new_phase(state, sub, d, up, L, dx)
-        return phase
+        self._last = (state, sub, d, up, L, dx)
+        return state, sub, d
 
 
 def _new_phase(state, substate, direction, up, L, dx) -> SwingPhase:
     """``SwingPhase(state, substate, direction, up, L, dx)``, made without the frozen
-    dataclass's per-field ``object.__setattr__`` calls (one per control step): the same
-    instance dict, so equality, hashing, ``repr`` and ``dataclasses`` see the same object."""
+    dataclass's per-field ``object.__setattr__`` calls: the same instance dict, so equality,
+    hashing, ``repr`` and ``dataclasses`` see the same object."""
     phase = _object_new(SwingPhase)
     _object_setattr(phase, "__dict__", {"state": state, "substate": substate, "direction": direction,
                                         "up": up, "L_kgm2_s": L, "dx_m": dx})
@@ -229,26 +243,42 @@ _object_setattr = object.__setattr__
 
 def _scalar_L_dx(consts, qpos, qvel, pivot_xz):
     """Scalar (per-step) form of :func:`angular_momentum` and :func:`com_offset`."""
-    mt, ct, it, ma, ca, ia, mtot = consts
-    sx, sz, phi = float(qpos[0]) - float(pivot_xz[0]), float(qpos[1]) - float(pivot_xz[1]), float(qpos[2])
-    vx, vz, wphi = float(qvel[0]), float(qvel[1]), float(qvel[2])
-    # the three links (trunk, arm L, arm R) written out, each term as the loop over them summed it
+    phi = float(qpos[2])
+    a_l, a_r = phi + float(qpos[3]), phi + float(qpos[4])
     sin, cos = math.sin, math.cos
-    sa, ca_ = sin(phi), cos(phi)
+    return link_L_dx(consts, float(qpos[0]) - float(pivot_xz[0]), float(qpos[1]) - float(pivot_xz[1]),
+                     float(qvel[0]), float(qvel[1]), float(qvel[2]), float(qvel[3]), float(qvel[4]),
+                     (sin(phi), cos(phi), sin(a_l), cos(a_l), sin(a_r), cos(a_r)))
+
+
+def link_consts(params: PrimateParams) -> tuple:
+    """The per-body constants :func:`link_L_dx` takes: the trunk's and an arm's mass, COM
+    distance and inertia, and the total mass."""
+    t, a = params.trunk, params.arm
+    return (t.mass_kg, t.com_m, t.inertia_kgm2, a.mass_kg, a.com_m, a.inertia_kgm2, params.total_mass_kg)
+
+
+def link_L_dx(consts, sx, sz, vx, vz, wphi, w_l, w_r, trig):
+    """The angular momentum about a pivot and the COM's horizontal offset from it, from the
+    shoulder's offset ``(sx, sz)`` from the pivot, the root's velocities ``(vx, vz, wphi)``, the
+    shoulders' rates ``w_l, w_r`` and ``trig``: the sines and cosines of the trunk's and the two
+    arms' absolute angles ``(sin phi, cos phi, sin a_L, cos a_L, sin a_R, cos a_R)``, with
+    ``a = phi + q_shoulder``.  ``consts``: :func:`link_consts`."""
+    mt, ct, it, ma, ca, ia, mtot = consts
+    sa, ca_, s_l, c_l, s_r, c_r = trig
+    # the three links (trunk, arm L, arm R) written out, each term as the loop over them summed it
     rx, rz = sx + ct * sa, sz - ct * ca_
     ux, uz = vx + ct * wphi * ca_, vz + ct * wphi * sa
     L = 0.0 + (mt * (rx * uz - rz * ux) + it * wphi)
     mx = 0.0 + mt * rx
-    ang, rate = phi + float(qpos[3]), wphi + float(qvel[3])
-    sa, ca_ = sin(ang), cos(ang)
-    rx, rz = sx + ca * sa, sz - ca * ca_
-    ux, uz = vx + ca * rate * ca_, vz + ca * rate * sa
+    rate = wphi + w_l
+    rx, rz = sx + ca * s_l, sz - ca * c_l
+    ux, uz = vx + ca * rate * c_l, vz + ca * rate * s_l
     L += ma * (rx * uz - rz * ux) + ia * rate
     mx += ma * rx
-    ang, rate = phi + float(qpos[4]), wphi + float(qvel[4])
-    sa, ca_ = sin(ang), cos(ang)
-    rx, rz = sx + ca * sa, sz - ca * ca_
-    ux, uz = vx + ca * rate * ca_, vz + ca * rate * sa
+    rate = wphi + w_r
+    rx, rz = sx + ca * s_r, sz - ca * c_r
+    ux, uz = vx + ca * rate * c_r, vz + ca * rate * s_r
     L += ma * (rx * uz - rz * ux) + ia * rate
     mx += ma * rx
     return L, mx / mtot
