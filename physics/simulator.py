@@ -415,20 +415,21 @@ class Simulator:
         if target is None:
             return
         d = self.data
-        target_xz = self._holder_list[target]
-        tol = self.settings.grasp_tolerance_m
-        tol2 = tol ** 2
+        holding = self.holding
         q = None
         for hand in HANDS:
-            if self.holding[hand] is not None:
+            if holding[hand] is not None:
                 continue
             # the distance part of body.grasp_test_scalar, inlined (every step, mostly far away)
             if q is None:
                 q = d.qpos.tolist()
                 la = self.params.arm_length_m
-            a = q[2] + q[kin.SHOULDER_QPOS[hand]]
-            gx = q[0] + la * math.sin(a) - target_xz[0]
-            gz = q[1] - la * math.cos(a) - target_xz[1]
+                tx, tz = target_xz = self._holder_list[target]
+                tol = self.settings.grasp_tolerance_m
+                tol2 = tol ** 2
+            a = q[2] + q[3 if hand == "L" else 4]  # kin.SHOULDER_QPOS[hand]
+            gx = q[0] + la * math.sin(a) - tx
+            gz = q[1] - la * math.cos(a) - tz
             dist2 = gx * gx + gz * gz
             if dist2 > tol2:  # outside the tolerance
                 if dist2 > 4.0 * tol2:
@@ -556,7 +557,7 @@ class Simulator:
         dt = self.settings.timestep_s
         lim = self.params.torque_limit_nm
         controller = fn
-        ctrl, qpos = d.ctrl, d.qpos
+        ctrl, q_sh = d.ctrl, d.qpos[3:5]  # (q_sh: the shoulders' angles, a view)
         is_sample = rec.is_sample.tolist()
         # the per-step shoulder angles and torques, as plain floats, written into
         # rec.step_q / rec.step_u once at the end (the same values as a row per step)
@@ -575,13 +576,17 @@ class Simulator:
                     uL, uR = plan[k]
                 else:
                     u = fn(time_s, self)
-                    uL = min(max(float(u[0]), -lim), lim)
-                    uR = min(max(float(u[1]), -lim), lim)
-                    if uL != uL or uR != uR:
-                        raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
+                    uL, uR = float(u[0]), float(u[1])
+                    if not (-lim <= uL <= lim and -lim <= uR <= lim):
+                        # clipped to the limit (a torque within it is kept as it is); NaN refused
+                        uL = min(max(uL, -lim), lim)
+                        uR = min(max(uR, -lim), lim)
+                        if uL != uL or uR != uR:
+                            raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
                 ctrl[0] = uL
                 ctrl[1] = uR
-                put((qpos[3], qpos[4], uL, uR))
+                put(q_sh.tolist())
+                put((uL, uR))
                 if self.airborne and self._check_fall(controller):
                     mujoco.mj_forward(m, d)
                     self._check_finite()
