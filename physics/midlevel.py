@@ -143,6 +143,7 @@ PUMP, NEUTRAL, BRAKE, FLOW = "pump", "neutral", "brake", "flow"
 #: controller alone treats them as the pumping gait)
 FLIGHT_GAITS = ("ricochetal", "auto")
 TWO_PI = 2.0 * math.pi
+PI = math.pi
 
 
 class UnreachableHolder(RuntimeError):
@@ -300,16 +301,6 @@ class MidLevelParams:
 _PINNED_CONSTS: Dict[int, tuple] = {}
 
 
-def _clipped(out, lim: float) -> tuple:
-    """``(tau_L, tau_R)`` clipped to +-``lim`` (the values ``min(max(tau, -lim), lim)`` gives)."""
-    a, b = out[0], out[1]
-    if not -lim <= a <= lim:
-        a = min(max(a, -lim), lim)
-    if not -lim <= b <= lim:
-        b = min(max(b, -lim), lim)
-    return a, b
-
-
 def _pinned_consts(params: PrimateParams) -> tuple:
     entry = _PINNED_CONSTS.get(id(params))
     if entry is None or entry[0] is not params:
@@ -393,8 +384,9 @@ def _step_energy(consts, dyn, thetad, qd_h, qd_f, sz_p, cos_t, cos_l, cos_r) -> 
 @dataclass(frozen=True)
 class _Figures:
     """What the per-step path reads of a :class:`MidLevelParams` in the form it uses (the
-    degree settings in radians, the PD's ``kp / kd`` ratios), made once per parameter set by
-    the controller's ``mid`` setter (the same values as computed per step before)."""
+    degree settings in radians, the PD's ``kp / kd`` ratios, the output low-pass's step
+    weight), made once per parameter set (:meth:`MidLevelController._figures`; the same values
+    as computed per step before)."""
 
     over_top_theta_rad: float
     brake_lean_max_rad: float
@@ -408,15 +400,16 @@ class _Figures:
     trunk_ratio: float  # trunk_kp_1_s2 / trunk_kd_1_s
     free_arm_ratio: float
     grp_ratio: float
+    filter_weight: float  # dt / (torque_filter_s + dt): the low-pass's weight of the new torque
 
     @staticmethod
-    def of(mid: MidLevelParams) -> "_Figures":
+    def of(mid: MidLevelParams, dt: float) -> "_Figures":
         r = math.radians
         return _Figures(r(mid.over_top_theta_deg), r(mid.brake_lean_max_deg), r(mid.pump_lean_max_deg),
                         r(mid.grp_theta_h_deg), r(mid.upright_max_theta_deg), r(mid.extended_shoulder_deg),
                         r(mid.free_arm_down_deg), r(mid.free_arm_up_deg), r(mid.flow_turn_back_deg),
                         mid.trunk_kp_1_s2 / mid.trunk_kd_1_s, mid.free_arm_kp_1_s2 / mid.free_arm_kd_1_s,
-                        mid.grp_kp_1_s2 / mid.grp_kd_1_s)
+                        mid.grp_kp_1_s2 / mid.grp_kd_1_s, dt / (mid.torque_filter_s + dt))
 
 
 #: the brake's smallest lean
@@ -426,9 +419,9 @@ _BRAKE_LEAN_MIN_RAD = math.radians(5.0)
 class _Step:
     """What one control step reads from the body (see :meth:`MidLevelController._read_step`)."""
 
-    __slots__ = ("hand", "q_h", "q_f", "qd_h", "qd_f", "phi", "phid", "theta", "thetad", "pivot",
-                 "palm", "state", "substate", "direction", "L", "dyn", "hanging", "d_gt", "aim",
-                 "aim_rate")
+    __slots__ = ("hand", "q_h", "q_f", "qd_h", "qd_f", "theta", "thetad", "pivot",
+                 "palm", "state", "substate", "direction", "L", "dyn", "hanging", "d_gt", "aim_q",
+                 "aim_qd")
 
 
 class MidLevelController:
@@ -491,17 +484,19 @@ class MidLevelController:
         self.flow_swings = 0  # forward swings run with the continuous gait's profile
         self.flow_fallbacks = 0  # catches after which the flow was out of reach (pumped instead)
         self._links = link_consts(params)  # the classifier's per-body constants (link_L_dx)
+        self._pin = _pinned_consts(params)  # those of the pinned dynamics and the potential
+        self._pending_new_target = False
+        self._fig_mid: Optional[MidLevelParams] = None  # the parameters _fig was made of
+        self._fig: Optional[_Figures] = None
+        self._figures()
 
-    @property
-    def mid(self) -> MidLevelParams:
-        """The mid-level parameters in use (the flight gaits swap them per holder); setting
-        them also sets the figures the per-step path reads of them (:class:`_Figures`)."""
-        return self._mid
-
-    @mid.setter
-    def mid(self, mid: MidLevelParams) -> None:
-        self._mid = mid
-        self._fig = _Figures.of(mid)
+    def _figures(self) -> "_Figures":
+        """The figures of ``self.mid`` the per-step path reads (:class:`_Figures`), made again
+        when ``mid`` is another parameter set than they were made of (the flight gaits swap it)."""
+        if self._fig_mid is not self.mid:
+            self._fig_mid = self.mid
+            self._fig = _Figures.of(self.mid, self.settings.timestep_s)
+        return self._fig
 
     # -- bookkeeping per target ---------------------------------------------------------------
     def _reset_for_target(self, target: Optional[int], flow_tried: bool = False) -> None:
@@ -603,12 +598,15 @@ class MidLevelController:
         if not hand:
             return 0.0, 0.0
         held = sim.holding[hand]
-        if self._target == -2 or getattr(self, "_pending_new_target", False) or (
+        if self._target == -2 or self._pending_new_target or (
                 self._target is not None and sim.target != self._target):
             self._pending_new_target = False
             self._new_target(sim, sim.target, held)
         s = self._read_step(sim, hand, held)
         self._book_swing(sim, s)
+        # the figures of mid for the rest of the step (a flight gait may have swapped the
+        # parameters in the two calls above)
+        self._figures()
         self._update_flow(s)
         self._decide_mode(s)
         self._grasp_alarm(s)
@@ -616,7 +614,7 @@ class MidLevelController:
         out = self._torques(s, *targets)
         if self.record_torques:
             self._log_t.append(t_s)
-            self._log_u.append(_clipped(out, self.params.torque_limit_nm))
+            self._log_u.append((out[0], out[1]))  # clipped to the limit by torque_log
         return out[0], out[1]
 
     def _read_step(self, sim, hand: str, held: int) -> "_Step":
@@ -637,7 +635,7 @@ class MidLevelController:
             q_h, q_f, qd_h, qd_f, i_h, i_f = q_l, q_r, qd_l, qd_r, 2, 4
         else:
             q_h, q_f, qd_h, qd_f, i_h, i_f = q_r, q_l, qd_r, qd_l, 4, 2
-        s.q_h, s.q_f, s.qd_h, s.qd_f, s.phi, s.phid = q_h, q_f, qd_h, qd_f, phi, phid
+        s.q_h, s.q_f, s.qd_h, s.qd_f = q_h, q_f, qd_h, qd_f
         sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
         if sp > self.peak_joint_speed_rad_s:
             self.peak_joint_speed_rad_s = sp
@@ -651,21 +649,22 @@ class MidLevelController:
         s.palm = px, pz = sx + la * trig[i_h], sz - la * trig[i_h + 1]
         s.L, dx = link_L_dx(self._links, sx - px, sz - pz, svx, svz, phid, qd_l, qd_r, trig)
         s.state, s.substate, s.direction = self.classifier.advance(hand, s.L, dx, phi, theta)
-        consts = _pinned_consts(self.params)
+        consts = self._pin
         s.dyn = dyn = _pinned_flat(consts, theta, q_h, q_f, thetad, qd_h, qd_f)
         self.energy_j = _step_energy(consts, dyn, thetad, qd_h, qd_f, sz - pivot[1], trig[1], trig[3], trig[5])
         s.hanging = hanging = self._target is None or self.failure is not None
         if hanging:
             s.d_gt = math.inf
-            s.aim = s.aim_rate = None
+            s.aim_q = s.aim_qd = None
         else:
-            self._read_target(s, sx, sz, svx, svz, sx + la * trig[i_f], sz - la * trig[i_f + 1])
+            self._read_target(s, sx, sz, svx, svz, phi, phid, sx + la * trig[i_f], sz - la * trig[i_f + 1])
         return s
 
-    def _read_target(self, s: "_Step", sx, sz, svx, svz, px, pz) -> None:
+    def _read_target(self, s: "_Step", sx, sz, svx, svz, phi, phid, px, pz) -> None:
         """The free palm's distance to the target (D_gt, kept as the holder's and the swing's
-        closest approach) and the aim S -> T with its rate, from the shoulder ``(sx, sz)``, its
-        velocity and the free palm ``(px, pz)``."""
+        closest approach) and the aim S -> T with its rate, as the free shoulder's angle and
+        rate that put the arm on it (alpha = 0), from the shoulder ``(sx, sz)``, its velocity,
+        the trunk's angle and rate and the free palm ``(px, pz)``."""
         tx, tz = self.holders.positions_m[self._target]
         s.d_gt = d_gt = math.hypot(px - tx, pz - tz)
         cur = self._cur
@@ -675,8 +674,9 @@ class MidLevelController:
             self._swing_min_d = d_gt
         # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
         rx, rz = tx - sx, tz - sz
-        s.aim = math.atan2(rx, -rz)  # _vector_angle(rx, rz)
-        s.aim_rate = (rz * svx - rx * svz) / (rx * rx + rz * rz)  # d/dt atan2(rx, -rz), r_dot = -S_dot
+        s.aim_q = math.atan2(rx, -rz) - phi  # _vector_angle(rx, rz) - phi
+        # d/dt atan2(rx, -rz) (r_dot = -S_dot) - phi_dot
+        s.aim_qd = (rz * svx - rx * svz) / (rx * rx + rz * rz) - phid
 
     def _book_swing(self, sim, s: "_Step") -> None:
         """Forward swings per holder, misses and the energy target (addition 4); the swing
@@ -794,7 +794,7 @@ class MidLevelController:
             lean = min(max((q_h - s.q_h) / w, -math.radians(mid.flow_lean_max_deg)), 0.0)
         self._resume_lean = lean
         q_h -= w * lean
-        q_f = self._in_range(s.aim - s.phi, s.q_f)
+        q_f = self._in_range(s.aim_q, s.q_f)
         return abs(q_h - s.q_h) <= tol and abs(q_f - s.q_f) <= tol
 
     def _start_flow(self, s: "_Step", lean: Optional[float] = None) -> None:
@@ -870,12 +870,12 @@ class MidLevelController:
         state = s.state
         mode, lean, d = self.mode, self.lean_rad, s.direction
         ext, down, up = fig.extended_rad, fig.free_arm_down_rad, fig.free_arm_up_rad
-        aim = s.aim
+        aim = s.aim_q
         ratio_f, kd_f = fig.free_arm_ratio, mid.free_arm_kd_1_s
         if self._in_grp and mode != BRAKE:
             self.state = GRP
             qh_t, ff_h = self._upright(s)    # gamma -> 0
-            qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid  # alpha -> 0
+            qf_t, ff_f = aim, s.aim_qd  # alpha -> 0
             ratio_f, kd_f = fig.grp_ratio, mid.grp_kd_1_s
         else:
             self.state = HANG if s.hanging else state
@@ -888,7 +888,7 @@ class MidLevelController:
                     qh_t, ff_h = self._upright(s)
                 qh_t -= lean * d
                 if forward and aim is not None:
-                    qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid
+                    qf_t, ff_f = aim, s.aim_qd
                 elif forward:
                     qf_t, ff_f = up, 0.0
                 elif state == SBU:
@@ -899,7 +899,7 @@ class MidLevelController:
                 # fixed posture: body extended, free arm held toward the target
                 qh_t, ff_h = ext, 0.0
                 if aim is not None:
-                    qf_t, ff_f = aim - s.phi, s.aim_rate - s.phid
+                    qf_t, ff_f = aim, s.aim_qd
                 else:
                     qf_t, ff_f = down, 0.0
             else:
@@ -919,7 +919,7 @@ class MidLevelController:
         qh_t, ff_h = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
                                                 self._grasp_theta, self._flow_knots)
         qh_t -= self._flow_lean(s)
-        qf_t, ff_f = s.aim - s.phi, s.aim_rate - s.phid
+        qf_t, ff_f = s.aim_q, s.aim_qd
         self.state = GRP if self._in_grp else s.state
         self.substate = s.substate if self.state == s.state else self.state
         return qh_t, ff_h, qf_t, ff_f, self._fig.grp_ratio, self.mid.grp_kd_1_s
@@ -990,23 +990,29 @@ class MidLevelController:
                 tau_h = self._other_torque(M, hb, 2, tau_f, 1, acc_h)
             tau_h = min(max(tau_h, -lim), lim)
             tau_f = min(max(tau_f, -lim), lim)
-        out = [tau_h, tau_f] if s.hand == "L" else [tau_f, tau_h]
-        tf = mid.torque_filter_s
-        if tf > 0.0:
+        if s.hand == "L":
+            u_l, u_r = tau_h, tau_f
+        else:
+            u_l, u_r = tau_f, tau_h
+        if mid.torque_filter_s > 0.0:
             # first-order low-pass on the output (smoother torque curves, fewer Bezier keys)
             prev = self._tau_prev
             if prev is not None:
-                dt = self.settings.timestep_s
-                a = dt / (tf + dt)
-                out = [prev[0] + a * (out[0] - prev[0]), prev[1] + a * (out[1] - prev[1])]
-            self._tau_prev = out
-        return out
+                a = self._fig.filter_weight
+                p_l, p_r = prev
+                u_l, u_r = p_l + a * (u_l - p_l), p_r + a * (u_r - p_r)
+            self._tau_prev = out = [u_l, u_r]
+            return out
+        return [u_l, u_r]
 
     def torque_log(self):
         """``(times_s (n,), torques_nm (n, 2))``: every physics step's torques (L, R) as applied,
         when constructed with ``record_torques=True``; fit these (physics.curve_fit) for the
         torque F-curves, so that an open-loop replay reads the controller's exact values."""
-        return np.asarray(self._log_t, dtype=float), np.asarray(self._log_u, dtype=float).reshape(-1, 2)
+        lim = self.params.torque_limit_nm
+        # clipped here, all at once (np.clip gives the values min(max(tau, -lim), lim) gives)
+        u = np.clip(np.asarray(self._log_u, dtype=float).reshape(-1, 2), -lim, lim)
+        return np.asarray(self._log_t, dtype=float), u
 
     @staticmethod
     def _other_torque(M, hb, i_fixed: int, tau_fixed: float, i_free: int, acc_free: float) -> float:
@@ -1044,13 +1050,19 @@ class MidLevelController:
 
     def _in_range(self, target: float, current: float) -> float:
         """The representative of ``target`` (mod 2 pi) nearest ``current``, clipped to the range."""
-        target = current + (math.pi - (math.pi - (target - current)) % TWO_PI)  # _wrap(target - current)
-        lo, hi = self._q_lo, self._q_hi
-        if target > hi and target - TWO_PI >= lo:
-            target -= TWO_PI
-        elif target < lo and target + TWO_PI <= hi:
-            target += TWO_PI
-        return min(max(target, lo), hi)
+        target = current + (PI - (PI - (target - current)) % TWO_PI)  # _wrap(target - current)
+        hi = self._q_hi
+        if target > hi:
+            lo = self._q_lo
+            if target - TWO_PI >= lo:
+                target -= TWO_PI
+            return hi if target > hi else target  # (min(max(target, lo), hi): lo <= target here)
+        lo = self._q_lo
+        if target < lo:
+            if target + TWO_PI <= hi:
+                target += TWO_PI
+            return lo if target < lo else target  # (target <= hi here)
+        return target
 
     @staticmethod
     def _pd(q_t, q, qd, ff, kp, kd, vcap) -> float:

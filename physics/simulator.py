@@ -556,6 +556,7 @@ class Simulator:
         m, d = self.model, self.data
         dt = self.settings.timestep_s
         lim = self.params.torque_limit_nm
+        nlim = -lim
         controller = fn
         ctrl, q_sh = d.ctrl, d.qpos[3:5]  # (q_sh: the shoulders' angles, a view)
         is_sample = rec.is_sample.tolist()
@@ -577,7 +578,7 @@ class Simulator:
                 else:
                     u = fn(time_s, self)
                     uL, uR = float(u[0]), float(u[1])
-                    if not (-lim <= uL <= lim and -lim <= uR <= lim):
+                    if not (nlim <= uL <= lim and nlim <= uR <= lim):
                         # clipped to the limit (a torque within it is kept as it is); NaN refused
                         uL = min(max(uL, -lim), lim)
                         uR = min(max(uR, -lim), lim)
