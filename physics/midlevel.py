@@ -135,8 +135,7 @@ import numpy as np
 from . import gait as gait_mod
 from .gait import _vector_angle, _wrap, grasp_pose  # noqa: F401 (grasp_pose: midlevel's API, defined in gait)
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
-from .swing_states import (GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams, link_consts,
-                           link_L_dx)
+from .swing_states import GRP, HANG, SBD, SBU, SFD, SFU, SwingClassifier, SwingStateParams
 
 PUMP, NEUTRAL, BRAKE, FLOW = "pump", "neutral", "brake", "flow"
 #: The gaits with flight (physics/ricochet.py, whose RicochetController runs them; this
@@ -337,13 +336,16 @@ def pinned_dynamics(params: PrimateParams, theta, q_h, q_f, theta_dot, q_h_dot, 
 
 def _pinned_dynamics(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
     """:func:`pinned_dynamics` with the body's constants (:func:`_pinned_consts`) given."""
-    f = _pinned_flat(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot)
+    f = _pinned_step(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot, 0.0, 1.0, 1.0, 1.0)
     return [list(f[0:3]), list(f[3:6]), list(f[6:9])], list(f[9:12])
 
 
-def _pinned_flat(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
-    """:func:`_pinned_dynamics` as one flat tuple: ``M`` row by row, then ``h`` (12 floats)."""
-    k12, k13, m11, m22, m33, g1, g2, g3, m1_1, m2_1 = consts[:10]
+def _pinned_step(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot, sz_p, cos_t, cos_l, cos_r):
+    """:func:`_pinned_dynamics` as one flat tuple, ``M`` row by row and ``h`` (12 floats), and
+    13th the body's energy relative to the held holder: ``1/2 v^T M v`` plus the potential
+    (:meth:`MidLevelController._potential`) from the shoulder's height over the holder
+    ``sz_p`` and the cosines of the trunk's and the arms' absolute angles."""
+    k12, k13, m11, m22, m33, g1, g2, g3, m1_1, m2_1, mt, ct, ma, ca = consts
     phi = theta - q_h - math.pi
     af = phi + q_f
     phi_dot = theta_dot - q_h_dot
@@ -360,25 +362,16 @@ def _pinned_flat(consts, theta, q_h, q_f, theta_dot, q_h_dot, q_f_dot):
     # M_b A columns: col0 = (m11 + c12 + c13, c12 + m22, c13 + m33), col1 = (-c12 - c13, -m22,
     # -m33), col2 = (c13, 0, m33); M's column j is A^T col_j = (c0 + c1 + c2, -c1 - c2, c2)
     a1, a2 = c12 + m22, c13 + m33
-    return (m11 + c12 + c13 + a1 + a2, (-c12 - c13) + -m22 + -m33, c13 + 0.0 + m33,
-            -a1 - a2, m1_1, m2_1,
-            a2, -m33, m33,
-            hb1 + hb2 + hb3, -hb2 - hb3, hb3)
-
-
-def _step_energy(consts, dyn, thetad, qd_h, qd_f, sz_p, cos_t, cos_l, cos_r) -> float:
-    """The body's energy relative to the held holder: ``1/2 v^T M v`` with ``dyn`` of
-    :func:`_pinned_flat` plus the potential (:meth:`MidLevelController._potential`) from the
-    shoulder's height over the holder ``sz_p`` and the cosines of the trunk's and the arms'
-    absolute angles."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22, _h0, _h1, _h2 = dyn
-    # summed in the order (and from the 0 start) that sum() over i, j used
-    ke = 0.5 * (0.0 + m00 * thetad * thetad + m01 * thetad * qd_h + m02 * thetad * qd_f
-                + m10 * qd_h * thetad + m11 * qd_h * qd_h + m12 * qd_h * qd_f
-                + m20 * qd_f * thetad + m21 * qd_f * qd_h + m22 * qd_f * qd_f)
-    mt, ct, ma, ca = consts[10:]
+    m00, m01, m02 = m11 + c12 + c13 + a1 + a2, (-c12 - c13) + -m22 + -m33, c13 + 0.0 + m33
+    m10, m20, m21 = -a1 - a2, a2, -m33
+    # 1/2 v^T M v, summed in the order (and from the 0 start) that sum() over i, j used
+    td, qh, qf = theta_dot, q_h_dot, q_f_dot
+    ke = 0.5 * (0.0 + m00 * td * td + m01 * td * qh + m02 * td * qf
+                + m10 * qh * td + m1_1 * qh * qh + m2_1 * qh * qf
+                + m20 * qf * td + m21 * qf * qh + m33 * qf * qf)
     zc = ((mt * (sz_p - ct * cos_t)) + ma * (sz_p - ca * cos_l) + ma * (sz_p - ca * cos_r))
-    return ke + GRAVITY_M_S2 * zc
+    return (m00, m01, m02, m10, m1_1, m2_1, m20, m21, m33,
+            hb1 + hb2 + hb3, -hb2 - hb3, hb3, ke + GRAVITY_M_S2 * zc)
 
 
 @dataclass(frozen=True)
@@ -483,7 +476,6 @@ class MidLevelController:
         self._flow_prev_state = None
         self.flow_swings = 0  # forward swings run with the continuous gait's profile
         self.flow_fallbacks = 0  # catches after which the flow was out of reach (pumped instead)
-        self._links = link_consts(params)  # the classifier's per-body constants (link_L_dx)
         self._pin = _pinned_consts(params)  # those of the pinned dynamics and the potential
         self._pending_new_target = False
         self._fig_mid: Optional[MidLevelParams] = None  # the parameters _fig was made of
@@ -647,11 +639,11 @@ class MidLevelController:
         # tolerance of the holder), as classify_trajectory does
         la = self.params.arm_length_m
         s.palm = px, pz = sx + la * trig[i_h], sz - la * trig[i_h + 1]
-        s.L, dx = link_L_dx(self._links, sx - px, sz - pz, svx, svz, phid, qd_l, qd_r, trig)
-        s.state, s.substate, s.direction = self.classifier.advance(hand, s.L, dx, phi, theta)
-        consts = self._pin
-        s.dyn = dyn = _pinned_flat(consts, theta, q_h, q_f, thetad, qd_h, qd_f)
-        self.energy_j = _step_energy(consts, dyn, thetad, qd_h, qd_f, sz - pivot[1], trig[1], trig[3], trig[5])
+        s.state, s.substate, s.direction, s.L = self.classifier.update_links(
+            hand, sx - px, sz - pz, svx, svz, phid, qd_l, qd_r, trig, phi, theta)
+        s.dyn = dyn = _pinned_step(self._pin, theta, q_h, q_f, thetad, qd_h, qd_f, sz - pivot[1],
+                                   trig[1], trig[3], trig[5])
+        self.energy_j = dyn[12]
         s.hanging = hanging = self._target is None or self.failure is not None
         if hanging:
             s.d_gt = math.inf
@@ -970,7 +962,7 @@ class MidLevelController:
         acc_h = kd * (min(max(v_cmd, -vcap), vcap) - s.qd_h)
         v_cmd = ff_f + ratio_f * (qf_t - q_f)
         acc_f = kd_f * (min(max(v_cmd, -vcap), vcap) - s.qd_f)
-        mpp, m01, m02, m10, m11, m12, m20, m21, m22, hb0, hb1, hb2 = s.dyn
+        mpp, m01, m02, m10, m11, m12, m20, m21, m22, hb0, hb1, hb2, _e = s.dyn
         tau_h = ((m11 - m10 * m01 / mpp) * acc_h + (m12 - m10 * m02 / mpp) * acc_f
                  + hb1 - m10 * hb0 / mpp)
         tau_f = ((m21 - m20 * m01 / mpp) * acc_h + (m22 - m20 * m02 / mpp) * acc_f

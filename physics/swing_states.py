@@ -157,16 +157,18 @@ class SwingClassifier:
     """Per-step swing-phase classifier with the latch (see the module docstring).
 
     ``update(qpos, qvel, hand, pivot_xz)`` returns a :class:`SwingPhase`; ``phase`` is the last
-    one (None after :meth:`reset`).  A caller that already has the step's angular momentum and
-    COM offset (the controller, which shares the links' sines and cosines with its own
-    quantities: :func:`link_L_dx`) calls :meth:`advance` instead.  Call :meth:`reset` when the
-    holding hand changes (a grasp): the next sample starts a new half-swing.
+    one (None after :meth:`reset`).  A caller that already has the step's state as floats and
+    the links' sines and cosines (the controller, which shares them with its own quantities)
+    calls :meth:`update_links` instead.  Call :meth:`reset` when the holding hand changes (a
+    grasp): the next sample starts a new half-swing.
     """
 
     def __init__(self, params: PrimateParams, sp: Optional[SwingStateParams] = None):
         self.params = params
         self.sp = sp or SwingStateParams()
-        self._consts = link_consts(params)
+        t, a = params.trunk, params.arm
+        self._consts = (t.mass_kg, t.com_m, t.inertia_kgm2, a.mass_kg, a.com_m, a.inertia_kgm2,
+                        params.total_mass_kg)
         self.reset()
 
     def reset(self) -> None:
@@ -181,17 +183,47 @@ class SwingClassifier:
         return None if self._last is None else _new_phase(*self._last)
 
     def update(self, qpos, qvel, hand: str, pivot_xz) -> SwingPhase:
-        L, dx = _scalar_L_dx(self._consts, qpos, qvel, pivot_xz)
-        q2 = float(qpos[2])
-        th = q2 + float(qpos[3 if hand == "L" else 4]) + math.pi
+        phi = float(qpos[2])
+        a_l, a_r = phi + float(qpos[3]), phi + float(qpos[4])
+        th = phi + float(qpos[3 if hand == "L" else 4]) + math.pi
         th = math.pi - (math.pi - th) % (2.0 * math.pi)
-        self.advance(hand, L, dx, q2, th)
+        sin, cos = math.sin, math.cos
+        self.update_links(hand, float(qpos[0]) - float(pivot_xz[0]), float(qpos[1]) - float(pivot_xz[1]),
+                          float(qvel[0]), float(qvel[1]), float(qvel[2]), float(qvel[3]), float(qvel[4]),
+                          (sin(phi), cos(phi), sin(a_l), cos(a_l), sin(a_r), cos(a_r)), phi, th)
         return self.phase
 
-    def advance(self, hand: str, L: float, dx: float, phi: float, theta_h: float):
-        """One step of the latch from the step's angular momentum ``L`` and COM offset ``dx``
-        about the pivot, the trunk angle ``phi`` and the holding arm's angle ``theta_h``
-        (wrapped to +-pi); returns ``(state, substate, direction)`` (the rest: ``phase``)."""
+    def update_links(self, hand: str, sx: float, sz: float, vx: float, vz: float, wphi: float,
+                     w_l: float, w_r: float, trig: tuple, phi: float, theta_h: float):
+        """:meth:`update` from the step's floats: the shoulder's offset ``(sx, sz)`` from the
+        pivot, the root's velocities ``(vx, vz, wphi)``, the shoulders' rates ``w_l, w_r``,
+        ``trig`` (the sines and cosines of the trunk's and the arms' absolute angles, ``(sin phi,
+        cos phi, sin a_L, cos a_L, sin a_R, cos a_R)`` with ``a = phi + q_shoulder``), the
+        trunk angle ``phi`` and the holding arm's angle ``theta_h`` (wrapped to +-pi).  Returns
+        ``(state, substate, direction, L)``; the whole classification is ``phase``."""
+        mt, ct, it, ma, ca, ia, mtot = self._consts
+        sa, ca_, s_l, c_l, s_r, c_r = trig
+        # L and dx (angular_momentum, com_offset) for the three links (trunk, arm L, arm R)
+        # written out, each term as the loop over them summed it
+        rx, rz = sx + ct * sa, sz - ct * ca_
+        ux, uz = vx + ct * wphi * ca_, vz + ct * wphi * sa
+        L = 0.0 + (mt * (rx * uz - rz * ux) + it * wphi)
+        mx = 0.0 + mt * rx
+        rate = wphi + w_l
+        rx, rz = sx + ca * s_l, sz - ca * c_l
+        ux, uz = vx + ca * rate * c_l, vz + ca * rate * s_l
+        L += ma * (rx * uz - rz * ux) + ia * rate
+        mx += ma * rx
+        rate = wphi + w_r
+        rx, rz = sx + ca * s_r, sz - ca * c_r
+        ux, uz = vx + ca * rate * c_r, vz + ca * rate * s_r
+        L += ma * (rx * uz - rz * ux) + ia * rate
+        dx = (mx + ma * rx) / mtot
+        return self._latch(hand, L, dx, phi, theta_h)
+
+    def _latch(self, hand: str, L: float, dx: float, phi: float, theta_h: float):
+        """The direction (dead band), the latched down -> up switch and the sub-state from the
+        step's ``L`` and ``dx``: ``(state, substate, direction, L)``."""
         if hand != self.hand:
             self.direction = None
             self.up = False
@@ -224,7 +256,7 @@ class SwingClassifier:
             off = (sn if th > 0 else -sn) if th != 0 else -sn
             sub = _SUBSTATE_OF[(state, off > 0)]
         self._last = (state, sub, d, up, L, dx)
-        return state, sub, d
+        return state, sub, d, L
 
 
 def _new_phase(state, substate, direction, up, L, dx) -> SwingPhase:
@@ -239,49 +271,6 @@ def _new_phase(state, substate, direction, up, L, dx) -> SwingPhase:
 
 _object_new = object.__new__
 _object_setattr = object.__setattr__
-
-
-def _scalar_L_dx(consts, qpos, qvel, pivot_xz):
-    """Scalar (per-step) form of :func:`angular_momentum` and :func:`com_offset`."""
-    phi = float(qpos[2])
-    a_l, a_r = phi + float(qpos[3]), phi + float(qpos[4])
-    sin, cos = math.sin, math.cos
-    return link_L_dx(consts, float(qpos[0]) - float(pivot_xz[0]), float(qpos[1]) - float(pivot_xz[1]),
-                     float(qvel[0]), float(qvel[1]), float(qvel[2]), float(qvel[3]), float(qvel[4]),
-                     (sin(phi), cos(phi), sin(a_l), cos(a_l), sin(a_r), cos(a_r)))
-
-
-def link_consts(params: PrimateParams) -> tuple:
-    """The per-body constants :func:`link_L_dx` takes: the trunk's and an arm's mass, COM
-    distance and inertia, and the total mass."""
-    t, a = params.trunk, params.arm
-    return (t.mass_kg, t.com_m, t.inertia_kgm2, a.mass_kg, a.com_m, a.inertia_kgm2, params.total_mass_kg)
-
-
-def link_L_dx(consts, sx, sz, vx, vz, wphi, w_l, w_r, trig):
-    """The angular momentum about a pivot and the COM's horizontal offset from it, from the
-    shoulder's offset ``(sx, sz)`` from the pivot, the root's velocities ``(vx, vz, wphi)``, the
-    shoulders' rates ``w_l, w_r`` and ``trig``: the sines and cosines of the trunk's and the two
-    arms' absolute angles ``(sin phi, cos phi, sin a_L, cos a_L, sin a_R, cos a_R)``, with
-    ``a = phi + q_shoulder``.  ``consts``: :func:`link_consts`."""
-    mt, ct, it, ma, ca, ia, mtot = consts
-    sa, ca_, s_l, c_l, s_r, c_r = trig
-    # the three links (trunk, arm L, arm R) written out, each term as the loop over them summed it
-    rx, rz = sx + ct * sa, sz - ct * ca_
-    ux, uz = vx + ct * wphi * ca_, vz + ct * wphi * sa
-    L = 0.0 + (mt * (rx * uz - rz * ux) + it * wphi)
-    mx = 0.0 + mt * rx
-    rate = wphi + w_l
-    rx, rz = sx + ca * s_l, sz - ca * c_l
-    ux, uz = vx + ca * rate * c_l, vz + ca * rate * s_l
-    L += ma * (rx * uz - rz * ux) + ia * rate
-    mx += ma * rx
-    rate = wphi + w_r
-    rx, rz = sx + ca * s_r, sz - ca * c_r
-    ux, uz = vx + ca * rate * c_r, vz + ca * rate * s_r
-    L += ma * (rx * uz - rz * ux) + ia * rate
-    mx += ma * rx
-    return L, mx / mtot
 
 
 def _initial_direction(dx: float, eps_x: float) -> int:
