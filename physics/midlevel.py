@@ -586,10 +586,14 @@ class MidLevelController:
     def __call__(self, t_s: float, sim):
         """One control step: read the body, book-keep the swing, decide the energy mode and the
         grasp alarm, set the posture targets, turn them into torques."""
-        hand = sim.holding_hand
-        if not hand:
-            return 0.0, 0.0
-        held = sim.holding[hand]
+        # sim.holding_hand, its common case first: the hand that grasped last holds
+        hand = sim.primary_hand
+        held = sim.holding.get(hand)
+        if held is None:
+            hand = sim.holding_hand
+            if not hand:
+                return 0.0, 0.0
+            held = sim.holding[hand]
         if self._target == -2 or self._pending_new_target or (
                 self._target is not None and sim.target != self._target):
             self._pending_new_target = False
@@ -598,7 +602,8 @@ class MidLevelController:
         self._book_swing(sim, s)
         # the figures of mid for the rest of the step (a flight gait may have swapped the
         # parameters in the two calls above)
-        self._figures()
+        if self._fig_mid is not self.mid:
+            self._figures()
         self._update_flow(s)
         self._decide_mode(s)
         self._grasp_alarm(s)
@@ -628,9 +633,11 @@ class MidLevelController:
         else:
             q_h, q_f, qd_h, qd_f, i_h, i_f = q_r, q_l, qd_r, qd_l, 4, 2
         s.q_h, s.q_f, s.qd_h, s.qd_f = q_h, q_f, qd_h, qd_f
-        sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
-        if sp > self.peak_joint_speed_rad_s:
-            self.peak_joint_speed_rad_s = sp
+        pk = self.peak_joint_speed_rad_s
+        if qd_h > pk or qd_f > pk or -qd_h > pk or -qd_f > pk:  # (a new peak needs one of these)
+            sp = abs(qd_h) if abs(qd_h) > abs(qd_f) else abs(qd_f)
+            if sp > pk:
+                self.peak_joint_speed_rad_s = sp
         s.theta = theta = math.pi - (math.pi - (phi + q_h + math.pi)) % TWO_PI  # _wrap(phi + q_h + pi)
         s.thetad = thetad = phid + qd_h
         # the held holder (x, z) as floats: holder_xz's row (holder_xz is holders.positions_m)
@@ -956,19 +963,27 @@ class MidLevelController:
         qh_t = self._in_range(qh_t, q_h)
         qf_t = self._in_range(qf_t, q_f)
         vcap = mid.max_joint_speed_rad_s
-        # self._pd(q_t, q, qd, ff, kp, kd, vcap) for both shoulders, written out
-        kd = mid.trunk_kd_1_s
-        v_cmd = ff_h + self._fig.trunk_ratio * (qh_t - q_h)
-        acc_h = kd * (min(max(v_cmd, -vcap), vcap) - s.qd_h)
-        v_cmd = ff_f + ratio_f * (qf_t - q_f)
-        acc_f = kd_f * (min(max(v_cmd, -vcap), vcap) - s.qd_f)
+        # self._pd(q_t, q, qd, ff, kp, kd, vcap) for both shoulders, written out (the rate
+        # clipped to +-vcap by comparisons: the values min(max(v, -vcap), vcap) gives)
+        v_h = ff_h + self._fig.trunk_ratio * (qh_t - q_h)
+        if v_h > vcap:
+            v_h = vcap
+        elif v_h < -vcap:
+            v_h = -vcap
+        acc_h = mid.trunk_kd_1_s * (v_h - s.qd_h)
+        v_f = ff_f + ratio_f * (qf_t - q_f)
+        if v_f > vcap:
+            v_f = vcap
+        elif v_f < -vcap:
+            v_f = -vcap
+        acc_f = kd_f * (v_f - s.qd_f)
         mpp, m01, m02, m10, m11, m12, m20, m21, m22, hb0, hb1, hb2, _e = s.dyn
         tau_h = ((m11 - m10 * m01 / mpp) * acc_h + (m12 - m10 * m02 / mpp) * acc_f
                  + hb1 - m10 * hb0 / mpp)
         tau_f = ((m21 - m20 * m01 / mpp) * acc_h + (m22 - m20 * m02 / mpp) * acc_f
                  + hb2 - m20 * hb0 / mpp)
         lim = self.params.torque_limit_nm
-        if abs(tau_h) > lim or abs(tau_f) > lim:
+        if tau_h > lim or tau_h < -lim or tau_f > lim or tau_f < -lim:  # (abs(tau) > lim)
             # one shoulder saturates: keep its clipped torque and give the other the torque that
             # still produces its own commanded acceleration under the actual coupling
             # (the free arm first: it aims and carries the speed cap)

@@ -551,6 +551,15 @@ class Simulator:
         self._check_finite()
         return rec
 
+    def _clip_torque(self, uL: float, uR: float):
+        """A torque source's output clipped to the limit; NaN refused (ValueError)."""
+        lim = self.params.torque_limit_nm
+        uL = min(max(uL, -lim), lim)
+        uR = min(max(uR, -lim), lim)
+        if uL != uL or uR != uR:
+            raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
+        return uL, uR
+
     def _run_loop(self, fn, plan, nsteps, t0, rec, stop, release=None) -> int:
         """Per-step loop (closed-loop controllers).  Returns the last step index simulated."""
         m, d = self.model, self.data
@@ -578,12 +587,8 @@ class Simulator:
                 else:
                     u = fn(time_s, self)
                     uL, uR = float(u[0]), float(u[1])
-                    if not (nlim <= uL <= lim and nlim <= uR <= lim):
-                        # clipped to the limit (a torque within it is kept as it is); NaN refused
-                        uL = min(max(uL, -lim), lim)
-                        uR = min(max(uR, -lim), lim)
-                        if uL != uL or uR != uR:
-                            raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
+                    if not (nlim <= uL <= lim and nlim <= uR <= lim):  # (a torque within is kept)
+                        uL, uR = self._clip_torque(uL, uR)
                 ctrl[0] = uL
                 ctrl[1] = uR
                 put(q_sh.tolist())
