@@ -619,8 +619,7 @@ class MidLevelController:
         the holding palm, the pinned dynamics, the energy and the free palm's distance to the
         target (D_gt) with the aim S -> T."""
         # the state as Python floats (the same values as float(qpos[i]), read in one call)
-        sx, sz, phi, q_l, q_r = sim.data.qpos.tolist()
-        svx, svz, phid, qd_l, qd_r = sim.data.qvel.tolist()
+        (sx, sz, phi, q_l, q_r), (svx, svz, phid, qd_l, qd_r) = sim.state_lists()
         # the sines and cosines of the trunk's and the arms' absolute angles, shared by the
         # palms, the phase and the potential (each computed from the same angle as before)
         a_l, a_r = phi + q_l, phi + q_r
@@ -838,7 +837,8 @@ class MidLevelController:
             # next phase change, so the palm does not arrive with the surplus
             self.mode = NEUTRAL
             self.lean_rad = 0.0
-        if abs(s.theta) > self._fig.over_top_theta_rad or self.energy_j > mid.over_top_energy_j:
+        th, th_max = s.theta, self._fig.over_top_theta_rad
+        if th > th_max or th < -th_max or self.energy_j > mid.over_top_energy_j:  # (abs(theta) > max)
             self.mode = BRAKE
             self.lean_rad = -self._fig.brake_lean_max_rad
 

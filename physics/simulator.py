@@ -87,6 +87,9 @@ class Simulator:
         self.model = self.bm.model
         self.index = self.bm.index
         self.data = mujoco.MjData(self.model)
+        # the state's arrays (views of data's own memory, for the life of data): read per step
+        # without the bindings' array getters
+        self._qpos_view, self._qvel_view = self.data.qpos, self.data.qvel
         self.holder_xz = np.asarray(holders.positions_m, dtype=float)
         self._holder_list = [tuple(p) for p in holders.positions_m]
         self.fall_z_m: Optional[float] = None
@@ -299,6 +302,11 @@ class Simulator:
         self.grip_work_j += self._grip_step_work(q0, v0, d.qpos, ctrl, mocap, eq, list(self._seats))
         self._seat_advance(1)
 
+    def state_lists(self):
+        """``(qpos, qvel)`` of the current state as lists of floats (the values of
+        ``data.qpos.tolist()``, ``data.qvel.tolist()``): a closed-loop controller's per-step read."""
+        return self._qpos_view.tolist(), self._qvel_view.tolist()
+
     def holding_hands(self) -> List[str]:
         return [h for h in HANDS if self.holding[h] is not None]
 
@@ -414,7 +422,6 @@ class Simulator:
         target = self.target
         if target is None:
             return
-        d = self.data
         holding = self.holding
         q = None
         for hand in HANDS:
@@ -422,7 +429,7 @@ class Simulator:
                 continue
             # the distance part of body.grasp_test_scalar, inlined (every step, mostly far away)
             if q is None:
-                q = d.qpos.tolist()
+                q = self._qpos_view.tolist()
                 la = self.params.arm_length_m
                 tx, tz = target_xz = self._holder_list[target]
                 tol = self.settings.grasp_tolerance_m
@@ -435,6 +442,7 @@ class Simulator:
                 if dist2 > 4.0 * tol2:
                     self._miss_latched[hand] = False
                 continue
+            d = self.data
             dist2, speed, grasps = body.grasp_test_scalar(d.qpos, d.qvel, self.params, hand, target_xz, tol,
                                                           self.settings.grasp_max_speed_m_s)
             if grasps:

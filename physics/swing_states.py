@@ -254,7 +254,10 @@ class SwingClassifier:
             th = theta_h
             sn = math.sin(phi - th)
             off = (sn if th > 0 else -sn) if th != 0 else -sn
-            sub = _SUBSTATE_OF[(state, off > 0)]
+            if d > 0:
+                sub = "SFD-U" if off > 0 else "SFD-L"  # _SUBSTATE_OF[(state, off > 0)]
+            else:
+                sub = "SBD-U" if off > 0 else "SBD-L"
         self._last = (state, sub, d, up, L, dx)
         return state, sub, d, L
 
