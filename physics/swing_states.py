@@ -219,18 +219,12 @@ class SwingClassifier:
         ux, uz = vx + ca * rate * c_r, vz + ca * rate * s_r
         L += ma * (rx * uz - rz * ux) + ia * rate
         dx = (mx + ma * rx) / mtot
-        return self._latch(hand, L, dx, phi, theta_h)
-
-    def _latch(self, hand: str, L: float, dx: float, phi: float, theta_h: float):
-        """The direction (dead band), the latched down -> up switch and the sub-state from the
-        step's ``L`` and ``dx``: ``(state, substate, direction, L)``."""
+        # the direction (dead band), the latched down -> up switch and the sub-state
         if hand != self.hand:
             self.direction = None
             self.up = False
             self.hand = hand
-        sp = self.sp
-        eps_l = sp.angular_momentum_deadband_kgm2_s
-        eps_x = sp.com_offset_deadband_m
+        eps_l, eps_x = self.sp.angular_momentum_deadband_kgm2_s, self.sp.com_offset_deadband_m
         direction = self.direction
         if L > eps_l:
             d = 1
@@ -251,9 +245,8 @@ class SwingClassifier:
             state = sub = SFU if d > 0 else SBU
         else:
             state = SFD if d > 0 else SBD
-            th = theta_h
-            sn = math.sin(phi - th)
-            off = (sn if th > 0 else -sn) if th != 0 else -sn
+            sn = math.sin(phi - theta_h)
+            off = (sn if theta_h > 0 else -sn) if theta_h != 0 else -sn
             if d > 0:
                 sub = "SFD-U" if off > 0 else "SFD-L"  # _SUBSTATE_OF[(state, off > 0)]
             else:
