@@ -594,8 +594,8 @@ class MidLevelController:
             if not hand:
                 return 0.0, 0.0
             held = sim.holding[hand]
-        if self._target == -2 or self._pending_new_target or (
-                self._target is not None and sim.target != self._target):
+        # (an unknown target, -2 before the first call, is never the simulator's)
+        if self._pending_new_target or (self._target is not None and sim.target != self._target):
             self._pending_new_target = False
             self._new_target(sim, sim.target, held)
         s = self._read_step(sim, hand, held)
@@ -677,14 +677,28 @@ class MidLevelController:
         s.aim_qd = (rz * svx - rx * svz) / (rx * rx + rz * rz) - phid
 
     def _book_swing(self, sim, s: "_Step") -> None:
-        """Forward swings per holder, misses and the energy target (addition 4); the swing
-        budget (addition 6)."""
+        """Forward swings per holder, misses and the energy target (addition 4), booked when
+        the swing state changes; the swing budget (addition 6)."""
         mid = self.mid
         state = s.state
         target = self._target
-        if state == SFD and self._prev_state not in (SFD, None) and target is not None:
+        if state != self._prev_state:
+            self._book_transition(state, self._prev_state, target)
+            self._prev_state = state
+        if (target is not None and self.failure is None
+                and self._cur["forward_swings"] > mid.swing_budget):
+            la = self.params.arm_length_m
+            self._fail(sim, target, self._cur["distance_m"], 2.0 * la + mid.reach_tolerance_m,
+                       f"not grasped within the swing budget of {mid.swing_budget} forward swings")
+            s.hanging = True
+
+    def _book_transition(self, state: str, prev: Optional[str], target: Optional[int]) -> None:
+        """:meth:`_book_swing` at a change of swing state from ``prev`` (None: the first step
+        with this target) to ``state``."""
+        mid = self.mid
+        if state == SFD and prev not in (SFD, None) and target is not None:
             self._cur["forward_swings"] += 1
-        if self._prev_state in (SFU,) and state == SBD and target is not None and self.failure is None:
+        if prev in (SFU,) and state == SBD and target is not None and self.failure is None:
             # a forward swing ended without a grasp
             if self._swing_fast:
                 self._cur["misses_fast"] += 1
@@ -699,15 +713,8 @@ class MidLevelController:
             self._cur["energy_target_j"] = self.energy_target_j
             self._swing_min_d = math.inf
             self._swing_fast = False
-        if self._prev_state is None and target is not None:
+        if prev is None and target is not None:
             self._cur["forward_swings"] += 1 if state in (SFD, SFU) else 0
-        self._prev_state = state
-        if (target is not None and self.failure is None
-                and self._cur["forward_swings"] > mid.swing_budget):
-            la = self.params.arm_length_m
-            self._fail(sim, target, self._cur["distance_m"], 2.0 * la + mid.reach_tolerance_m,
-                       f"not grasped within the swing budget of {mid.swing_budget} forward swings")
-            s.hanging = True
 
     def _update_flow(self, s: "_Step") -> None:
         """The continuous gait (addition 7): a forward swing flows (the trunk profile of
