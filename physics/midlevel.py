@@ -743,7 +743,8 @@ class MidLevelController:
             # turns forward before swinging back ``flow_turn_back_deg``
             if self._catch_theta is None:
                 self._catch_theta = self._flow_theta_min = s.theta
-            self._flow_theta_min = min(self._flow_theta_min, s.theta)
+            if s.theta < self._flow_theta_min:  # (min(theta_min, theta))
+                self._flow_theta_min = s.theta
             if self._catch_theta - self._flow_theta_min > self._fig.flow_turn_back_rad:
                 self._after_catch = False
             elif s.direction > 0:
@@ -757,7 +758,8 @@ class MidLevelController:
             # the swing may turn back just before the palm arrives (the shoulder at the top of
             # its arc, the trunk still rotating forward): it has failed once the holding arm
             # has swung back by ``flow_turn_back_deg`` from the farthest it reached
-            self._flow_theta_max = max(self._flow_theta_max, s.theta)
+            if s.theta > self._flow_theta_max:  # (max(theta_max, theta))
+                self._flow_theta_max = s.theta
             fig = self._fig
             if ((s.direction < 0 and s.theta < self._flow_theta_max - fig.flow_turn_back_rad)
                     or abs(s.theta) > fig.over_top_theta_rad
