@@ -650,31 +650,24 @@ class MidLevelController:
         s.dyn = dyn = _pinned_step(self._pin, theta, q_h, q_f, thetad, qd_h, qd_f, sz - pivot[1],
                                    trig[1], trig[3], trig[5])
         self.energy_j = dyn[12]
-        s.hanging = hanging = self._target is None or self.failure is not None
-        if hanging:
+        s.hanging = self._target is None or self.failure is not None
+        if s.hanging:
             s.d_gt = math.inf
             s.aim_q = s.aim_qd = None
-        else:
-            self._read_target(s, sx, sz, svx, svz, phi, phid, sx + la * trig[i_f], sz - la * trig[i_f + 1])
-        return s
-
-    def _read_target(self, s: "_Step", sx, sz, svx, svz, phi, phid, px, pz) -> None:
-        """The free palm's distance to the target (D_gt, kept as the holder's and the swing's
-        closest approach) and the aim S -> T with its rate, as the free shoulder's angle and
-        rate that put the arm on it (alpha = 0), from the shoulder ``(sx, sz)``, its velocity,
-        the trunk's angle and rate and the free palm ``(px, pz)``."""
+            return s
+        # the free palm's distance to the target (D_gt, kept as the holder's and the swing's
+        # closest approach) and the aim S -> T (alpha = 0) as the free shoulder's angle and rate
         tx, tz = self.holders.positions_m[self._target]
-        s.d_gt = d_gt = math.hypot(px - tx, pz - tz)
+        s.d_gt = d_gt = math.hypot(sx + la * trig[i_f] - tx, sz - la * trig[i_f + 1] - tz)
         cur = self._cur
         if d_gt < cur["min_d_gt_m"]:
             cur["min_d_gt_m"] = d_gt
         if d_gt < self._swing_min_d:
             self._swing_min_d = d_gt
-        # free arm on the line S -> T (alpha = 0), with its rate for the feed-forward
         rx, rz = tx - sx, tz - sz
         s.aim_q = math.atan2(rx, -rz) - phi  # _vector_angle(rx, rz) - phi
-        # d/dt atan2(rx, -rz) (r_dot = -S_dot) - phi_dot
-        s.aim_qd = (rz * svx - rx * svz) / (rx * rx + rz * rz) - phid
+        s.aim_qd = (rz * svx - rx * svz) / (rx * rx + rz * rz) - phid  # d/dt atan2(rx, -rz) (r_dot = -S_dot) - phi_dot
+        return s
 
     def _book_swing(self, sim, s: "_Step") -> None:
         """Forward swings per holder, misses and the energy target (addition 4), booked when
