@@ -609,10 +609,11 @@ class MidLevelController:
         self._grasp_alarm(s)
         targets = self._posture_targets(s)
         out = self._torques(s, *targets)
+        u = (out[0], out[1])
         if self.record_torques:
             self._log_t.append(t_s)
-            self._log_u.append((out[0], out[1]))  # clipped to the limit by torque_log
-        return out[0], out[1]
+            self._log_u.append(u)  # clipped to the limit by torque_log
+        return u
 
     def _read_step(self, sim, hand: str, held: int) -> "_Step":
         """The body's state this step: joint angles and rates, theta_h, the swing phase about
