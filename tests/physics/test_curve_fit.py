@@ -186,3 +186,24 @@ def test_editing_a_key_moves_its_handles_and_max_keys_and_validation(torque):
         fit_bezier(t, u[:, 0], 0.5, drift=0.0)
     with pytest.raises(ValueError, match="tolerance"):
         fit_bezier(t, u[:, 0], -1.0)
+
+
+def test_uniform_grid_path_matches_the_general_one(torque):
+    """On evenly spaced samples (a bake's physics steps) a segment's handles come from the
+    per-length tables of ``_UniformBasis``; the general path evaluates the same closed-form
+    fit from the samples' own times.  Both give every handle pair the same error and the same
+    slopes, to rounding, over segments of every length the fit uses (with and without the
+    drift bound), and the uniform path is the one taken."""
+    t, u = torque
+    y = u[:, 1]
+    for drift in (None, 0.49 / cf.default_drift(0.5)):
+        fitter = cf._SegmentFitter(t, y, drift, {})
+        assert fitter.basis is not None, "a uniform grid is not recognised"
+        for i, j in ((100, 103), (0, 40), (333, 400), (500, 800), (1200, 1202)):
+            h = t[j] - t[i]
+            got = fitter.candidates(i, j)
+            want = cf._segment_candidates((t[i + 1:j] - t[i]) / h, y[i + 1:j], y[i], y[j], h, drift)[:3]
+            for g, w in zip(got, want):
+                np.testing.assert_allclose(g, w, rtol=1e-7, atol=1e-9 * max(1.0, float(np.abs(w).max())))
+    jittered = t + np.where(np.arange(t.size) % 2, 1e-7, 0.0)
+    assert cf._SegmentFitter(jittered, y, None, {}).basis is None, "an uneven grid must take the general path"
