@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -98,17 +98,20 @@ def _breaks(u: np.ndarray) -> np.ndarray:
     return np.flatnonzero((d > JUMP_NM) & (d > JUMP_RATIO * prev)) + 1
 
 
-def fit_torque_curve(times_s: np.ndarray, values: np.ndarray, tolerance_nm: float) -> BezierKeys:
+def fit_torque_curve(times_s: np.ndarray, values: np.ndarray, tolerance_nm: float,
+                     cache: Optional[dict] = None) -> BezierKeys:
     """Sparse Bezier keys within ``tolerance_nm`` of ``values`` at every ``times_s`` (the
     physics steps): split at the jumps, each piece fitted by ``physics.curve_fit.fit_bezier``.
     Neighbouring pieces share the sample before the jump (the turn): one key there, holding
-    that sample's value, with the left piece's left handle and the right piece's right handle."""
+    that sample's value, with the left piece's left handle and the right piece's right handle.
+    ``cache``: ``fit_bezier``'s tables, shared by the pieces (and by curves on the same steps)."""
+    cache = {} if cache is None else cache
     t = np.asarray(times_s, dtype=float)
     y = np.asarray(values, dtype=float)
     br = _breaks(y)
     starts = np.concatenate([[0], br - 1])
     ends = np.concatenate([br, [t.size]])
-    parts = [fit_bezier(t[a:b], y[a:b], tolerance_nm) for a, b in zip(starts, ends)]
+    parts = [fit_bezier(t[a:b], y[a:b], tolerance_nm, cache=cache) for a, b in zip(starts, ends)]
     # fit_bezier's end keys are the end samples: drop each piece's last key, keeping its left
     # handle for the next piece's first key
     left = [p.left_handles.copy() for p in parts]
@@ -128,7 +131,8 @@ def fit_torque_curve(times_s: np.ndarray, values: np.ndarray, tolerance_nm: floa
 def fit_torque_keys(times_s, torques_nm, tolerance_nm: float) -> Dict[str, BezierKeys]:
     """Both shoulders: ``{"L": BezierKeys, "R": BezierKeys}`` (see :func:`fit_torque_curve`)."""
     u = np.asarray(torques_nm, dtype=float).reshape(-1, 2)
-    return {hand: fit_torque_curve(times_s, u[:, j], tolerance_nm) for j, hand in enumerate("LR")}
+    cache = {}
+    return {hand: fit_torque_curve(times_s, u[:, j], tolerance_nm, cache) for j, hand in enumerate("LR")}
 
 
 class FCurveEvaluator:

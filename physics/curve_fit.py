@@ -488,6 +488,7 @@ class _SegmentFitter:
         uniform = bool(dt.size) and float(np.max(np.abs(dt - step))) <= 1e-9 * step
         self.basis = None
         if uniform:
+            step = float(f"{step:.12g}")  # pieces of one step grid share one set of tables
             if (step, drift) not in bases:
                 bases[(step, drift)] = _UniformBasis(step, drift)
             self.basis = bases[(step, drift)]
@@ -626,7 +627,8 @@ def default_drift(tolerance: float) -> float:
 
 
 def fit_bezier(times_s, values, tolerance: float, max_keys: Optional[int] = None,
-               ridge: float = 1e-4, smooth: float = 1e-2, drift: Optional[float] = None) -> BezierKeys:
+               ridge: float = 1e-4, smooth: float = 1e-2, drift: Optional[float] = None,
+               cache: Optional[dict] = None) -> BezierKeys:
     """Fit a sparse Bezier key set to samples ``values`` at ``times_s`` so that every sample is
     within ``tolerance`` (same units as ``values``) as Blender evaluates the curve.  Keys sit at
     sample times and hold the samples' values (the first and last key are the first and last
@@ -637,12 +639,11 @@ def fit_bezier(times_s, values, tolerance: float, max_keys: Optional[int] = None
     residual (fit minus samples) integrated twice over time within each segment (value units
     times s^2; default :func:`default_drift`; ``math.inf`` switches it off): with it, the
     residual's first two moments vanish over every segment, so an open-loop replay of the curve
-    (which integrates the torque error twice) does not drift from key to key."""
-    return _fit_bezier(times_s, values, tolerance, max_keys, ridge, smooth, drift, {})
-
-
-def _fit_bezier(times_s, values, tolerance, max_keys, ridge, smooth, drift, bases) -> BezierKeys:
-    """:func:`fit_bezier` with the caller's :class:`_UniformBasis` cache ``bases``."""
+    (which integrates the torque error twice) does not drift from key to key.  ``cache``: a
+    dict to keep the fit's per-segment-length tables in; several curves (or pieces of one)
+    sampled at the same time step and fitted with the same tolerance and drift share them when
+    they are given the same dict (a bake's two shoulders and their pieces), at most about
+    128 MB per time step and tolerance."""
     t = np.asarray(times_s, dtype=float).ravel()
     y = np.asarray(values, dtype=float).ravel()
     if t.size != y.size:
@@ -663,7 +664,8 @@ def _fit_bezier(times_s, values, tolerance, max_keys, ridge, smooth, drift, base
         drift = default_drift(tolerance)
     if not drift > 0:
         raise ValueError(f"drift must be positive, got {drift!r}")
-    keys = _fit_free_handles(t, y, tolerance, None if math.isinf(drift) else float(drift), bases)
+    keys = _fit_free_handles(t, y, tolerance, None if math.isinf(drift) else float(drift),
+                             {} if cache is None else cache)
     if max_keys is not None and len(keys) > max(2, int(max_keys)):
         return _fit_hermite_greedy(t, y, tolerance, max_keys, ridge, smooth)
     return keys
@@ -675,9 +677,8 @@ def fit_torques(times_s, torques_nm, tolerance_nm: float = DEFAULT_TORQUE_TOLERA
     u = np.asarray(torques_nm, dtype=float)
     if u.ndim != 2 or u.shape[1] != 2:
         raise ValueError(f"torques_nm must have shape (n, 2), got {u.shape}")
-    bases = {}  # the two shoulders share the sample times: one per-length cache for both
-    return tuple(_fit_bezier(times_s, u[:, j], tolerance_nm, max_keys, 1e-4, 1e-2, None, bases)
-                 for j in range(2))
+    cache = {}  # the two shoulders share the sample times: one set of per-length tables
+    return tuple(fit_bezier(times_s, u[:, j], tolerance_nm, max_keys, cache=cache) for j in range(2))
 
 
 def keys_to_sampled_torque(curves, times_s):
