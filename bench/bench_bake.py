@@ -12,6 +12,10 @@ Blender enables it (``bl_ext.dev.brachiation``):
    (demo/low_spec.json, the low-level demo) with a longer frame range, run through the command handler
    (``brachiation bake``, no preview render), split into building the scene, physics, Blender
    writing (keys, output channels, markers) and saving the .blend.
+3. The mid-level headless bake of a 20-holder row (issue 11: "a 20-holder row bakes with the
+   mid level in at most 5 s"): demo/gait_spec.json's body and start (the continuous gait,
+   shoulder to 270 deg) across 20 holders 0.9 m apart, no character, no render, through the
+   command handler; the same split (physics = the traverse and the torque-key fit).
 
 Run: ``make bench`` (all benches) or ``.venv/bin/python bench/bench_bake.py``.
 """
@@ -162,10 +166,53 @@ def bench_headless_bake(bpy) -> dict:
     return med
 
 
+ROW_HOLDERS = 20
+ROW_TARGET_S = 5.0
+
+
+def bench_row_bake(bpy) -> dict:
+    cli = importlib.import_module(f"{MODULE}.brachiation_addon.cli")
+    with open(REPO_ROOT / "demo" / "gait_spec.json", encoding="utf-8") as handle:
+        spec = copy.deepcopy(json.load(handle))
+    spec.pop("character", None)
+    x0, z0 = spec["holders"][0]
+    spec["holders"] = [[x0 + 0.9 * i, z0] for i in range(ROW_HOLDERS)]
+    spec["frame_end"] = spec["frame_start"] + int(60 * spec["fps"])  # the bake stops when settled
+    with tempfile.TemporaryDirectory(prefix="brachiation_bench_") as tmp:
+        spec_path = os.path.join(tmp, "row.json")
+        with open(spec_path, "w", encoding="utf-8") as handle:
+            json.dump(spec, handle)
+        runs = []
+        for i in range(3):
+            report_path = os.path.join(tmp, f"r{i}.json")
+            wall0 = time.perf_counter()
+            rc = cli.handle(["bake", "--spec", spec_path, "--controller", "mid",
+                             "--out", os.path.join(tmp, f"o{i}.blend"), "--report", report_path],
+                            log=lambda *_: None)
+            wall = time.perf_counter() - wall0
+            if rc != 0:
+                raise RuntimeError(f"20-holder bake failed with status {rc}")
+            with open(report_path, encoding="utf-8") as handle:
+                report = json.load(handle)
+            timings = report["timings_s"]
+            timings["wall"] = wall
+            runs.append(timings)
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    grasps = report["summary"]["grasps"]
+    print(f"   mid-level headless bake, {ROW_HOLDERS} holders 0.9 m apart (continuous gait, "
+          f"{grasps} grasps, {report['midlevel']['frames']} frames), median of {len(runs)}: total "
+          f"{med['total']:.2f} s = scene {med['setup']:.3f} s + physics {med['physics']:.2f} s + "
+          f"Blender writing {med['bake']:.3f} s + save {med['save']:.3f} s (target <= "
+          f"{ROW_TARGET_S:g} s: {'met' if med['total'] <= ROW_TARGET_S else 'NOT met'}; the "
+          f"process's start, bpy and the extension, not included)")
+    return med
+
+
 def main() -> None:
     bpy = _enable_extension()
     bench_keyframes(bpy)
     bench_headless_bake(bpy)
+    bench_row_bake(bpy)
 
 
 if __name__ == "__main__":
