@@ -92,7 +92,8 @@ def read_problem(scene, rig) -> Problem:
     try:
         settings = SimSettings(timestep_s=sim.timestep_s, integrator=sim.integrator,
                                grasp_tolerance_m=sim.grasp_tolerance_m,
-                               grasp_max_speed_m_s=sim.grasp_max_speed_m_s)
+                               grasp_max_speed_m_s=sim.grasp_max_speed_m_s,
+                               grip_seat_s=sim.grip_seat_s)
     except ValueError as err:
         raise BrachiationError(f"rig '{rig.name}' simulation settings: {err}") from None
     st = s.start

@@ -95,6 +95,12 @@ class BrachiationSimSettings(bpy.types.PropertyGroup):
     grasp_max_speed_m_s: FloatProperty(
         name="Grasp Max Speed (m/s)", description="Fastest palm speed at which a grasp still holds",
         default=_d("grasp_max_speed_m_s", _SIM_DEFAULTS), min=0.0, soft_max=10.0)
+    grip_seat_s: FloatProperty(
+        name="Grip Seating (s)",
+        description="After a catch the hand slides from where it closed (up to Grasp Tolerance "
+                    "off the bar) onto the holder's centre over this time; the grip's work is "
+                    "in the energy bookkeeping. 0: the grip stays where the hand closed (the paper's model)",
+        default=_d("grip_seat_s", _SIM_DEFAULTS), min=0.0, max=1.0, soft_max=0.3, precision=3)
 
 
 def _repose(self, context):

@@ -79,7 +79,7 @@ _TOP_FIELDS = ("description", "primate", "holders", "holder_radius_m", "start",
                "controller", "sim", "fps", "frame_start", "frame_end", "character")
 _START_FIELDS = ("holding_hand", "holding_arm_angle_deg", "holding_arm_rate_deg_s",
                  "joint_angles_deg", "joint_velocities_deg_s")
-_SIM_FIELDS = ("timestep_s", "integrator", "grasp_tolerance_m", "grasp_max_speed_m_s")
+_SIM_FIELDS = ("timestep_s", "integrator", "grasp_tolerance_m", "grasp_max_speed_m_s", "grip_seat_s")
 
 
 @dataclass(frozen=True)
@@ -319,8 +319,8 @@ def _parse_sim(value: Any) -> SimSettings:
                 raise SpecError(f"spec.sim.integrator: expected one of "
                                 f"{', '.join(SimSettings.INTEGRATORS)}, got {_show(item)}")
             clean[key] = item
-        else:
-            clean[key] = _number(f"spec.sim.{key}", item, positive=True)
+        else:  # (grip_seat_s may be 0: no seating; SimSettings refuses a negative one by name)
+            clean[key] = _number(f"spec.sim.{key}", item, positive=key != "grip_seat_s")
     try:
         return SimSettings(**clean)
     except ValueError as error:
@@ -581,6 +581,7 @@ def build_scene(scene, spec: Spec):
     sim.integrator = spec.settings.integrator
     sim.grasp_tolerance_m = spec.settings.grasp_tolerance_m
     sim.grasp_max_speed_m_s = spec.settings.grasp_max_speed_m_s
+    sim.grip_seat_s = spec.settings.grip_seat_s
     s.use_scene_range = True
     try:
         s.controller = spec.controller

@@ -71,7 +71,7 @@ class BRACHIATION_PT_parameters(_RigPanel, Panel):
                      "joint_damping_nms", "max_joint_speed_rad_s"):
             col.prop(p, name)
         col = layout.column(heading="Simulation")
-        for name in ("timestep_s", "integrator", "grasp_tolerance_m", "grasp_max_speed_m_s"):
+        for name in ("timestep_s", "integrator", "grasp_tolerance_m", "grasp_max_speed_m_s", "grip_seat_s"):
             col.prop(s.sim, name)
         col = layout.column(heading="Start")
         for name in ("holding_hand", "holder", "theta_h_deg", "theta_h_rate_deg_s",

@@ -78,6 +78,11 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
     generation and raises :class:`OptimisationCancelled`.
     """
     settings = settings or SimSettings()
+    if settings.grip_seat_s > 0.0:
+        # its batch rollouts (native MuJoCo, many candidates at once) keep the grip where the
+        # hand closed, so what it optimised would not be what the Simulator then runs
+        raise ValueError(f"grip seating (grip_seat_s {settings.grip_seat_s:g} s) is not modelled by the "
+                         f"optimiser's rollouts; set grip_seat_s to 0 for the high level")
     cfg = config or OptimiserConfig()
     t_wall0 = time.perf_counter()
     sim = Simulator(params, holders, settings, start)
