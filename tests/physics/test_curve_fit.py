@@ -207,3 +207,20 @@ def test_uniform_grid_path_matches_the_general_one(torque):
                 np.testing.assert_allclose(g, w, rtol=1e-7, atol=1e-9 * max(1.0, float(np.abs(w).max())))
     jittered = t + np.where(np.arange(t.size) % 2, 1e-7, 0.0)
     assert cf._SegmentFitter(jittered, y, None, {}).basis is None, "an uneven grid must take the general path"
+
+
+def test_a_shared_cache_gives_the_same_keys(torque):
+    """``fit_bezier(cache=...)``: curves (and pieces of one) on the same step grid share the
+    per-length tables; sharing changes no bit of the keys, and the tables are reused (both
+    shoulders' fits of one bake build them once)."""
+    t, u = torque
+    cache = {}
+    shared = [fit_bezier(t, u[:, j], 0.5, cache=cache) for j in range(2)]
+    alone = [fit_bezier(t, u[:, j], 0.5) for j in range(2)]
+    for a, b in zip(shared, alone):
+        for field in ("times_s", "values", "left_handles", "right_handles"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), field
+    (basis,) = cache.values()
+    built = len(basis._entries)
+    fit_bezier(t[100:900], u[100:900, 0], 0.5, cache=cache)  # a piece: its lengths already built
+    assert len(cache) == 1 and len(basis._entries) <= built + 5
