@@ -28,8 +28,6 @@ status 130 / 143.
 from __future__ import annotations
 
 import argparse
-import signal
-import sys
 from typing import Sequence
 
 import bpy
@@ -38,9 +36,7 @@ from .bake_command import add_parser as add_bake_parser
 from .bake_command import bake, controller_names  # noqa: F401 (the command's API)
 from .batch import add_parser as add_batch_parser
 from .batch import run_command as run_batch_command
-from .command import (COMMAND, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, RECEIVED_SIGNALS,
-                      CommandParser, Interrupted, UsageError, one_line)
-from .errors import BrachiationError
+from .command import COMMAND, CommandParser, run_handler
 from .experiment import add_parser as add_experiment_parser
 from .experiment import run_experiment
 
@@ -58,73 +54,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # -- the handler ---------------------------------------------------------------------------------
-def _raise_interrupted(signum, _frame) -> None:
-    RECEIVED_SIGNALS.append(int(signum))
-    raise Interrupted(signum)
-
-
-def _catch_signals():
-    """SIGINT and SIGTERM raise :class:`Interrupted` (so that every ``finally`` runs: temporary
-    files removed); returns the previous handlers, for :func:`_restore_signals`."""
-    previous = {}
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[signum] = signal.signal(signum, _raise_interrupted)
-        except ValueError:  # not the main thread: leave the signals alone
-            break
-    return previous
-
-
-def _restore_signals(previous) -> None:
-    for signum, handler in previous.items():
-        signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
-
-
-def _error(text: str) -> None:
-    print(f"{COMMAND}: error: {text}", file=sys.stderr, flush=True)
-
-
 def handle(argv: Sequence[str], log=print) -> int:
     """The command handler: ``argv`` is the list of arguments after ``--command brachiation``.
 
-    Returns the exit status; prints one line on stderr on failure.  ``log`` prints the success
-    summary (scripts may pass a no-op).
+    Returns the exit status; prints one line on stderr on failure (command.run_handler).
+    ``log`` prints the success summary (scripts may pass a no-op).
     """
-    RECEIVED_SIGNALS.clear()
-    previous = _catch_signals()
-    try:
-        try:
-            return _run(list(argv), log)
-        except (Interrupted, KeyboardInterrupt) as err:
-            _error("interrupted")
-            return getattr(err, "exit_status", 128 + int(signal.SIGINT))
-    finally:
-        _restore_signals(previous)
-
-
-def _run(argv, log) -> int:
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except UsageError as err:
-        _error(one_line(err))
-        return EXIT_BAD_INPUT
-    except SystemExit as exit_:  # --help
-        return int(exit_.code or 0)
-    try:
+    def dispatch(args):
         if args.action == "bake":
             bake(args, log=log)
         elif args.action == "experiment":
             run_experiment(args, log=log)
-        elif args.action == "batch":
+        else:
             return run_batch_command(args, log=log)
-        return EXIT_OK
-    except BrachiationError as err:
-        _error(one_line(err))
-        return EXIT_BAD_INPUT
-    except Exception as err:  # a bug: still one line, and no output written
-        _error(f"internal error: {type(err).__name__}: {one_line(err)}")
-        return EXIT_INTERNAL
+        return None
+    return run_handler(argv, build_parser(), dispatch)
 
 
 def register() -> None:

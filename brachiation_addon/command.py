@@ -8,7 +8,8 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-from typing import List, Optional
+import sys
+from typing import Callable, List, Optional, Sequence
 
 from .errors import BrachiationError
 
@@ -35,7 +36,7 @@ class Interrupted(BaseException):
         self.exit_status = 128 + int(signum)
 
 
-#: Signals received while a command runs (cli.handle's handler records them before raising
+#: Signals received while a command runs (run_handler's signal handler records them before raising
 #: :class:`Interrupted`): when the raise happens inside a callback that Blender calls from C (a
 #: handler or property update during a save or render), Blender prints and drops it, so the
 #: command checks this record at its next step (:func:`check_interrupted`).
@@ -63,3 +64,69 @@ def abs_path(path: Optional[str]) -> Optional[str]:
 def one_line(text: object) -> str:
     """``text`` on one line (whitespace runs, newlines included, become one space)."""
     return " ".join(str(text).split()) or "unknown error"
+
+
+# -- the handler's frame (bpy-free: the extension's CLI and ``python -m brachiation batch``) ------
+def error_line(text: str) -> None:
+    """The one failure line on stderr: ``brachiation: error: <text>``."""
+    print(f"{COMMAND}: error: {text}", file=sys.stderr, flush=True)
+
+
+def _raise_interrupted(signum, _frame) -> None:
+    RECEIVED_SIGNALS.append(int(signum))
+    raise Interrupted(signum)
+
+
+def _catch_signals():
+    """SIGINT and SIGTERM raise :class:`Interrupted` (so that every ``finally`` runs: temporary
+    files removed); returns the previous handlers, for :func:`_restore_signals`."""
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[signum] = signal.signal(signum, _raise_interrupted)
+        except ValueError:  # not the main thread: leave the signals alone
+            break
+    return previous
+
+
+def _restore_signals(previous) -> None:
+    for signum, handler in previous.items():
+        signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+
+
+def run_handler(argv: Sequence[str], parser: argparse.ArgumentParser,
+                dispatch: Callable[[argparse.Namespace], Optional[int]],
+                pending_signals: Sequence[int] = ()) -> int:
+    """A command handler's frame: parse ``argv`` with ``parser``, call ``dispatch(args)`` (its
+    return value the exit status, None for success), and turn every failure into the one line
+    and its status: a usage error or BrachiationError 2, any other exception ``internal error:
+    ...`` 1, SIGINT / SIGTERM (they raise :class:`Interrupted` meanwhile) ``interrupted`` and
+    130 / 143; ``--help`` its own status.  ``pending_signals``: signals that arrived before
+    (nothing is run).  The signal handlers are restored on return."""
+    RECEIVED_SIGNALS.clear()
+    previous = _catch_signals()
+    try:
+        try:
+            if pending_signals:
+                raise Interrupted(pending_signals[0])
+            try:
+                args = parser.parse_args(list(argv))
+            except UsageError as err:
+                error_line(one_line(err))
+                return EXIT_BAD_INPUT
+            except SystemExit as exit_:  # --help
+                return int(exit_.code or 0)
+            try:
+                status = dispatch(args)
+                return EXIT_OK if status is None else int(status)
+            except BrachiationError as err:
+                error_line(one_line(err))
+                return EXIT_BAD_INPUT
+            except Exception as err:  # a bug: still one line, and no output written
+                error_line(f"internal error: {type(err).__name__}: {one_line(err)}")
+                return EXIT_INTERNAL
+        except (Interrupted, KeyboardInterrupt) as err:
+            error_line("interrupted")
+            return getattr(err, "exit_status", 128 + int(signal.SIGINT))
+    finally:
+        _restore_signals(previous)
