@@ -588,7 +588,7 @@ class MidLevelController:
         grasp alarm, set the posture targets, turn them into torques."""
         # sim.holding_hand, its common case first: the hand that grasped last holds
         hand = sim.primary_hand
-        held = sim.holding.get(hand)
+        held = sim.holding[hand]
         if held is None:
             hand = sim.holding_hand
             if not hand:
@@ -607,8 +607,8 @@ class MidLevelController:
         self._update_flow(s)
         self._decide_mode(s)
         self._grasp_alarm(s)
-        targets = self._posture_targets(s)
-        out = self._torques(s, *targets)
+        qh_t, ff_h, qf_t, ff_f, ratio_f, kd_f = self._posture_targets(s)
+        out = self._torques(s, qh_t, ff_h, qf_t, ff_f, ratio_f, kd_f)
         u = (out[0], out[1])
         if self.record_torques:
             self._log_t.append(t_s)
