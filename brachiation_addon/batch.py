@@ -682,6 +682,50 @@ LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
                        "distributed.admin.system-monitor.interval": "2s"}
 
 
+def local_start_method() -> str:
+    """How the local cluster starts its worker processes: ``"fork"`` on Linux when this process
+    has not loaded bpy, else ``"spawn"`` (Dask's default).
+
+    Measured on the idle 2-core machine, in a plain Python process after ``import dask,
+    distributed`` (0.7-1.0 s): LocalCluster(n_workers=2, processes=True) and its Client start
+    in 1.05-1.16 s with spawn (each worker a new interpreter importing distributed), 0.25 s with
+    fork, 1.0-1.4 s with forkserver.  Fork copies the client process as it is, so it is used
+    only where that is safe: not with bpy loaded (``blender --background --command brachiation
+    batch``, or a script that imported bpy: Blender's own threads and state must not be
+    copied), not on macOS (fork is unsafe with its system libraries) nor Windows (no fork).
+    ``python -m brachiation batch`` never loads bpy in the client (__main__.py), so it forks.
+    """
+    if sys.platform.startswith("linux") and "bpy" not in sys.modules:
+        return "fork"
+    return "spawn"
+
+
+#: Not empty only while the local cluster forks its workers (:func:`_start_client`): then it
+#: holds the PR_SET_PDEATHSIG function (or None) for :func:`_after_fork_in_child`.
+_FORKING_WORKERS: List[Any] = []
+_AT_FORK: List[bool] = []
+
+
+def _after_fork_in_child() -> None:
+    """In a worker forked by the local cluster, first thing after the fork (os.register_at_fork):
+
+    - the signal handlers of a freshly spawned worker, not the client's (cli.handle's SIGINT /
+      SIGTERM handlers raise Interrupted, which would break the worker's event loop instead of
+      ending it); SIGINT ignored from the start (the preload does it for spawned workers);
+    - the worker dies with the client (PR_SET_PDEATHSIG): a forked worker holds copies of the
+      client's file descriptors, the other worker's end of the pipe by which Dask's workers see
+      their parent die among them, so that pipe alone may not end it.
+
+    The flag is cleared so that the worker's own forks (its bake processes) are left alone."""
+    if _FORKING_WORKERS:
+        die_with_client = _FORKING_WORKERS[0]
+        _FORKING_WORKERS.clear()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if die_with_client is not None:
+            die_with_client()
+
+
 def _start_client(scheduler: Optional[str], workers: int):
     dask, distributed, _cloudpickle = _dask_modules()
     # The batch counts and retries worker deaths itself (MAX_RETRIES); the local scheduler
@@ -704,19 +748,44 @@ def _start_client(scheduler: Optional[str], workers: int):
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     # Ctrl+C is the batch's: it closes the cluster, whose workers (and their restarts) ignore
     # SIGINT instead of each printing a KeyboardInterrupt traceback.
+    # (SIGTERM as in a new process: a forked worker would otherwise keep the client's handler.)
     preload_dir = tempfile.mkdtemp(prefix="brachiation_batch_")
     preload = os.path.join(preload_dir, "ignore_sigint.py")
     with open(preload, "w", encoding="utf-8") as handle:
-        handle.write("import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n")
+        handle.write("import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+                     "signal.signal(signal.SIGTERM, signal.SIG_DFL)\n")
+    method = local_start_method()
+    if method == "fork":
+        if not _AT_FORK:
+            os.register_at_fork(after_in_child=_after_fork_in_child)
+            _AT_FORK.append(True)
+        # The workers are forked by Dask's process-watching threads while this (main) thread
+        # only waits for the cluster: nothing left in the stdio buffers, so that no child
+        # inherits a buffer lock held by a write in progress (or prints the text again).
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        # (the fork's parent is Dask's thread that watches the worker process and lives as
+        # long as it: the death signal comes when the client process ends)
+        _FORKING_WORKERS[:] = [_die_with_parent_fn()]
     try:
-        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
-                                           processes=True, dashboard_address=None,
-                                           host="127.0.0.1", silence_logs=logging.CRITICAL,
-                                           preload=[preload])
+        # Only the start forks: the setting is undone once the workers run, so a worker that
+        # dies later (killed, out of memory) is restarted by spawn, at a time when this thread
+        # prints progress (a fork then could copy a held lock).
+        with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                               processes=True, dashboard_address=None,
+                                               host="127.0.0.1", silence_logs=logging.CRITICAL,
+                                               preload=[preload])
     except BaseException:
         shutil.rmtree(preload_dir, ignore_errors=True)
         raise
+    finally:
+        _FORKING_WORKERS.clear()
     cluster._brachiation_tmp = preload_dir
+    cluster._brachiation_start_method = method
     return distributed.Client(cluster), cluster
 
 
@@ -790,6 +859,10 @@ class _Batch:
         self.client, self.cluster = _start_client(scheduler, n_local)
         meta["cluster_start_s"] = time.perf_counter() - t_client
         meta["scheduler"] = scheduler or "local"
+        # how the local workers were started (local_start_method), and whether this client had
+        # bpy loaded (``python -m brachiation batch`` does not)
+        meta["start_method"] = getattr(self.cluster, "_brachiation_start_method", None)
+        meta["client_bpy"] = "bpy" in sys.modules
         meta["workers"] = len(self.client.scheduler_info(n_workers=-1).get("workers", {}))
         self.distributed = _dask_modules()[1]
         self.task = _ByValue(_run_bake)
