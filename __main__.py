@@ -8,6 +8,14 @@ repository whose folder holds this source tree as ``brachiation``, enables the e
 ``bl_ext.dev.brachiation`` exactly as Blender does, and calls the SAME handler that the
 extension registered, with the same arguments.  ``make setup`` (tools/dev_link.py) provides the
 ``brachiation`` link in the venv.
+
+``python -m brachiation batch ...`` is the exception: the batch only plans jobs and starts
+processes (each bake is its own ``python -m brachiation bake``), so it runs without bpy, with the
+extension's own ``batch`` parser and handler (brachiation_addon/batch.py, the same that
+brachiation_addon/cli.py registers for ``blender --command brachiation batch``), the same
+arguments, exit statuses and error lines.  Without bpy the client starts Dask's local workers by
+fork (batch.local_start_method) and saves the 1-2 s of starting Blender and enabling the
+extension.
 """
 import signal
 
@@ -164,9 +172,63 @@ def _publish_wheel_cache() -> None:
         shutil.rmtree(private, ignore_errors=True)
 
 
+def _batch_main(argv) -> int:
+    """``python -m brachiation batch ...`` without bpy: the parser and handler of the ``batch``
+    action (batch.add_parser, batch.run_command) wrapped as cli.handle / cli._run wrap them:
+    argparse errors, BatchError and other BrachiationErrors are one line and exit status 2, any
+    other exception ``internal error: ...`` and 1, SIGINT / SIGTERM raise Interrupted (the
+    batch stops cleanly, 130).  The parser is built as cli.build_parser builds it (program
+    ``brachiation``, the action as a subcommand), so that its messages are the same."""
+    package = __package__ or EXTENSION_ID
+    command = importlib.import_module(f"{package}.brachiation_addon.command")
+    errors = importlib.import_module(f"{package}.brachiation_addon.errors")
+    batch = importlib.import_module(f"{package}.brachiation_addon.batch")
+
+    def error(text: str) -> None:
+        print(f"{command.COMMAND}: error: {text}", file=sys.stderr, flush=True)
+
+    def raise_interrupted(signum, _frame) -> None:
+        command.RECEIVED_SIGNALS.append(int(signum))
+        raise command.Interrupted(signum)
+
+    command.RECEIVED_SIGNALS.clear()
+    try:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, raise_interrupted)
+        if _PENDING_SIGNALS:  # interrupted while starting: nothing was done
+            error("interrupted")
+            return 128 + int(_PENDING_SIGNALS[0])
+        parser = command.CommandParser(prog=command.COMMAND,
+                                       description="Brachiation for Blender, headless.")
+        sub = parser.add_subparsers(dest="action", metavar="ACTION",
+                                    parser_class=command.CommandParser)
+        sub.required = True
+        batch.add_parser(sub)
+        try:
+            args = parser.parse_args(argv)
+        except command.UsageError as err:
+            error(command.one_line(err))
+            return command.EXIT_BAD_INPUT
+        except SystemExit as exit_:  # --help
+            return int(exit_.code or 0)
+        try:
+            return batch.run_command(args, log=print)
+        except errors.BrachiationError as err:
+            error(command.one_line(err))
+            return command.EXIT_BAD_INPUT
+        except Exception as err:  # a bug: still one line
+            error(f"internal error: {type(err).__name__}: {command.one_line(err)}")
+            return command.EXIT_INTERNAL
+    except (command.Interrupted, KeyboardInterrupt) as err:
+        error("interrupted")
+        return getattr(err, "exit_status", 128 + int(signal.SIGINT))
+
+
 def main(argv) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, _hold_signal)
+    if list(argv[:1]) == ["batch"]:
+        return _batch_main(list(argv))
     if "bpy" in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
         # Too late to isolate this process: start a clean one.
         env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="brachiation_user_"))
