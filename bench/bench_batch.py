@@ -1,6 +1,9 @@
 """Batch baking on Dask (issue 15): 8 mid-level jobs on a local cluster against the same 8 bakes
 run one after another, in one run.
 
+The batch runs in this process, which loads no bpy, as ``python -m brachiation batch`` does: its
+local workers are forked (batch.local_start_method).
+
 Each job is the demo's mid-level traverse (demo/demo_spec.json) cut to 10 s (frames 1..241), with
 a different start angle, no preview.  Sequential: eight ``python -m brachiation bake`` processes
 one after another.  Batch: ``brachiation_addon.batch.run_batch`` with a local cluster of
@@ -116,7 +119,8 @@ def main() -> None:
         print(f"   sequential (one bake process after another): {t_seq:.1f} s "
               f"({t_seq / JOBS:.2f} s per job)")
         print(f"   batch, local Dask cluster of {WORKERS} workers: {t_batch:.1f} s (cluster start "
-              f"{start:.2f} s; bakes inside the workers {bake_sum:.1f} s of worker time, "
+              f"{start:.2f} s, dask's import included, workers started by "
+              f"{res['meta'].get('start_method')}; bakes inside the workers {bake_sum:.1f} s of worker time, "
               f"{bake_sum / JOBS:.2f} s per job)")
         print(f"   speed-up sequential / batch: {ratio:.2f}x (target >= {RATIO_TARGET}x on "
               f"{WORKERS} cores) {'OK' if ratio >= RATIO_TARGET else 'BELOW TARGET'}")
