@@ -78,6 +78,20 @@ def _alive(pid: int) -> bool:
             return False
 
 
+def _signal_masks(pid: int):
+    """(signals ignored, signals caught) by process ``pid`` (Linux /proc), or None."""
+    try:
+        with open(f"/proc/{pid}/status") as handle:
+            fields = dict(line.split(":", 1) for line in handle if ":" in line)
+    except OSError:
+        return None
+
+    def signals(mask: str):
+        bits = int(mask.strip(), 16)
+        return {n for n in range(1, 65) if bits >> (n - 1) & 1}
+    return signals(fields["SigIgn"]), signals(fields["SigCgt"])
+
+
 def _figures(report: dict) -> dict:
     return {k: report[k] for k in COMPARED if k in report}
 
@@ -162,6 +176,11 @@ def test_six_jobs_give_the_one_by_one_reports_and_a_bad_spec_fails_alone(six):
     assert csv_rows["bad"]["status"] == "failed" and csv_rows["bad"]["error"] == bad_line
     assert csv_rows["shot0"]["time_per_holder_s"] == (
         "" if rows["shot0"]["time_per_holder_s"] is None else str(rows["shot0"]["time_per_holder_s"]))
+    # ``python -m brachiation batch`` ran its client without bpy, so its local workers were
+    # forked on Linux (batch.local_start_method)
+    meta = json.loads((out / "results.json").read_text())
+    assert meta["client_bpy"] is False
+    assert meta["start_method"] == ("fork" if sys.platform.startswith("linux") else "spawn")
     # the progress line
     assert "brachiation: batch: 7/7 done" not in proc.stderr  # one failed
     assert "6/7 done, 1 failed, 0 running, 0 queued" in proc.stderr, proc.stderr
@@ -196,6 +215,8 @@ def test_rerun_skips_finished_jobs_and_killed_workers_are_retried(six):
                     info = json.loads(attempt.read_text())
                 except ValueError:
                     continue  # being written
+                if what == "worker_pid":
+                    info["signals"] = _signal_masks(info[what])
                 os.kill(info[what], signal.SIGKILL)
                 killed[name] = info
         time.sleep(0.05)
@@ -219,6 +240,12 @@ def test_rerun_skips_finished_jobs_and_killed_workers_are_retried(six):
     assert rows["bad"]["status"] == "failed"
     # the killed worker's bake died with it (no orphan writing on)
     assert not _alive(killed["shot0"]["bake_pid"])
+    # that worker (forked on Linux) had a worker's signals, not the client's handlers: SIGINT
+    # ignored, SIGTERM neither caught nor ignored (it ends the process)
+    masks = killed["shot0"]["signals"]
+    if masks is not None:
+        ignored, caught = masks
+        assert signal.SIGINT in ignored and signal.SIGTERM not in ignored | caught, masks
     _assert_clean(out, [f"shot{i}" for i in range(6)], render={"shot0"})
 
 
@@ -471,3 +498,61 @@ def test_the_content_hash_covers_the_character_blend_and_not_where_files_are(tmp
     assert any(u.spec_text is not None for r in here for u in r.units)  # (derived specs tested)
     assert hashes(here) == hashes(moved)
     assert all(a != b for a, b in zip(hashes(here), hashes(edited)))
+
+
+def test_local_workers_fork_only_without_bpy(monkeypatch):
+    """The rule of batch.local_start_method: fork on Linux when this process has not loaded
+    bpy; spawn with bpy loaded (``blender --command brachiation batch``), and on macOS and
+    Windows."""
+    monkeypatch.delitem(sys.modules, "bpy", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    assert batch.local_start_method() == "fork"
+    for platform in ("darwin", "win32"):
+        monkeypatch.setattr(sys, "platform", platform)
+        assert batch.local_start_method() == "spawn"
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.setitem(sys.modules, "bpy", type(sys)("bpy"))
+    assert batch.local_start_method() == "spawn"
+
+
+def test_batch_command_client_loads_no_bpy(tmp_path):
+    """``python -m brachiation batch`` runs its client without bpy (the bake processes load
+    it): checked on the client process itself, stopped on the first line of a bad JOBS.json
+    with ``-X importtime``, which lists every module the process imported."""
+    (tmp_path / "jobs.json").write_text(json.dumps({"jobs": [{"name": "a b", "spec": "x"}]}))
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "brachiation", "batch",
+                           "--jobs", str(tmp_path / "jobs.json"), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=120,
+                          stdin=subprocess.DEVNULL, env=_env())
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines[-1] == ('brachiation: error: jobs.json.jobs[0].name: expected a file-name-safe '
+                         'name (letters, digits, \'.\', \'_\', \'-\'), got "a b"')
+    # (``-X importtime`` lists the modules that import statements load: batch.py's own,
+    # outputs.py, is there; the old entry point's ``import bpy`` would be)
+    imported = {line.split("|")[-1].strip() for line in lines if line.startswith("import time:")}
+    assert "brachiation.brachiation_addon.outputs" in imported
+    assert not {m for m in imported if m == "bpy" or m.startswith(("bpy.", "_bpy"))}
+
+
+def test_a_client_with_bpy_loaded_spawns_its_workers(six, tmp_path):
+    """A batch whose client has loaded bpy (as ``blender --background --command brachiation
+    batch`` has) starts its local workers by spawn and bakes as usual."""
+    (tmp_path / "jobs.json").write_text(json.dumps({"jobs": [
+        {"name": "withbpy", "spec": str(six["base"] / "shot3.json"), "controller": "mid"}]}))
+    out = tmp_path / "out"
+    script = ("import io, sys; sys.path.insert(0, sys.argv[1]); import bpy; "
+              "from brachiation_addon import batch; "
+              "res = batch.run_batch(batch.load_jobs(sys.argv[2]), sys.argv[3], workers=1, "
+              "log=lambda *a: None, stream=io.StringIO()); "
+              "sys.exit(0 if res['jobs'][0]['status'] == 'ok' else 1)")
+    env = dict(_env(), BLENDER_USER_RESOURCES=str(tmp_path / "user"))
+    proc = subprocess.run([sys.executable, "-c", script, str(ROOT), str(tmp_path / "jobs.json"),
+                           str(out)], capture_output=True, text=True, timeout=300,
+                          stdin=subprocess.DEVNULL, env=env)
+    assert proc.returncode == 0, proc.stderr
+    meta = json.loads((out / "results.json").read_text())
+    assert meta["client_bpy"] is True and meta["start_method"] == "spawn"
+    got = json.loads((out / "withbpy_REPORT.json").read_text())
+    assert _figures(got) == _figures(six["refs"]["shot3"])
+    _assert_clean(out, ["withbpy"])
