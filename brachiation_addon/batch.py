@@ -689,11 +689,13 @@ def local_start_method() -> str:
     Measured on the idle 2-core machine, in a plain Python process after ``import dask,
     distributed`` (0.7-1.0 s): LocalCluster(n_workers=2, processes=True) and its Client start
     in 1.05-1.16 s with spawn (each worker a new interpreter importing distributed), 0.25 s with
-    fork, 1.0-1.4 s with forkserver.  Fork copies the client process as it is, so it is used
-    only where that is safe: not with bpy loaded (``blender --background --command brachiation
-    batch``, or a script that imported bpy: Blender's own threads and state must not be
-    copied), not on macOS (fork is unsafe with its system libraries) nor Windows (no fork).
-    ``python -m brachiation batch`` never loads bpy in the client (__main__.py), so it forks.
+    fork, 1.0-1.4 s with forkserver; and on 2026-12-17 at load 3, alternating, the start
+    1.22-1.76 s (spawn) against 0.22-0.25 s (fork), closing 0.38-0.45 s against 0.04-0.06 s.
+    Fork copies the client process as it is, so it is used only where that is safe: not with
+    bpy loaded (``blender --background --command brachiation batch``, or a script that imported
+    bpy: Blender's own threads and state must not be copied), not on macOS (fork is unsafe with
+    its system libraries) nor Windows (no fork).  ``python -m brachiation batch`` never loads
+    bpy in the client (__main__.py), so it forks.
     """
     if sys.platform.startswith("linux") and "bpy" not in sys.modules:
         return "fork"
@@ -772,8 +774,9 @@ def _start_client(scheduler: Optional[str], workers: int):
         _FORKING_WORKERS[:] = [_die_with_parent_fn()]
     try:
         # Only the start forks: the setting is undone once the workers run, so a worker that
-        # dies later (killed, out of memory) is restarted by spawn, at a time when this thread
-        # prints progress (a fork then could copy a held lock).
+        # dies later (killed, out of memory) is restarted by spawn.  A fork then would copy a
+        # busier process: this thread printing progress (a held stdio lock), and Dask's offload
+        # thread, made at the first submit, which a child would count as idle but not have.
         with dask.config.set({"distributed.worker.multiprocessing-method": method}):
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
                                                processes=True, dashboard_address=None,
