@@ -173,55 +173,22 @@ def _publish_wheel_cache() -> None:
 
 
 def _batch_main(argv) -> int:
-    """``python -m brachiation batch ...`` without bpy: the parser and handler of the ``batch``
-    action (batch.add_parser, batch.run_command) wrapped as cli.handle / cli._run wrap them:
-    argparse errors, BatchError and other BrachiationErrors are one line and exit status 2, any
-    other exception ``internal error: ...`` and 1, SIGINT / SIGTERM raise Interrupted (the
-    batch stops cleanly, 130).  The parser is built as cli.build_parser builds it (program
-    ``brachiation``, the action as a subcommand), so that its messages are the same."""
+    """``python -m brachiation batch ...`` without bpy: the ``batch`` action's parser and
+    handler (batch.add_parser, batch.run_command) in the same frame as the extension's CLI
+    (command.run_handler: one failure line, exit statuses 2 / 1 / 130, SIGINT / SIGTERM raise
+    Interrupted and the batch stops cleanly).  The parser is built as cli.build_parser builds
+    it (program ``brachiation``, the action as a subcommand), so that its messages are the
+    same."""
     package = __package__ or EXTENSION_ID
     command = importlib.import_module(f"{package}.brachiation_addon.command")
-    errors = importlib.import_module(f"{package}.brachiation_addon.errors")
     batch = importlib.import_module(f"{package}.brachiation_addon.batch")
-
-    def error(text: str) -> None:
-        print(f"{command.COMMAND}: error: {text}", file=sys.stderr, flush=True)
-
-    def raise_interrupted(signum, _frame) -> None:
-        command.RECEIVED_SIGNALS.append(int(signum))
-        raise command.Interrupted(signum)
-
-    command.RECEIVED_SIGNALS.clear()
-    try:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, raise_interrupted)
-        if _PENDING_SIGNALS:  # interrupted while starting: nothing was done
-            error("interrupted")
-            return 128 + int(_PENDING_SIGNALS[0])
-        parser = command.CommandParser(prog=command.COMMAND,
-                                       description="Brachiation for Blender, headless.")
-        sub = parser.add_subparsers(dest="action", metavar="ACTION",
-                                    parser_class=command.CommandParser)
-        sub.required = True
-        batch.add_parser(sub)
-        try:
-            args = parser.parse_args(argv)
-        except command.UsageError as err:
-            error(command.one_line(err))
-            return command.EXIT_BAD_INPUT
-        except SystemExit as exit_:  # --help
-            return int(exit_.code or 0)
-        try:
-            return batch.run_command(args, log=print)
-        except errors.BrachiationError as err:
-            error(command.one_line(err))
-            return command.EXIT_BAD_INPUT
-        except Exception as err:  # a bug: still one line
-            error(f"internal error: {type(err).__name__}: {command.one_line(err)}")
-            return command.EXIT_INTERNAL
-    except (command.Interrupted, KeyboardInterrupt) as err:
-        error("interrupted")
-        return getattr(err, "exit_status", 128 + int(signal.SIGINT))
+    parser = command.CommandParser(prog=command.COMMAND, description="Brachiation for Blender, headless.")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", parser_class=command.CommandParser)
+    sub.required = True
+    batch.add_parser(sub)
+    # (signals that came while starting were only recorded: nothing is run then)
+    return command.run_handler(argv, parser, lambda args: batch.run_command(args, log=print),
+                               pending_signals=list(_PENDING_SIGNALS))
 
 
 def main(argv) -> int:
