@@ -64,12 +64,24 @@ FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: FLOW_PROGRESS in deg), found by a CMA-ES search on flat rows of this body at that range
 #: (0.8 - 1.1 m with arms of 0.6 m).  Negative: the hip trails the shoulder.  Interpolated
 #: linearly in the spacing, held below the first entry; beyond the last entry plus
-#: FLOW_EXTRAPOLATION there is no profile (the pumping gait).  At 240 deg every one-swing
-#: profile found leans on the holding shoulder's stop just before the catch and none was found
-#: beyond 0.9 m; at 270 deg the profiles stay off the stop up to 1.1 m.  Neither range gave one
-#: at 1.2 m (two arm lengths: both arms straight at the catch).
+#: FLOW_EXTRAPOLATION there is no profile (the pumping gait).  The 240 deg profile (2026-12-17)
+#: is ``bench/search_flow_profile.py --spacing 0.9 --second-spacing 0.85 --seed 1
+#: --generations 16 --popsize 10 --sigma-deg 8 --init=-7.7,5.5,-19.9,1.7,-10``: flat rows of 6
+#: holders at 0.9 and 0.85 m from the mirrored catch pose, scored on the holders from the 2nd
+#: caught in one forward swing, the palm speed, the energy the shoulder stops take and the
+#: joint-speed cap; best score -80.0 (the most it gives: every later holder in one swing, 0.00 J
+#: at the stops, palm at most 1.09 m/s).  The profile before it (-7.7, 5.5, -19.9, 1.7, -27.6)
+#: leaned on the holding shoulder's stop before every catch (its last angle puts the shoulder
+#: past 240 deg at the 0.9 m grasp pose, whose shoulder is at 228.6 deg); this one keeps the trunk
+#: within 11.4 deg of upright at the catch.  On the rising holders of the bench's +-15 deg rows
+#: the grasp pose's shoulder moves toward (at 0.9 m +15 deg: past) the stop, and the stops still
+#: take energy there.  The same search at 1.0 m (``--spacing 1.0 --second-spacing 0.95``, same
+#: seed and budget, init -19.3,2.1,-23.5,-15.1,-2) found no profile taking a holder in one
+#: swing (best score 20.0: two forward swings per holder), so none beyond 0.9 m at 240 deg; at
+#: 270 deg the profiles stay off the stop up to 1.1 m.  Neither range gave one at 1.2 m (two arm
+#: lengths: both arms straight at the catch).
 FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ...] = (
-    (240.0, ((1.5, (-7.7, 5.5, -19.9, 1.7, -27.6)),)),
+    (240.0, ((1.5, (-19.3, 2.1, -23.5, -15.1, -8.6)),)),
     (270.0, ((1.3333, (-4.9, 5.1, -5.9, -10.7, -6.7)),
              (1.5, (1.8, 14.5, -22.2, -12.5, -10.2)),
              (1.6667, (-8.3, 2.9, -4.0, -3.5, -14.7)),
@@ -82,7 +94,9 @@ FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ..
 #: 0.76-0.87 s (its lean at the limit from 8 J on); the band is their union.
 PACE_BAND_S = (0.60, 0.87)
 #: The pace setting needs at least this shoulder range: at 240 deg the pace stayed 0.93-0.94 s on
-#: a flat 0.9 m row with 0 or 12 J extra (the gait leans on the shoulder stop).
+#: a flat 0.9 m row with 0 or 12 J extra (measured with the 240 deg profile before 2026-12-17,
+#: which leaned on the shoulder stop; not re-measured with the present one, 0.82 s per holder
+#: on that row without extra).
 PACE_SHOULDER_MAX_DEG = 270.0
 
 #: How far (in arm lengths) past the table's widest spacing its last profile still serves.
@@ -116,11 +130,14 @@ def flow_knots(distance_m: float, params) -> Optional[Tuple[float, ...]]:
 #: Per shoulder range (its upper end, deg): (spacing / arm length, the grasp pose's potential
 #: energy minus the body's energy, J, both relative to the held holder, at the start of a flowing
 #: swing on a flat row), the median over the steady flowing swings (holders 3-7 of a flat row of
-#: 8 from rest, 40 N m, measured by ``bench/fit_flow_energy.py``).  A flowing swing that starts
+#: 8 from rest, 40 N m, measured by ``bench/fit_flow_energy.py``; 240 deg re-measured 2026-12-17
+#: with that day's profile: 0.8 m +0.81 J (+0.46..+0.83), 0.9 m +0.83 J (+0.56..+0.85); its rise
+#: share re-fitted the same day stays 0.25, every share 0-0.5 taking the same holders in one
+#: swing).  A flowing swing that starts
 #: with less energy than that, for its own holder's grasp pose, is short by the difference:
 #: :func:`flow_start_energy`.
 FLOW_START_OFFSETS: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
-    (240.0, ((1.3333, -3.81), (1.5, 0.18))),
+    (240.0, ((1.3333, 0.81), (1.5, 0.83))),
     (270.0, ((1.3333, 0.86), (1.5, 0.70), (1.6667, -8.27), (1.8333, -1.84))),
 )
 
