@@ -8,23 +8,31 @@ length) and scored on flat rows of ``--holders`` holders (``--spacing`` and, wit
 the mid level's continuous gait (``MidLevelParams(gait="continuous")``, the per-holder lean
 off, ``flow_energy_gain_rad_per_j=0``, and the fallback to pumping off,
 ``flow_max_shortfall_j=0``, so the score is the profile's alone and does not depend on
-FLOW_START_OFFSETS), the default body, ``--shoulder-max-deg`` (240), 40 N m, from ``--start``:
+FLOW_START_OFFSETS); with ``--alt-row SPACING`` also a row of alternating +-15 deg steps run
+with the mid level's defaults (lean and fallback on, so it depends on the shipped
+FLOW_START_OFFSETS and FLOW_RISE_SHARES).  The default body, ``--shoulder-max-deg`` (240),
+40 N m, from ``--start``:
 
 * ``mirror`` (default): at rest in the mirror image of the grasp pose for holder 1 (the holding
-  arm at ``-theta_c``; its energy is the grasp pose's, so the first swing flows at once);
+  arm at ``-theta_c``, its energy the grasp pose's; measured, the first holder still takes two
+  forward swings, so it counts little in the score);
 * ``rest``: hanging at rest (the first holder is pumped for, as on the bench's rows).
 
 Score (minimised), per row and summed: ``-10`` per holder from the 2nd on caught in one forward
 swing (``-3`` for the first), ``+5`` per holder not reached, ``+5`` per m/s of palm speed above 2
 m/s at a catch, the energy the shoulder stops take (as bench/bench_gait.py computes it: minus the
 trajectory's unaccounted energy) ``+1`` per J plus ``+20`` per J above ``--stop-target-j`` (1 J),
-``+5`` per rad/s of peak joint speed above the cap (15 rad/s).
+``+5`` per rad/s of peak joint speed above the body's cap (``PrimateParams.max_joint_speed_rad_s``,
+15 rad/s).  About 1 s per row on one core.
 
 Run: ``nice .venv/bin/python bench/search_flow_profile.py --spacing 0.9 [--second-spacing 0.85]
 [--seed 1] [--generations 12] [--popsize 8] [--sigma-deg 8] [--init -7.7,5.5,-19.9,1.7,-27.6]
-[--holders 6] [--max-duration-s 10] [--start mirror|rest] [--shoulder-max-deg 240]`` (one
-process).  Prints every generation's best, and at the end the best profile with its figures
-per row.  ``--eval K1,K2,K3,K4,K5``: score that one profile and stop.
+[--holders 6] [--max-duration-s 10] [--start mirror|rest] [--shoulder-max-deg 240]
+[--alt-row 0.9]`` (one process; write negative lists as ``--init=-7.7,...``).  Prints every
+generation's best, and at the end the best profile with its figures per row.
+``--eval=K1,K2,K3,K4,K5``: score that one profile and stop.  The 240 deg profile of 2026-12-17
+(physics/gait.py FLOW_TABLES) is ``--spacing 0.9 --second-spacing 0.85 --seed 1 --generations 16
+--popsize 10 --sigma-deg 8 --init=-7.7,5.5,-19.9,1.7,-10``.
 """
 from __future__ import annotations
 
@@ -75,8 +83,10 @@ def mirror_start(params, holders):
                         shoulder_deg=(math.degrees(clamp(q_hold)), math.degrees(clamp(q_free))))
 
 
-def run_row(knots_deg, spacing_m, args):
-    """One flat row with ``knots_deg`` as the only profile of the shoulder range: figures."""
+def run_row(knots_deg, spacing_m, args, steps_deg=None):
+    """One row (flat, or with the rises ``steps_deg`` and the mid level's defaults: the per-holder
+    lean and the fallback on) with ``knots_deg`` as the only profile of the shoulder range:
+    figures."""
     params = P.PrimateParams(torque_limit_nm=TORQUE_LIMIT_NM, shoulder_max_deg=args.shoulder_max_deg)
     ratio = args.spacing / params.arm_length_m  # the profile's entry: at the searched spacing
     saved = gait.FLOW_TABLES
@@ -84,10 +94,11 @@ def run_row(knots_deg, spacing_m, args):
     gait.FLOW_TABLES = tuple(sorted(others + ((args.shoulder_max_deg,
                                                ((ratio, tuple(float(k) for k in knots_deg)),)),)))
     try:
-        holders = row_of_holders(args.holders, spacing_m)
+        holders = row_of_holders(args.holders, spacing_m, steps_deg or ())
         start = mirror_start(params, holders) if args.start == "mirror" else None
-        mid = MidLevelParams(gait=gait.CONTINUOUS, flow_energy_gain_rad_per_j=0.0,
-                             flow_max_shortfall_j=0.0)
+        mid = (MidLevelParams(gait=gait.CONTINUOUS) if steps_deg else
+               MidLevelParams(gait=gait.CONTINUOUS, flow_energy_gain_rad_per_j=0.0,
+                              flow_max_shortfall_j=0.0))
         ctrl = MidLevelController(params, holders, mid)
         traj, st = run_traverse(params, holders, start, mid, max_duration_s=args.max_duration_s,
                                 sample_dt_s=0.05, raise_on_unreachable=False, controller=ctrl)
@@ -121,14 +132,16 @@ def row_score(r, holders: int, stop_target_j: float) -> float:
 
 def evaluate(knots_deg, args):
     rows = [run_row(knots_deg, s, args) for s in args.spacings]
+    alt = [15.0 if i % 2 == 0 else -15.0 for i in range(args.holders - 1)]
+    rows += [run_row(knots_deg, s, args, alt) for s in args.alt_rows]
     return sum(row_score(r, args.holders, args.stop_target_j) for r in rows), rows
 
 
 def describe(rows, spacings):
     out = []
-    for s, r in zip(spacings, rows):
+    for s, r in zip(spacings, rows):  # the alternating rows' spacings marked "alt"
         dt = np.diff(r["grasp_s"])
-        out.append(f"{s:.2f} m: reached {r['reached']}, swings {r['swings']}, stop {r['stop_j']:.2f} J, "
+        out.append(f"{s} m: reached {r['reached']}, swings {r['swings']}, stop {r['stop_j']:.2f} J, "
                    f"palm max {max(r['palm_m_s'], default=float('nan')):.2f} m/s, qd {r['peak_qd']:.1f}, "
                    f"s/holder {np.mean(dt[1:]) if dt.size > 1 else float('nan'):.2f}")
     return "; ".join(out)
@@ -148,15 +161,20 @@ def main(argv=None):
     ap.add_argument("--start", choices=("mirror", "rest"), default="mirror")
     ap.add_argument("--shoulder-max-deg", type=float, default=240.0)
     ap.add_argument("--stop-target-j", type=float, default=1.0)
+    ap.add_argument("--alt-row", type=float, action="append", default=[],
+                    help="also score a row of alternating +-15 deg steps at this spacing "
+                         "(the mid level's defaults: lean and fallback on; repeatable)")
     ap.add_argument("--eval", type=str, default=None)
     args = ap.parse_args(argv)
     args.spacings = [args.spacing] + ([args.second_spacing] if args.second_spacing else [])
+    args.alt_rows = list(args.alt_row)
+    shown = args.spacings + [f"alt {s}" for s in args.alt_rows]
     print(f"search: {vars(args)}", flush=True)
     if args.eval:
         k = [float(v) for v in args.eval.split(",")]
         t0 = time.perf_counter()
         f, rows = evaluate(k, args)
-        print(f"profile {k}: score {f:.2f} ({time.perf_counter() - t0:.1f} s) {describe(rows, args.spacings)}")
+        print(f"profile {k}: score {f:.2f} ({time.perf_counter() - t0:.1f} s) {describe(rows, shown)}")
         return
     es = CMAES(np.array([float(v) for v in args.init.split(",")]), args.sigma_deg, args.popsize,
                np.random.default_rng(args.seed))
@@ -176,7 +194,7 @@ def main(argv=None):
               flush=True)
     f, x, rows = best
     print(f"best: score {f:.2f}, profile ({', '.join(f'{v:.1f}' for v in x)}) deg at ratio "
-          f"{args.spacing / P.PrimateParams().arm_length_m:.4f}; {describe(rows, args.spacings)}")
+          f"{args.spacing / P.PrimateParams().arm_length_m:.4f}; {describe(rows, shown)}")
 
 
 if __name__ == "__main__":
