@@ -25,6 +25,12 @@ trajectory's unaccounted energy) ``+1`` per J plus ``+20`` per J above ``--stop-
 ``+5`` per rad/s of peak joint speed above the body's cap (``PrimateParams.max_joint_speed_rad_s``,
 15 rad/s).  About 1 s per row on one core.
 
+The CMA-ES works on the angles over ``--unit-deg`` (1 deg by default).  ``physics.optimise``'s
+CMAES caps its step size at 2.0 after the first generation (its variables are normalised key
+values), so ``--sigma-deg`` sets the spread of the first generation only and from the second on
+the step is at most ``2 * --unit-deg`` degrees: with the default a local search around
+``--init``; ``--unit-deg 5`` for a wider one.
+
 Run: ``nice .venv/bin/python bench/search_flow_profile.py --spacing 0.9 [--second-spacing 0.85]
 [--seed 1] [--generations 12] [--popsize 8] [--sigma-deg 8] [--init -7.7,5.5,-19.9,1.7,-27.6]
 [--holders 6] [--max-duration-s 10] [--start mirror|rest] [--shoulder-max-deg 240]
@@ -161,6 +167,7 @@ def main(argv=None):
     ap.add_argument("--start", choices=("mirror", "rest"), default="mirror")
     ap.add_argument("--shoulder-max-deg", type=float, default=240.0)
     ap.add_argument("--stop-target-j", type=float, default=1.0)
+    ap.add_argument("--unit-deg", type=float, default=1.0)
     ap.add_argument("--alt-row", type=float, action="append", default=[],
                     help="also score a row of alternating +-15 deg steps at this spacing "
                          "(the mid level's defaults: lean and fallback on; repeatable)")
@@ -176,21 +183,22 @@ def main(argv=None):
         f, rows = evaluate(k, args)
         print(f"profile {k}: score {f:.2f} ({time.perf_counter() - t0:.1f} s) {describe(rows, shown)}")
         return
-    es = CMAES(np.array([float(v) for v in args.init.split(",")]), args.sigma_deg, args.popsize,
-               np.random.default_rng(args.seed))
+    unit = args.unit_deg
+    es = CMAES(np.array([float(v) for v in args.init.split(",")]) / unit, args.sigma_deg / unit,
+               args.popsize, np.random.default_rng(args.seed))
     best = (math.inf, None, None)
     t0 = time.perf_counter()
     for g in range(args.generations):
         xs = es.ask()
         fs = []
-        for x in xs:
+        for x in xs * unit:
             f, rows = evaluate(x, args)
             fs.append(f)
             if f < best[0]:
                 best = (f, x.copy(), rows)
         es.tell(xs, np.array(fs))
         print(f"gen {g:2d} ({time.perf_counter() - t0:6.0f} s): best of gen {min(fs):7.2f}, best "
-              f"{best[0]:7.2f} at ({', '.join(f'{v:.1f}' for v in best[1])}), sigma {es.sigma:.2f}",
+              f"{best[0]:7.2f} at ({', '.join(f'{v:.1f}' for v in best[1])}), sigma {es.sigma * unit:.2f} deg",
               flush=True)
     f, x, rows = best
     print(f"best: score {f:.2f}, profile ({', '.join(f'{v:.1f}' for v in x)}) deg at ratio "
