@@ -75,11 +75,12 @@ FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: past 240 deg at the 0.9 m grasp pose, whose shoulder is at 228.6 deg); this one's last angle
 #: keeps the shoulder's target at the catch inside the stop (within 11.4 deg of upright).  On
 #: the rising holders of the bench's +-15 deg rows the grasp pose's shoulder moves toward (at
-#: 0.9 m +15 deg: past) the stop, and the stops still take energy there.  Four such searches at 1.0 m (``--spacing 1.0 --second-spacing 0.95``,
-#: seeds 1, 3, 4, 5; docs/controllers.md item 8) found no profile taking the holders in one
-#: swing (two or three forward swings per holder), so none beyond 0.9 m at 240 deg; at
-#: 270 deg the profiles stay off the stop up to 1.1 m.  Neither range gave one at 1.2 m (two arm
-#: lengths: both arms straight at the catch).
+#: 0.9 m +15 deg: past) the stop, and the stops still take energy there.
+#: Four such searches at 1.0 m (``--spacing 1.0 --second-spacing 0.95``, seeds 1, 3, 4, 5;
+#: docs/controllers.md item 8) found no profile taking the holders in one swing (two or three
+#: forward swings per holder), so none beyond 0.9 m at 240 deg; at 270 deg the profiles stay
+#: off the stop up to 1.1 m.  Neither range gave one at 1.2 m (two arm lengths: both arms
+#: straight at the catch).
 FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ...] = (
     (240.0, ((1.5, (-19.3, 2.1, -23.5, -15.1, -8.6)),)),
     (270.0, ((1.3333, (-4.9, 5.1, -5.9, -10.7, -6.7)),
