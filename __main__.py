@@ -8,6 +8,14 @@ repository whose folder holds this source tree as ``brachiation``, enables the e
 ``bl_ext.dev.brachiation`` exactly as Blender does, and calls the SAME handler that the
 extension registered, with the same arguments.  ``make setup`` (tools/dev_link.py) provides the
 ``brachiation`` link in the venv.
+
+``python -m brachiation batch ...`` is the exception: the batch only plans jobs and starts
+processes (each bake is its own ``python -m brachiation bake``), so it runs without bpy, with the
+extension's own ``batch`` parser and handler (brachiation_addon/batch.py, the same that
+brachiation_addon/cli.py registers for ``blender --command brachiation batch``), the same
+arguments, exit statuses and error lines.  Without bpy the client starts Dask's local workers by
+fork (batch.local_start_method) and saves the 1-2 s of starting Blender and enabling the
+extension.
 """
 import signal
 
@@ -164,9 +172,30 @@ def _publish_wheel_cache() -> None:
         shutil.rmtree(private, ignore_errors=True)
 
 
+def _batch_main(argv) -> int:
+    """``python -m brachiation batch ...`` without bpy: the ``batch`` action's parser and
+    handler (batch.add_parser, batch.run_command) in the same frame as the extension's CLI
+    (command.run_handler: one failure line, exit statuses 2 / 1 / 130, SIGINT / SIGTERM raise
+    Interrupted and the batch stops cleanly).  The parser is built as cli.build_parser builds
+    it (program ``brachiation``, the action as a subcommand), so that its messages are the
+    same."""
+    package = __package__ or EXTENSION_ID
+    command = importlib.import_module(f"{package}.brachiation_addon.command")
+    batch = importlib.import_module(f"{package}.brachiation_addon.batch")
+    parser = command.CommandParser(prog=command.COMMAND, description="Brachiation for Blender, headless.")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", parser_class=command.CommandParser)
+    sub.required = True
+    batch.add_parser(sub)
+    # (signals that came while starting were only recorded: nothing is run then)
+    return command.run_handler(argv, parser, lambda args: batch.run_command(args, log=print),
+                               pending_signals=list(_PENDING_SIGNALS))
+
+
 def main(argv) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, _hold_signal)
+    if list(argv[:1]) == ["batch"]:
+        return _batch_main(list(argv))
     if "bpy" in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
         # Too late to isolate this process: start a clean one.
         env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="brachiation_user_"))
