@@ -6,7 +6,8 @@ local workers are forked (batch.local_start_method).
 
 Each job is the demo's mid-level traverse (demo/demo_spec.json) cut to 10 s (frames 1..241), with
 a different start angle, no preview.  Sequential: eight ``python -m brachiation bake`` processes
-one after another.  Batch: ``brachiation_addon.batch.run_batch`` with a local cluster of
+one after another, four before the batch and four after it (the machine's speed drifts within
+minutes: a drift then weighs on both sides).  Batch: ``brachiation_addon.batch.run_batch`` with a local cluster of
 :data:`WORKERS` worker processes (the time includes starting and closing the cluster).
 
 Printed: both wall times, the ratio (target at least 1.7x on 2 cores), the cluster's start time,
@@ -74,22 +75,31 @@ def main() -> None:
     folder = pathlib.Path(tempfile.mkdtemp(prefix="bench_batch_"))
     try:
         specs = _specs(folder)
-        # sequential: the same bakes one after another
-        cpu0 = _children_cpu()
-        t0 = time.perf_counter()
-        seq_reports = []
-        for i, spec in enumerate(specs):
-            out = folder / "seq"
-            proc = subprocess.run([sys.executable, "-m", "brachiation", "bake", "--spec", str(spec),
-                                   "--controller", "mid", "--out", str(out / f"job{i}.blend"),
-                                   "--report", str(out / f"job{i}_REPORT.json")],
-                                  capture_output=True, text=True, env=_bake_env(),
-                                  stdin=subprocess.DEVNULL)
-            if proc.returncode != 0:
-                raise RuntimeError(f"sequential bake {i} failed: {proc.stderr.strip()}")
-            seq_reports.append(json.loads((out / f"job{i}_REPORT.json").read_text()))
-        t_seq = time.perf_counter() - t0
-        cores_seq = (_children_cpu() - cpu0) / t_seq
+        # sequential: the same bakes one after another, half of them before the batch and half
+        # after it, so that a drift of the machine's speed during the run (measured: a bare
+        # mj_step of the model 29-97 us within minutes on the idle machine) weighs on both sides
+        half = len(specs) // 2
+        seq_reports = [None] * len(specs)
+        seq_time = [0.0, 0.0]
+        seq_cpu = [0.0, 0.0]
+
+        def sequential(part, indices):
+            cpu0 = _children_cpu()
+            t0 = time.perf_counter()
+            for i in indices:
+                out = folder / "seq"
+                proc = subprocess.run([sys.executable, "-m", "brachiation", "bake", "--spec", str(specs[i]),
+                                       "--controller", "mid", "--out", str(out / f"job{i}.blend"),
+                                       "--report", str(out / f"job{i}_REPORT.json")],
+                                      capture_output=True, text=True, env=_bake_env(),
+                                      stdin=subprocess.DEVNULL)
+                if proc.returncode != 0:
+                    raise RuntimeError(f"sequential bake {i} failed: {proc.stderr.strip()}")
+                seq_reports[i] = json.loads((out / f"job{i}_REPORT.json").read_text())
+            seq_time[part] = time.perf_counter() - t0
+            seq_cpu[part] = _children_cpu() - cpu0
+
+        sequential(0, range(half))
 
         # batch on a local Dask cluster
         jobs = {"jobs": [{"name": f"job{i}", "spec": str(p), "controller": "mid"}
@@ -102,6 +112,9 @@ def main() -> None:
                               log=lambda *a, **k: None, stream=io.StringIO())
         t_batch = time.perf_counter() - t0
         cores_batch = (_children_cpu() - cpu0) / t_batch  # workers reaped at close: bakes included
+        sequential(1, range(half, len(specs)))
+        t_seq = sum(seq_time)
+        cores_seq = sum(seq_cpu) / t_seq
         failed = [r for r in res["jobs"] if r["status"] != "ok"]
         if failed:
             raise RuntimeError(f"batch job failed: {failed[0]}")
@@ -116,8 +129,9 @@ def main() -> None:
         load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
         print(f"   {JOBS} mid-level jobs, frames 1..{FRAME_END}, {os.cpu_count()} cores, load "
               f"average {load[0]:.2f} (1 min)")
-        print(f"   sequential (one bake process after another): {t_seq:.1f} s "
-              f"({t_seq / JOBS:.2f} s per job)")
+        print(f"   sequential (one bake process after another; {half} before the batch, "
+              f"{len(specs) - half} after it): {t_seq:.1f} s ({seq_time[0]:.1f} + {seq_time[1]:.1f} s, "
+              f"{t_seq / JOBS:.2f} s per job)")
         print(f"   batch, local Dask cluster of {WORKERS} workers: {t_batch:.1f} s (cluster start "
               f"{start:.2f} s, dask's import included, workers started by "
               f"{res['meta'].get('start_method')}; bakes inside the workers {bake_sum:.1f} s of worker time, "
