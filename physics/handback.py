@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -55,6 +56,10 @@ KEY_BUDGET_PER_S = 3.9
 COINCIDE_TOL = 1e-9
 #: How the shooting takes its Jacobian ("fd" or "broyden", see _KeyedSource._shoot).
 SHOOT_JACOBIAN = "broyden"
+#: Threads of the shooting's batched rollouts (the Jacobian's seven segments run side by side;
+#: each rollout is computed alone, so the results are the same bits for any count): two where
+#: the machine has them.
+SHOOT_THREADS = min(2, os.cpu_count() or 1)
 
 
 def _same_memory(a, b) -> bool:
@@ -170,6 +175,7 @@ class _KeyedSource:
         self.closest = math.inf
         self.coincide_step: Optional[int] = None
         self._roller = None  # (one mujoco.rollout.Rollout for the run's shooting)
+        self._thread_data: List[mujoco.MjData] = []
         #: the shooting's Jacobian: "fd" (finite differences every iteration, 7 rollouts each)
         #: or "broyden" (finite differences once, then one rollout per iteration)
         self.jacobian = SHOOT_JACOBIAN
@@ -396,8 +402,11 @@ class _KeyedSource:
         control[:, :, :2] = np.clip(torques, -self.lim, self.lim)
         out = np.empty((nroll, n, x0.size))
         if self._roller is None:
-            self._roller = mj_rollout.Rollout(nthread=0)
-        self._roller.rollout([m] * nroll, [d], np.repeat(x0[None], nroll, axis=0), control,
+            self._roller = mj_rollout.Rollout(nthread=SHOOT_THREADS)
+            self._thread_data = [mujoco.MjData(m) for _ in range(SHOOT_THREADS - 1)]
+        for extra in self._thread_data:  # (each thread's scratch data: the preview's, copied)
+            mujoco.mj_copyData(extra, m, d)
+        self._roller.rollout([m] * nroll, [d, *self._thread_data], np.repeat(x0[None], nroll, axis=0), control,
                            control_spec=int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
                            | int(mujoco.mjtState.mjSTATE_MOCAP_POS), skip_checks=True, nstep=n,
                            initial_warmstart=None, state=out, sensordata=np.empty((nroll, n, 0)),
