@@ -135,32 +135,38 @@ def bench_keyframes(bpy) -> float:
     return ratio
 
 
-def bench_headless_bake(bpy) -> dict:
+def _timed_bakes(spec, controller: str, what: str, runs: int = 3):
+    """``runs`` headless bakes of ``spec`` (a SPEC.json dict) with ``controller`` through the
+    command handler: (the medians of the reports' ``timings_s`` and of the wall time, the last
+    report)."""
     cli = importlib.import_module(f"{MODULE}.brachiation_addon.cli")
-    with open(REPO_ROOT / "demo" / "low_spec.json", encoding="utf-8") as handle:
-        spec = copy.deepcopy(json.load(handle))
-    spec["frame_start"], spec["frame_end"], spec["fps"] = 1, FRAMES, 24
     with tempfile.TemporaryDirectory(prefix="brachiation_bench_") as tmp:
         spec_path = os.path.join(tmp, "spec.json")
         with open(spec_path, "w", encoding="utf-8") as handle:
             json.dump(spec, handle)
-        runs = []
-        for i in range(3):
+        timings = []
+        for i in range(runs):
             report_path = os.path.join(tmp, f"r{i}.json")
             wall0 = time.perf_counter()
-            rc = cli.handle(["bake", "--spec", spec_path, "--controller", "low",
+            rc = cli.handle(["bake", "--spec", spec_path, "--controller", controller,
                              "--out", os.path.join(tmp, f"o{i}.blend"), "--report", report_path],
                             log=lambda *_: None)
             wall = time.perf_counter() - wall0
             if rc != 0:
-                raise RuntimeError(f"headless bake failed with status {rc}")
+                raise RuntimeError(f"{what} failed with status {rc}")
             with open(report_path, encoding="utf-8") as handle:
-                timings = json.load(handle)["timings_s"]
-            timings["wall"] = wall
-            runs.append(timings)
-    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+                report = json.load(handle)
+            timings.append(dict(report["timings_s"], wall=wall))
+    return {k: statistics.median(r[k] for r in timings) for k in timings[0]}, report
+
+
+def bench_headless_bake(bpy) -> dict:
+    with open(REPO_ROOT / "demo" / "low_spec.json", encoding="utf-8") as handle:
+        spec = copy.deepcopy(json.load(handle))
+    spec["frame_start"], spec["frame_end"], spec["fps"] = 1, FRAMES, 24
+    med, _ = _timed_bakes(spec, "low", "headless bake")
     print(f"   headless bake, 10 s clip at 24 fps ({FRAMES} frames, low controller, no render), "
-          f"median of {len(runs)}: total {med['total']:.2f} s = scene {med['setup']:.3f} s + "
+          f"median of 3: total {med['total']:.2f} s = scene {med['setup']:.3f} s + "
           f"physics {med['physics']:.3f} s + Blender writing {med['bake']:.3f} s + "
           f"save {med['save']:.3f} s (+ report)")
     return med
@@ -171,36 +177,16 @@ ROW_TARGET_S = 5.0
 
 
 def bench_row_bake(bpy) -> dict:
-    cli = importlib.import_module(f"{MODULE}.brachiation_addon.cli")
     with open(REPO_ROOT / "demo" / "gait_spec.json", encoding="utf-8") as handle:
         spec = copy.deepcopy(json.load(handle))
     spec.pop("character", None)
     x0, z0 = spec["holders"][0]
     spec["holders"] = [[x0 + 0.9 * i, z0] for i in range(ROW_HOLDERS)]
     spec["frame_end"] = spec["frame_start"] + int(60 * spec["fps"])  # the bake stops when settled
-    with tempfile.TemporaryDirectory(prefix="brachiation_bench_") as tmp:
-        spec_path = os.path.join(tmp, "row.json")
-        with open(spec_path, "w", encoding="utf-8") as handle:
-            json.dump(spec, handle)
-        runs = []
-        for i in range(3):
-            report_path = os.path.join(tmp, f"r{i}.json")
-            wall0 = time.perf_counter()
-            rc = cli.handle(["bake", "--spec", spec_path, "--controller", "mid",
-                             "--out", os.path.join(tmp, f"o{i}.blend"), "--report", report_path],
-                            log=lambda *_: None)
-            wall = time.perf_counter() - wall0
-            if rc != 0:
-                raise RuntimeError(f"20-holder bake failed with status {rc}")
-            with open(report_path, encoding="utf-8") as handle:
-                report = json.load(handle)
-            timings = report["timings_s"]
-            timings["wall"] = wall
-            runs.append(timings)
-    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    med, report = _timed_bakes(spec, "mid", "20-holder bake")
     grasps = report["summary"]["grasps"]
     print(f"   mid-level headless bake, {ROW_HOLDERS} holders 0.9 m apart (continuous gait, "
-          f"{grasps} grasps, {report['midlevel']['frames']} frames), median of {len(runs)}: total "
+          f"{grasps} grasps, {report['midlevel']['frames']} frames), median of 3: total "
           f"{med['total']:.2f} s = scene {med['setup']:.3f} s + physics {med['physics']:.2f} s + "
           f"Blender writing {med['bake']:.3f} s + save {med['save']:.3f} s (target <= "
           f"{ROW_TARGET_S:g} s: {'met' if med['total'] <= ROW_TARGET_S else 'NOT met'}; the "
