@@ -176,12 +176,13 @@ class MidLevelParams:
 
     # the gait (physics/gait.py): "continuous" (one forward swing per holder once moving) or
     # "pumping" (a fresh pumped swing for every holder, the paper's state machine alone)
-    # The default stays "pumping": at the default shoulder range (240 deg) the continuous gait
-    # leans on the holding shoulder's stop before each catch (bench/bench_gait.py: 12-38 J taken
-    # by the stop per 10-holder row at 0.8-0.9 m, the pumping gait's rows at most 0.03 J; the
-    # bake warns above 0.05 J), though it crosses every row the pumping gait crosses (22 and 20
-    # of the bench's 32 rows); with a gibbon's wider range (270 deg) it flows cleanly there.
-    gait: str = gait_mod.PUMPING
+    # The default is "continuous" (issue 11): on the bench's 32 rows of 10 holders
+    # (bench/bench_gait.py, 240 deg) it crosses every row the pumping gait crosses and two more
+    # (22 against 20), takes 33 % of the later holders in one forward swing (pumping: 1 %) and
+    # is about twice as fast at 0.8-0.9 m; where it has no profile (1.0 m and wider at 240 deg)
+    # or the flow is out of reach it pumps exactly as the pumping gait does.  Rising holders at
+    # 240 deg still take energy at the holding shoulder's stop (the bake warns above 0.05 J).
+    gait: str = gait_mod.CONTINUOUS
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
     flow_resume_tolerance_deg: float = 10.0  # a run resumed mid-swing flows if on the profile within this

@@ -25,6 +25,10 @@ def baked(mods, empty_scene):
     rig.brachiation.controller = 'mid'
     rig.brachiation.mid.settle_s = 0.3
     rig.brachiation.mid.sparse_keys = True  # the key-synchronous bake the hand-back needs
+    # the paper's gait: with the default (continuous) gait this row's sparse bake pumps for
+    # holder 2 too (3 forward swings), and the +1 N m edit below then takes 6 swings, past this
+    # 10 s clip (measured 2026-12-17); bench/bench_refine.py measures the default gait's edits
+    rig.brachiation.mid.gait = 'pumping'
     result = mods.bake.simulate_and_bake(scene, rig, "mid")
     assert result.summary["holders_reached"] == [1, 2]
     return scene, rig, result

@@ -26,9 +26,9 @@ def flowing():
     return holders, traj, st, ctrl
 
 
-def test_the_default_gait_is_pumping_and_continuous_is_a_choice():
-    assert MidLevelParams().gait == gait.PUMPING
-    assert MidLevelParams(gait=gait.CONTINUOUS).gait == gait.CONTINUOUS
+def test_the_default_gait_is_continuous_and_pumping_is_a_choice():
+    assert MidLevelParams().gait == gait.CONTINUOUS
+    assert MidLevelParams(gait=gait.PUMPING).gait == gait.PUMPING
     with pytest.raises(ValueError, match="gait must be one of"):
         MidLevelParams(gait="ricochet")
 
