@@ -4,7 +4,7 @@ run one after another, in one run.
 The batch runs in this process, which loads no bpy, as ``python -m brachiation batch`` does: its
 local workers are forked (batch.local_start_method).
 
-Each job is the demo's mid-level traverse (demo/demo_spec.json) cut to 10 s (frames 1..241), with
+Each job is the demo's mid-level traverse (demo/demo_spec.json, the pumping gait) cut to 10 s (frames 1..241), with
 a different start angle, no preview.  Sequential: eight ``python -m brachiation bake`` processes
 one after another, four before the batch and four after it (the machine's speed drifts within
 minutes: a drift then weighs on both sides).  Batch: ``brachiation_addon.batch.run_batch`` with a local cluster of
@@ -52,6 +52,7 @@ def _specs(folder: pathlib.Path):
     for i in range(JOBS):
         spec = copy.deepcopy(demo)
         spec["frame_end"] = FRAME_END
+        spec["controller"]["gait"] = "pumping"  # (10 s of motion: the default gait ends at 6.75 s)
         spec["start"]["holding_arm_angle_deg"] = -50.0 + i
         path = folder / f"job{i}.json"
         path.write_text(json.dumps(spec))

@@ -1,4 +1,4 @@
-"""The character's share of a bake (issue 13): the demo row (demo/demo_spec.json, the mid-level
+"""The character's share of a bake (issue 13): the demo row (demo/demo_spec.json, the pumping gait's
 traverse of six holders, frames 1..529) baked on the rig, then the gibbon character built,
 bound and baked (*Add Gibbon Character* + *Bake to Character*).  Prints both CPU times of the
 calling thread (``time.thread_time``: robust to a shared machine) and their ratio; target: the
@@ -34,6 +34,7 @@ def main() -> None:
     scene = bpy.context.scene
     spec = spec_mod.load_spec(str(REPO_ROOT / "demo" / "demo_spec.json"), "mid")
     rig = spec_mod.build_scene(scene, spec)
+    rig.brachiation.mid.gait = "pumping"  # (the 19.6 s row measured before the default changed)
     t0 = time.thread_time()
     result = bake.simulate_and_bake(scene, rig, "mid")
     t1 = time.thread_time()
