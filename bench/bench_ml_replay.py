@@ -1,7 +1,8 @@
 """M-L combination: replay the mid-level controller's torques, fitted as sparse Bezier keys, as
 open-loop torque, and measure how far the hand paths drift from the controller's.
 
-The controller runs the demo row (6 holders, 0.9 m) from a swinging start; its per-step torques
+The controller (the paper's pumping gait, as measured before the default became the continuous
+gait) runs the demo row (6 holders, 0.9 m) from a swinging start; its per-step torques
 are fitted (physics.curve_fit) at several tolerances and replayed by the Simulator as a
 SampledTorque on the physics step grid.  Printed: keys per shoulder and per second, the largest
 palm-path error over the first swing (to the first grasp plus 0.3 s) and the time up to which the
@@ -23,7 +24,7 @@ if str(HERE.parent) not in sys.path:
 
 import physics  # noqa: E402
 from physics.curve_fit import fit_torques, keys_to_sampled_torque  # noqa: E402
-from physics.midlevel import MidLevelController  # noqa: E402
+from physics.midlevel import MidLevelController, MidLevelParams  # noqa: E402
 from physics.traverse import row_of_holders  # noqa: E402
 
 TOLERANCES_NM = (0.2, 0.05, 0.02, 0.01, 0.005)
@@ -35,7 +36,7 @@ def main():
     start = physics.StartState(theta_h_deg=-40.0, shoulder_deg=(180.0, 120.0))
     sim = physics.Simulator(params, holders, start=start)
     duration = 12.0
-    traj = sim.run(MidLevelController(params, holders), duration)
+    traj = sim.run(MidLevelController(params, holders, MidLevelParams(gait="pumping")), duration)
     grasps = [e.time_s for e in traj.grasp_events()]
     swing_end = grasps[0] + 0.3
     print(f"controller: {duration:.0f} s from theta_h -40 deg, grasps at "

@@ -4,7 +4,8 @@ Rows of 6 holders from rest, spacing 0.8 / 0.9 / 1.0 m (1.2 m as a stretch), fla
 +-15 degree offsets between consecutive holders, random +-15 degree offsets (fixed seed: -15 +15
 +15 +15 -15) and a staircase of +15 degree steps (not for the stretch),
 at the default torque limit (40 N m) and at 20 N m.  Spacing is the distance between
-consecutive holders along the line joining them.
+consecutive holders along the line joining them.  The paper's mid level: the pumping gait (the
+default gait is the continuous one since 2026-12-17; bench/bench_gait.py sweeps it).
 
 Run: ``.venv/bin/python bench/bench_sweep.py`` (or ``make bench``).  Two worker processes.
 """
@@ -61,7 +62,8 @@ def run_case(case):
     params = P.PrimateParams(torque_limit_nm=limit)
     holders = row_of_holders(HOLDERS, spacing, offsets(pattern))
     t0 = time.perf_counter()
-    traj, st = run_traverse(params, holders, None, MidLevelParams(**overrides), max_duration_s=MAX_DURATION_S,
+    mid = MidLevelParams(**{"gait": "pumping", **overrides})
+    traj, st = run_traverse(params, holders, None, mid, max_duration_s=MAX_DURATION_S,
                             sample_dt_s=0.01, raise_on_unreachable=False)
     st = {k: v for k, v in st.items() if k not in ("intervals",)}
     st["wall_s"] = time.perf_counter() - t0
