@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Callable, Dict, List, Optional, Union
+from typing import Callable, Dict, List, Optional, Tuple, Union
 
 import mujoco
 import numpy as np
@@ -490,7 +490,8 @@ class Simulator:
     def run(self, torque: TorqueSource = None, duration_s: float = 1.0,
             sample_dt_s: Optional[float] = None,
             stop: Optional[Callable[["Simulator"], bool]] = None,
-            sample_phase_s: float = 0.0, release: Optional[tuple] = None) -> Trajectory:
+            sample_phase_s: float = 0.0, release: Optional[tuple] = None,
+            clock: Optional[Tuple[float, int]] = None) -> Trajectory:
         """Simulate ``duration_s`` from the current state and return the recorded Trajectory.
 
         ``torque``: None (zero), ``f(t_s, sim) -> (tau_L, tau_R)`` called every step, a
@@ -504,6 +505,11 @@ class Simulator:
         source (open-loop ones included): at the first step at or after ``time_s``, before the
         torque of that step is taken, ``hand`` lets go (a release into flight when it is the only
         one holding).  A run with a release, or started airborne, takes the per-step path.
+        ``clock``: ``(t0_s, k0)``, this run continues one that started at ``t0_s`` and has taken
+        ``k0`` steps: step ``k`` of this run is at ``t0_s + (k0 + k) * dt``, the continuous run's
+        time to the last bit (a run paused at a sample and resumed, physics/live.py; resuming
+        from ``sim.time_s`` instead sums the pieces' durations and parts in the last bits).
+        Per-step path only (a callable torque source).
 
         Open-loop sources (None, SampledTorque, arrays) without ``stop`` run through MuJoCo's
         native ``rollout`` in chunks, with the grasp test vectorised over each chunk; callables
@@ -513,8 +519,10 @@ class Simulator:
             raise ValueError(f"duration_s must be a positive number, got {duration_s!r}")
         dt = self.settings.timestep_s
         nsteps = int(round(duration_s / dt))
-        t0 = self.time_s
+        t0, k0 = (self.time_s, 0) if clock is None else (float(clock[0]), int(clock[1]))
         plan = self._torque_plan(torque, nsteps, t0)
+        if clock is not None and plan is not None:
+            raise ValueError("clock: the per-step path only (a callable torque source)")
         if release is not None:
             if not (isinstance(release, tuple) and len(release) == 2 and release[1] in HANDS
                     and isinstance(release[0], (int, float)) and math.isfinite(release[0])):
@@ -537,9 +545,10 @@ class Simulator:
         if plan is not None and stop is None and not self.airborne and release is None:
             k_end = self._run_rollout(plan, nsteps, t0, rec)
         else:
-            k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop, release)
+            k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop, release,
+                                   k0)
         self._check_finite()
-        return rec.trajectory(t0, k_end, self.events, self.flights)
+        return rec.trajectory(t0, k_end, self.events, self.flights, k0)
 
     def rollout_steps(self, plan: np.ndarray, sample_steps: np.ndarray,
                       end_at_grasp: bool = False) -> "StepRecord":
@@ -568,8 +577,9 @@ class Simulator:
             raise ValueError(f"torque source returned NaN at t={self.time_s:.4f} s")
         return uL, uR
 
-    def _run_loop(self, fn, plan, nsteps, t0, rec, stop, release=None) -> int:
-        """Per-step loop (closed-loop controllers).  Returns the last step index simulated."""
+    def _run_loop(self, fn, plan, nsteps, t0, rec, stop, release=None, k0: int = 0) -> int:
+        """Per-step loop (closed-loop controllers).  Returns the last step index simulated.
+        Step ``k`` is at ``t0 + (k0 + k) * dt`` (``k0``: see ``run``'s ``clock``)."""
         m, d = self.model, self.data
         dt = self.settings.timestep_s
         lim = self.params.torque_limit_nm
@@ -586,7 +596,7 @@ class Simulator:
         k = -1
         try:
             for k in range(nsteps + 1):
-                self.time_s = time_s = t0 + k * dt
+                self.time_s = time_s = t0 + (k0 + k) * dt
                 if release is not None and time_s >= release[0] - 1e-9:
                     self.release(release[1], controller)
                     release = None
@@ -620,7 +630,7 @@ class Simulator:
                     self._seat_post_step(pre)
                 else:
                     mj_step(m, d)
-                self.time_s = t0 + (k + 1) * dt
+                self.time_s = t0 + (k0 + k + 1) * dt
                 check_grasp(controller)
             return nsteps
         finally:
@@ -866,9 +876,17 @@ class StepRecord:
         self.i += 1
 
     def trajectory(self, t0: float, k_end: int, events: List[Event],
-                   flights: Optional[List[Flight]] = None) -> Trajectory:
+                   flights: Optional[List[Flight]] = None, k0: int = 0) -> Trajectory:
+        """The run's Trajectory; its step ``k`` at ``t0 + (k0 + k) * dt`` (see ``run``'s ``clock``)."""
         sim, ns = self.sim, self.i
         dt = sim.settings.timestep_s
+        if k0:  # (a run continued: the times on the continuous run's clock, the rest as usual)
+            tr = self.trajectory(t0, k_end, [], flights)
+            tr.time_s = t0 + (k0 + self.step[:ns][np.argsort(self.step[:ns], kind="stable")]) * dt
+            tr.step_time_s = t0 + (k0 + np.arange(k_end + 1)) * dt
+            t_a, t_b = t0 + k0 * dt, t0 + (k0 + k_end) * dt
+            tr.events = [e for e in events if t_a - 1e-12 <= e.time_s <= t_b + 1e-12]
+            return tr
         # Actuator work: torque is held over each step, so W = sum tau_k . (q_{k+1} - q_k).
         dq = np.diff(self.step_q[:k_end + 1], axis=0)
         step_work = np.concatenate([[0.0], np.cumsum(np.sum(self.step_u[:k_end] * dq, axis=1))])
