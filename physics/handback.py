@@ -475,18 +475,49 @@ def edited_keys(original: Sequence[BezierKeys], edited: Sequence[BezierKeys], to
     return None if idx.size == 0 else (int(idx[0]), int(idx[-1]))
 
 
-def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimateParams,
-               holders: HolderLayout, settings: Optional[SimSettings] = None,
-               max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
-               settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
-               handback: bool = True, evaluator=None, fixed_torques=None) -> KeyedRun:
-    """Re-simulate ``bake`` with the animator's ``edited`` curves (L, R; the bake's key times):
-    from the snapshot at the key before the first edited key, the edited curves open loop up to
-    the key after the last edited one, then the controller (with ``handback``; without: the
-    edited curves open loop to the end, the plain low-level replay).  The returned run's
-    ``trajectory`` starts at the resume key (its samples on the bake's sample grid); ``curves``
-    are the whole curves (the bake's keys before the resume key, the animator's up to the
-    hand-back, re-baked after)."""
+@dataclass
+class HandbackSetup:
+    """A hand-back re-simulation set up and not yet run (:func:`handback_setup`): the simulator
+    ``sim`` at the resume key's snapshot, the torque source ``src`` (the animator's curves, then
+    the controller), the ``stop`` test, and where things are: ``first`` / ``last`` edited key,
+    ``resume_key`` (``t_r``, step ``k_r``), ``handback_key`` (``t_h``, step ``k_h``; None / inf /
+    None without a hand-back), ``duration_s`` of the run from ``t_r``, the animator's torques
+    ``fixed`` per step from ``k_r``.  With ``sample_dt_s``: the run first goes to the first step
+    on the sample grid, ``k_f`` (its torque source is called at ``k_f`` again by the sampled run
+    that follows, as the two ``Simulator.run`` calls do), and the sampled run then has
+    ``sample_steps`` (steps from ``k_f``) over ``rest_s`` with ``sample_phase_s``.  Both
+    :func:`resimulate` (one go) and ``physics.live.LiveHandback`` (frame by frame) run it."""
+
+    bake: KeyedRun
+    edited: Tuple[BezierKeys, ...]
+    sim: Simulator
+    src: "_KeyedSource"
+    stop: object
+    dt: float
+    first: int
+    last: int
+    resume_key: int
+    t_r: float
+    k_r: int
+    handback_key: Optional[int]
+    t_h: float
+    k_h: Optional[int]
+    duration_s: float
+    fixed: np.ndarray
+    n_before: int
+    sample_dt_s: Optional[float]
+    k_f: int = 0
+    sample_phase_s: float = 0.0
+    rest_s: float = 0.0
+    sample_steps: Optional[np.ndarray] = None
+
+
+def handback_setup(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimateParams,
+                   holders: HolderLayout, settings: Optional[SimSettings] = None,
+                   max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
+                   settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
+                   handback: bool = True, evaluator=None, fixed_torques=None) -> HandbackSetup:
+    """Everything :func:`resimulate` does before it runs (same arguments; see there)."""
     settings = settings or SimSettings()
     span = edited_keys(bake.curves, edited)
     if span is None:
@@ -537,19 +568,34 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
         src.reference = {int(round(s[0][7] / dt)): s for s in bake.snapshots if s[0][7] > t_h - 0.5 * dt}
     stop = settle_stop(ctrl, settle_s)
     n_before = len(sim.events)  # the bake's, restored with the state
+    setup = HandbackSetup(bake=bake, edited=tuple(edited), sim=sim, src=src, stop=stop, dt=dt,
+                          first=first, last=last, resume_key=r, t_r=t_r, k_r=k_r,
+                          handback_key=h if math.isfinite(t_h) else None, t_h=t_h,
+                          k_h=src.next_step if math.isfinite(t_h) else None,
+                          duration_s=duration, fixed=fixed, n_before=n_before, sample_dt_s=sample_dt_s)
     if sample_dt_s:
         # the samples fall on the bake's grid (the frames): run to the first grid step first
-        k_r = int(round(t_r / dt))
         j_f = math.ceil(t_r / sample_dt_s - 1e-9)
-        k_f = int(round(j_f * sample_dt_s / dt))
-        if k_f > k_r:
-            sim.run(src, (k_f - k_r) * dt, sample_dt_s=(k_f - k_r) * dt)
-        phase = j_f * sample_dt_s - k_f * dt
-        traj = sim.run(src, max(duration - (k_f - k_r) * dt, dt), sample_dt_s=sample_dt_s,
-                       stop=stop, sample_phase_s=phase)
-    else:
-        traj = sim.run(src, duration, stop=stop)
-    traj.events = list(sim.events[n_before:])
+        setup.k_f = k_f = int(round(j_f * sample_dt_s / dt))
+        setup.sample_phase_s = phase = j_f * sample_dt_s - k_f * dt
+        setup.rest_s = rest = max(duration - (k_f - k_r) * dt, dt)
+        setup.sample_steps = sample_steps(rest, dt, sample_dt_s, phase)
+    return setup
+
+
+def sample_steps(duration_s: float, dt: float, sample_dt_s: float, phase_s: float = 0.0) -> np.ndarray:
+    """The steps (from the run's start) ``Simulator.run(..., duration_s, sample_dt_s=...,
+    sample_phase_s=...)`` samples (its own expression)."""
+    nsteps = int(round(duration_s / dt))
+    n_samples = int(math.floor((duration_s - min(phase_s, 0.0)) / sample_dt_s + 1e-9)) + 1
+    return np.unique(np.clip(np.round((phase_s + np.arange(n_samples) * sample_dt_s) / dt).astype(int),
+                             0, nsteps))
+
+
+def handback_finish(setup: HandbackSetup, traj: Trajectory) -> KeyedRun:
+    """The KeyedRun of a hand-back run ``setup`` has run (``traj``: its sampled run's trajectory)."""
+    s, src, dt, t_r = setup, setup.src, setup.dt, setup.t_r
+    traj.events = list(s.sim.events[s.n_before:])
     # cumulative work since the bake's start (the source keeps it across the runs)
     steps = np.rint((traj.time_s - t_r) / dt).astype(int)  # (the source's calls from t_r)
     w = np.asarray(src.step_work).reshape(-1, 2)
@@ -557,17 +603,44 @@ def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimatePara
     traj.actuator_work_j = w[steps, 0].copy()
     traj.damping_work_j = w[steps, 1].copy()
     traj.resume_time_s = t_r
-    run = _finish(src, traj, resume_key=r, handback_key=h if math.isfinite(t_h) else None,
+    t_h = s.t_h
+    run = _finish(src, traj, resume_key=s.resume_key, handback_key=s.handback_key,
                   handback_time_s=t_h if math.isfinite(t_h) else None)
-    if not (handback and math.isfinite(t_h)):
-        run.curves = tuple(edited)
+    if not math.isfinite(t_h):
+        run.curves = tuple(s.edited)
     else:
         # keys before the resume key are the bake's (= the animator's: not edited)
-        run.curves = tuple(_splice(e, c) for e, c in zip(edited, run.curves))
-    run.info.update(first_edited_key=first, last_edited_key=last, resume_time_s=t_r,
+        run.curves = tuple(_splice(e, c) for e, c in zip(s.edited, run.curves))
+    run.info.update(first_edited_key=s.first, last_edited_key=s.last, resume_time_s=t_r,
                     closest_to_bake=src.closest,
                     coincide_time_s=None if src.coincide_step is None else src.coincide_step * dt)
     return run
+
+
+def resimulate(bake: KeyedRun, edited: Sequence[BezierKeys], params: PrimateParams,
+               holders: HolderLayout, settings: Optional[SimSettings] = None,
+               max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
+               settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
+               handback: bool = True, evaluator=None, fixed_torques=None) -> KeyedRun:
+    """Re-simulate ``bake`` with the animator's ``edited`` curves (L, R; the bake's key times):
+    from the snapshot at the key before the first edited key, the edited curves open loop up to
+    the key after the last edited one, then the controller (with ``handback``; without: the
+    edited curves open loop to the end, the plain low-level replay).  The returned run's
+    ``trajectory`` starts at the resume key (its samples on the bake's sample grid); ``curves``
+    are the whole curves (the bake's keys before the resume key, the animator's up to the
+    hand-back, re-baked after).  :func:`handback_setup`, the run, :func:`handback_finish`
+    (``physics.live.LiveHandback`` runs the same setup frame by frame)."""
+    s = handback_setup(bake, edited, params, holders, settings, max_duration_s, sample_dt_s,
+                       settle_s, min_gap_s, max_gap_s, handback, evaluator, fixed_torques)
+    sim, src, dt = s.sim, s.src, s.dt
+    if sample_dt_s:
+        if s.k_f > s.k_r:
+            sim.run(src, (s.k_f - s.k_r) * dt, sample_dt_s=(s.k_f - s.k_r) * dt)
+        traj = sim.run(src, s.rest_s, sample_dt_s=sample_dt_s, stop=s.stop,
+                       sample_phase_s=s.sample_phase_s)
+    else:
+        traj = sim.run(src, s.duration_s, stop=s.stop)
+    return handback_finish(s, traj)
 
 
 def _splice(edited: BezierKeys, planned: BezierKeys) -> BezierKeys:
