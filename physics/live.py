@@ -298,3 +298,230 @@ class LiveClosedLoop(_FrameCache):
         self.valid = j + 1
         if int(round((tr.time_s[-1] - tr.time_s[0]) / self.dt)) < b - a:
             self.ended = True       # (stopped inside the frame: never, samples are the frames)
+
+
+class LiveHandback(_FrameCache):
+    """The per-frame cache of a key-synchronous mid-level bake (``physics.handback.run_keyed``)
+    and, once its torque curves are edited, of the hand-back re-simulation
+    (``physics.handback.resimulate``) of that edit, frame by frame.
+
+    Unedited (:meth:`set_edit` with None, or curves equal to the bake's), the frames are the
+    bake's trajectory (its samples are the frames; after its settle stop the frames hold its
+    last state, :attr:`ended`): the keys ARE that motion, nothing to simulate.  Edited, the run
+    is :func:`physics.handback.handback_setup`'s, the same setup as ``resimulate``'s: the frames
+    up to the resume key are the bake's, and from there the setup's run is stepped one frame at
+    a time through ``Simulator.run`` with the continuous run's clock (``clock``), the two-part
+    call pattern of ``resimulate`` (to the first frame step, then the sampled run) and the
+    :class:`_Replay` of the torque source at a paused frame's step: the samples are
+    ``resimulate``'s, bit for bit (tests/physics/test_live_handback.py).  The controller's
+    planning after the hand-back happens as the frames reach it (``evaluator``: how the planned
+    keys are evaluated, e.g. Blender's F-curves, see ``_KeyedSource``).
+
+    Scrubbing back reads the cache; a jump ahead simulates from where the run stands.  A further
+    edit (:meth:`set_edit`) keeps the frames up to the first step the new run can differ from
+    the current one (both resume from the same bake snapshot: the first step their animator's
+    torques differ, or the earlier hand-back; another resume key: the earlier of the two; never
+    before the new edit's resume key), and the new run starts at its resume key's snapshot; the
+    frames it recomputes below the kept ones come out the same (:attr:`recomputed`, counted
+    ``(equal, different)``; different would be a bug).  Same reading interface as
+    :class:`LiveRun`."""
+
+    def __init__(self, bake, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
+                 start: StartState, n_frames: int, fps: float, settle_s: float = 1.0,
+                 evaluator=None):
+        super().__init__(params, holders, settings, start, n_frames, fps)
+        self.bake = bake
+        self.params, self.holders, self.settings = params, holders, settings
+        self.fps = float(fps)
+        self.max_duration_s = int(n_frames) / float(fps)
+        self.settle_s = float(settle_s)
+        self.evaluator = evaluator
+        tr = bake.trajectory
+        j = np.rint(tr.time_s * self.fps).astype(int)
+        if j.size == 0 or not np.array_equal(j, np.arange(j.size)) or j.size > self.steps.size:
+            raise ValueError("the bake's samples are not this clip's frames (another frame range "
+                             "or rate since the bake?)")
+        self._bake_frames = j.size
+        self.setup = None          # HandbackSetup of the current edit; None: the bake's motion
+        self.ended = False
+        self._load_bake(0, self._bake_frames)
+        self.valid = self._bake_frames
+        self.ended = self.valid < self.steps.size
+        self.recomputed = [0, 0]
+        self._pos = None           # None: nothing to run; "start"; or the sample index reached
+        self._at_step = int(self.steps[self.valid - 1])
+        self._replay = None
+        self._t0 = 0.0             # the sampled run's clock origin (resimulate's second run)
+
+    def _load_bake(self, a: int, b: int) -> None:
+        tr = self.bake.trajectory
+        for j in range(a, min(b, self._bake_frames)):
+            self._put(j, tr.qpos[j], tr.qvel[j], tr.holding_hand[j], int(tr.holding_holder[j]), tr.state[j])
+
+    # -- edits ---------------------------------------------------------------------------------
+    @property
+    def edited(self):
+        return None if self.setup is None else self.setup.edited
+
+    @property
+    def handback_time_s(self) -> Optional[float]:
+        """Where the controller takes back over (None: unedited, or the animator's curves to the end)."""
+        if self.setup is None or not math.isfinite(self.setup.t_h):
+            return None
+        return float(self.setup.t_h)
+
+    @property
+    def resume_time_s(self) -> Optional[float]:
+        return None if self.setup is None else float(self.setup.t_r)
+
+    def set_edit(self, edited, fixed_torques=None) -> Optional[int]:
+        """The animator's curves are now ``edited`` ((L, R) BezierKeys on the bake's key times;
+        None or the bake's own: unedited).  ``fixed_torques(times_s) -> (n, 2)``: how the edited
+        curves are read (default: evaluated as ``resimulate`` does).  Returns the first frame
+        that changed (invalidated), or None when the motion stays what it was."""
+        from .handback import edited_keys, handback_setup
+        new = None
+        if edited is not None and edited_keys(self.bake.curves, edited) is not None:
+            new = handback_setup(self.bake, edited, self.params, self.holders, self.settings,
+                                 max_duration_s=self.max_duration_s, sample_dt_s=1.0 / self.fps,
+                                 settle_s=self.settle_s, evaluator=self.evaluator,
+                                 fixed_torques=fixed_torques)
+        old = self.setup
+        if old is None and new is None:
+            return None
+        if new is None:
+            p = old.k_r
+        elif old is None:
+            p = new.k_r
+        elif old.k_r != new.k_r:
+            p = min(old.k_r, new.k_r)
+        else:
+            p = _first_difference(old, new)
+            if p is None:          # the same run (e.g. an edit undone and redone)
+                return None
+        self.close()
+        keep = min(self.valid, int(np.searchsorted(self.steps, p, side="right")))
+        self.error = self.error_frame = None
+        self.setup = new
+        if new is None:
+            self._load_bake(keep, self._bake_frames)
+            self.valid = self._bake_frames
+            self.ended = self.valid < self.steps.size
+            self._pos, self._replay = None, None
+            self._at_step = int(self.steps[self.valid - 1])
+            return keep if keep < self.steps.size else None
+        upto = min(int(np.searchsorted(self.steps, new.k_r, side="right")), self._bake_frames)
+        if keep < upto:
+            self._load_bake(keep, upto)
+        self.valid = max(keep, upto)
+        self.ended = False
+        self._pos, self._replay = "start", _Replay(new.src)
+        self._at_step = new.k_r
+        return keep
+
+    def close(self) -> None:
+        """Release the current run's batched-rollout threads (the run itself stays)."""
+        if self.setup is not None and self.setup.src._roller is not None:
+            self.setup.src._roller.close()
+            self.setup.src._roller = None
+
+    # -- stepping ------------------------------------------------------------------------------
+    @property
+    def complete(self) -> bool:
+        return self.ended or self.valid >= self.steps.size
+
+    @property
+    def frontier_step(self) -> int:
+        """The step the run stands at (the frames after it need simulating)."""
+        return int(self._at_step)
+
+    def ensure(self, frame: int) -> bool:
+        frame = min(max(int(frame), 0), self.steps.size - 1)
+        while self.valid <= frame and not self.ended:
+            if self.error is not None:
+                return False
+            self._advance()
+        return self.error is None or frame < self.valid
+
+    def _record(self, tr, i: int, step: int) -> None:
+        j = int(np.rint((self._t0 + (step - self.setup.k_f) * self.dt) * self.fps))
+        if j >= self.steps.size:
+            return
+        vals = (tr.qpos[i], tr.qvel[i], tr.holding_hand[i], int(tr.holding_holder[i]), tr.state[i])
+        if j < self.valid:
+            same = (np.array_equal(self.qpos[j], vals[0]) and np.array_equal(self.qvel[j], vals[1])
+                    and self.holding_hand[j] == vals[2] and self.holding_holder[j] == vals[3])
+            self.recomputed[0 if same else 1] += 1
+        self._put(j, *vals)
+        if j >= self.valid:
+            self.valid = j + 1
+
+    def _advance(self) -> None:
+        """One piece of the setup's run: from the resume key to the first frame step (and that
+        frame), then one frame further per call."""
+        s, sim, dt = self.setup, self.setup.sim, self.dt
+        try:
+            if self._pos == "start":
+                src = self._replay
+                src.resume = False
+                if s.k_f > s.k_r:   # resimulate's first run (no stop test)
+                    sim.run(src, (s.k_f - s.k_r) * dt, sample_dt_s=(s.k_f - s.k_r) * dt)
+                self._t0 = sim.time_s
+                src.resume = False  # (the sampled run calls the source at k_f again, as resimulate's)
+                ss = s.sample_steps
+                if ss.size < 2:     # (no frame after the first: nothing more to sample)
+                    tr = sim.run(src, dt, sample_dt_s=dt, stop=s.stop, clock=(self._t0, 0))
+                    self._record(tr, 0, s.k_f)
+                    self.ended = True
+                    return
+                self._pos = 0
+                self._first = True
+            i = self._pos
+            ss = s.sample_steps
+            if i + 1 >= ss.size:
+                self.ended = True
+                return
+            a, b = int(ss[i]), int(ss[i + 1])
+            seg = (b - a) * dt
+            first = self._first
+            tr = sim.run(self._replay, seg, sample_dt_s=seg, stop=s.stop, clock=(self._t0, a))
+        except (SimulationDiverged, ValueError) as err:
+            self.error = str(err)
+            self.error_frame = self.valid
+            return
+        self._replay.resume = True
+        self._first = False
+        self.chunks_run += 1
+        if first:
+            self._record(tr, 0, s.k_f + a)
+        if tr.time_s.size < 2:      # the stop test ended the run at the frame before
+            self.ended = True
+            return
+        self._record(tr, 1, s.k_f + b)
+        self._pos = i + 1
+        self._at_step = s.k_f + b
+
+
+def _first_difference(old, new) -> Optional[int]:
+    """The first step at which two hand-back setups resuming at the same key can part (their
+    animator's torques differ, or one hands back to the controller there), None if never."""
+    k_r = old.k_r
+    inf = 1 << 62
+    kh_o = inf if old.k_h is None else int(old.k_h)
+    kh_n = inf if new.k_h is None else int(new.k_h)
+    end = min(kh_o, kh_n)
+    n = min(len(old.fixed), len(new.fixed), end - k_r)
+    differ = np.flatnonzero(np.any(old.fixed[:n] != new.fixed[:n], axis=1))
+    if differ.size:
+        return k_r + int(differ[0])
+    if kh_o != kh_n:
+        return end
+    if end == inf:
+        return None if len(old.fixed) == len(new.fixed) else k_r + n
+    # the same hand-back key: the controller plans from the same keys?
+    o, e = old.edited, new.edited
+    h = old.handback_key
+    same = all(np.array_equal(x.values[:h + 1], y.values[:h + 1]) and
+               np.array_equal(x.left_handles[:h + 1], y.left_handles[:h + 1]) and
+               np.array_equal(x.right_handles[:h + 1], y.right_handles[:h + 1]) for x, y in zip(o, e))
+    return None if same else end

@@ -1,0 +1,118 @@
+"""physics.live.LiveHandback: the live cache of an edited key-synchronous mid-level bake is the
+hand-back re-simulation (physics.handback.resimulate) of the edit, bit for bit, however it is
+filled; unedited it is the bake; a further edit keeps the frames up to the first step it can
+change."""
+import numpy as np
+import pytest
+
+import physics
+from physics.handback import resimulate, run_keyed
+from physics.live import LiveHandback
+from physics.traverse import row_of_holders
+
+PARAMS = physics.PrimateParams()
+HOLDERS = row_of_holders(3, 0.9, start_xz=(0.0, 2.0))
+START = physics.StartState(theta_h_deg=-50.0, shoulder_deg=(180.0, 120.0))
+SETTINGS = physics.SimSettings()
+FPS, N_FRAMES, SETTLE = 24.0, 96, 0.2   # a 4 s clip, as tests/physics/test_handback.py's bake
+
+
+@pytest.fixture(scope="module")
+def bake():
+    return run_keyed(PARAMS, HOLDERS, START, max_duration_s=N_FRAMES / FPS, settle_s=SETTLE)
+
+
+def _live(bake):
+    return LiveHandback(bake, PARAMS, HOLDERS, SETTINGS, START, N_FRAMES, FPS, settle_s=SETTLE)
+
+
+def _resim(bake, edited):
+    return resimulate(bake, edited, PARAMS, HOLDERS, SETTINGS, max_duration_s=N_FRAMES / FPS,
+                      sample_dt_s=1 / FPS, settle_s=SETTLE)
+
+
+def _edited(curves, k, dv, hand):
+    c = list(curves)
+    c[hand] = c[hand].with_key_value(k, float(np.float32(c[hand].values[k] + dv)))
+    return tuple(c)
+
+
+def _key_after_first_grasp(bake):
+    g1 = bake.trajectory.grasp_events()[0].time_s
+    return int(np.flatnonzero(bake.curves[0].times_s > g1 + 0.3)[0])
+
+
+def _assert_is(live, bake, res):
+    """Frames before the re-simulation's first sample: the bake's; from it: the re-simulation's
+    (to the bit: qpos, qvel, grip)."""
+    tr = res.trajectory
+    j = np.rint(tr.time_s * FPS).astype(int)
+    assert np.array_equal(j, np.arange(j[0], j[0] + j.size))      # (its samples are frames)
+    assert live.valid == min(j[-1] + 1, N_FRAMES + 1) or live.ended
+    n = live.valid - j[0]
+    np.testing.assert_array_equal(live.qpos[:j[0]], bake.trajectory.qpos[:j[0]])
+    np.testing.assert_array_equal(live.qvel[:j[0]], bake.trajectory.qvel[:j[0]])
+    np.testing.assert_array_equal(live.qpos[j[0]:live.valid], tr.qpos[:n])
+    np.testing.assert_array_equal(live.qvel[j[0]:live.valid], tr.qvel[:n])
+    assert live.holding_hand[j[0]:live.valid] == list(tr.holding_hand[:n])
+    assert live.state[j[0]:live.valid] == list(tr.state[:n])
+
+
+def test_unedited_the_cache_is_the_bake(bake):
+    live = _live(bake)
+    assert live.ensure(N_FRAMES) and live.chunks_run == 0          # nothing simulated
+    n = len(bake.trajectory.time_s)
+    np.testing.assert_array_equal(live.qpos[:n], bake.trajectory.qpos)
+    assert live.set_edit(bake.curves) is None and live.setup is None
+
+
+def test_an_edit_is_the_handback_resimulation_bit_for_bit(bake):
+    k = _key_after_first_grasp(bake)
+    edited = _edited(bake.curves, k, 1.0, 1)
+    live = _live(bake)
+    first = live.set_edit(edited)
+    res = _resim(bake, edited)
+    assert res.handback_key == k + 1 and live.handback_time_s == res.handback_time_s
+    # the frames up to the resume key stay the bake's
+    assert first == int(np.searchsorted(live.steps, round(res.info["resume_time_s"] / live.dt), "right"))
+    live.ensure(60)                      # a jump ahead
+    chunks = live.chunks_run
+    live.ensure(10)                      # scrubbing back reads the cache
+    assert live.chunks_run == chunks and live.valid == 61
+    live.ensure(N_FRAMES)
+    _assert_is(live, bake, res)
+    assert live.recomputed == [0, 0]
+    # (the edit moved the motion after the hand-back)
+    j = int(np.ceil(res.handback_time_s * FPS)) + 12
+    assert np.abs(live.qpos[j] - bake.trajectory.qpos[j]).max() > 1e-3
+
+
+def test_a_second_edit_keeps_the_frames_before_its_first_affected_step(bake):
+    k = _key_after_first_grasp(bake)
+    e1 = _edited(bake.curves, k, 1.0, 1)
+    live = _live(bake)
+    live.set_edit(e1)
+    live.ensure(N_FRAMES)
+    before = live.qpos.copy()
+    h = live.setup.handback_key
+    k_h = live.setup.k_h
+    # a later key (after the first edit's hand-back): the run is the same up to that hand-back
+    e2 = _edited(e1, h + 2, -0.5, 0)
+    first = live.set_edit(e2)
+    assert first == int(np.searchsorted(live.steps, k_h, side="right"))
+    assert live.valid == first
+    np.testing.assert_array_equal(live.qpos[:first], before[:first])
+    live.ensure(N_FRAMES)
+    _assert_is(live, bake, _resim(bake, e2))
+    equal, different = live.recomputed
+    assert equal > 0 and different == 0     # (the frames re-run below the kept ones: the same)
+    # an earlier key: from its own resume key
+    e3 = _edited(e2, k - 2, 0.3, 1)
+    first = live.set_edit(e3)
+    assert first == int(np.searchsorted(live.steps, live.setup.k_r, side="right"))
+    live.ensure(N_FRAMES)
+    _assert_is(live, bake, _resim(bake, e3))
+    # the edits undone: the bake again, from the earliest resume key on
+    assert live.set_edit(bake.curves) == first and live.setup is None
+    n = len(bake.trajectory.time_s)
+    np.testing.assert_array_equal(live.qpos[:n], bake.trajectory.qpos)
