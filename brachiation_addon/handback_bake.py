@@ -91,6 +91,12 @@ def _unchanged_mask(base: Tuple[BezierKeys, ...], edited: Tuple[BezierKeys, ...]
     return tuple(out)
 
 
+def animator_torques(rig, frame_start: int, fps: float):
+    """``times_s -> (n, 2)``: the rig's torque curves as the low level reads them (the edited
+    stretch of a hand-back plays exactly these)."""
+    return lambda t: sample_torque(rig, t, frame_start, fps).torques_nm
+
+
 class HandbackRun:
     """The torque source of the ``handback`` controller: ``run_bake`` re-simulates the edited
     curves with the hand-back (see the module docstring).  After it: ``curves`` ({"L", "R"}),
@@ -121,7 +127,11 @@ class HandbackRun:
         mid.run_bake(problem, clip, 1.0 / problem.fps)
         return mid.keyed, {"settle_s": mid.settle_s}
 
-    def run_bake(self, problem, duration_s: float, sample_dt_s: float):
+    def base(self, problem) -> Tuple[KeyedRun, dict]:
+        """The key-synchronous bake the rig's torque keys came from and its settings
+        (``settle_s``): the run remembered under the action's token, or (not in memory) the bake
+        run again and checked against the keys it wrote (then remembered under the token).
+        BrachiationError when there is none, or the keys are not its."""
         base, meta = self._base(problem)
         stored = controller_keys(self.rig)
         fs, fps = problem.frame_start, problem.fps
@@ -135,7 +145,22 @@ class HandbackRun:
         if any(k is None for k in rows_keys) or not _same_keys(rows_keys, base.curves):
             raise BrachiationError("the rig's last mid-level bake cannot be reproduced (settings, "
                                    "holders or the start changed since): bake Mid level again")
-        edited = _unchanged_mask(base.curves, read_curves(self.rig, fs, fps, base.key_times_s))
+        token = token_of(self.rig)
+        if token and token not in _CACHE:  # (the re-run checked: found next time)
+            _CACHE[token] = (base, meta)
+        return base, meta
+
+    def edited(self, problem, base: KeyedRun) -> Tuple[BezierKeys, ...]:
+        """The rig's torque curves now, on ``base``'s key times (edits below float32 noise are
+        none: ``base``'s own keys).  BrachiationError for added, deleted, moved keys, a muted
+        curve or modifiers."""
+        fs, fps = problem.frame_start, problem.fps
+        return _unchanged_mask(base.curves, read_curves(self.rig, fs, fps, base.key_times_s))
+
+    def run_bake(self, problem, duration_s: float, sample_dt_s: float):
+        base, meta = self.base(problem)
+        fs, fps = problem.frame_start, problem.fps
+        edited = self.edited(problem, base)
         clip_s = (problem.frame_end - problem.frame_start) / fps
         t_begin = clip_s - duration_s  # where simulate_run resumes (the resume frame's time)
         settle = float(meta.get("settle_s", 1.0))
@@ -151,7 +176,7 @@ class HandbackRun:
             res = resimulate(base, edited, problem.params, problem.holders, problem.settings,
                              max_duration_s=clip_s, sample_dt_s=sample_dt_s, settle_s=settle,
                              evaluator=ev,
-                             fixed_torques=lambda t: sample_torque(self.rig, t, fs, fps).torques_nm)
+                             fixed_torques=animator_torques(self.rig, fs, fps))
         finally:
             ev.close()
         t_r = float(res.info["resume_time_s"])

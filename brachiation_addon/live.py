@@ -53,11 +53,11 @@ from bpy.app.handlers import persistent
 from bpy.props import BoolProperty
 
 from ..physics import kinematics as kin
-from ..physics.live import LiveClosedLoop, LiveRun, frame_steps
-from . import com_path, compat, controllers
-from .bake import simulate_and_bake
+from ..physics.live import LiveClosedLoop, LiveHandback, LiveRun, frame_steps
+from . import com_path, compat, controllers, handback_bake
+from .bake import first_edited_frame, simulate_and_bake
 from .errors import BrachiationError
-from .midlevel_bake import RecordingController
+from .midlevel_bake import FCurveEvaluator, RecordingController
 from .problem import Problem, read_problem
 from .properties import BrachiationRigSettings
 from .rig import BONE_ARM, facing, is_rig, set_pose, torque_data_path
@@ -70,18 +70,44 @@ OPEN_LOOP = ("free", "low")
 CLOSED_LOOP = ("mid",)
 LIVE_CONTROLLERS = OPEN_LOOP + CLOSED_LOOP
 #: What the live pose follows, per controller (the sidebar's status line says it: a mid-level rig
-#: runs its controller, so edits of its torque curves do not show until it is set to Low level).
+#: without a Sparse Keys bake runs its controller, so edits of its torque curves do not show
+#: until it is set to Low level; with one, see :data:`DRIVEN_BY_HANDBACK`).
 DRIVEN_BY = {
     "free": "No torque: a free swing",
     "low": "The torque curves drive it",
-    "mid": "The mid-level controller drives it; edited curves play with Low level",
+    "mid": "The mid-level controller drives it; edited curves play with Low level (bake Mid "
+           "level with Sparse Keys to see them hand back to the controller)",
+}
+#: ... and for a mid-level rig whose torque keys come from a Sparse Keys bake (the hand-back):
+#: unedited, edited (the resume and hand-back frames filled in), edited up to the last key.
+DRIVEN_BY_HANDBACK = {
+    "bake": "The Sparse Keys bake: its keys are the motion; an edit hands back to the "
+            "mid-level controller",
+    "edited": "Your edited curves from frame {resume}, then the mid-level controller from "
+              "frame {handback} (as Re-simulate from First Edit)",
+    "to_end": "Your edited curves from frame {resume} to the end (the last key is edited: no "
+              "hand-back)",
 }
 
 
 def driven_by(rig) -> Optional[str]:
     """The sidebar's line saying what the live pose follows (None before a cache exists)."""
     st = _STATES.get(int(rig.session_uid))
-    return None if st is None or st.run is None else DRIVEN_BY.get(st.controller)
+    if st is None or st.run is None:
+        return None
+    if isinstance(st.run, LiveHandback):
+        run, fs, fps = st.run, st.problem.frame_start, st.problem.fps
+        if run.setup is None:
+            return DRIVEN_BY_HANDBACK["bake"]
+        resume = int(fs + round(run.resume_time_s * fps))
+        if run.handback_time_s is None:
+            return DRIVEN_BY_HANDBACK["to_end"].format(resume=resume)
+        return DRIVEN_BY_HANDBACK["edited"].format(
+            resume=resume, handback=int(fs + round(run.handback_time_s * fps)))
+    line = DRIVEN_BY.get(st.controller)
+    if st.controller == "mid" and st.handback_note:
+        line = f"{line}; no hand-back: {st.handback_note}"
+    return line
 GHOST_TAG = "brachiation_live_ghost_of"   # custom property on the ghost curve: its rig's name
 GHOST_SUFFIX = " COM Path (live ghost)"
 GHOST_STYLE = (0.5 * com_path.BEVEL_DEPTH_M, (0.2, 0.6, 1.0, 1.0))
@@ -102,6 +128,10 @@ class _Live:
     ghost: Optional[np.ndarray] = None              # qpos (n, 5) of the cache before an edit
     ghost_params: object = None
     invalidations: int = 0                          # edits seen (for tests and the bench)
+    token: Optional[str] = None                     # the Sparse Keys bake's token (hand-back)
+    handback: object = None                         # its HandbackRun (reads the bake, the edits)
+    evaluator: object = None                        # _LazyEvaluator of the hand-back's planning
+    handback_note: Optional[str] = None             # why a mid rig with a token runs its controller
 
 
 _STATES: Dict[int, _Live] = {}
@@ -228,15 +258,24 @@ def _make_plan(scene, rig, problem: Problem, controller: str, step_times_s) -> n
 
 def _build(scene, rig, st: _Live, problem: Problem, controller: str) -> None:
     _keep_ghost(st)
+    _close_evaluator(st)
     st.problem, st.controller, st.error = problem, controller, None
     st.run = None
     st.curves = {h: _torque_signature(rig, h) for h in BONE_ARM}
     st.controller_settings = _controller_settings(rig)
+    st.token = handback_bake.token_of(rig) if controller == "mid" else None
+    st.handback = st.evaluator = st.handback_note = None
     n_frames = problem.frame_end - problem.frame_start
     nsteps, _ = frame_steps(n_frames, problem.fps, problem.settings.timestep_s)
     st.step_times_s = np.arange(nsteps + 1) * problem.settings.timestep_s
     if controller in CLOSED_LOOP:
         st.raw_plan = None
+        if st.token:
+            try:
+                st.run = _handback_run(scene, rig, st, problem, n_frames)
+                return
+            except _NoHandback as err:   # (the bake is gone: the controller, as without one)
+                st.handback_note = str(err)
         st.run = _closed_loop_run(scene, rig, problem, controller, n_frames, st.step_times_s)
         return
     st.raw_plan = _make_plan(scene, rig, problem, controller, st.step_times_s)
@@ -266,6 +305,84 @@ def _closed_loop_run(scene, rig, problem: Problem, controller: str, n_frames: in
         return False
     return LiveClosedLoop(problem.params, problem.holders, problem.settings, problem.start,
                           n_frames, problem.fps, ctrl, stop)
+
+
+class _NoHandback(Exception):
+    """The rig's Sparse Keys bake cannot be found nor reproduced."""
+
+
+class _LazyEvaluator:
+    """The hand-back's planned keys evaluated as Blender's F-curves (``FCurveEvaluator``, as
+    *Re-simulate from First Edit* evaluates them), its scratch curve made on first use and
+    removed after each live update (:func:`_close_evaluator`): no bpy data is held between
+    handler calls (an undo step would invalidate it)."""
+
+    def __init__(self, frame_start: int, fps: float):
+        self.frame_start, self.fps = frame_start, fps
+        self.ev = None
+
+    def __call__(self, keys, times_s):
+        if self.ev is None:
+            self.ev = FCurveEvaluator(self.frame_start, self.fps)
+        return self.ev(keys, times_s)
+
+    def close(self) -> None:
+        if self.ev is not None:
+            ev, self.ev = self.ev, None
+            ev.close()
+
+
+def _close_evaluator(st: _Live) -> None:
+    if st.evaluator is not None:
+        st.evaluator.close()
+
+
+def _handback_run(scene, rig, st: _Live, problem: Problem, n_frames: int) -> LiveHandback:
+    """The live cache of the rig's Sparse Keys bake (the one *Re-simulate from First Edit* hands
+    back from: ``HandbackRun.base``, re-run when not in memory) with the rig's edits applied."""
+    hb = controllers.get("handback").make_source(scene, rig, problem, None)
+    try:
+        base, meta = hb.base(problem)
+    except BrachiationError as err:
+        raise _NoHandback(str(err)) from None
+    st.handback = hb
+    st.evaluator = _LazyEvaluator(problem.frame_start, problem.fps)
+    try:
+        run = LiveHandback(base, problem.params, problem.holders, problem.settings, problem.start,
+                           n_frames, problem.fps, settle_s=float(meta.get("settle_s", 1.0)),
+                           evaluator=st.evaluator)
+    except ValueError as err:
+        raise _NoHandback(str(err)) from None
+    try:
+        run.set_edit(hb.edited(problem, base),
+                     handback_bake.animator_torques(rig, problem.frame_start, problem.fps))
+    finally:
+        _close_evaluator(st)
+    return run
+
+
+def _rehandback(rig, st: _Live) -> bool:
+    """The torque curves changed: hand the new edit to the cache (it keeps the frames up to the
+    first it can change); True when the cache was invalidated.  BrachiationError for an edit
+    the hand-back does not take (keys added, deleted, moved; a muted curve, modifiers)."""
+    new = {h: _torque_signature(rig, h) for h in BONE_ARM}
+    if all(_changed_window(st.curves[h], new[h]) is None for h in BONE_ARM):
+        return False
+    st.curves = new
+    run, problem = st.run, st.problem
+    edited = st.handback.edited(problem, run.bake)
+    old_valid = run.valid
+    old_qpos = run.qpos[:old_valid].copy()
+    try:
+        first = run.set_edit(edited, handback_bake.animator_torques(rig, problem.frame_start, problem.fps))
+    finally:
+        _close_evaluator(st)
+    if first is None:
+        return False
+    if run.valid < old_valid:
+        _keep_ghost(st, old_qpos)
+    st.invalidations += 1
+    return True
 
 
 def _keep_ghost(st: _Live, qpos: Optional[np.ndarray] = None) -> None:
@@ -322,23 +439,33 @@ def sync(scene, rig) -> _Live:
                 f"Live runs the {', '.join(LIVE_CONTROLLERS)} controllers, not {controller!r}: "
                 "bake it, then switch to Low level to edit its torque curves live")
         inputs = _inputs_signature(scene, rig)
-        if st.run is not None and inputs == st.inputs:
-            if controller in OPEN_LOOP:
-                _retorque(scene, rig, st)
+        token = handback_bake.token_of(rig) if controller == "mid" else None
+        if st.run is not None and inputs == st.inputs and token == st.token:
+            _retorque_any(scene, rig, st)
             return st
         problem = read_problem(scene, rig)
         st.inputs = inputs
         if st.run is None or st.problem != problem or st.controller != controller or \
-                st.controller_settings != _controller_settings(rig):
+                st.controller_settings != _controller_settings(rig) or token != st.token:
             if st.run is not None:
                 st.invalidations += 1
             _build(scene, rig, st, problem, controller)
-        elif controller in OPEN_LOOP:
-            _retorque(scene, rig, st)
+        else:
+            _retorque_any(scene, rig, st)
     except BrachiationError as err:
         _keep_ghost(st)
+        _close_evaluator(st)
         st.run, st.problem, st.error, st.inputs = None, None, str(err), None
     return st
+
+
+def _retorque_any(scene, rig, st: _Live) -> None:
+    """The torque curves' edits reach the cache: open loop (re-sampled), the hand-back (a new
+    edit); the closed-loop controller does not read them."""
+    if st.controller in OPEN_LOOP:
+        _retorque(scene, rig, st)
+    elif isinstance(st.run, LiveHandback):
+        _rehandback(rig, st)
 
 
 def frame_index(st: _Live, frame: int) -> int:
@@ -347,16 +474,24 @@ def frame_index(st: _Live, frame: int) -> int:
     return min(max(int(frame) - st.problem.frame_start, 0), n)
 
 
-def pose_frame(scene, rig, frame: Optional[int] = None) -> bool:
+def pose_frame(scene, rig, frame: Optional[int] = None, depsgraph=None) -> bool:
     """Sync the cache, simulate what is missing up to ``frame`` (default: the current frame) and
     pose the rig there.  False when there is no valid state for that frame (an error: the rig is
-    posed at the last good frame)."""
+    posed at the last good frame).  ``depsgraph`` (the frame handler's): headless, an edit this
+    call found is evaluated first (see :func:`on_frame_change`)."""
+    old = _STATES.get(int(rig.session_uid))
+    before = None if old is None else (old.invalidations, old.run is None)
     st = sync(scene, rig)
     if st.run is None:
         return False
+    if depsgraph is not None and bpy.app.background and (st.invalidations, False) != before:
+        depsgraph.update()
     frame = scene.frame_current if frame is None else frame
     j = frame_index(st, frame)
-    ok = st.run.ensure(j)
+    try:
+        ok = st.run.ensure(j)
+    finally:
+        _close_evaluator(st)
     j = min(j, st.run.valid - 1)   # (a failed step, or a mid-level run that ended: its last frame)
     set_pose(rig, st.run.qpos[j])
     _update_ghost(rig, st)
@@ -441,9 +576,13 @@ def _forget_dead() -> None:
         del _STATES[uid]
 
 
-def on_frame_change(scene, _depsgraph=None) -> None:
+def on_frame_change(scene, depsgraph=None) -> None:
+    """Pose every live rig.  Headless (no event loop evaluates an edit when it is made), a frame
+    change right after an edit of a rig's curves would evaluate that edit in the same
+    frame_set's second pass, after this handler, and a rig with baked motion keys (a Sparse Keys
+    bake's) would show its keys instead of the live pose: the edit is evaluated first."""
     for rig in _live_rigs(scene):
-        pose_frame(scene, rig)
+        pose_frame(scene, rig, depsgraph=depsgraph)
 
 
 #: After an edit the depsgraph handler re-poses the current frame at once when that takes at
@@ -574,7 +713,9 @@ def _on_toggle(self, context) -> None:
         if scene is not None and scene.objects.get(rig.name) == rig:
             pose_frame(scene, rig)
     else:
-        _STATES.pop(int(rig.session_uid), None)
+        st = _STATES.pop(int(rig.session_uid), None)
+        if st is not None and isinstance(st.run, LiveHandback):
+            st.run.close()
         remove_ghost(rig)
         if not any_live():
             uninstall()
@@ -595,12 +736,23 @@ def bake_to_keys(scene, rig):
     st = sync(scene, rig)
     if st.run is None:
         raise BrachiationError(st.error or f"rig '{rig.name}': nothing to bake")
-    st.run.ensure(st.run.steps.size - 1)
+    try:
+        st.run.ensure(st.run.steps.size - 1)
+    finally:
+        _close_evaluator(st)
     if st.run.error is not None:
         raise BrachiationError(status(rig)[1])
-    result = simulate_and_bake(scene, rig, controller=st.controller)
-    n = min(len(result.trajectory.qpos), st.run.valid)
-    diff = float(np.abs(result.trajectory.qpos[:n] - st.run.qpos[:n]).max()) if n else 0.0
+    if isinstance(st.run, LiveHandback):
+        # what Re-simulate from First Edit writes (the same call); unedited, the bake again
+        run = st.run
+        resume = first_edited_frame(scene, rig) if run.setup is not None else None
+        result = simulate_and_bake(scene, rig, controller="handback", resume_frame=resume)
+    else:
+        run = st.run
+        result = simulate_and_bake(scene, rig, controller=st.controller)
+    j = np.rint(result.frames - st.problem.frame_start).astype(int)
+    ok = (j >= 0) & (j < run.valid)
+    diff = float(np.abs(result.trajectory.qpos[ok] - run.qpos[j[ok]]).max()) if ok.any() else 0.0
     set_live(rig, False)
     return result, diff
 

@@ -338,10 +338,10 @@ class LiveHandback(_FrameCache):
         self.evaluator = evaluator
         tr = bake.trajectory
         j = np.rint(tr.time_s * self.fps).astype(int)
-        if j.size == 0 or not np.array_equal(j, np.arange(j.size)) or j.size > self.steps.size:
-            raise ValueError("the bake's samples are not this clip's frames (another frame range "
-                             "or rate since the bake?)")
-        self._bake_frames = j.size
+        if j.size == 0 or not np.array_equal(j, np.arange(j.size)):
+            raise ValueError("the bake's samples are not this clip's frames (another frame rate "
+                             "since the bake?)")
+        self._bake_frames = min(j.size, self.steps.size)   # (a clip shortened since: its part)
         self.setup = None          # HandbackSetup of the current edit; None: the bake's motion
         self.ended = False
         self._load_bake(0, self._bake_frames)
