@@ -10,11 +10,31 @@ any frame is the simulation's at that frame (like the rigid body world's point c
   (:class:`physics.live.LiveClosedLoop`: forward only, the controller object itself is the
   state; scrubbing back reads the cache; a change of its settings or the setup starts it over;
   its torque curves are written by Bake to Keys, as by its bake).  ``high`` (the optimiser) is
-  not live (the panel says so); its result, baked, is edited live with ``low``.  The hand-back
-  of an edited mid-level bake to the controller (the refinement issue) is not live either.
+  not live (the panel says so); its result, baked, is edited live with ``low``.
+* **Hand-back.** A ``mid`` rig whose torque keys come from a *Sparse Keys* (key-synchronous)
+  bake -- its action holds the bake's token, ``handback_bake.TOKEN_KEY``, and the run is in
+  memory or re-run and checked as *Re-simulate from First Edit* does (``HandbackRun.base``) --
+  poses from a :class:`physics.live.LiveHandback` instead: unedited, the bake's own frames (its
+  keys ARE that motion; the controller running live would be a different, dense run); once its
+  torque keys are edited (values and handles: ``HandbackRun.edited``; added, deleted or moved
+  keys are refused as by the operator, and shown as the error), the hand-back re-simulation
+  (``physics.handback.resimulate``'s setup, run frame by frame): the bake's frames up to the
+  resume key, the animator's curves (read as the low level reads them,
+  ``handback_bake.animator_torques``), then the controller re-planning keys from the hand-back
+  key, each planned key evaluated by Blender's F-curves as the operator evaluates it (a scratch
+  curve made on the first planned key of an update and removed at its end: no bpy data is held
+  between handler calls).  Equal to the operator's result to the bit in qpos and qvel
+  (tests/blender/test_live_handback.py).  A further edit keeps the frames up to the first step
+  it can change: the same resume key, the first step the animator's torques differ or the
+  earlier hand-back; another resume key, the earlier one (the frames between a kept frame and
+  the run's restart point, at most one key gap, are simulated again and come out the same).
+  A dense mid bake (no token) keeps the controller live, as the status line says
+  (:func:`driven_by`, :data:`DRIVEN_BY_HANDBACK` for the hand-back's lines).
 * **Handlers.** ``frame_change_post`` poses every live rig of the scene from its cache, after
   checking for edits (so a frame change after an edit always shows the edited result, also
-  headless, where no timer and no ``depsgraph_update_post`` runs).  ``depsgraph_update_post``
+  headless, where no timer and no ``depsgraph_update_post`` runs; there the frame handler
+  evaluates an edit it finds before posing, since the frame change would evaluate it after the
+  handler and a rig with baked motion keys would show its keys over the live pose).  ``depsgraph_update_post``
   (and ``undo_post`` / ``redo_post``) checks for edits and re-poses the current frame when
   something changed: at once when that is a short re-simulation, else debounced on a timer
   (:data:`DEBOUNCE_S`) so that a drag does not queue work.
@@ -40,7 +60,9 @@ any frame is the simulation's at that frame (like the rigid body world's point c
   (:func:`status`) and nothing more is computed until the input changes.
 * **Bake to Keys** (:func:`bake_to_keys`): *Simulate and Bake* of the same controller (the same
   keys, output channels, markers and COM path as the sidebar's bake), checked against the
-  cache; then Live turns off.
+  cache; for the hand-back, *Re-simulate from First Edit*'s bake (``handback`` from the first
+  edited frame: the same keys, ``brachiation.out.torque_*`` channels and markers, the
+  ``hand-back`` marker with them; unedited, the bake written again); then Live turns off.
 """
 from __future__ import annotations
 
