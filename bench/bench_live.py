@@ -27,7 +27,20 @@ cache frame by frame against the bake's traverse (``MidLevelRun.run_bake``: the 
 plus the torque-key fit), the per-frame cost of filling, and an edit of a controller setting
 (which starts the closed-loop run over) with the current frame at 10 / 50 / 90 % of the traverse.
 
-Run: ``make bench`` (all benches) or ``.venv/bin/python bench/bench_live.py``.
+Hand-back, on the demo row baked at Mid level with Sparse Keys (the key-synchronous bake whose
+edits hand back to the controller): with Live on (unedited: the bake's frames), a torque key of
+the right shoulder is edited at 10 / 50 / 90 % of the traverse (the key nearest that time, the
+current frame at that key; three edits per point, each from the bake's keys: the earlier points'
+edits are undone first, so that each point's resume key is its own) and measured: **edit ->
+pose** (``live.on_depsgraph_update``: read the edit, set up the hand-back from the bake's
+snapshot at the key before, simulate to the current frame, pose), median and 90th percentile
+over the nine, and the **rest of the clip** after it (``LiveHandback.ensure`` to the end: the
+animator's stretch, then the controller re-planning its keys to the end of the traverse).  The
+last edit's cache is checked against *Re-simulate from First Edit*'s run
+(``bake.simulate_run(..., "handback", resume_frame=first_edited_frame)``), qpos to the bit.
+
+Run: ``make bench`` (all benches) or ``.venv/bin/python bench/bench_live.py`` (``handback`` as
+the argument: the hand-back figures only).
 """
 from __future__ import annotations
 
@@ -219,5 +232,96 @@ def bench_mid(bpy) -> None:
           "state that an edit of the controller leaves valid)")
 
 
+HANDBACK_EDITS_PER_POINT = 3
+
+
+def bench_handback(bpy) -> None:
+    live, bake, spec_mod, refine, torque = _m("live"), _m("bake"), _m("spec"), _m("refine"), _m("torque")
+    with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
+        data = json.load(handle)
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    scene = bpy.context.scene
+    rig = spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
+    rig.brachiation.mid.sparse_keys = True
+    t0, c0 = time.perf_counter(), time.thread_time()
+    result = bake.simulate_and_bake(scene, rig, "mid")
+    bake_w, bake_c = time.perf_counter() - t0, time.thread_time() - c0
+    fs, fps = result.problem.frame_start, result.problem.fps
+    grasps = [e.time_s for e in result.trajectory.grasp_events()]
+    t_end = float(result.trajectory.time_s[-1])
+    rig.brachiation.live = True
+    t0 = time.perf_counter()
+    scene.frame_set(scene.frame_end)
+    fill_w = time.perf_counter() - t0
+    st = live.state_of(rig)
+    assert st.run.setup is None and st.run.chunks_run == 0, live.driven_by(rig)
+    fcs = {h: torque.torque_fcurve(rig, h) for h in "LR"}
+    snap = {h: [(tuple(k.co), tuple(k.handle_left), tuple(k.handle_right)) for k in fc.keyframe_points]
+            for h, fc in fcs.items()}
+
+    def restore():
+        for h, fc in fcs.items():
+            for k, (co, hl, hr) in zip(fc.keyframe_points, snap[h]):
+                k.co, k.handle_left, k.handle_right = co, hl, hr
+            fc.update()
+    frames = np.array([k.co[0] for k in fcs["R"].keyframe_points])
+    edit_w, edit_c, rest_w, rest_c, where = [], [], [], [], []
+    for point in POINTS:
+        restore()
+        live.on_depsgraph_update(scene)            # (back to the bake: nothing to simulate)
+        target = fs + point * t_end * fps
+        k = int(np.argmin(np.abs(frames - target)))
+        frame = int(round(frames[k]))
+        scene.frame_set(frame)
+        for r in range(HANDBACK_EDITS_PER_POINT):
+            restore()
+            refine.apply_refine(rig, [{"hand": "R", "key": k, "add_nm": 0.3 * (r + 1) * (1 if r % 2 == 0 else -1)}],
+                                fs, fps)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            live.on_depsgraph_update(scene)        # the UI path: detect, set up, re-simulate, pose
+            if bpy.app.timers.is_registered(live._debounced_pose):
+                live._debounced_pose()             # (a long one waits for the timer: run it)
+                bpy.app.timers.unregister(live._debounced_pose)
+            edit_w.append(time.perf_counter() - t0)
+            edit_c.append(time.thread_time() - c0)
+            run = live.state_of(rig).run
+            assert run.valid > frame - fs, (run.valid, frame)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            run.ensure(run.steps.size - 1)
+            live._close_evaluator(live.state_of(rig))
+            rest_w.append(time.perf_counter() - t0)
+            rest_c.append(time.thread_time() - c0)
+        where.append((point, k, frame, run.resume_time_s, run.handback_time_s))
+    run = live.state_of(rig).run
+    traj, problem, ref_frames, _src = bake.simulate_run(scene, rig, "handback",
+                                                       resume_frame=bake.first_edited_frame(scene, rig))
+    j = (ref_frames - fs).astype(int)
+    ok = j < run.valid
+    diff = float(np.abs(run.qpos[j[ok]] - traj.qpos[ok]).max())
+    bit = bool(np.array_equal(run.qpos[j[ok]], traj.qpos[ok]))
+    rig.brachiation.live = False
+    n = len(edit_w)
+    print(f"   live hand-back, demo row baked Mid level with Sparse Keys ({len(grasps)} grasps, "
+          f"{t_end:.1f} s, {len(frames)} keys per shoulder), wall / thread CPU time:")
+    print(f"   the Sparse Keys bake: {bake_w:.2f} / {bake_c:.2f} s; Live on it, unedited (the bake's "
+          f"frames, no physics): whole clip {fill_w * 1e3:.0f} ms")
+    print(f"   edit -> updated pose at the current frame ({n} edits at 10/50/90 % of the traverse): "
+          f"median {_ms(edit_w):.0f} / {_ms(edit_c):.0f} ms, p90 {_p90(edit_w):.0f} / {_p90(edit_c):.0f} ms")
+    for i, (point, k, frame, t_r, t_h) in enumerate(where):
+        part = slice(i * HANDBACK_EDITS_PER_POINT, (i + 1) * HANDBACK_EDITS_PER_POINT)
+        hb = "none" if t_h is None else f"frame {fs + t_h * fps:.0f}"
+        print(f"     at {point:.0%} (key {k}, frame {frame}; resume frame {fs + t_r * fps:.0f}, hand-back "
+              f"{hb}): edit -> pose median {_ms(edit_w[part]):.0f} / {_ms(edit_c[part]):.0f} ms, "
+              f"rest of the clip {_ms(rest_w[part]) / 1e3:.2f} / {_ms(rest_c[part]) / 1e3:.2f} s")
+    print(f"   rest of the clip after an edit: median {_ms(rest_w) / 1e3:.2f} / {_ms(rest_c) / 1e3:.2f} s, "
+          f"p90 {_p90(rest_w) / 1e3:.2f} / {_p90(rest_c) / 1e3:.2f} s")
+    print(f"   the last edit's cache against Re-simulate from First Edit's run: largest |qpos| "
+          f"difference {diff:.1e} ({'bit for bit' if bit else 'NOT bit for bit'}, {int(ok.sum())} frames)")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["handback"]:
+        bench_handback(_enable_extension())
+    else:
+        main()
+        bench_handback(_enable_extension())
