@@ -151,7 +151,6 @@ class _Live:
     ghost_params: object = None
     invalidations: int = 0                          # edits seen (for tests and the bench)
     token: Optional[str] = None                     # the Sparse Keys bake's token (hand-back)
-    handback: object = None                         # its HandbackRun (reads the bake, the edits)
     evaluator: object = None                        # _LazyEvaluator of the hand-back's planning
     handback_note: Optional[str] = None             # why a mid rig with a token runs its controller
 
@@ -286,7 +285,7 @@ def _build(scene, rig, st: _Live, problem: Problem, controller: str) -> None:
     st.curves = {h: _torque_signature(rig, h) for h in BONE_ARM}
     st.controller_settings = _controller_settings(rig)
     st.token = handback_bake.token_of(rig) if controller == "mid" else None
-    st.handback = st.evaluator = st.handback_note = None
+    st.evaluator = st.handback_note = None
     n_frames = problem.frame_end - problem.frame_start
     nsteps, _ = frame_steps(n_frames, problem.fps, problem.settings.timestep_s)
     st.step_times_s = np.arange(nsteps + 1) * problem.settings.timestep_s
@@ -362,12 +361,11 @@ def _close_evaluator(st: _Live) -> None:
 def _handback_run(scene, rig, st: _Live, problem: Problem, n_frames: int) -> LiveHandback:
     """The live cache of the rig's Sparse Keys bake (the one *Re-simulate from First Edit* hands
     back from: ``HandbackRun.base``, re-run when not in memory) with the rig's edits applied."""
-    hb = controllers.get("handback").make_source(scene, rig, problem, None)
+    hb = _handback_source(scene, rig, problem)
     try:
         base, meta = hb.base(problem)
     except BrachiationError as err:
         raise _NoHandback(str(err)) from None
-    st.handback = hb
     st.evaluator = _LazyEvaluator(problem.frame_start, problem.fps)
     try:
         run = LiveHandback(base, problem.params, problem.holders, problem.settings, problem.start,
@@ -383,7 +381,13 @@ def _handback_run(scene, rig, st: _Live, problem: Problem, n_frames: int) -> Liv
     return run
 
 
-def _rehandback(rig, st: _Live) -> bool:
+def _handback_source(scene, rig, problem: Problem):
+    """The HandbackRun of *Re-simulate from First Edit* for ``rig`` (made per use: it holds bpy
+    references, which an undo step invalidates)."""
+    return controllers.get("handback").make_source(scene, rig, problem, None)
+
+
+def _rehandback(scene, rig, st: _Live) -> bool:
     """The torque curves changed: hand the new edit to the cache (it keeps the frames up to the
     first it can change); True when the cache was invalidated.  BrachiationError for an edit
     the hand-back does not take (keys added, deleted, moved; a muted curve, modifiers)."""
@@ -392,7 +396,7 @@ def _rehandback(rig, st: _Live) -> bool:
         return False
     st.curves = new
     run, problem = st.run, st.problem
-    edited = st.handback.edited(problem, run.bake)
+    edited = _handback_source(scene, rig, problem).edited(problem, run.bake)
     old_valid = run.valid
     old_qpos = run.qpos[:old_valid].copy()
     try:
@@ -487,7 +491,7 @@ def _retorque_any(scene, rig, st: _Live) -> None:
     if st.controller in OPEN_LOOP:
         _retorque(scene, rig, st)
     elif isinstance(st.run, LiveHandback):
-        _rehandback(rig, st)
+        _rehandback(scene, rig, st)
 
 
 def frame_index(st: _Live, frame: int) -> int:

@@ -206,6 +206,34 @@ def test_bake_live_to_keys_writes_what_resimulate_from_first_edit_writes(mods, s
     enable()
 
 
+def test_an_undone_edit_gives_the_bake_back_and_a_moved_key_is_refused(mods, sparse):
+    scene, rig, bake = sparse
+    live = mods.live
+    rig.brachiation.live = True
+    scene.frame_set(2)
+    fc = mods.torque.torque_fcurve(rig, "R")
+    saved = [(tuple(k.co), tuple(k.handle_left), tuple(k.handle_right)) for k in fc.keyframe_points]
+    k = _edit_after_first_grasp(mods, rig, bake)
+    m = int(1 + bake.key_times_s[k] * FPS) + 3
+    scene.frame_set(m)
+    run = live.state_of(rig).run
+    assert run.setup is not None
+    assert np.abs(run.qpos[m - 1] - bake.trajectory.qpos[m - 1]).max() > 0
+    for kp, (co, hl, hr) in zip(fc.keyframe_points, saved):   # (what the undo step restores)
+        kp.co, kp.handle_left, kp.handle_right = co, hl, hr
+    fc.update()
+    live.on_undo_redo(scene)
+    run = live.state_of(rig).run
+    assert run.setup is None and run.valid == len(bake.trajectory.time_s)
+    np.testing.assert_array_equal(run.qpos[:run.valid], bake.trajectory.qpos)
+    assert "Sparse Keys bake" in live.driven_by(rig)
+    fc.keyframe_points[k].co[0] += 2.0                  # a key moved in time: refused, said so
+    fc.update()
+    scene.frame_set(m + 1)
+    line, error = live.status(rig)
+    assert line == "Live: stopped" and "moved in time" in error
+
+
 def test_a_dense_mid_bake_keeps_the_controller_live(mods, sparse):
     """Without the Sparse Keys bake's token (a dense bake deletes it), the controller runs live
     as before, and the status line says edits play with Low level."""
