@@ -279,7 +279,7 @@ def _make_plan(scene, rig, problem: Problem, controller: str, step_times_s) -> n
 
 def _build(scene, rig, st: _Live, problem: Problem, controller: str) -> None:
     _keep_ghost(st)
-    _close_evaluator(st)
+    _drop_run(st)
     st.problem, st.controller, st.error = problem, controller, None
     st.run = None
     st.curves = {h: _torque_signature(rig, h) for h in BONE_ARM}
@@ -356,6 +356,14 @@ class _LazyEvaluator:
 def _close_evaluator(st: _Live) -> None:
     if st.evaluator is not None:
         st.evaluator.close()
+
+
+def _drop_run(st: _Live) -> None:
+    """Before the cache is replaced or dropped: the hand-back's scratch curve and rollout
+    threads released."""
+    _close_evaluator(st)
+    if isinstance(st.run, LiveHandback):
+        st.run.close()
 
 
 def _handback_run(scene, rig, st: _Live, problem: Problem, n_frames: int) -> LiveHandback:
@@ -480,7 +488,7 @@ def sync(scene, rig) -> _Live:
             _retorque_any(scene, rig, st)
     except BrachiationError as err:
         _keep_ghost(st)
-        _close_evaluator(st)
+        _drop_run(st)
         st.run, st.problem, st.error, st.inputs = None, None, str(err), None
     return st
 
@@ -740,8 +748,8 @@ def _on_toggle(self, context) -> None:
             pose_frame(scene, rig)
     else:
         st = _STATES.pop(int(rig.session_uid), None)
-        if st is not None and isinstance(st.run, LiveHandback):
-            st.run.close()
+        if st is not None:
+            _drop_run(st)
         remove_ghost(rig)
         if not any_live():
             uninstall()
