@@ -37,9 +37,10 @@ def _edited(curves, k, dv, hand):
     return tuple(c)
 
 
-def _key_after_first_grasp(bake):
+def _key_after_first_grasp(bake, after_s=1.0):
+    """(the first grasp at 0.75 s; a later edit keeps the re-simulations short)"""
     g1 = bake.trajectory.grasp_events()[0].time_s
-    return int(np.flatnonzero(bake.curves[0].times_s > g1 + 0.3)[0])
+    return int(np.flatnonzero(bake.curves[0].times_s > g1 + after_s)[0])
 
 
 def _assert_is(live, bake, res):
@@ -88,7 +89,7 @@ def test_an_edit_is_the_handback_resimulation_bit_for_bit(bake):
 
 
 def test_a_second_edit_keeps_the_frames_before_its_first_affected_step(bake):
-    k = _key_after_first_grasp(bake)
+    k = _key_after_first_grasp(bake, after_s=1.5)
     e1 = _edited(bake.curves, k, 1.0, 1)
     live = _live(bake)
     live.set_edit(e1)
@@ -116,3 +117,15 @@ def test_a_second_edit_keeps_the_frames_before_its_first_affected_step(bake):
     assert live.set_edit(bake.curves) == first and live.setup is None
     n = len(bake.trajectory.time_s)
     np.testing.assert_array_equal(live.qpos[:n], bake.trajectory.qpos)
+
+
+def test_an_edit_of_the_last_key_plays_the_animators_curves_to_the_end(bake):
+    n = len(bake.curves[0])
+    edited = _edited(bake.curves, n - 1, 0.5, 0)
+    live = _live(bake)
+    live.set_edit(edited)
+    assert live.handback_time_s is None            # no key after it: no hand-back
+    live.ensure(N_FRAMES)
+    res = _resim(bake, edited)
+    assert res.handback_time_s is None
+    _assert_is(live, bake, res)
