@@ -381,12 +381,20 @@ def _handback_run(scene, rig, st: _Live, problem: Problem, n_frames: int) -> Liv
                            evaluator=st.evaluator)
     except ValueError as err:
         raise _NoHandback(str(err)) from None
+    _set_edit(st, run, hb.edited(problem, base), rig)
+    return run
+
+
+def _set_edit(st: _Live, run: LiveHandback, edited, rig) -> Optional[int]:
+    """``run.set_edit`` with the rig's curves as the low level reads them (a ValueError of the
+    physics becomes the panel's error)."""
+    problem = st.problem
     try:
-        run.set_edit(hb.edited(problem, base),
-                     handback_bake.animator_torques(rig, problem.frame_start, problem.fps))
+        return run.set_edit(edited, handback_bake.animator_torques(rig, problem.frame_start, problem.fps))
+    except ValueError as err:
+        raise BrachiationError(f"hand-back: {err}") from None
     finally:
         _close_evaluator(st)
-    return run
 
 
 def _handback_source(scene, rig, problem: Problem):
@@ -407,10 +415,7 @@ def _rehandback(scene, rig, st: _Live) -> bool:
     edited = _handback_source(scene, rig, problem).edited(problem, run.bake)
     old_valid = run.valid
     old_qpos = run.qpos[:old_valid].copy()
-    try:
-        first = run.set_edit(edited, handback_bake.animator_torques(rig, problem.frame_start, problem.fps))
-    finally:
-        _close_evaluator(st)
+    first = _set_edit(st, run, edited, rig)
     if first is None:
         return False
     if run.valid < old_valid:
