@@ -516,8 +516,12 @@ def handback_setup(bake: KeyedRun, edited: Sequence[BezierKeys], params: Primate
                    holders: HolderLayout, settings: Optional[SimSettings] = None,
                    max_duration_s: float = 60.0, sample_dt_s: Optional[float] = 1.0 / 24.0,
                    settle_s: float = 1.0, min_gap_s: float = MIN_GAP_S, max_gap_s: float = MAX_GAP_S,
-                   handback: bool = True, evaluator=None, fixed_torques=None) -> HandbackSetup:
-    """Everything :func:`resimulate` does before it runs (same arguments; see there)."""
+                   handback: bool = True, evaluator=None, fixed_torques=None,
+                   simulators: Optional[Tuple[Simulator, Simulator]] = None) -> HandbackSetup:
+    """Everything :func:`resimulate` does before it runs (same arguments; see there).
+    ``simulators``: ``(sim, preview)`` to use instead of new ones (a ``Simulator`` and a
+    :func:`_preview_simulator` of the same params, holders and settings, whatever state they
+    are in: ``sim`` is restored to the bake's snapshot, the preview restored at each use)."""
     settings = settings or SimSettings()
     span = edited_keys(bake.curves, edited)
     if span is None:
@@ -527,7 +531,7 @@ def handback_setup(bake: KeyedRun, edited: Sequence[BezierKeys], params: Primate
     snap = _snapshot_at_key(bake, r)
     state, ctrl_mem = snap[0], snap[1]
     dt = settings.timestep_s
-    sim = Simulator(params, holders, settings)
+    sim = Simulator(params, holders, settings) if simulators is None else simulators[0]
     sim.restore_state(state)
     sim.data.qacc_warmstart[:] = snap[6]  # (the solver's warm start too: bit for bit)
     t_r = float(sim.time_s)
@@ -557,7 +561,7 @@ def handback_setup(bake: KeyedRun, edited: Sequence[BezierKeys], params: Primate
     t_h = float(edited[0].times_s[h]) if handback else math.inf
     if handback and h == len(edited[0]) - 1 and last == h:
         t_h = math.inf  # the last key was edited: the animator's curve to the end
-    psim = _preview_simulator(params, holders, settings)
+    psim = _preview_simulator(params, holders, settings) if simulators is None else simulators[1]
     src = _KeyedSource(ctrl, psim, 0.0, dt, min_gap_s, max_gap_s, fixed=fixed,
                        t_handback=t_h if math.isfinite(t_h) else t_r + 10 * max_duration_s, keys=keys,
                        evaluator=evaluator, fixed_k0=k_r)

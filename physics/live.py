@@ -352,6 +352,9 @@ class LiveHandback(_FrameCache):
         self._at_step = int(self.steps[self.valid - 1])
         self._replay = None
         self._t0 = 0.0             # the sampled run's clock origin (resimulate's second run)
+        # two (simulator, preview) pairs, the current run's and the next edit's (a model build
+        # costs about as much as a tenth of a second of the run; a pair is restored at each use)
+        self._pairs = []
 
     def _load_bake(self, a: int, b: int) -> None:
         tr = self.bake.trajectory
@@ -379,13 +382,20 @@ class LiveHandback(_FrameCache):
         None or the bake's own: unedited).  ``fixed_torques(times_s) -> (n, 2)``: how the edited
         curves are read (default: evaluated as ``resimulate`` does).  Returns the first frame
         that changed (invalidated), or None when the motion stays what it was."""
-        from .handback import edited_keys, handback_setup
+        from .handback import _preview_simulator, edited_keys, handback_setup
         new = None
         if edited is not None and edited_keys(self.bake.curves, edited) is not None:
+            busy = None if self.setup is None else self.setup.sim
+            pair = next((p for p in self._pairs if p[0] is not busy), None)
+            if pair is None:
+                pair = (self.sim if not self._pairs else
+                        Simulator(self.params, self.holders, self.settings),
+                        _preview_simulator(self.params, self.holders, self.settings))
+                self._pairs.append(pair)
             new = handback_setup(self.bake, edited, self.params, self.holders, self.settings,
                                  max_duration_s=self.max_duration_s, sample_dt_s=1.0 / self.fps,
                                  settle_s=self.settle_s, evaluator=self.evaluator,
-                                 fixed_torques=fixed_torques)
+                                 fixed_torques=fixed_torques, simulators=pair)
         old = self.setup
         if old is None and new is None:
             return None
