@@ -21,7 +21,10 @@ through the stretch the edited keys shape (up to the key after the last edited k
 controller shadows that stretch too, so that at the hand-back its memory is that of the motion
 that actually happened; from the hand-back key on, it plans the keys again as in
 :func:`run_keyed`.  The edited keys (and every key up to the hand-back) keep exactly the
-animator's values and handles; the keys after are re-baked.
+animator's values and handles; the keys after are re-baked.  It is :func:`handback_setup` (the
+simulator at the snapshot, the animator's torques, the torque source, the sample grid), the run,
+and :func:`handback_finish`; ``physics.live.LiveHandback`` runs the same setup frame by frame for
+the Live mode.
 
 Keys are rounded to float32 when they are made (Blender stores F-curve keys in float32), so the
 curve the physics applied is the one Blender holds.

@@ -19,6 +19,11 @@ or before it; the run continues from the last such checkpoint.
 
 The chunked run calls the simulator's :meth:`~.simulator.Simulator.rollout_steps` (the same code
 as ``Simulator.run``, never a copy of it), one chunk per call.
+
+:class:`LiveClosedLoop` is the cache of the mid-level controller running live (forward only), and
+:class:`LiveHandback` the cache of a key-synchronous mid-level bake and of the hand-back
+re-simulation of an edit of its keys (``physics.handback``: the same setup as ``resimulate``,
+run frame by frame; bit for bit its result).
 """
 from __future__ import annotations
 
