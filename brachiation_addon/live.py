@@ -97,16 +97,14 @@ LIVE_CONTROLLERS = OPEN_LOOP + CLOSED_LOOP
 DRIVEN_BY = {
     "free": "No torque: a free swing",
     "low": "The torque curves drive it",
-    "mid": "The mid-level controller drives it; edited curves play with Low level (bake Mid "
-           "level with Sparse Keys to see them hand back to the controller)",
+    "mid": "The mid-level controller drives it; edited curves play with Low level",
 }
 #: ... and for a mid-level rig whose torque keys come from a Sparse Keys bake (the hand-back):
 #: unedited, edited (the resume and hand-back frames filled in), edited up to the last key.
 DRIVEN_BY_HANDBACK = {
-    "bake": "The Sparse Keys bake: its keys are the motion; an edit hands back to the "
-            "mid-level controller",
+    "bake": "The Sparse Keys bake (its keys are the motion); edits hand back to the controller",
     "edited": "Your edited curves from frame {resume}, then the mid-level controller from "
-              "frame {handback} (as Re-simulate from First Edit)",
+              "frame {handback}",
     "to_end": "Your edited curves from frame {resume} to the end (the last key is edited: no "
               "hand-back)",
 }

@@ -206,7 +206,7 @@ def test_bake_live_to_keys_writes_what_resimulate_from_first_edit_writes(mods, s
     enable()
 
 
-def test_an_undone_edit_gives_the_bake_back_and_a_moved_key_is_refused(mods, sparse):
+def test_an_undone_edit_gives_the_bake_back_and_a_moved_key_is_refused(mods, sparse, draw_panel):
     scene, rig, bake = sparse
     live = mods.live
     rig.brachiation.live = True
@@ -219,6 +219,8 @@ def test_an_undone_edit_gives_the_bake_back_and_a_moved_key_is_refused(mods, spa
     run = live.state_of(rig).run
     assert run.setup is not None
     assert np.abs(run.qpos[m - 1] - bake.trajectory.qpos[m - 1]).max() > 0
+    log = [str(t) for t in draw_panel("BRACHIATION_PT_bake")]      # the sidebar says it
+    assert live.driven_by(rig) in log and live.driven_by(rig).startswith("Your edited curves from frame")
     for kp, (co, hl, hr) in zip(fc.keyframe_points, saved):   # (what the undo step restores)
         kp.co, kp.handle_left, kp.handle_right = co, hl, hr
     fc.update()
