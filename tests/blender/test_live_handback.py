@@ -246,3 +246,19 @@ def test_a_dense_mid_bake_keeps_the_controller_live(mods, sparse):
     scene.frame_set(5)
     assert isinstance(mods.live.state_of(rig).run, mods.physics.live.LiveClosedLoop)
     assert "edited curves play with Low level" in mods.live.driven_by(rig)
+
+
+def test_a_bake_not_in_memory_is_run_again(mods, sparse):
+    """As after reopening the file in a new session: the token's run is not in memory; Live runs
+    the Sparse Keys bake again (as Re-simulate from First Edit does), checks it made these keys,
+    and poses from it (the same frames: the bake is deterministic)."""
+    scene, rig, bake = sparse
+    hb = mods.handback_bake
+    token = hb.token_of(rig)
+    del hb._CACHE[token]
+    rig.brachiation.live = True
+    scene.frame_set(20)
+    run = mods.live.state_of(rig).run
+    assert isinstance(run, mods.physics.live.LiveHandback) and run.bake is not bake
+    np.testing.assert_array_equal(run.qpos[:run.valid], bake.trajectory.qpos)
+    assert hb._CACHE[token][0] is run.bake             # found next time
