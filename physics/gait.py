@@ -38,7 +38,11 @@ holder or another spacing asks another energy.  :func:`flow_start_energy` gives 
 flowing swing toward a holder should start with (the grasp pose's, minus the flat rows' offset
 ``FLOW_START_OFFSETS``, plus ``FLOW_RISE_SHARES`` of the rise's m g dz); the mid level leans the
 trunk back off the profile in proportion to the shortfall (``physics.midlevel`` addition 8).
-Both tables are measured offline by ``bench/fit_flow_energy.py``.
+Both tables are measured offline by ``bench/fit_flow_energy.py``.  The profile itself is adapted to
+each holder's geometry where it would drive the holding shoulder into its stop
+(:func:`flow_stop_knots`: on a rising holder at 240 deg the grasp pose's shoulder is at or past
+the stop, so the catch comes with the trunk turned forward of upright), and the mid level
+brakes the shoulder with its own torque before the stop (``FLOW_STOP_BRAKE_RAD_S2``).
 
 When the flow cannot reach the next holder (a flowing swing turns back without a catch, or
 after a catch the energy is more than ``MidLevelParams.flow_max_shortfall_j`` short of
@@ -75,7 +79,10 @@ FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: past 240 deg at the 0.9 m grasp pose, whose shoulder is at 228.6 deg); this one's last angle
 #: keeps the shoulder's target at the catch inside the stop (within 11.4 deg of upright).  On
 #: the rising holders of the bench's +-15 deg rows the grasp pose's shoulder moves toward (at
-#: 0.9 m +15 deg: past) the stop, and the stops still take energy there.
+#: 0.9 m +15 deg: past) the stop, and the stops took 3-19 J per row there; since 2026-12-17 the
+#: profile is raised per holder where it would reach the stop (:func:`flow_stop_knots`, the
+#: mid level's brake ``FLOW_STOP_BRAKE_RAD_S2``), and the stops take 0.00 J on every row of the
+#: sweep (docs/controllers.md item 8).
 #: Four such searches at 1.0 m (``--spacing 1.0 --second-spacing 0.95``, seeds 1, 3, 4, 5;
 #: docs/controllers.md item 8) found no profile taking the holders in one swing (two or three
 #: forward swings per holder), so none beyond 0.9 m at 240 deg; at 270 deg the profiles stay
@@ -102,6 +109,40 @@ PACE_SHOULDER_MAX_DEG = 270.0
 
 #: How far (in arm lengths) past the table's widest spacing its last profile still serves.
 FLOW_EXTRAPOLATION = 0.05
+
+#: Keeping the holding shoulder off its stop in a flowing swing (``physics.midlevel`` addition
+#: 8, issue 11): its target at most this far inside the upper end of the shoulder range (the
+#: mid level's ``joint_margin_deg``, 2 deg, which already clips every target there), reached by
+#: the per-holder profile of :func:`flow_stop_knots`, with no rate fed forward toward the stop.
+FLOW_STOP_MARGIN_DEG = 2.0
+#: ... and the rate the PD commands toward the stop at most ``sqrt(2 A d)``, A this
+#: deceleration (rad/s^2), d the distance to the stop less what the shoulder's rate covers in the
+#: velocity loop's lag (``1 / trunk_kd_1_s + torque_filter_s``, 50 ms).  Measured on the 16 rows
+#: of bench/bench_gait.py at 0.8-0.9 m, 240 deg (2026-12-17; forward swings per holder from the
+#: 2nd / energy the stops take per row): before (d817f1e) 66 of 128 in one swing, 0.00-19.07 J;
+#: the profile clamp alone 63 / 128, 0.00-11.01 J (12 rows above 0.05 J; the stop was still hit
+#: where the shoulder came up to the clamped target at about 4.5 rad/s and ran 2-4.5 deg past
+#: it); with this brake (A = 100) 58 / 128 and 0.00 J on all 16 rows, every flat holder still in
+#: one swing.  Variants tried on the
+#: way (with the lean's fade rate also fed forward, dropped because it slowed the 270 deg pace to
+#: 0.74 s per holder against an asked 0.70 s, and partly a searched rising-holder profile, not
+#: kept): A = 50 with the lag's allowance 0.00 J, but the flat 0.9 m rows took two swings at 10
+#: of their 16 later holders; without the allowance A = 50 / 150 left up to 3.2 / 5.0 J per row.
+FLOW_STOP_BRAKE_RAD_S2 = 100.0
+#: The shoulder ranges (upper end, deg) at which the two above apply: up to this one.  At 270 deg
+#: they took the stops' energy to 0.00 J on all 32 rows of the sweep (before: 6 rows, up to
+#: 31.9 J), but crossed 21 of the 32 rows (before 24) with 99 of 203 later holders in one swing
+#: (before 116 of 212): the 1.0 m rows, whose catches come near the stop, took 2-3 swings per
+#: holder and two staircases were no longer crossed (bench/bench_gait.py --shoulder-max-deg 270,
+#: 2026-12-17), so the wider range keeps its profiles as they were.
+FLOW_STOP_GUARD_MAX_DEG = 240.0
+
+
+def flow_stop_guarded(params) -> bool:
+    """Whether a flowing swing of the body ``params`` keeps its holding shoulder off the stop
+    (``FLOW_STOP_MARGIN_DEG``, ``FLOW_STOP_BRAKE_RAD_S2``): shoulder ranges up to
+    ``FLOW_STOP_GUARD_MAX_DEG``."""
+    return params.shoulder_max_deg <= FLOW_STOP_GUARD_MAX_DEG + 1e-9
 
 
 def flow_table(shoulder_max_deg: float):
@@ -232,6 +273,23 @@ def swing_start_angle(params, holder_xz, held: int, theta_c: float) -> float:
     sx = prev[0] + la * math.sin(pose[0]) - here[0]
     sz = prev[1] - la * math.cos(pose[0]) - here[1]
     return math.atan2(sx, -sz)
+
+
+def flow_stop_knots(knots: Sequence[float], theta_0: float, theta_c: float,
+                    q_max: float) -> Tuple[float, ...]:
+    """The trunk profile ``knots`` (rad at FLOW_PROGRESS) for one holder's swing (``theta_0`` to
+    ``theta_c``, the geometry of :func:`flow_trunk_target`) with every knot raised (the trunk
+    turned forward) to at least the angle that puts the holding shoulder's target at ``q_max``
+    there, ``theta(u) + pi - q_max`` with ``theta(u) = theta_0 + u (theta_c - theta_0)``.  That
+    bound is linear in u, as the profile is between its knots, so the profile keeps the
+    shoulder's target at or under ``q_max`` all the way to the catch pose, and where a knot is
+    raised the target's rate eases off to 0 instead of running on into the stop.  On a rising
+    holder the grasp pose's shoulder is near or past the stop (0.9 m, +15 deg: upright at
+    243.6 deg), so the catch then has the trunk turned forward of upright; where the shoulder
+    stays under ``q_max`` (the flat rows at 0.8-0.9 m, 240 deg) the profile is unchanged."""
+    n = len(knots) - 1
+    span = theta_c - theta_0
+    return tuple(max(k, theta_0 + span * i / n + math.pi - q_max) for i, k in enumerate(knots))
 
 
 def flow_trunk_target(theta: float, theta_dot: float, theta_0: float, theta_c: float,

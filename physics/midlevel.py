@@ -112,7 +112,16 @@ body, the figures here are from this model)
    forward lean (a brake) made the flat rows' catches swing back (measured: +10 deg, two
    swings per holder at 0.9 m), so a swing with energy to spare flows on the profile alone.
    A run resumed mid-swing reads the lean back from its posture (the holding shoulder's
-   offset from the profile over the lean's weight), so it continues the same way.
+   offset from the profile over the lean's weight), so it continues the same way.  The holding shoulder
+   is kept off its stop: the profile's knots are raised per holder where they would put the
+   shoulder's target within ``gait.FLOW_STOP_MARGIN_DEG`` of the range's upper end at that
+   progress (:func:`physics.gait.flow_stop_knots`: on a rising holder at 240 deg the grasp
+   pose's shoulder is at or past the stop, the catch then has the trunk forward of upright),
+   the target with the lean is held there with no rate toward the stop, and the commanded
+   rate toward the stop is capped at ``sqrt(2 A d)`` (``gait.FLOW_STOP_BRAKE_RAD_S2``, d the
+   distance to the stop less the rate times the velocity loop's lag), so the shoulder's own
+   torque, not the stop, brakes it.  This applies up to a 240 deg shoulder range
+   (``gait.FLOW_STOP_GUARD_MAX_DEG``; at 270 deg it cost rows, see there).
 9. **Pace of the continuous gait** (issue 11 item 2, ``flow_pace_s_per_holder``; 0 = the gait's
    own, 0.80-0.87 s per holder on flat 0.8-1.0 m rows at 270 deg).  More energy at the start
    of a flowing swing makes it faster (flat 0.9 m row, 270 deg: 0 / 2 / 4 / 8 / 12 J more,
@@ -466,6 +475,11 @@ class MidLevelController:
         self._flow = False
         self._flow_theta0 = 0.0
         self._flow_knots = None
+        # the holding shoulder's highest target in a flowing swing (None: not kept off the
+        # stop, the wider ranges), and its stop
+        self._q_stop = params.shoulder_range_rad[1]
+        self._flow_q_max = (self._q_stop - math.radians(gait_mod.FLOW_STOP_MARGIN_DEG)
+                            if gait_mod.flow_stop_guarded(params) else None)
         self._flow_goal_j = None
         self._flow_lean_rad = 0.0
         self._resume_lean = 0.0
@@ -538,6 +552,11 @@ class MidLevelController:
         self._flow_goal_j = gait_mod.flow_start_energy(dist, float(txz[1] - hxz[1]), pose[2],
                                                        self.params)
         self._flow_theta0 = gait_mod.swing_start_angle(self.params, self.holder_xz, held, pose[0])
+        if self._flow_knots is not None and self._flow_q_max is not None:
+            # this holder's profile: raised where it would drive the holding shoulder into its
+            # stop (addition 8)
+            self._flow_knots = gait_mod.flow_stop_knots(self._flow_knots, self._flow_theta0,
+                                                        self._grasp_theta, self._flow_q_max)
         self._swing_min_d = math.inf
         self._swing_fast = False
         self.energy_target_j = self._grasp_pe + self.mid.energy_margin_j
@@ -795,6 +814,8 @@ class MidLevelController:
             lean = min(max((q_h - s.q_h) / w, -math.radians(mid.flow_lean_max_deg)), 0.0)
         self._resume_lean = lean
         q_h -= w * lean
+        if self._flow_q_max is not None and q_h > self._flow_q_max:
+            q_h = self._flow_q_max
         q_f = self._in_range(s.aim_q, s.q_f)
         return abs(q_h - s.q_h) <= tol and abs(q_f - s.q_f) <= tol
 
@@ -921,6 +942,8 @@ class MidLevelController:
         qh_t, ff_h = gait_mod.flow_trunk_target(s.theta, s.thetad, self._flow_theta0,
                                                 self._grasp_theta, self._flow_knots)
         qh_t -= self._flow_lean(s)
+        if self._flow_q_max is not None:
+            qh_t, ff_h = self._off_the_stop(s, qh_t, ff_h)
         qf_t, ff_f = s.aim_q, s.aim_qd
         self.state = GRP if self._in_grp else s.state
         self.substate = s.substate if self.state == s.state else self.state
@@ -934,6 +957,28 @@ class MidLevelController:
         if self._flow_lean_rad == 0.0:
             return 0.0
         return self._flow_weight(s) * self._flow_lean_rad
+
+    def _off_the_stop(self, s: "_Step", qh_t: float, ff_h: float):
+        """The holding shoulder's target and rate of a flowing swing kept off its stop
+        (addition 8): the target at most ``gait.FLOW_STOP_MARGIN_DEG`` inside the range's upper
+        end with no rate toward it there (the lean, or the profile past the catch pose), and
+        the rate the PD commands toward the stop at most ``sqrt(2 A d)``, A =
+        ``gait.FLOW_STOP_BRAKE_RAD_S2``, d the distance to the stop less what the shoulder's
+        rate covers in the velocity loop's lag (``1 / trunk_kd_1_s + torque_filter_s``): the
+        shoulder is braked by its own torque before the stop, not by the stop."""
+        q_max = self._flow_q_max
+        if qh_t > q_max:
+            qh_t = q_max
+            if ff_h > 0.0:
+                ff_h = 0.0
+        mid = self.mid
+        lag = 1.0 / mid.trunk_kd_1_s + mid.torque_filter_s
+        d = self._q_stop - s.q_h - max(s.qd_h, 0.0) * lag
+        v_max = math.sqrt(2.0 * gait_mod.FLOW_STOP_BRAKE_RAD_S2 * max(d, 0.0))
+        v = ff_h + self._fig.trunk_ratio * (qh_t - s.q_h)
+        if v > v_max:
+            ff_h -= v - v_max
+        return qh_t, ff_h
 
     def _flow_weight(self, s: "_Step") -> float:
         """The lean's weight at the swing's progress u: 1 up to ``flow_lean_fade_progress``,
