@@ -62,31 +62,39 @@ RISE_SPACINGS_M = {240.0: (0.85,), 270.0: (0.85, 0.95, 1.05)}
 RISE_SHARES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 
 
-def rise_fit(shoulder_max_deg: float, spacing_m: float):
-    """{share: forward swings per later holder} on the alternating fit row."""
+def rise_fit(shoulder_max_deg: float, spacing_m: float, table: str = "FLOW_RISE_SHARES"):
+    """{share: forward swings per later holder} on the alternating fit row, the share put in
+    ``gait.<table>`` (FLOW_RISE_SHARES, or FLOW_DROP_SHARES with ``--drop``) for every spacing
+    of that shoulder range."""
     params = P.PrimateParams(shoulder_max_deg=shoulder_max_deg)
     steps = [15.0 if i % 2 == 0 else -15.0 for i in range(HOLDERS - 1)]
     holders = row_of_holders(HOLDERS, spacing_m, steps)
-    saved = gait.FLOW_RISE_SHARES
+    saved = getattr(gait, table)
     out = {}
     try:
         for share in RISE_SHARES:
-            gait.FLOW_RISE_SHARES = ((0.0, ((1.0, share),)),)
+            others = tuple(t for t in saved if abs(t[0] - shoulder_max_deg) > 1e-9)
+            setattr(gait, table, tuple(sorted(others + ((shoulder_max_deg, ((1.0, share),)),))))
             _traj, st = run_traverse(params, holders, None, MidLevelParams(gait=gait.CONTINUOUS),
                                      max_duration_s=40.0, sample_dt_s=0.05, raise_on_unreachable=False)
             out[share] = st["forward_swings_later"] if st["success"] else None
     finally:
-        gait.FLOW_RISE_SHARES = saved
+        setattr(gait, table, saved)
     return out
 
 
-def main_rise():
+#: The drop shares are fitted at 240 deg only (at 270 deg the table keeps 0: not re-fitted).
+DROP_SPACINGS_M = {240.0: (0.85,)}
+
+
+def main_rise(drop: bool = False):
     la = P.PrimateParams().arm_length_m
     rows = []
-    for smax, spacings in RISE_SPACINGS_M.items():
+    table = "FLOW_DROP_SHARES" if drop else "FLOW_RISE_SHARES"
+    for smax, spacings in (DROP_SPACINGS_M if drop else RISE_SPACINGS_M).items():
         entries = []
         for spacing in spacings:
-            res = rise_fit(smax, spacing)
+            res = rise_fit(smax, spacing, table)
             score = {k: (sum(1 for x in v if x == 1) if v else -1) for k, v in res.items()}
             best = max(score.values())
             tops = [k for k in RISE_SHARES if score[k] == best]
@@ -95,12 +103,12 @@ def main_rise():
                   + "; ".join(f"share {k:.1f}: {res[k]}" for k in RISE_SHARES) + f" -> {pick:.2f}")
             entries.append(f"({spacing / la:.4f}, {pick:.2f})")
         rows.append(f"    ({smax:.1f}, ({', '.join(entries)},)),")
-    print("FLOW_RISE_SHARES = (\n" + "\n".join(rows) + "\n)")
+    print(f"{table} = (\n" + "\n".join(rows) + "\n)")
 
 
 def main():
-    if "--rise" in sys.argv[1:]:
-        main_rise()
+    if "--rise" in sys.argv[1:] or "--drop" in sys.argv[1:]:
+        main_rise(drop="--drop" in sys.argv[1:])
         return
     la = P.PrimateParams().arm_length_m
     rows = []

@@ -37,8 +37,9 @@ Per-holder adaptation (issue 11 item 3): the profiles are flat-row profiles, and
 holder or another spacing asks another energy.  :func:`flow_start_energy` gives the energy a
 flowing swing toward a holder should start with (the grasp pose's, minus the flat rows' offset
 ``FLOW_START_OFFSETS``, plus ``FLOW_RISE_SHARES`` of the rise's m g dz); the mid level leans the
-trunk back off the profile in proportion to the shortfall (``physics.midlevel`` addition 8).
-Both tables are measured offline by ``bench/fit_flow_energy.py``.  The profile itself is adapted to
+trunk back off the profile in proportion to the shortfall (``physics.midlevel`` addition 8);
+toward a lower holder ``FLOW_DROP_SHARES`` of the drop's m g |dz| is added (240 deg).  The
+tables are measured offline by ``bench/fit_flow_energy.py``.  The profile itself is adapted to
 each holder's geometry where it would drive the holding shoulder into its stop
 (:func:`flow_stop_knots`: on a rising holder at 240 deg the grasp pose's shoulder is at or past
 the stop, so the catch comes with the trunk turned forward of upright), and the mid level
@@ -123,7 +124,7 @@ FLOW_STOP_MARGIN_DEG = 2.0
 #: the profile clamp alone 63 / 128, 0.00-11.01 J (12 rows above 0.05 J; the stop was still hit
 #: where the shoulder came up to the clamped target at about 4.5 rad/s and ran 2-4.5 deg past
 #: it); with this brake (A = 100) 58 / 128 and 0.00 J on all 16 rows, every flat holder still in
-#: one swing.  Variants tried on the
+#: one swing (with ``FLOW_DROP_SHARES`` as shipped: 69 / 128, 0.00 J).  Variants tried on the
 #: way (with the lean's fade rate also fed forward, dropped because it slowed the 270 deg pace to
 #: 0.74 s per holder against an asked 0.70 s, and partly a searched rising-holder profile, not
 #: kept): A = 50 with the lag's allowance 0.00 J, but the flat 0.9 m rows took two swings at 10
@@ -195,6 +196,21 @@ FLOW_RISE_SHARES: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
 )
 
 
+#: Per shoulder range (deg): (spacing / arm length, share of the drop's potential energy
+#: m g |dz| added to the goal of a flowing swing toward a LOWER holder).  At 240 deg the catch of
+#: a rising holder has the trunk turned forward to keep the shoulder off its stop
+#: (:func:`flow_stop_knots`), the body leaves it slowly, and the flat profile toward the next,
+#: lower holder then lost 2-3 J and fell short (0.9 m alternating rows: two swings at every
+#: holder); with the drop's share in the goal that swing leans and pumps.  Fitted like the rise
+#: shares (``bench/fit_flow_energy.py --drop``: 8 holders alternating +-15 deg at 0.85 m, 40 N m,
+#: not in the sweep, 2026-12-17; forward swings per later holder, share 0.0: 1 1 2 2 1 1, 0.1:
+#: 1 1 1 2 2 2, 0.2-0.5: all 1 -> 0.35).  At 270 deg not fitted (0: the goal as before).
+FLOW_DROP_SHARES: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
+    (240.0, ((1.4167, 0.35),)),
+    (270.0, ((1.4167, 0.0),)),
+)
+
+
 def _table_for(tables, params):
     fits = [t for smax, t in tables if smax <= params.shoulder_max_deg + 1e-9]
     return fits[-1] if fits else tables[0][1]
@@ -214,6 +230,9 @@ def flow_start_energy(distance_m: float, rise_m: float, grasp_pe_j: float, param
     goal = grasp_pe_j - _interp(_table_for(FLOW_START_OFFSETS, params), r)
     if rise_m > 0.0:
         goal += (_interp(_table_for(FLOW_RISE_SHARES, params), r)
+                 * GRAVITY_M_S2 * params.total_mass_kg * rise_m)
+    elif rise_m < 0.0:
+        goal -= (_interp(_table_for(FLOW_DROP_SHARES, params), r)
                  * GRAVITY_M_S2 * params.total_mass_kg * rise_m)
     return goal
 

@@ -112,7 +112,9 @@ body, the figures here are from this model)
    forward lean (a brake) made the flat rows' catches swing back (measured: +10 deg, two
    swings per holder at 0.9 m), so a swing with energy to spare flows on the profile alone.
    A run resumed mid-swing reads the lean back from its posture (the holding shoulder's
-   offset from the profile over the lean's weight), so it continues the same way.  The holding shoulder
+   offset from the profile over the lean's weight), so it continues the same way.  Toward a
+   lower holder the goal adds a share of the drop's m g |dz| (``gait.FLOW_DROP_SHARES``, at
+   240 deg: the body leaves a rising holder's catch slowly, see below).  The holding shoulder
    is kept off its stop: the profile's knots are raised per holder where they would put the
    shoulder's target within ``gait.FLOW_STOP_MARGIN_DEG`` of the range's upper end at that
    progress (:func:`physics.gait.flow_stop_knots`: on a rising holder at 240 deg the grasp
