@@ -1,5 +1,5 @@
-"""Fits the continuous gait's per-holder energy tables (physics/gait.py FLOW_START_OFFSETS and
-FLOW_RISE_SHARES).
+"""Fits the continuous gait's per-holder energy tables (physics/gait.py FLOW_START_OFFSETS,
+FLOW_RISE_SHARES and FLOW_DROP_SHARES).
 
 Offsets: for each shoulder range and each spacing with a one-swing profile, a flat row of
 ``HOLDERS`` holders from rest with the continuous gait and the per-holder lean off
@@ -12,8 +12,11 @@ alternating +-15 deg steps at ``RISE_SPACINGS_M``, 40 N m, from rest, with the s
 and one share for every spacing, shares 0-0.5 in steps of 0.1: per spacing the holders from the
 second on taken in one forward swing, and the middle of the shares that took the most.
 
-Run: ``nice .venv/bin/python bench/fit_flow_energy.py [--rise]`` (one process, about a minute
-each).
+Drop shares (``--drop``, FLOW_DROP_SHARES, 240 deg only): the same rows and shares as the rise
+shares, the share added for the lower holders' goal instead.
+
+Run: ``nice .venv/bin/python bench/fit_flow_energy.py [--rise | --drop]`` (one process, about a
+minute each).
 """
 from __future__ import annotations
 

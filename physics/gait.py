@@ -176,11 +176,12 @@ def flow_knots(distance_m: float, params) -> Optional[Tuple[float, ...]]:
 #: 8 from rest, 40 N m, measured by ``bench/fit_flow_energy.py``; 240 deg re-measured 2026-12-17
 #: with that day's profile: 0.8 m +0.81 J (+0.46..+0.83), 0.9 m +0.83 J (+0.56..+0.85); its rise
 #: share re-fitted the same day stays 0.25, every share 0-0.5 taking the same holders in one
-#: swing).  A flowing swing that starts
+#: swing; re-measured again with the shoulder kept off its stop, FLOW_STOP_BRAKE_RAD_S2:
+#: 0.8 m +0.82, 0.9 m +0.78 J, the rise share still 0.25, every share all one swing).  A flowing swing that starts
 #: with less energy than that, for its own holder's grasp pose, is short by the difference:
 #: :func:`flow_start_energy`.
 FLOW_START_OFFSETS: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
-    (240.0, ((1.3333, 0.81), (1.5, 0.83))),
+    (240.0, ((1.3333, 0.82), (1.5, 0.78))),
     (270.0, ((1.3333, 0.86), (1.5, 0.70), (1.6667, -8.27), (1.8333, -1.84))),
 )
 
