@@ -105,11 +105,11 @@ def test_a_flow_out_of_reach_pumps_instead_and_crosses_what_pumping_crosses():
     from rest, the default 240 deg range) every up-step after an up-step asks more energy than a
     flowing swing brings (the shortfall against its goal above ``flow_max_shortfall_j``).  After
     those catches the controller pumps with the paper's states from the catch on, and the row is
-    crossed sooner than by the pumping gait (measured with the 240 deg profile of 2026-12-17:
-    last grasp at 37.1 s, 2 fallbacks, 4 / 4 / 4 / 5 forward swings per later holder; pumping
-    42.6 s, 5 each).  Trying the flow at every catch is now the faster of the two (35.1 s, 4
-    each; with the profile before, 39.3 s against the fallback's 35.8 s), but its shoulder stops
-    take 26.5 J on this row against the fallback's 12.7 J."""
+    crossed sooner than by the pumping gait (measured with the 240 deg profile of 2026-12-17 and
+    the shoulder kept off its stop: last grasp at 34.1 s, 4 fallbacks, 4 forward swings per later
+    holder; pumping 42.6 s, 5 each).  Trying the flow at every catch is slower here (36.0 s,
+    4 / 5 / 4 / 4); both take 0.00 J at the shoulder stops (before the stop was kept off, 37.1 s
+    with 12.7 J and 35.1 s with 26.5 J)."""
     holders = row_of_holders(6, 0.8, (15.0,) * 5)
     last = {}
     for name, mid in (("pumping", MidLevelParams(gait=gait.PUMPING)),
@@ -127,6 +127,7 @@ def test_a_flow_out_of_reach_pumps_instead_and_crosses_what_pumping_crosses():
             assert max(st["forward_swings_later"]) <= 5, st["forward_swings_later"]
         elif name == "always flow":
             assert ctrl.flow_fallbacks == 0
+        assert -traj.energy_unaccounted_j() < 0.05, (name, traj.energy_unaccounted_j())
     assert last["continuous"] < last["pumping"] and last["always flow"] < last["pumping"], last
 
 
@@ -147,6 +148,58 @@ def test_profiles_from_the_geometry():
     assert gait.swing_start_angle(PARAMS, xz, 1, th_c) == pytest.approx(-th_c)
     q, rate = gait.flow_trunk_target(0.0, 1.0, -th_c, th_c, k9)
     assert q == pytest.approx(math.pi - k9[2])
+
+
+def test_the_profile_is_raised_per_holder_off_the_shoulder_stop():
+    """Issue 11 at 240 deg: on a rising holder (0.9 m, +15 deg) the grasp pose's holding
+    shoulder is past the stop when upright (243.6 deg), so the flat profile's last angle
+    (-8.6 deg, the trunk trailing) would drive it into the stop; the per-holder profile raises
+    the knots so that the shoulder's target stays at most ``FLOW_STOP_MARGIN_DEG`` inside the
+    stop all along the swing.  On a flat 0.9 m row it is unchanged."""
+    q_max = PARAMS.shoulder_range_rad[1] - math.radians(gait.FLOW_STOP_MARGIN_DEG)
+    k9 = gait.flow_knots(0.9, PARAMS)
+    flat = np.array(row_of_holders(3, 0.9).positions_m)
+    th_c = gait.grasp_pose(PARAMS, flat[1], flat[2])[0]
+    assert gait.flow_stop_knots(k9, -th_c, th_c, q_max) == k9
+    rising = np.array(row_of_holders(3, 0.9, (-15.0, 15.0)).positions_m)
+    th_c = gait.grasp_pose(PARAMS, rising[1], rising[2])[0]
+    assert math.degrees(th_c) + 180.0 > PARAMS.shoulder_max_deg  # upright would be past the stop
+    th_0 = gait.swing_start_angle(PARAMS, rising, 1, th_c)
+    raised = gait.flow_stop_knots(k9, th_0, th_c, q_max)
+    assert raised[-1] > k9[-1] and raised[-1] > 0.0  # the trunk forward of upright at the catch
+    assert all(r >= k for r, k in zip(raised, k9))
+    for th in np.linspace(th_0, th_c, 50):  # all the way to the catch pose
+        assert gait.flow_trunk_target(th, 1.0, th_0, th_c, raised)[0] <= q_max + 1e-9
+
+
+def _stop_energy_j(traj):
+    return max(0.0, -traj.energy_unaccounted_j())
+
+
+def test_rising_holders_at_240_deg_are_taken_off_the_shoulder_stop():
+    """Issue 11 at the default 240 deg range: holders alternating +-15 deg from rest with the
+    continuous gait.  At 0.85 m (the row ``FLOW_DROP_SHARES`` was fitted on) every later holder
+    is taken in one forward swing and the stops take nothing (measured 0.00 J; before the
+    per-holder profile and brake of 2026-12-17 the rising holders drove the holding shoulder
+    into its stop, 3-19 J per row of the sweep); at 0.9 m (a row of bench/bench_gait.py's sweep,
+    10 holders, 40 N m) the stops take nothing either (measured 0.00 J, before 8.06 J) and
+    half the later holders take one swing (measured 2 1 1 2 2 1 1 2; before 1 2 1 2 1 2 1 2)."""
+    lo, hi = PARAMS.shoulder_range_rad
+    mid = MidLevelParams(gait=gait.CONTINUOUS)
+    for spacing, count in ((0.85, 8), (0.9, 10)):
+        steps = [15.0 if i % 2 == 0 else -15.0 for i in range(count - 1)]
+        holders = row_of_holders(count, spacing, steps)
+        traj, st = run_traverse(PARAMS, holders, None, mid, SETTINGS, max_duration_s=40.0,
+                                sample_dt_s=0.02)
+        assert st["success"], (spacing, st["failure"])
+        assert _stop_energy_j(traj) < 0.05, (spacing, _stop_energy_j(traj))
+        assert traj.qpos[:, 3:5].max() <= hi + 0.005
+        later = st["forward_swings_later"]
+        if spacing == 0.85:
+            assert later == [1] * (count - 2), later
+        else:
+            assert sum(1 for n in later if n == 1) >= 4 and max(later) <= 2, later
+        assert max(st["palm_speeds_m_s"]) < 2.0
 
 
 def test_the_continuous_gaits_torque_keys_replay_its_first_swing():
