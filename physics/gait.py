@@ -86,7 +86,8 @@ FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: sweep (docs/controllers.md item 8).
 #: Four such searches at 1.0 m (``--spacing 1.0 --second-spacing 0.95``, seeds 1, 3, 4, 5;
 #: docs/controllers.md item 8) found no profile taking the holders in one swing (two or three
-#: forward swings per holder), so none beyond 0.9 m at 240 deg; at 270 deg the profiles stay
+#: forward swings per holder; a fifth with the shoulder kept off its stop, FLOW_STOP_BRAKE_RAD_S2,
+#: 2026-12-17, the same: best score 10.0, 0.00 J at the stops), so none beyond 0.9 m at 240 deg; at 270 deg the profiles stay
 #: off the stop up to 1.1 m.  Neither range gave one at 1.2 m (two arm lengths: both arms
 #: straight at the catch).
 FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ...] = (
