@@ -22,12 +22,14 @@ costs when it has a core; the machine is shared) are both printed.  For scale, t
 times the bake's physics (``Simulator.run`` over the clip) and checks that the live cache
 after all the edits equals a fresh bake's trajectory.
 
-Mid level, on the demo row (demo/demo_spec.json: six holders, frames 1..529): filling the whole
+Mid level, on the demo row (demo/demo_spec.json with the pumping gait: six holders, frames
+1..529): filling the whole
 cache frame by frame against the bake's traverse (``MidLevelRun.run_bake``: the same physics
 plus the torque-key fit), the per-frame cost of filling, and an edit of a controller setting
 (which starts the closed-loop run over) with the current frame at 10 / 50 / 90 % of the traverse.
 
-Hand-back, on the demo row baked at Mid level with Sparse Keys (the key-synchronous bake whose
+Hand-back, on the demo row (the pumping gait) baked at Mid level with Sparse Keys (the
+key-synchronous bake whose
 edits hand back to the controller): with Live on (unedited: the bake's frames), a torque key of
 the right shoulder is edited at 10 / 50 / 90 % of the traverse (the key nearest that time, the
 current frame at that key; three edits per point, each from the bake's keys: the earlier points'
@@ -192,6 +194,7 @@ def bench_mid(bpy) -> None:
     live, bake, spec_mod = _m("live"), _m("bake"), _m("spec")
     with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
         data = json.load(handle)
+    data["controller"]["gait"] = "pumping"  # (the long row the figures were first measured on)
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     scene = bpy.context.scene
     rig = spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
@@ -239,6 +242,7 @@ def bench_handback(bpy) -> None:
     live, bake, spec_mod, refine, torque = _m("live"), _m("bake"), _m("spec"), _m("refine"), _m("torque")
     with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
         data = json.load(handle)
+    data["controller"]["gait"] = "pumping"  # (the long row the figures were first measured on)
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     scene = bpy.context.scene
     rig = spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
