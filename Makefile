@@ -60,8 +60,8 @@ bench: setup
 	$(PY) bench/run.py
 
 # Headless bake of the shipped demo spec (README, "Command line"): the mid-level continuous gait
-# across eight holders; prints a short summary.  demo/demo_spec.json is the pumping traverse of
-# six holders from a swinging start, demo/low_spec.json the low-level demo (--controller low).
+# across eight holders; prints a short summary.  demo/demo_spec.json is the default gait's traverse
+# of six holders from a swinging start, demo/low_spec.json the low-level demo (--controller low).
 demo: setup
 	$(PY) -m brachiation bake --spec demo/gait_spec.json --controller mid \
 	  --out out/demo.blend --report out/demo_report.json --render out/demo.png

@@ -52,7 +52,7 @@ def _specs(folder: pathlib.Path):
     for i in range(JOBS):
         spec = copy.deepcopy(demo)
         spec["frame_end"] = FRAME_END
-        spec["controller"]["gait"] = "pumping"  # (10 s of motion: the default gait ends at 6.75 s)
+        spec["controller"]["gait"] = "pumping"  # (10 s of motion: the default gait ends at about 6.8 s)
         spec["start"]["holding_arm_angle_deg"] = -50.0 + i
         path = folder / f"job{i}.json"
         path.write_text(json.dumps(spec))

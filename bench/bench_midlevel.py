@@ -101,7 +101,7 @@ def _replay(params, holders, start, settings, t, u, sample_dt):
 def main() -> None:
     params, holders, start, settings, mid, duration, sample_dt, tol, settle = _spec("demo_spec.json")
     # the reference row (19.6 s, about 9,800 steps): the paper's pumping gait, pinned since
-    # the continuous gait became the default (2026-12-17; the demo row then takes 6.75 s)
+    # the continuous gait became the default (2026-12-17; the demo row then takes about 6.8 s)
     mid = dataclasses.replace(mid, gait="pumping")
 
     def traverse():

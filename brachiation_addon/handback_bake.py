@@ -33,12 +33,23 @@ CACHE_SIZE = 8
 _CACHE: "OrderedDict[str, Tuple[KeyedRun, dict]]" = OrderedDict()
 
 
-def remember(run: KeyedRun, meta: dict) -> str:
-    token = uuid.uuid4().hex
+def remember(run: KeyedRun, meta: dict, token: Optional[str] = None) -> str:
+    """Keep ``run`` under ``token`` (a new one by default) as the most recently used entry; the
+    least recently used beyond CACHE_SIZE are dropped."""
+    token = token or uuid.uuid4().hex
     _CACHE[token] = (run, meta)
+    _CACHE.move_to_end(token)
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return token
+
+
+def _recall(token: Optional[str]) -> Optional[Tuple[KeyedRun, dict]]:
+    """The run remembered under ``token`` (now the most recently used), or None."""
+    if token not in _CACHE:
+        return None
+    _CACHE.move_to_end(token)
+    return _CACHE[token]
 
 
 def token_of(rig) -> Optional[str]:
@@ -118,9 +129,9 @@ class HandbackRun:
         self.stats: Dict[str, object] = {}
 
     def _base(self, problem) -> Tuple[KeyedRun, dict]:
-        token = token_of(self.rig)
-        if token in _CACHE:
-            return _CACHE[token]
+        found = _recall(token_of(self.rig))
+        if found is not None:
+            return found
         # not in memory: re-run the deterministic bake and check it made these keys
         mid = self._mid_factory(self.scene, self.rig, problem)
         clip = (problem.frame_end - problem.frame_start) / problem.fps
@@ -147,7 +158,7 @@ class HandbackRun:
                                    "holders or the start changed since): bake Mid level again")
         token = token_of(self.rig)
         if token and token not in _CACHE:  # (the re-run checked: found next time)
-            _CACHE[token] = (base, meta)
+            remember(base, meta, token)
         return base, meta
 
     def edited(self, problem, base: KeyedRun) -> Tuple[BezierKeys, ...]:

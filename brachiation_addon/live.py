@@ -26,8 +26,9 @@ any frame is the simulation's at that frame (like the rigid body world's point c
   between handler calls).  Equal to the operator's result to the bit in qpos and qvel
   (tests/blender/test_live_handback.py).  A further edit keeps the frames up to the first step
   it can change: the same resume key, the first step the animator's torques differ or the
-  earlier hand-back; another resume key, the earlier one (the frames between a kept frame and
-  the run's restart point, at most one key gap, are simulated again and come out the same).
+  earlier hand-back; another resume key, the earlier one (the run restarts at its resume key's
+  snapshot, so the frames from there up to the kept ones are simulated again and come out the
+  same: at most the previous edit's stretch and what was planned after it).
   A dense mid bake (no token) keeps the controller live, as the status line says
   (:func:`driven_by`, :data:`DRIVEN_BY_HANDBACK` for the hand-back's lines).
 * **Handlers.** ``frame_change_post`` poses every live rig of the scene from its cache, after
@@ -356,12 +357,23 @@ def _close_evaluator(st: _Live) -> None:
         st.evaluator.close()
 
 
-def _drop_run(st: _Live) -> None:
+def _drop_run(st: _Live, data_valid: bool = True) -> None:
     """Before the cache is replaced or dropped: the hand-back's scratch curve and rollout
-    threads released."""
-    _close_evaluator(st)
+    threads released (``data_valid`` False after a file load or on unregister: the scratch
+    curve's ID data is not touched, only forgotten)."""
+    if data_valid:
+        _close_evaluator(st)
+    elif st.evaluator is not None:
+        st.evaluator.ev = None
     if isinstance(st.run, LiveHandback):
         st.run.close()
+
+
+def _forget_all() -> None:
+    """Every rig's live state dropped (after a file load, on unregister)."""
+    for st in _STATES.values():
+        _drop_run(st, data_valid=False)
+    _STATES.clear()
 
 
 def _handback_run(scene, rig, st: _Live, problem: Problem, n_frames: int) -> LiveHandback:
@@ -610,7 +622,7 @@ def _live_rigs(scene) -> List["bpy.types.Object"]:
 def _forget_dead() -> None:
     alive = {int(o.session_uid) for o in bpy.data.objects if is_rig(o) and o.brachiation.live}
     for uid in [u for u in _STATES if u not in alive]:
-        del _STATES[uid]
+        _drop_run(_STATES.pop(uid))
 
 
 def on_frame_change(scene, depsgraph=None) -> None:
@@ -730,7 +742,7 @@ BASE_HANDLERS = ["load_post", "undo_post", "redo_post"]
 def on_load_post(*_args) -> None:
     """After a file load: forget every cache, remove saved ghosts, install the live handlers
     only when the file has rigs with Live on."""
-    _STATES.clear()
+    _forget_all()
     for obj in [o for o in bpy.data.objects if o.get(GHOST_TAG) is not None]:
         curve = obj.data
         bpy.data.objects.remove(obj)
@@ -815,5 +827,5 @@ def unregister() -> None:
         lst = getattr(bpy.app.handlers, name)
         while fn in lst:
             lst.remove(fn)
-    _STATES.clear()
+    _forget_all()
     del BrachiationRigSettings.live

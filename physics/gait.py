@@ -113,11 +113,10 @@ PACE_SHOULDER_MAX_DEG = 270.0
 FLOW_EXTRAPOLATION = 0.05
 
 #: Keeping the holding shoulder off its stop in a flowing swing (``physics.midlevel`` addition
-#: 8, issue 11): its target at most this far inside the upper end of the shoulder range (the
-#: mid level's ``joint_margin_deg``, 2 deg, which already clips every target there), reached by
-#: the per-holder profile of :func:`flow_stop_knots`, with no rate fed forward toward the stop.
-FLOW_STOP_MARGIN_DEG = 2.0
-#: ... and the rate the PD commands toward the stop at most ``sqrt(2 A d)``, A this
+#: 8, issue 11): its target at most the mid level's ``joint_margin_deg`` (2 deg, which already
+#: clips every target there) inside the upper end of the shoulder range, reached by the
+#: per-holder profile of :func:`flow_stop_knots`, with no rate fed forward toward the stop;
+#: and the rate the PD commands toward the stop at most ``sqrt(2 A d)``, A this
 #: deceleration (rad/s^2), d the distance to the stop less what the shoulder's rate covers in the
 #: velocity loop's lag (``1 / trunk_kd_1_s + torque_filter_s``, 50 ms).  Measured on the 16 rows
 #: of bench/bench_gait.py at 0.8-0.9 m, 240 deg (2026-12-17; forward swings per holder from the
@@ -142,7 +141,7 @@ FLOW_STOP_GUARD_MAX_DEG = 240.0
 
 def flow_stop_guarded(params) -> bool:
     """Whether a flowing swing of the body ``params`` keeps its holding shoulder off the stop
-    (``FLOW_STOP_MARGIN_DEG``, ``FLOW_STOP_BRAKE_RAD_S2``): shoulder ranges up to
+    (the margin, ``FLOW_STOP_BRAKE_RAD_S2``): shoulder ranges up to
     ``FLOW_STOP_GUARD_MAX_DEG``."""
     return params.shoulder_max_deg <= FLOW_STOP_GUARD_MAX_DEG + 1e-9
 
@@ -206,7 +205,9 @@ FLOW_RISE_SHARES: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
 #: holder); with the drop's share in the goal that swing leans and pumps.  Fitted like the rise
 #: shares (``bench/fit_flow_energy.py --drop``: 8 holders alternating +-15 deg at 0.85 m, 40 N m,
 #: not in the sweep, 2026-12-17; forward swings per later holder, share 0.0: 1 1 2 2 1 1, 0.1:
-#: 1 1 1 2 2 2, 0.2-0.5: all 1 -> 0.35).  At 270 deg not fitted (0: the goal as before).
+#: 1 1 1 2 2 2, 0.2-0.5: all 1 -> 0.35).  At 270 deg not fitted (0: the goal as before).  Applied
+#: only where the stop guard is (:func:`flow_stop_guarded`), whose forward-turned catch it
+#: makes up for.
 FLOW_DROP_SHARES: Tuple[Tuple[float, Tuple[Tuple[float, float], ...]], ...] = (
     (240.0, ((1.4167, 0.35),)),
     (270.0, ((1.4167, 0.0),)),
@@ -233,7 +234,7 @@ def flow_start_energy(distance_m: float, rise_m: float, grasp_pe_j: float, param
     if rise_m > 0.0:
         goal += (_interp(_table_for(FLOW_RISE_SHARES, params), r)
                  * GRAVITY_M_S2 * params.total_mass_kg * rise_m)
-    elif rise_m < 0.0:
+    elif rise_m < 0.0 and flow_stop_guarded(params):  # (the share makes up for the guard)
         goal -= (_interp(_table_for(FLOW_DROP_SHARES, params), r)
                  * GRAVITY_M_S2 * params.total_mass_kg * rise_m)
     return goal

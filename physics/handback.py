@@ -416,6 +416,12 @@ class _KeyedSource:
                            chunk_size=None)
         return out
 
+    def close(self) -> None:
+        """Release the shooting's batched-rollout threads (made again when needed)."""
+        if self._roller is not None:
+            self._roller.close()
+            self._roller = None
+
     def curves(self) -> Tuple[BezierKeys, BezierKeys]:
         kt = np.asarray(self.kt, dtype=float)
         out = []
@@ -425,7 +431,7 @@ class _KeyedSource:
         return tuple(out)
 
 
-def _preview_simulator(params, holders, settings, start=None) -> Simulator:
+def preview_simulator(params, holders, settings, start=None) -> Simulator:
     """The simulator of the previews and the shooting's rollouts: MuJoCo's energy off (nothing
     samples it there; its computation does not feed back, so qpos and qvel keep their bits, and
     a step is about a tenth cheaper)."""
@@ -435,9 +441,7 @@ def _preview_simulator(params, holders, settings, start=None) -> Simulator:
 
 
 def _finish(src: _KeyedSource, traj: Trajectory, **extra) -> KeyedRun:
-    if src._roller is not None:
-        src._roller.close()
-        src._roller = None
+    src.close()
     return KeyedRun(curves=src.curves(), trajectory=traj, snapshots=src.snapshots,
                     step_times_s=np.asarray(src.step_t), step_torques_nm=np.asarray(src.step_u).reshape(-1, 2),
                     step_labels=src.step_label, controller=src.ctrl, failure=src.ctrl.failure, **extra)
@@ -454,7 +458,7 @@ def run_keyed(params: PrimateParams, holders: HolderLayout, start: Optional[Star
     holder plus ``settle_s``, a failure, or ``max_duration_s``)."""
     settings = settings or SimSettings()
     sim = Simulator(params, holders, settings, start)
-    psim = _preview_simulator(params, holders, settings, start)
+    psim = preview_simulator(params, holders, settings, start)
     ctrl = controller or MidLevelController(params, holders, mid, settings)
     src = _KeyedSource(ctrl, psim, 0.0, settings.timestep_s, min_gap_s, max_gap_s,
                        evaluator=evaluator)
@@ -523,7 +527,7 @@ def handback_setup(bake: KeyedRun, edited: Sequence[BezierKeys], params: Primate
                    simulators: Optional[Tuple[Simulator, Simulator]] = None) -> HandbackSetup:
     """Everything :func:`resimulate` does before it runs (same arguments; see there).
     ``simulators``: ``(sim, preview)`` to use instead of new ones (a ``Simulator`` and a
-    :func:`_preview_simulator` of the same params, holders and settings, whatever state they
+    :func:`preview_simulator` of the same params, holders and settings, whatever state they
     are in: ``sim`` is restored to the bake's snapshot, the preview restored at each use)."""
     settings = settings or SimSettings()
     span = edited_keys(bake.curves, edited)
@@ -564,7 +568,7 @@ def handback_setup(bake: KeyedRun, edited: Sequence[BezierKeys], params: Primate
     t_h = float(edited[0].times_s[h]) if handback else math.inf
     if handback and h == len(edited[0]) - 1 and last == h:
         t_h = math.inf  # the last key was edited: the animator's curve to the end
-    psim = _preview_simulator(params, holders, settings) if simulators is None else simulators[1]
+    psim = preview_simulator(params, holders, settings) if simulators is None else simulators[1]
     src = _KeyedSource(ctrl, psim, 0.0, dt, min_gap_s, max_gap_s, fixed=fixed,
                        t_handback=t_h if math.isfinite(t_h) else t_r + 10 * max_duration_s, keys=keys,
                        evaluator=evaluator, fixed_k0=k_r)

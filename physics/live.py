@@ -33,6 +33,7 @@ from typing import List, Optional, Tuple
 import mujoco
 import numpy as np
 
+from .handback import edited_keys, handback_setup, preview_simulator
 from .params import HolderLayout, PrimateParams, SimSettings, StartState
 from .simulator import ROLLOUT_CHUNK, SimulationDiverged, Simulator, StepRecord
 
@@ -208,6 +209,26 @@ class LiveRun(_FrameCache):
         return self.sim.rollout_steps(self.plan[a:b + 1], np.concatenate([[0], inside]).astype(int),
                                       end_at_grasp=True)
 
+class _ForwardCache(_FrameCache):
+    """A cache filled forward only, frame by frame (``_advance``), until the run ends
+    (``ended``: its stop test, a fall) or the clip does."""
+
+    ended = False
+
+    @property
+    def complete(self) -> bool:
+        return self.ended or self.valid >= self.steps.size
+
+    def ensure(self, frame: int) -> bool:
+        """Compute frames up to ``frame`` (clamped to the clip); True when it is available."""
+        frame = min(max(int(frame), 0), self.steps.size - 1)
+        while self.valid <= frame and not self.ended:
+            if self.error is not None:
+                return False
+            self._advance()
+        return self.error is None or frame < self.valid
+
+
 class _Replay:
     """Wraps a closed-loop controller for a run paused at a frame and resumed: the simulator
     calls its torque source again at the step it paused on; the wrapper answers that call with
@@ -236,7 +257,7 @@ class _Replay:
             hook(event, sim)
 
 
-class LiveClosedLoop(_FrameCache):
+class LiveClosedLoop(_ForwardCache):
     """The per-frame cache of a closed-loop run (the mid-level controller running live), filled
     forward only: the controller object is stateful and nothing but a change of its settings or
     the setup (which rebuilds the cache) invalidates it, so no earlier state is ever needed.
@@ -261,21 +282,11 @@ class LiveClosedLoop(_FrameCache):
             lambda sim: stop(sim, 0.0 + int(round(sim.time_s / dt)) * dt))
         self.ended = False
 
-    @property
-    def complete(self) -> bool:
-        return self.ended or self.valid >= self.steps.size
 
     @property
     def frontier_step(self) -> int:
         return int(self.steps[max(self.valid - 1, 0)])
 
-    def ensure(self, frame: int) -> bool:
-        frame = min(max(int(frame), 0), self.steps.size - 1)
-        while self.valid <= frame and not self.ended:
-            if self.error is not None:
-                return False
-            self._advance()
-        return self.error is None or frame < self.valid
 
     def _advance(self) -> None:
         """Simulate one frame further (one ``Simulator.run`` from the last frame's step)."""
@@ -305,7 +316,7 @@ class LiveClosedLoop(_FrameCache):
             self.ended = True       # (stopped inside the frame: never, samples are the frames)
 
 
-class LiveHandback(_FrameCache):
+class LiveHandback(_ForwardCache):
     """The per-frame cache of a key-synchronous mid-level bake (``physics.handback.run_keyed``)
     and, once its torque curves are edited, of the hand-back re-simulation
     (``physics.handback.resimulate``) of that edit, frame by frame.
@@ -387,7 +398,6 @@ class LiveHandback(_FrameCache):
         None or the bake's own: unedited).  ``fixed_torques(times_s) -> (n, 2)``: how the edited
         curves are read (default: evaluated as ``resimulate`` does).  Returns the first frame
         that changed (invalidated), or None when the motion stays what it was."""
-        from .handback import _preview_simulator, edited_keys, handback_setup
         new = None
         if edited is not None and edited_keys(self.bake.curves, edited) is not None:
             busy = None if self.setup is None else self.setup.sim
@@ -395,7 +405,7 @@ class LiveHandback(_FrameCache):
             if pair is None:
                 pair = (self.sim if not self._pairs else
                         Simulator(self.params, self.holders, self.settings),
-                        _preview_simulator(self.params, self.holders, self.settings))
+                        preview_simulator(self.params, self.holders, self.settings))
                 self._pairs.append(pair)
             new = handback_setup(self.bake, edited, self.params, self.holders, self.settings,
                                  max_duration_s=self.max_duration_s, sample_dt_s=1.0 / self.fps,
@@ -436,27 +446,16 @@ class LiveHandback(_FrameCache):
 
     def close(self) -> None:
         """Release the current run's batched-rollout threads (the run itself stays)."""
-        if self.setup is not None and self.setup.src._roller is not None:
-            self.setup.src._roller.close()
-            self.setup.src._roller = None
+        if self.setup is not None:
+            self.setup.src.close()
 
     # -- stepping ------------------------------------------------------------------------------
-    @property
-    def complete(self) -> bool:
-        return self.ended or self.valid >= self.steps.size
 
     @property
     def frontier_step(self) -> int:
         """The step the run stands at (the frames after it need simulating)."""
         return int(self._at_step)
 
-    def ensure(self, frame: int) -> bool:
-        frame = min(max(int(frame), 0), self.steps.size - 1)
-        while self.valid <= frame and not self.ended:
-            if self.error is not None:
-                return False
-            self._advance()
-        return self.error is None or frame < self.valid
 
     def _record(self, tr, i: int, step: int) -> None:
         j = int(np.rint((self._t0 + (step - self.setup.k_f) * self.dt) * self.fps))

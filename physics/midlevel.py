@@ -116,7 +116,7 @@ body, the figures here are from this model)
    lower holder the goal adds a share of the drop's m g |dz| (``gait.FLOW_DROP_SHARES``, at
    240 deg: the body leaves a rising holder's catch slowly, see below).  The holding shoulder
    is kept off its stop: the profile's knots are raised per holder where they would put the
-   shoulder's target within ``gait.FLOW_STOP_MARGIN_DEG`` of the range's upper end at that
+   shoulder's target within ``joint_margin_deg`` of the range's upper end at that
    progress (:func:`physics.gait.flow_stop_knots`: on a rising holder at 240 deg the grasp
    pose's shoulder is at or past the stop, the catch then has the trunk forward of upright),
    the target with the lean is held there with no rate toward the stop, and the commanded
@@ -189,10 +189,9 @@ class MidLevelParams:
     # "pumping" (a fresh pumped swing for every holder, the paper's state machine alone)
     # The default is "continuous" (issue 11): on the bench's 32 rows of 10 holders
     # (bench/bench_gait.py, 240 deg) it crosses every row the pumping gait crosses and two more
-    # (22 against 20), takes 33 % of the later holders in one forward swing (pumping: 1 %) and
-    # is about twice as fast at 0.8-0.9 m; where it has no profile (1.0 m and wider at 240 deg)
-    # or the flow is out of reach it pumps exactly as the pumping gait does.  Rising holders at
-    # 240 deg still take energy at the holding shoulder's stop (the bake warns above 0.05 J).
+    # (22 against 20), takes 34 % of the later holders in one forward swing (pumping: 1 %) and
+    # is about twice as fast at 0.8-0.9 m, no row losing energy at the shoulder stops; where it
+    # has no profile (1.0 m and wider at 240 deg) or the flow is out of reach it pumps.
     gait: str = gait_mod.CONTINUOUS
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
@@ -481,8 +480,7 @@ class MidLevelController:
         # the holding shoulder's highest target in a flowing swing (None: not kept off the
         # stop, the wider ranges), and its stop
         self._q_stop = params.shoulder_range_rad[1]
-        self._flow_q_max = (self._q_stop - math.radians(gait_mod.FLOW_STOP_MARGIN_DEG)
-                            if gait_mod.flow_stop_guarded(params) else None)
+        self._flow_q_max = self._q_hi if gait_mod.flow_stop_guarded(params) else None
         self._flow_goal_j = None
         self._flow_lean_rad = 0.0
         self._resume_lean = 0.0
@@ -963,7 +961,7 @@ class MidLevelController:
 
     def _off_the_stop(self, s: "_Step", qh_t: float, ff_h: float):
         """The holding shoulder's target and rate of a flowing swing kept off its stop
-        (addition 8): the target at most ``gait.FLOW_STOP_MARGIN_DEG`` inside the range's upper
+        (addition 8): the target at most ``joint_margin_deg`` inside the range's upper
         end with no rate toward it there (the lean, or the profile past the catch pose), and
         the rate the PD commands toward the stop at most ``sqrt(2 A d)``, A =
         ``gait.FLOW_STOP_BRAKE_RAD_S2``, d the distance to the stop less what the shoulder's

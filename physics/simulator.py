@@ -881,11 +881,12 @@ class StepRecord:
         sim, ns = self.sim, self.i
         dt = sim.settings.timestep_s
         if k0:  # (a run continued: the times on the continuous run's clock, the rest as usual)
-            tr = self.trajectory(t0, k_end, [], flights)
+            tr = self.trajectory(t0, k_end, [], [])
             tr.time_s = t0 + (k0 + self.step[:ns][np.argsort(self.step[:ns], kind="stable")]) * dt
             tr.step_time_s = t0 + (k0 + np.arange(k_end + 1)) * dt
             t_a, t_b = t0 + k0 * dt, t0 + (k0 + k_end) * dt
             tr.events = [e for e in events if t_a - 1e-12 <= e.time_s <= t_b + 1e-12]
+            tr.flights = [f for f in (flights or []) if f.release_time_s <= t_b + 1e-12]
             return tr
         # Actuator work: torque is held over each step, so W = sum tau_k . (q_{k+1} - q_k).
         dq = np.diff(self.step_q[:k_end + 1], axis=0)

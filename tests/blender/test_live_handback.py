@@ -75,8 +75,8 @@ def _assert_cache_is(run, bake, ref):
     and qvel to the bit."""
     traj, j, _source = ref
     assert np.array_equal(j, np.arange(j[0], j[0] + j.size))
-    n = min(run.valid, j[-1] + 1) - j[0]
-    assert n > 0
+    assert run.error is None and run.valid == j[-1] + 1   # (the cache and the reference end together)
+    n = run.valid - j[0]
     np.testing.assert_array_equal(run.qpos[:j[0]], bake.trajectory.qpos[:j[0]])
     np.testing.assert_array_equal(run.qpos[j[0]:j[0] + n], traj.qpos[:n])
     np.testing.assert_array_equal(run.qvel[j[0]:j[0] + n], traj.qvel[:n])

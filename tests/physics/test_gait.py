@@ -154,9 +154,9 @@ def test_the_profile_is_raised_per_holder_off_the_shoulder_stop():
     """Issue 11 at 240 deg: on a rising holder (0.9 m, +15 deg) the grasp pose's holding
     shoulder is past the stop when upright (243.6 deg), so the flat profile's last angle
     (-8.6 deg, the trunk trailing) would drive it into the stop; the per-holder profile raises
-    the knots so that the shoulder's target stays at most ``FLOW_STOP_MARGIN_DEG`` inside the
+    the knots so that the shoulder's target stays at most the mid level's ``joint_margin_deg`` inside the
     stop all along the swing.  On a flat 0.9 m row it is unchanged."""
-    q_max = PARAMS.shoulder_range_rad[1] - math.radians(gait.FLOW_STOP_MARGIN_DEG)
+    q_max = PARAMS.shoulder_range_rad[1] - math.radians(MidLevelParams().joint_margin_deg)
     k9 = gait.flow_knots(0.9, PARAMS)
     flat = np.array(row_of_holders(3, 0.9).positions_m)
     th_c = gait.grasp_pose(PARAMS, flat[1], flat[2])[0]

@@ -49,7 +49,7 @@ def _assert_is(live, bake, res):
     tr = res.trajectory
     j = np.rint(tr.time_s * FPS).astype(int)
     assert np.array_equal(j, np.arange(j[0], j[0] + j.size))      # (its samples are frames)
-    assert live.valid == min(j[-1] + 1, N_FRAMES + 1) or live.ended
+    assert live.error is None and live.valid == min(j[-1] + 1, N_FRAMES + 1)  # (both end together)
     n = live.valid - j[0]
     np.testing.assert_array_equal(live.qpos[:j[0]], bake.trajectory.qpos[:j[0]])
     np.testing.assert_array_equal(live.qvel[:j[0]], bake.trajectory.qvel[:j[0]])
