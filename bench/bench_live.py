@@ -190,14 +190,20 @@ def main() -> None:
     bench_mid(bpy)
 
 
-def bench_mid(bpy) -> None:
-    live, bake, spec_mod = _m("live"), _m("bake"), _m("spec")
+def _demo_rig(bpy, spec_mod):
+    """(scene, rig): demo/demo_spec.json's row, Mid level with the pumping gait (the long row the
+    figures were first measured on), in an empty file."""
     with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
         data = json.load(handle)
-    data["controller"]["gait"] = "pumping"  # (the long row the figures were first measured on)
+    data["controller"]["gait"] = "pumping"
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     scene = bpy.context.scene
-    rig = spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
+    return scene, spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
+
+
+def bench_mid(bpy) -> None:
+    live, bake, spec_mod = _m("live"), _m("bake"), _m("spec")
+    scene, rig = _demo_rig(bpy, spec_mod)
     t0, c0 = time.perf_counter(), time.thread_time()
     traj, problem, frames, _src = bake.simulate_run(scene, rig, "mid")
     bake_w, bake_c = time.perf_counter() - t0, time.thread_time() - c0
@@ -240,12 +246,7 @@ HANDBACK_EDITS_PER_POINT = 3
 
 def bench_handback(bpy) -> None:
     live, bake, spec_mod, refine, torque = _m("live"), _m("bake"), _m("spec"), _m("refine"), _m("torque")
-    with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
-        data = json.load(handle)
-    data["controller"]["gait"] = "pumping"  # (the long row the figures were first measured on)
-    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-    scene = bpy.context.scene
-    rig = spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
+    scene, rig = _demo_rig(bpy, spec_mod)
     rig.brachiation.mid.sparse_keys = True
     t0, c0 = time.perf_counter(), time.thread_time()
     result = bake.simulate_and_bake(scene, rig, "mid")

@@ -315,3 +315,12 @@ def set_pose(rig, qpos) -> None:
         pb.rotation_euler = (0.0, 0.0, 0.0)
     for path, index, col, sign in motion_map(rig):
         rig.path_resolve(path)[index] = sign * float(qpos[col])
+
+
+def pose_qpos(rig) -> np.ndarray:
+    """The generalised position ``qpos`` (5,) the rig's pose shows now: the inverse of
+    :func:`set_pose`, read through the same channels."""
+    q = np.zeros(5)
+    for path, index, col, sign in motion_map(rig):
+        q[col] = sign * rig.path_resolve(path)[index]
+    return q

@@ -23,19 +23,12 @@ def live_scene(mods, grasp_scene):
     return scene, rig, hs
 
 
-def _pose(mods, rig):
-    """qpos read back through the rig's pose (the channels a bake keys)."""
-    q = np.zeros(5)
-    for path, index, col, sign in mods.rig.motion_map(rig):
-        q[col] = sign * rig.path_resolve(path)[index]
-    return q
-
 
 def _poses(mods, scene, rig, frames):
     out = {}
     for f in frames:
         scene.frame_set(f)
-        out[f] = _pose(mods, rig)
+        out[f] = mods.rig.pose_qpos(rig)
     return out
 
 
@@ -69,7 +62,7 @@ def test_live_pose_equals_a_fresh_bake(mods, live_scene):
     seen = {}
     for f in order:
         scene.frame_set(f)
-        q = _pose(mods, rig)
+        q = mods.rig.pose_qpos(rig)
         if f in seen:
             assert np.array_equal(q, seen[f])
         seen[f] = q
@@ -89,7 +82,7 @@ def test_a_jump_simulates_only_the_missing_frames(mods, live_scene):
     chunks = run.chunks_run
     scene.frame_set(3)                                 # scrubbing back reads the cache
     assert run.chunks_run == chunks
-    assert np.allclose(_pose(mods, rig), run.qpos[2], atol=1e-6)
+    assert np.allclose(mods.rig.pose_qpos(rig), run.qpos[2], atol=1e-6)
 
 
 def test_a_torque_edit_keeps_the_frames_before_and_matches_a_fresh_bake_after(mods, live_scene):
@@ -201,19 +194,19 @@ def test_live_off_stops_updates_and_removes_the_handlers(mods, live_scene):
     scene, rig, _hs = live_scene
     rig.brachiation.live = True
     scene.frame_set(20)
-    posed = _pose(mods, rig)
+    posed = mods.rig.pose_qpos(rig)
     rig.brachiation.live = False
     assert mods.live.handlers_installed() == mods.live.BASE_HANDLERS
     assert mods.live.state_of(rig) is None
     scene.frame_set(40)
-    assert np.array_equal(_pose(mods, rig), posed)
+    assert np.array_equal(mods.rig.pose_qpos(rig), posed)
 
 
 def test_handlers_follow_files_and_registration(mods, live_scene, tmp_blend, toggle):
     scene, rig, _hs = live_scene
     rig.brachiation.live = True
     scene.frame_set(25)
-    posed = _pose(mods, rig)
+    posed = mods.rig.pose_qpos(rig)
     bpy.ops.wm.save_as_mainfile(filepath=tmp_blend)
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)   # no live rigs
     assert mods.live.handlers_installed() == mods.live.BASE_HANDLERS
@@ -224,7 +217,7 @@ def test_handlers_follow_files_and_registration(mods, live_scene, tmp_blend, tog
     assert rig.brachiation.live                                           # saved in the .blend
     scene.frame_set(3)
     scene.frame_set(25)
-    assert np.abs(_pose(mods, rig) - posed).max() <= TOL
+    assert np.abs(mods.rig.pose_qpos(rig) - posed).max() <= TOL
     enable, disable, module = toggle
     disable()
     names = ("frame_change_post", "depsgraph_update_post", "undo_post", "redo_post", "load_post")
@@ -274,7 +267,7 @@ def test_undo_post_resyncs_a_stale_cache(mods, live_scene):
     fc.keyframe_points[3].co[1] = old                    # (what the undo step restores)
     fc.update()
     mods.live.on_undo_redo(scene)
-    _assert_same(before, {f: _pose(mods, rig) for f in [scene.frame_current]}, [scene.frame_current])
+    _assert_same(before, {f: mods.rig.pose_qpos(rig) for f in [scene.frame_current]}, [scene.frame_current])
     _assert_same(before, _poses(mods, scene, rig, FRAMES), FRAMES)
 
 
@@ -297,7 +290,7 @@ def test_a_failed_step_keeps_the_good_frames_and_shows_the_error(mods, live_scen
     run = mods.live.state_of(rig).run
     good = run.valid
     assert 1 <= good < 49 and run.steps[good - 1] <= 300
-    assert np.allclose(_pose(mods, rig), run.qpos[good - 1], atol=1e-6)  # the last good frame
+    assert np.allclose(mods.rig.pose_qpos(rig), run.qpos[good - 1], atol=1e-6)  # the last good frame
     scene.frame_set(45)
     assert run.valid == good and mods.live.status(rig)[1]      # stopped until the input changes
     monkeypatch.setattr(live_run, "_chunk", real_chunk)
@@ -330,7 +323,7 @@ def test_mid_level_runs_live_and_equals_its_bake(mods, live_scene):
     seen = {}
     for f in order:
         scene.frame_set(f)
-        seen[f] = _pose(mods, rig)
+        seen[f] = mods.rig.pose_qpos(rig)
     st = mods.live.state_of(rig)
     assert st.run.error is None and st.run.complete
     assert any(s for s in st.run.state[:st.run.valid])          # the controller's states
@@ -423,29 +416,29 @@ def test_a_long_resimulation_after_an_edit_waits_for_the_debounce_timer(mods, li
     scene.frame_set(49)
     fc.keyframe_points[1].co[1] += 2.0                   # early edit, current frame at the end
     fc.update()
-    posed = _pose(mods, rig)
+    posed = mods.rig.pose_qpos(rig)
     live.on_depsgraph_update(scene)
     assert bpy.app.timers.is_registered(live._debounced_pose)
-    assert np.array_equal(_pose(mods, rig), posed)       # not yet re-posed
+    assert np.array_equal(mods.rig.pose_qpos(rig), posed)       # not yet re-posed
     live._debounced_pose()
     bpy.app.timers.unregister(live._debounced_pose)
-    edited = _pose(mods, rig)
+    edited = mods.rig.pose_qpos(rig)
     assert np.abs(edited - posed).max() > 1e-3
     fc.keyframe_points[1].co[1] -= 2.0                   # again, and a frame change right away
     fc.update()
     live.on_depsgraph_update(scene)
     scene.frame_set(49)
-    assert np.abs(_pose(mods, rig) - edited).max() > 1e-3
+    assert np.abs(mods.rig.pose_qpos(rig) - edited).max() > 1e-3
     rig.brachiation.live = False                         # Live off: no timer left either
     assert not bpy.app.timers.is_registered(live._debounced_pose)
     rig.brachiation.live = True
     scene.frame_set(20)
     fc.keyframe_points[1].co[1] += 0.5                   # near the current frame: at once
     fc.update()
-    before = _pose(mods, rig)
+    before = mods.rig.pose_qpos(rig)
     live.on_depsgraph_update(scene)
     assert not bpy.app.timers.is_registered(live._debounced_pose)
-    assert np.abs(_pose(mods, rig) - before).max() > 1e-4
+    assert np.abs(mods.rig.pose_qpos(rig) - before).max() > 1e-4
 
 
 def test_render_animation_gives_the_frames_playback_and_a_bake_give(mods, live_scene, tmp_path):
@@ -492,13 +485,13 @@ def test_undo_redo_install_or_remove_the_handlers_as_the_restored_data_says(mods
     live = mods.live
     rig.brachiation.live = True
     scene.frame_set(30)
-    posed = _pose(mods, rig)
+    posed = mods.rig.pose_qpos(rig)
     live.uninstall()                    # as after toggling Live off, then undoing that toggle
     scene.frame_set(1)
     live.on_undo_redo(scene)
     assert set(live.handlers_installed()) >= {"frame_change_post", "depsgraph_update_post"}
     scene.frame_set(30)
-    assert np.array_equal(_pose(mods, rig), posed)
+    assert np.array_equal(mods.rig.pose_qpos(rig), posed)
     live.install()
     for name, fn in live._base_handlers():
         assert fn in getattr(bpy.app.handlers, name)

@@ -55,12 +55,6 @@ def sparse(mods, sparse_blend):
     return scene, rig, bake
 
 
-def _pose(mods, rig):
-    q = np.zeros(5)
-    for path, index, col, sign in mods.rig.motion_map(rig):
-        q[col] = sign * rig.path_resolve(path)[index]
-    return q
-
 
 def _reference(mods, scene, rig):
     """What Re-simulate from First Edit computes for the rig's curves now (not written): its
@@ -119,11 +113,11 @@ def test_live_is_the_bake_then_the_handback_of_an_edit(mods, sparse):
     assert run.setup.resume_key == k - 1
     kept = int(np.searchsorted(run.steps, resume, side="right"))
     np.testing.assert_array_equal(run.qpos[:kept], bake.trajectory.qpos[:kept])
-    posed = _pose(mods, rig)
+    posed = mods.rig.pose_qpos(rig)
     chunks = run.chunks_run
     scene.frame_set(10)                                 # scrubbing back reads the cache
     scene.frame_set(m)
-    assert run.chunks_run == chunks and np.array_equal(_pose(mods, rig), posed)
+    assert run.chunks_run == chunks and np.array_equal(mods.rig.pose_qpos(rig), posed)
     scene.frame_set(scene.frame_end)
     ref = _reference(mods, scene, rig)
     _assert_cache_is(run, bake, ref)
@@ -156,7 +150,7 @@ def test_live_is_the_bake_then_the_handback_of_an_edit(mods, sparse):
     assert live.state_of(rig) is None and live.handlers_installed() == live.BASE_HANDLERS
     scene.frame_set(m + 1)
     scene.frame_set(m)
-    keyed = _pose(mods, rig)
+    keyed = mods.rig.pose_qpos(rig)
     assert np.abs(keyed - bake.trajectory.qpos[j]).max() < 1e-5      # (float32 keys)
     assert np.abs(keyed - live_pose).max() > 1e-4
 
@@ -171,7 +165,7 @@ def test_bake_live_to_keys_writes_what_resimulate_from_first_edit_writes(mods, s
     live_poses = {}
     for f in range(1, scene.frame_end + 1, 7):
         scene.frame_set(f)
-        live_poses[f] = _pose(mods, rig)
+        live_poses[f] = mods.rig.pose_qpos(rig)
     assert 'UNDO' in bpy.types.BRACHIATION_OT_live_bake_to_keys.bl_options  # one undo step
     assert bpy.ops.brachiation.live_bake_to_keys() == {'FINISHED'}
     assert not rig.brachiation.live and mods.live.handlers_installed() == mods.live.BASE_HANDLERS
@@ -185,7 +179,7 @@ def test_bake_live_to_keys_writes_what_resimulate_from_first_edit_writes(mods, s
     from_live = written()
     assert any(p.startswith("brachiation.out.torque_") for p, _ in from_live[0])
     assert any(name == "hand-back" for name, _ in from_live[1])
-    worst = max(float(np.abs(_pose(mods, rig) - live_poses[f]).max())
+    worst = max(float(np.abs(mods.rig.pose_qpos(rig) - live_poses[f]).max())
                 for f in live_poses if scene.frame_set(f) is None)
     assert worst <= 1e-9, worst                          # the keys pose the rig as Live did
     # the same edit, Re-simulate from First Edit
