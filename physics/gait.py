@@ -103,11 +103,17 @@ FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ..
 #: (physics.midlevel: flow_pace_s_per_holder): 0.8 m 0.60-0.84 s, 0.9 m 0.62-0.82 s, 1.0 m
 #: 0.76-0.87 s (its lean at the limit from 8 J on); the band is their union.
 PACE_BAND_S = (0.60, 0.87)
-#: The pace setting needs at least this shoulder range: at 240 deg the pace stayed 0.93-0.94 s on
-#: a flat 0.9 m row with 0 or 12 J extra (measured with the 240 deg profile before 2026-12-17,
-#: which leaned on the shoulder stop; not re-measured with the present one, 0.82 s per holder
-#: on that row without extra).
-PACE_SHOULDER_MAX_DEG = 270.0
+#: The pace setting needs at least this shoulder range (the default body's).  Measured at 240 deg
+#: with the present profile (2026-12-17, flat rows of 8 holders from rest, 40 N m, the 3rd holder
+#: on): 0.8 m, pace 0.60 / 0.70 / 0.75 s -> 0.62 / 0.70 / 0.75 s per holder, 0.80 and 0.87 s ->
+#: 0.77 s (the gait's own there); 0.9 m, 0.70 / 0.75 / 0.80 s -> 0.74 / 0.76 / 0.80 s, 0.87 s ->
+#: 0.82 s (its own), 0.60 s lost the flow at two of the six holders (two swings; 1.6 s mean); one
+#: swing per holder and 0.00 J at the stops everywhere else.  On the 16 rows of
+#: bench/bench_gait.py at 0.8-0.9 m a pace of 0.75 s took 71 of 128 later holders in one swing
+#: (none: 69), 0.00 J at the stops.  Before this profile (which keeps the shoulder off its stop)
+#: the pace did not follow the energy at 240 deg (0.93-0.94 s on a flat 0.9 m row with 0 or 12 J
+#: extra), so the setting needed 270 deg until then; below 240 deg it is not measured.
+PACE_SHOULDER_MAX_DEG = 240.0
 
 #: How far (in arm lengths) past the table's widest spacing its last profile still serves.
 FLOW_EXTRAPOLATION = 0.05

@@ -300,8 +300,7 @@ class MidLevelParams:
             raise ValueError(
                 f"flow_pace_s_per_holder needs a shoulder range up to at least "
                 f"{gait_mod.PACE_SHOULDER_MAX_DEG:.0f} deg (this body's is {params.shoulder_max_deg:g}): "
-                "below it the continuous gait leans on the shoulder stop and its pace does not follow "
-                "the energy (measured at 240 deg, 0.9 m: 0.93-0.94 s per holder with 0 or 12 J extra)")
+                "the pace is measured only from that range up")
 
 
 # -- dynamics of the body pinned at the holding hand --------------------------------------------

@@ -270,6 +270,24 @@ def test_the_pace_is_honoured_and_a_pace_outside_the_band_refused():
         with pytest.raises(ValueError, match="flow_pace_s_per_holder must be 0"):
             MidLevelParams(flow_pace_s_per_holder=pace)
     assert MidLevelParams(flow_pace_s_per_holder=0.0).flow_pace_s_per_holder == 0.0
-    # at the default 240 deg shoulder range the pace does not follow the energy: refused
+    # below the default 240 deg shoulder range the pace is not measured: refused
     with pytest.raises(ValueError, match="needs a shoulder range"):
-        MidLevelController(PARAMS, row_of_holders(3, 0.9), mid)
+        MidLevelController(PARAMS.with_overrides(shoulder_max_deg=220.0), row_of_holders(3, 0.9), mid)
+
+
+def test_the_pace_is_honoured_at_the_default_shoulder_range():
+    """At the default 240 deg (the profile kept off the shoulder stop since 2026-12-17) a pace of
+    0.75 s on a flat 0.9 m row, whose own pace is 0.82 s: one swing per holder, from the fourth
+    catch-to-catch time on within 0.03 s of it (measured 0.75-0.76 s), nothing at the stops."""
+    mid = MidLevelParams(gait=gait.CONTINUOUS, flow_pace_s_per_holder=0.75)
+    traj, st = run_traverse(PARAMS, row_of_holders(8, 0.9), None, mid, SETTINGS, max_duration_s=40.0,
+                            sample_dt_s=0.02)
+    assert st["success"]
+    assert st["forward_swings_later"] == [1] * 6
+    per_holder = np.diff([e.time_s for e in traj.grasp_events()])
+    assert np.all(np.abs(per_holder[3:] - 0.75) < 0.03), per_holder
+    assert -st["summary"]["energy_unaccounted_j"] < 0.05
+    # without the pace the same row is slower (its own 0.81-0.83 s)
+    own, _ = run_traverse(PARAMS, row_of_holders(8, 0.9), None, MidLevelParams(gait=gait.CONTINUOUS),
+                          SETTINGS, max_duration_s=40.0, sample_dt_s=0.02)
+    assert np.all(np.diff([e.time_s for e in own.grasp_events()])[3:] > 0.79)
