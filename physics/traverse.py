@@ -61,7 +61,9 @@ def run_traverse(params: PrimateParams, holders: HolderLayout, start: Optional[S
     ``per_holder`` (one dict per target: forward_swings, grasp_s, palm_speed_m_s,
     kinetic_energy_lost_j, min_d_gt_m, misses), ``forward_swings_first``,
     ``forward_swings_later`` (list), ``peak_joint_speed_rad_s``, ``failure`` (dict or None),
-    ``timed_out``, ``intervals`` (state intervals), ``summary`` (Trajectory.summary()); with
+    ``timed_out``, ``intervals`` (state intervals), ``summary`` (Trajectory.summary()), the pace
+    (:func:`pace_stats`: ``seconds_per_holder``, ``mean_seconds_per_holder``,
+    ``forward_speed_m_s``); with
     ``record_torques`` also ``step_times_s`` and ``step_torques_nm`` (n, 2): the torques of every
     physics step (what curve_fit.fit_torques should fit when the trajectory is sampled per frame).
     """
@@ -109,4 +111,19 @@ def traverse_stats(traj: Trajectory, ctrl: MidLevelController) -> Dict[str, obje
         # flight (physics/ricochet.py): per release, and the fall that ended a missed flight
         "flights": summary.get("flights", []),
         "fall": summary.get("fall"),
+        **pace_stats(traj.holders, grasps),
     }
+
+
+def pace_stats(holders, grasps) -> Dict[str, object]:
+    """The traverse's pace from its ``grasps`` (grasp events, in order): ``seconds_per_holder``
+    (catch to catch, from the first catch on), their mean, and ``forward_speed_m_s`` (the
+    horizontal distance from the first caught holder to the last over the time between; None
+    with fewer than two catches)."""
+    times = [e.time_s for e in grasps]
+    gaps = [float(b - a) for a, b in zip(times[:-1], times[1:])]
+    if not gaps:
+        return {"seconds_per_holder": [], "mean_seconds_per_holder": None, "forward_speed_m_s": None}
+    x = [float(holders.positions_m[e.holder][0]) for e in (grasps[0], grasps[-1])]
+    return {"seconds_per_holder": gaps, "mean_seconds_per_holder": sum(gaps) / len(gaps),
+            "forward_speed_m_s": abs(x[1] - x[0]) / (times[-1] - times[0])}

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Dict, List
 
+from ...physics.gait import PACE_BAND_S
 from ...physics.ricochet import GAITS
 from ...physics.midlevel import MidLevelParams
 from ..errors import BrachiationError
@@ -140,7 +141,8 @@ def summary(run: MidLevelRun) -> Dict[str, object]:
 
 def report(rig, result) -> Dict[str, object]:
     """REPORT.json sections of a mid-level bake: ``midlevel`` (how the traverse went and
-    stopped, the torque keys' count and fit) and ``torque_keys`` (the baked keys, as
+    stopped, its pace against the band the continuous gait was measured to do, the torque keys'
+    count and fit) and ``torque_keys`` (the baked keys, as
     REFINE.json indexes them)."""
     mid, s, p = result.source, result.summary, result.problem
     st = mid.stats
@@ -159,6 +161,11 @@ def report(rig, result) -> Dict[str, object]:
             "forward_swings_first": st.get("forward_swings_first"),
             "forward_swings_later": st.get("forward_swings_later", []),
             "peak_joint_speed_rad_s": st.get("peak_joint_speed_rad_s"),
+            "pace": {"seconds_per_holder": st.get("seconds_per_holder", []),
+                     "mean_seconds_per_holder": st.get("mean_seconds_per_holder"),
+                     "forward_speed_m_s": st.get("forward_speed_m_s"),
+                     "asked_seconds_per_holder": mid.mid.flow_pace_s_per_holder or None,
+                     "band_seconds_per_holder": list(PACE_BAND_S)},
             "mid_level_params": mid.mid.as_dict(),
             "_substates": list(mid.sample_labels),
         },

@@ -250,6 +250,13 @@ def test_cli_mid_writes_a_valid_report(mods, tmp_path, write_json, run_cli):
     assert set(r["frames"]["substate"]) & {"SFD-U", "SFD-L"}
     assert len(r["torque_keys"]["L"]) == m["torque_keys"]["L"] < 0.9 * n
     assert m["torque_fit_error_nm"] <= 0.5 + 1e-9
+    # the pace: catch to catch, against the band the continuous gait was measured to do
+    grasp_s = [e["time_s"] for e in r["events"] if e["type"] == "grasp"]
+    pace = m["pace"]
+    assert pace["seconds_per_holder"] == pytest.approx([grasp_s[1] - grasp_s[0]])
+    assert pace["mean_seconds_per_holder"] == pytest.approx(grasp_s[1] - grasp_s[0])
+    assert pace["forward_speed_m_s"] > 0.0 and pace["asked_seconds_per_holder"] is None
+    assert pace["band_seconds_per_holder"] == [0.60, 0.87]
     assert "mid-level traverse" in stdout
     bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False)
     rig = bpy.data.objects["Brachiator"]

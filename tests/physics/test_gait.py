@@ -287,6 +287,9 @@ def test_the_pace_is_honoured_at_the_default_shoulder_range():
     per_holder = np.diff([e.time_s for e in traj.grasp_events()])
     assert np.all(np.abs(per_holder[3:] - 0.75) < 0.03), per_holder
     assert -st["summary"]["energy_unaccounted_j"] < 0.05
+    # the stats' pace (REPORT.json's midlevel.pace): catch to catch, and 6 x 0.9 m over that time
+    assert st["seconds_per_holder"] == pytest.approx(list(per_holder))
+    assert st["forward_speed_m_s"] == pytest.approx(6 * 0.9 / sum(per_holder))
     # without the pace the same row is slower (its own 0.81-0.83 s)
     own, _ = run_traverse(PARAMS, row_of_holders(8, 0.9), None, MidLevelParams(gait=gait.CONTINUOUS),
                           SETTINGS, max_duration_s=40.0, sample_dt_s=0.02)
