@@ -588,6 +588,10 @@ def _store_results(rig, summary: Dict[str, object], events: List[Event], problem
     r.stop_reason = str(summary.get("stop_reason", ""))
     r.torque_key_count = int(summary.get("torque_keys", 0))
     r.torque_fit_error_nm = float(summary.get("torque_fit_error_nm", 0.0))
+    pace = summary.get("mean_seconds_per_holder")
+    r.seconds_per_holder = float(pace) if pace is not None else -1.0
+    speed = summary.get("forward_speed_m_s")
+    r.forward_speed_m_s = float(speed) if speed is not None else -1.0
     r.optimiser_message = str(summary.get("optimiser_message", ""))
     r.optimiser_wall_time_s = float(summary.get("optimiser_wall_time_s", 0.0))
     r.optimiser_evaluations = int(summary.get("optimiser_evaluations", 0))

@@ -212,6 +212,13 @@ class BrachiationResults(bpy.types.PropertyGroup):
     torque_fit_error_nm: FloatProperty(name="Torque Fit Error (N m)", default=0.0, precision=3,
                                        description="Largest gap between the baked torque keys' "
                                        "curves and the controller's torque at a physics step")
+    seconds_per_holder: FloatProperty(name="Seconds per Holder", default=-1.0, precision=2,
+                                      description="The mid-level bake's mean time from one catch "
+                                                  "to the next (-1: fewer than two catches)")
+    forward_speed_m_s: FloatProperty(name="Forward Speed (m/s)", default=-1.0, precision=2,
+                                     description="The mid-level bake's horizontal speed from the "
+                                                 "first caught holder to the last (-1: fewer than "
+                                                 "two catches)")
     # high-level bakes
     optimiser_message: StringProperty(name="Optimiser", default="")
     optimiser_wall_time_s: FloatProperty(name="Optimiser Time (s)", default=0.0, precision=1)

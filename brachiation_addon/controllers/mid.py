@@ -136,7 +136,9 @@ def summary(run: MidLevelRun) -> Dict[str, object]:
     return dict(stop_reason=run.stop_reason, torque_keys=run.torque_key_count(),
                 torque_tolerance_nm=run.torque_tolerance_nm,
                 torque_fit_error_nm=run.fit_error_nm(),
-                all_holders_reached=bool(run.stats.get("success")))
+                all_holders_reached=bool(run.stats.get("success")),
+                mean_seconds_per_holder=run.stats.get("mean_seconds_per_holder"),
+                forward_speed_m_s=run.stats.get("forward_speed_m_s"))
 
 
 def report(rig, result) -> Dict[str, object]:
@@ -174,8 +176,13 @@ def report(rig, result) -> Dict[str, object]:
 
 
 def results_lines(r) -> List[str]:
-    return [f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}",
-            f"Torque keys: {r.torque_key_count} (within {r.torque_fit_error_nm:.3f} N m)"]
+    lines = [f"Stopped at frame {r.baked_frame_end}: {r.stop_reason}",
+             f"Torque keys: {r.torque_key_count} (within {r.torque_fit_error_nm:.3f} N m)"]
+    if r.seconds_per_holder >= 0.0:
+        lo, hi = PACE_BAND_S
+        lines.append(f"Pace: {r.seconds_per_holder:.2f} s per holder, {r.forward_speed_m_s:.2f} m/s "
+                     f"(the continuous gait's band: {lo:.2f}-{hi:.2f} s)")
+    return lines
 
 
 def message(s) -> str:

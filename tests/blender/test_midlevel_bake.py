@@ -220,6 +220,13 @@ def test_mid_level_settings_mirror_the_dataclass_and_draw(mods, mid_scene, draw_
     log = draw_panel("BRACHIATION_PT_results")
     assert "state" in log and any(str(t).startswith("Stopped at frame") for t in log)
     assert any(str(t).startswith("Torque keys:") for t in log)
+    # ... and the pace: the mean catch-to-catch time of the bake's grasps, saved on the rig
+    res = rig.brachiation.results
+    catches = [e.time_s for e in res.events if e.kind == "grasp"]
+    assert len(catches) >= 2
+    assert res.seconds_per_holder == pytest.approx(float(np.mean(np.diff(catches))), abs=1e-5)
+    assert res.forward_speed_m_s > 0.0
+    assert any(str(t).startswith(f"Pace: {res.seconds_per_holder:.2f} s per holder") for t in log)
 
 
 # -- headless ---------------------------------------------------------------------------------
