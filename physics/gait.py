@@ -104,8 +104,8 @@ FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ..
 #: 0.76-0.87 s (its lean at the limit from 8 J on); the band is their union.
 PACE_BAND_S = (0.60, 0.87)
 #: The pace setting needs at least this shoulder range (the default body's).  Measured at 240 deg
-#: with the present profile (2026-12-17, flat rows of 8 holders from rest, 40 N m, the 3rd holder
-#: on): 0.8 m, pace 0.60 / 0.70 / 0.75 s -> 0.62 / 0.70 / 0.75 s per holder, 0.80 and 0.87 s ->
+#: with the present profile (``bench/bench_pace.py``, 2026-12-17: flat rows of 8 holders from rest,
+#: 40 N m, the 3rd holder on): 0.8 m, pace 0.60 / 0.70 / 0.75 s -> 0.62 / 0.70 / 0.75 s per holder, 0.80 and 0.87 s ->
 #: 0.77 s (the gait's own there); 0.9 m, 0.70 / 0.75 / 0.80 s -> 0.74 / 0.76 / 0.80 s, 0.87 s ->
 #: 0.82 s (its own), 0.60 s lost the flow at two of the six holders (two swings; 1.6 s mean); one
 #: swing per holder and 0.00 J at the stops everywhere else.  On the 16 rows of
