@@ -69,7 +69,7 @@ FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: FLOW_PROGRESS in deg), found by a CMA-ES search on flat rows of this body at that range
 #: (0.8 - 1.1 m with arms of 0.6 m).  Negative: the hip trails the shoulder.  Interpolated
 #: linearly in the spacing, held below the first entry; beyond the last entry plus
-#: FLOW_EXTRAPOLATION there is no profile (the pumping gait).  The 240 deg profile (2026-12-17)
+#: FLOW_EXTRAPOLATIONS there is no profile (the pumping gait).  The 240 deg profile (2026-12-17)
 #: is ``bench/search_flow_profile.py --spacing 0.9 --second-spacing 0.85 --seed 1
 #: --generations 16 --popsize 10 --sigma-deg 8 --init=-7.7,5.5,-19.9,1.7,-10``: flat rows of 6
 #: holders at 0.9 and 0.85 m from the mirrored catch pose, scored on the holders from the 2nd
@@ -87,7 +87,8 @@ FLOW_PROGRESS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: Four such searches at 1.0 m (``--spacing 1.0 --second-spacing 0.95``, seeds 1, 3, 4, 5;
 #: docs/controllers.md item 8) found no profile taking the holders in one swing (two or three
 #: forward swings per holder; a fifth with the shoulder kept off its stop, FLOW_STOP_BRAKE_RAD_S2,
-#: 2026-12-17, the same: best score 10.0, 0.00 J at the stops), so none beyond 0.9 m at 240 deg; at 270 deg the profiles stay
+#: 2026-12-17, the same: best score 10.0, 0.00 J at the stops), so none beyond 0.9 m at 240 deg (the 0.9 m one serves up
+#: to 1.02 m in two swings, FLOW_EXTRAPOLATIONS); at 270 deg the profiles stay
 #: off the stop up to 1.1 m.  Neither range gave one at 1.2 m (two arm lengths: both arms
 #: straight at the catch).
 FLOW_TABLES: Tuple[Tuple[float, Tuple[Tuple[float, Tuple[float, ...]], ...]], ...] = (
@@ -115,8 +116,17 @@ PACE_BAND_S = (0.60, 0.87)
 #: extra), so the setting needed 270 deg until then; below 240 deg it is not measured.
 PACE_SHOULDER_MAX_DEG = 240.0
 
-#: How far (in arm lengths) past the table's widest spacing its last profile still serves.
-FLOW_EXTRAPOLATION = 0.05
+#: Per shoulder range (deg): how far (in arm lengths) past the table's widest spacing its last
+#: profile still serves.  At 240 deg the 0.9 m profile serves up to 1.02 m (0.2 arm lengths):
+#: no one-swing profile exists at 1.0 m there (FLOW_TABLES), but the 0.9 m one takes a 1.0 m
+#: holder in two forward swings (the flowing swing falls short, the next one catches) where the
+#: pumping took three.  ``bench/bench_gait.py --no-long-row --spacing 1.0`` (2026-12-17; 0.05 ->
+#: 0.2): s per holder flat 4.66 -> 2.65 (40 N m) and 4.61 -> 2.65 (20 N m), alternating +-15 deg
+#: 4.80 -> 2.60 and 5.02 -> 3.29, random +-15 deg 6.42 -> 4.91 and 7.16 -> 6.28; the staircases
+#: still fail (6 -> 7 of 9 holders); mean 6.42 -> 4.98 s per holder, 2 of 60 later holders in
+#: one swing (0 of 58), 0.00 J at the stops on every row.  A lower start-energy offset at 1.0 m
+#: (-3 J, more energy) gave the same two swings.  At 270 deg 0.05 (its table reaches 1.1 m).
+FLOW_EXTRAPOLATIONS: Tuple[Tuple[float, float], ...] = ((240.0, 0.2), (270.0, 0.05))
 
 #: Keeping the holding shoulder off its stop in a flowing swing (``physics.midlevel`` addition
 #: 8, issue 11): its target at most the mid level's ``joint_margin_deg`` (2 deg, which already
@@ -165,7 +175,7 @@ def flow_knots(distance_m: float, params) -> Optional[Tuple[float, ...]]:
     than its table covers (no one-swing profile was found there)."""
     table = flow_table(params.shoulder_max_deg)
     r = distance_m / params.arm_length_m
-    if r > table[-1][0] + FLOW_EXTRAPOLATION:
+    if r > table[-1][0] + _table_for(FLOW_EXTRAPOLATIONS, params):
         return None
     if r <= table[0][0]:
         return tuple(math.radians(v) for v in table[0][1])

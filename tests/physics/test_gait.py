@@ -135,7 +135,8 @@ def test_profiles_from_the_geometry():
     k9 = gait.flow_knots(0.9, PARAMS)
     assert k9 == pytest.approx([math.radians(v) for v in gait.flow_table(240.0)[0][1]])
     assert gait.flow_knots(0.8, PARAMS) == k9  # held below the first entry
-    assert gait.flow_knots(1.0, PARAMS) is None  # beyond the table: the pumping gait
+    assert gait.flow_knots(1.0, PARAMS) == k9  # the 0.9 m profile serves up to 1.02 m at 240 deg
+    assert gait.flow_knots(1.05, PARAMS) is None  # beyond: the pumping gait
     wide = PARAMS.with_overrides(shoulder_max_deg=270.0)
     assert gait.flow_knots(1.2, wide) is None
     mid = gait.flow_knots(0.95, wide)
