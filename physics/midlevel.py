@@ -189,9 +189,10 @@ class MidLevelParams:
     # "pumping" (a fresh pumped swing for every holder, the paper's state machine alone)
     # The default is "continuous" (issue 11): on the bench's 32 rows of 10 holders
     # (bench/bench_gait.py, 240 deg) it crosses every row the pumping gait crosses and two more
-    # (22 against 20), takes 34 % of the later holders in one forward swing (pumping: 1 %) and
-    # is about twice as fast at 0.8-0.9 m, no row losing energy at the shoulder stops; where it
-    # has no profile (1.0 m and wider at 240 deg) or the flow is out of reach it pumps.
+    # (22 against 20), takes 35 % of the later holders in one forward swing (pumping: 1 %) and
+    # is about twice as fast at 0.8-0.9 m (1.0 m: 4.98 against 6.42 s per holder), no row losing
+    # energy at the shoulder stops; where it has no profile (wider than 1.02 m at 240 deg) or the
+    # flow is out of reach it pumps.
     gait: str = gait_mod.CONTINUOUS
     flow_turn_back_deg: float = 5.0  # a catch flows on unless the body swings back this far
     flow_energy_slack_j: float = 2.5  # from rest (or resumed): flow within this of the grasp pose's energy
