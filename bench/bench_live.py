@@ -246,6 +246,7 @@ HANDBACK_EDITS_PER_POINT = 3
 
 def bench_handback(bpy) -> None:
     live, bake, spec_mod, refine, torque = _m("live"), _m("bake"), _m("spec"), _m("refine"), _m("torque")
+    rig_mod = _m("rig")
     scene, rig = _demo_rig(bpy, spec_mod)
     rig.brachiation.mid.sparse_keys = True
     t0, c0 = time.perf_counter(), time.thread_time()
@@ -271,6 +272,7 @@ def bench_handback(bpy) -> None:
             fc.update()
     frames = np.array([k.co[0] for k in fcs["R"].keyframe_points])
     edit_w, edit_c, rest_w, rest_c, where = [], [], [], [], []
+    cache_w, cache_c, same = [], [], []
     for point in POINTS:
         restore()
         live.on_depsgraph_update(scene)            # (back to the bake: nothing to simulate)
@@ -283,14 +285,21 @@ def bench_handback(bpy) -> None:
             refine.apply_refine(rig, [{"hand": "R", "key": k, "add_nm": 0.3 * (r + 1) * (1 if r % 2 == 0 else -1)}],
                                 fs, fps)
             t0, c0 = time.perf_counter(), time.thread_time()
-            live.on_depsgraph_update(scene)        # the UI path: detect, set up, re-simulate, pose
-            if bpy.app.timers.is_registered(live._debounced_pose):
-                live._debounced_pose()             # (a long one waits for the timer: run it)
-                bpy.app.timers.unregister(live._debounced_pose)
+            live.on_depsgraph_update(scene)        # the UI path: detect, set up, preview, pose
             edit_w.append(time.perf_counter() - t0)
             edit_c.append(time.thread_time() - c0)
             run = live.state_of(rig).run
+            shown = rig_mod.pose_qpos(rig)
+            preview = run.preview_qpos(frame - fs)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            if bpy.app.timers.is_registered(live._debounced_pose):
+                live._debounced_pose()             # the timer: the run fills the cache, re-pose
+                bpy.app.timers.unregister(live._debounced_pose)
+            cache_w.append(time.perf_counter() - t0)
+            cache_c.append(time.thread_time() - c0)
             assert run.valid > frame - fs, (run.valid, frame)
+            same.append(preview is not None and np.array_equal(preview, run.qpos[frame - fs])
+                        and np.array_equal(shown, rig_mod.pose_qpos(rig)))
             t0, c0 = time.perf_counter(), time.thread_time()
             run.ensure(run.steps.size - 1)
             live._close_evaluator(live.state_of(rig))
@@ -311,7 +320,12 @@ def bench_handback(bpy) -> None:
     print(f"   the Sparse Keys bake: {bake_w:.2f} / {bake_c:.2f} s; Live on it, unedited (the bake's "
           f"frames, no physics): whole clip {fill_w * 1e3:.0f} ms")
     print(f"   edit -> updated pose at the current frame ({n} edits at 10/50/90 % of the traverse): "
-          f"median {_ms(edit_w):.0f} / {_ms(edit_c):.0f} ms, p90 {_p90(edit_w):.0f} / {_p90(edit_c):.0f} ms")
+          f"median {_ms(edit_w):.1f} / {_ms(edit_c):.1f} ms, p90 {_p90(edit_w):.1f} / {_p90(edit_c):.1f} ms "
+          f"(target median <= {TARGET_EDIT_MS:.0f} ms: wall {_verdict(_ms(edit_w), TARGET_EDIT_MS)}, "
+          f"CPU {_verdict(_ms(edit_c), TARGET_EDIT_MS)}); the pose from the open-loop preview, the "
+          f"run's frame bit for bit in {sum(same)} of {n}")
+    print(f"   then the run to the current frame in the cache (the debounce timer's re-pose): median "
+          f"{_ms(cache_w):.0f} / {_ms(cache_c):.0f} ms, p90 {_p90(cache_w):.0f} / {_p90(cache_c):.0f} ms")
     for i, (point, k, frame, t_r, t_h) in enumerate(where):
         part = slice(i * HANDBACK_EDITS_PER_POINT, (i + 1) * HANDBACK_EDITS_PER_POINT)
         hb = "none" if t_h is None else f"frame {fs + t_h * fps:.0f}"

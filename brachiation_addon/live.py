@@ -636,8 +636,10 @@ def on_frame_change(scene, depsgraph=None) -> None:
 
 #: After an edit the depsgraph handler re-poses the current frame at once when that takes at
 #: most this many physics steps; a longer re-simulation (the current frame far after the edit)
-#: waits :data:`DEBOUNCE_S` for the edit (a drag) to pause, on a timer.  Either way a frame change
-#: re-simulates whatever is still missing, so correctness never waits for the timer.
+#: waits :data:`DEBOUNCE_S` for the edit (a drag) to pause, on a timer.  An edit of a hand-back's
+#: curves with the current frame in the animator's stretch poses that frame at once from the
+#: open-loop preview (:func:`_pose_preview`) and leaves the run to the timer too.  Either way a
+#: frame change re-simulates whatever is still missing, so correctness never waits for the timer.
 IMMEDIATE_STEPS = 500
 DEBOUNCE_S = 0.15
 _PENDING: Dict[int, str] = {}   # rig session_uid -> scene name, re-pose waiting for the timer
@@ -654,12 +656,35 @@ def _check_edits(scene, debounce: bool) -> None:
         st = sync(scene, rig)
         if (st.invalidations, st.run is None, st.error) == before:
             continue
-        if debounce and st.run is not None and _steps_missing(scene, st) > IMMEDIATE_STEPS:
-            _PENDING[int(rig.session_uid)] = scene.name
-            if not bpy.app.timers.is_registered(_debounced_pose):
-                bpy.app.timers.register(_debounced_pose, first_interval=DEBOUNCE_S)
+        if debounce and st.run is not None and _steps_missing(scene, st) and _pose_preview(scene, rig, st):
+            _defer(scene, rig)        # (the run itself fills the cache on the timer)
+        elif debounce and st.run is not None and _steps_missing(scene, st) > IMMEDIATE_STEPS:
+            _defer(scene, rig)
         else:
             pose_frame(scene, rig)
+
+
+def _defer(scene, rig) -> None:
+    """Pose ``rig`` from its run on the debounce timer."""
+    _PENDING[int(rig.session_uid)] = scene.name
+    if not bpy.app.timers.is_registered(_debounced_pose):
+        bpy.app.timers.register(_debounced_pose, first_interval=DEBOUNCE_S)
+
+
+def _pose_preview(scene, rig, st: _Live) -> bool:
+    """After an edit of a hand-back's curves, pose the current frame at once from the open-loop
+    preview of the animator's stretch (``LiveHandback.preview_qpos``: the run's frame, bit for
+    bit, unless the controller's stop test ends the run inside the stretch); True when it did.
+    The run (the controller shadowing the stretch, its planning after) then fills the cache on
+    the debounce timer, which poses the frame again from the cache."""
+    if not isinstance(st.run, LiveHandback):
+        return False
+    qpos = st.run.preview_qpos(frame_index(st, scene.frame_current))
+    if qpos is None:
+        return False
+    set_pose(rig, qpos)
+    _update_ghost(rig, st)
+    return True
 
 
 def _steps_missing(scene, st: _Live) -> int:

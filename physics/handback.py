@@ -561,10 +561,12 @@ def handback_setup(bake: KeyedRun, edited: Sequence[BezierKeys], params: Primate
     else:
         ev = evaluator or (lambda keys, t: keys.evaluate(t))
         fixed = np.stack([ev(c, times) for c in edited], axis=1)
-    kt = [float(x) for x in edited[0].times_s[:h + 1]]
-    keys = (kt, [np.array([edited[0].values[i], edited[1].values[i]]) for i in range(h + 1)],
-            [np.stack([edited[0].left_handles[i], edited[1].left_handles[i]]) for i in range(h + 1)],
-            [np.stack([edited[0].right_handles[i], edited[1].right_handles[i]]) for i in range(h + 1)])
+    # per key up to the hand-back: time, value (2), left and right handle (2, 2) (rows of one
+    # stacked array each; the source replaces its keys, never writes into them)
+    kt = edited[0].times_s[:h + 1].tolist()
+    keys = (kt, list(np.stack([edited[0].values[:h + 1], edited[1].values[:h + 1]], axis=1)),
+            list(np.stack([edited[0].left_handles[:h + 1], edited[1].left_handles[:h + 1]], axis=1)),
+            list(np.stack([edited[0].right_handles[:h + 1], edited[1].right_handles[:h + 1]], axis=1)))
     t_h = float(edited[0].times_s[h]) if handback else math.inf
     if handback and h == len(edited[0]) - 1 and last == h:
         t_h = math.inf  # the last key was edited: the animator's curve to the end

@@ -371,6 +371,7 @@ class LiveHandback(_ForwardCache):
         # two (simulator, preview) pairs, the current run's and the next edit's (a model build
         # costs about as much as a tenth of a second of the run; a pair is restored at each use)
         self._pairs = []
+        self._retired = None       # the setup an edit replaced, until the run steps on
 
     def _load_bake(self, a: int, b: int) -> None:
         tr = self.bake.trajectory
@@ -425,6 +426,9 @@ class LiveHandback(_ForwardCache):
             if p is None:          # the same run (e.g. an edit undone and redone)
                 return None
         self.close()
+        # the old run (its per-step records, snapshots and controller copies: freeing them took
+        # about 2 ms of the edit) is dropped by the next step of the run, not before the pose
+        self._retired = old
         keep = min(self.valid, int(np.searchsorted(self.steps, p, side="right")))
         self.error = self.error_frame = None
         self.setup = new
@@ -448,6 +452,62 @@ class LiveHandback(_ForwardCache):
         """Release the current run's batched-rollout threads (the run itself stays)."""
         if self.setup is not None:
             self.setup.src.close()
+
+    # -- the open-loop preview of a frame in the animator's stretch -----------------------------
+    def _run_step_of(self, frame: int) -> Optional[int]:
+        """The step of the run's sample that is frame ``frame`` (``_record``'s mapping: the
+        sampled run's grid from ``k_f`` can round a frame's time to the step next to
+        ``steps[frame]``), None when the run samples no such frame."""
+        s = self.setup
+        k = s.k_f + s.sample_steps
+        j = np.rint(k * self.dt * self.fps).astype(int)
+        i = int(np.searchsorted(j, frame))
+        return int(k[i]) if i < j.size and j[i] == frame else None
+
+    def preview_qpos(self, frame: int) -> Optional[np.ndarray]:
+        """``qpos`` of frame ``frame`` before the run reaches it, when the frame lies in the
+        animator's stretch (its state depends only on the animator's torques: no step of the
+        controller's planning before it); None otherwise (nothing is changed).
+
+        Up to the hand-back the physics applies the animator's torques (``setup.fixed``) open
+        loop, the controller only shadowing them, so the frame's state is the open-loop rollout
+        of those torques from where the run stands (``Simulator.rollout_steps``, which steps bit
+        for bit as the run's per-step loop: tests/physics/test_live_handback.py), on the setup's
+        preview simulator (restored at each use).  The one thing the rollout cannot see is the
+        controller's stop test (a failure, or the settle time after the last holder, ending the
+        run inside the stretch): then the run's frame is the last state before the stop and
+        differs from this preview, which is why the cache itself is filled by :meth:`ensure`
+        only.  The cost: the stretch's MuJoCo steps (no Python per step)."""
+        if frame < self.valid:
+            return self.qpos[frame].copy()
+        s = self.setup
+        if s is None or self.error is not None or self.ended or s.sample_steps is None:
+            return None
+        b = self._run_step_of(frame)
+        if b is None:
+            return None
+        last = s.k_r + len(s.fixed) - 1            # the last step with the animator's torque
+        if b > (last if s.k_h is None else min(last, int(s.k_h))):
+            return None
+        psim, run_sim = s.src.psim, s.sim
+        if run_sim.airborne:
+            return None
+        a = s.k_r if self._pos == "start" else self._at_step
+        if b <= a:                                  # (the resume key on the frame itself)
+            return run_sim.data.qpos.copy() if b == a else None
+        psim.restore_state(run_sim.save_state())
+        dt = self.dt
+        try:
+            while True:
+                rec = psim.rollout_steps(s.fixed[a - s.k_r:b - s.k_r + 1], np.array([0, b - a]),
+                                         end_at_grasp=True)
+                if int(rec.step[rec.i - 1]) == b - a:
+                    return rec.qpos[rec.i - 1].copy()
+                a = int(round(psim.time_s / dt))     # (a grasp ended the rollout there)
+                if psim.airborne or a >= b:
+                    return None
+        except (SimulationDiverged, ValueError):
+            return None
 
     # -- stepping ------------------------------------------------------------------------------
 
@@ -474,6 +534,7 @@ class LiveHandback(_ForwardCache):
         """One piece of the setup's run: from the resume key to the first frame step (and that
         frame), then one frame further per call."""
         s, sim, dt = self.setup, self.setup.sim, self.dt
+        self._retired = None
         try:
             if self._pos == "start":
                 src = self._replay

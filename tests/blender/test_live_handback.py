@@ -256,3 +256,32 @@ def test_a_bake_not_in_memory_is_run_again(mods, sparse):
     assert isinstance(run, mods.physics.live.LiveHandback) and run.bake is not bake
     np.testing.assert_array_equal(run.qpos[:run.valid], bake.trajectory.qpos)
     assert hb._CACHE[token][0] is run.bake             # found next time
+
+
+def test_an_edit_poses_its_stretch_at_once_and_the_timer_fills_the_cache(mods, sparse):
+    """The depsgraph handler after an edit, the current frame on the edited key (inside the
+    animator's stretch): the rig shows the open-loop preview at once, the run is left to the
+    debounce timer; the timer's run gives that frame the same state, to the bit, and the same
+    pose, as a headless frame_set of the same edit does."""
+    scene, rig, bake = sparse
+    live = mods.live
+    rig.brachiation.live = True
+    k = int(np.flatnonzero(bake.key_times_s > bake.trajectory.grasp_events()[0].time_s + AFTER_S)[0])
+    m = int(round(1 + bake.key_times_s[k] * FPS))
+    scene.frame_set(m)
+    run = live.state_of(rig).run
+    _edit_after_first_grasp(mods, rig, bake, key=k)
+    live.on_depsgraph_update(scene)
+    j = m - 1
+    assert run.setup is not None and run.valid <= j           # the run has not reached the frame
+    assert bpy.app.timers.is_registered(live._debounced_pose)
+    shown = mods.rig.pose_qpos(rig)
+    preview = run.preview_qpos(j)
+    assert np.abs(preview - bake.trajectory.qpos[j]).max() > 1e-4  # (the edit moved this frame)
+    live._debounced_pose()
+    bpy.app.timers.unregister(live._debounced_pose)
+    assert run.valid > j
+    np.testing.assert_array_equal(run.qpos[j], preview)
+    np.testing.assert_array_equal(mods.rig.pose_qpos(rig), shown)
+    scene.frame_set(scene.frame_end)
+    _assert_cache_is(run, bake, _reference(mods, scene, rig))

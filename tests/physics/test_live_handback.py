@@ -129,3 +129,26 @@ def test_an_edit_of_the_last_key_plays_the_animators_curves_to_the_end(bake):
     res = _resim(bake, edited)
     assert res.handback_time_s is None
     _assert_is(live, bake, res)
+
+
+def test_the_preview_of_a_frame_in_the_animators_stretch_is_the_runs_frame(bake):
+    """preview_qpos: the open-loop rollout of the animator's torques gives, bit for bit, the
+    frame the run reaches later, from the resume key and from a run part-way through the
+    stretch; past the hand-back (the controller plans there) it declines."""
+    k = _key_after_first_grasp(bake)
+    edited = _edited(bake.curves, k, 1.0, 1)
+    live = _live(bake)
+    first = live.set_edit(edited)
+    s = live.setup
+    stretch = [j for j in range(first, live.steps.size) if live.steps[j] <= s.k_h]
+    assert len(stretch) >= 8
+    previews = {j: live.preview_qpos(j) for j in stretch}
+    assert live.valid == first and live.chunks_run == 0      # (nothing of the run moved)
+    live.ensure(stretch[3])
+    later = {j: live.preview_qpos(j) for j in stretch[4:]}   # (from where the run stands)
+    beyond = int(np.searchsorted(live.steps, s.k_h, side="right"))
+    assert live.preview_qpos(beyond) is None
+    live.ensure(stretch[-1])
+    for j, q in list(previews.items()) + list(later.items()):
+        np.testing.assert_array_equal(q, live.qpos[j])
+    assert np.abs(previews[stretch[-1]] - bake.trajectory.qpos[stretch[-1]]).max() > 1e-4
