@@ -20,7 +20,10 @@ and first moments over the segment vanish (a closed-form 2x2 system, vectorised 
 pairs), and the pair with the smallest error wins.  On a uniform sample grid (a bake's physics
 steps) everything in that fit that does not depend on the samples' values is tabulated once per
 segment length (:class:`_UniformBasis`), so a segment's error over all pairs is one small
-matrix product (2.4x faster on a mid-level bake, the same slopes and errors to rounding).  The
+matrix product (2.4x faster on a mid-level bake, the same slopes and errors to rounding), and
+a probe of the search, which only asks whether some pair fits, first screens every pair on
+every 8th row of the residual integrated twice (the bound most pairs miss) and evaluates in
+full only the pairs the screen leaves (the same keys to the bit).  The
 keys are placed greedily from the
 first sample: each segment as long as it can be (exponential probe, then bisection) with every
 sample within the tolerance and the residual integrated twice within ``drift`` (what an
@@ -432,16 +435,18 @@ class _UniformBasis:
         self._budget = budget_bytes
 
     def get(self, L: int):
-        """(N, K, q) for length ``L``: N (4, m, pairs) with m = L - 1 residual rows (and m more,
-        the drift's, when a drift weight is set); K (2, 4, pairs): the slopes times h,
-        ``[k0, k1] = K @ [R, Rq, y0, y1]``; q = s - 0.5.  None when degenerate."""
+        """(N, K, q, screen) for length ``L``: N (4, m, pairs) with m = L - 1 residual rows (and
+        m more, the drift's, when a drift weight is set); K (2, 4, pairs): the slopes times h,
+        ``[k0, k1] = K @ [R, Rq, y0, y1]``; q = s - 0.5; screen: (rows, N[:, rows]) for every
+        SCREEN_STRIDE-th drift row, the last one included (None without a drift weight).  None
+        when degenerate."""
         entry = self._entries.pop(L, False)
         if entry is False:
             entry = self._make(L)
-            self._size += 0 if entry is None else entry[0].nbytes
+            self._size += 0 if entry is None else entry[0].nbytes + (0 if entry[3] is None else entry[3][1].nbytes)
             while self._size > self._budget and self._entries:
                 old = self._entries.pop(next(iter(self._entries)))
-                self._size -= 0 if old is None else old[0].nbytes
+                self._size -= 0 if old is None else old[0].nbytes + (0 if old[3] is None else old[3][1].nbytes)
         self._entries[L] = entry  # most recently used last
         return entry
 
@@ -467,14 +472,25 @@ class _UniformBasis:
         # t1 = R - y0 sw0 - y1 sw1 and t2 = Rq - y0 sw0q - y1 sw1q
         K = np.stack([np.stack([-g2q, g2s, g2q * sw0 - g2s * sw0q, g2q * sw1 - g2s * sw1q]),
                       np.stack([-g1q, g1s, g1q * sw0 - g1s * sw0q, g1q * sw1 - g1s * sw1q])]) / det
-        # res = r - y0 w0 - y1 w1 - k0 g1 + k1 g2 = r + [R, Rq, y0, y1] @ N
-        N = -K[0][:, None, :] * g1 + K[1][:, None, :] * g2
-        N[2] -= w0
-        N[3] -= w1
-        if self.drift is not None:  # the residual integrated twice (ds = 1 / L), weighted
-            scale = self.drift * self.step_s ** 2
-            N = np.concatenate([N, np.cumsum(np.cumsum(N, axis=1), axis=1) * scale], axis=1)
-        return np.ascontiguousarray(N), np.ascontiguousarray(K.transpose(0, 2, 1)), q
+        # res = r - y0 w0 - y1 w1 - k0 g1 + k1 g2 = r + [R, Rq, y0, y1] @ N, and below it the
+        # residual integrated twice (ds = 1 / L), weighted; written in place, one array (the
+        # same operations as -K0 g1 + K1 g2, then the two cumulative sums times the weight)
+        m = L - 1
+        N = np.empty((4, m if self.drift is None else 2 * m, a.size))
+        res = N[:, :m]
+        np.multiply(-K[0][:, None, :], g1, out=res)
+        res += K[1][:, None, :] * g2
+        res[2] -= w0
+        res[3] -= w1
+        screen = None
+        if self.drift is not None:
+            drift = N[:, m:]
+            np.cumsum(res, axis=1, out=drift)
+            np.cumsum(drift, axis=1, out=drift)
+            drift *= self.drift * self.step_s ** 2
+            rows = np.arange(2 * m - 1, m - 1, -SCREEN_STRIDE)[::-1]
+            screen = (rows, np.ascontiguousarray(N[:, rows]))
+        return N, np.ascontiguousarray(K.transpose(0, 2, 1)), q, screen
 
 
 class _SegmentFitter:
@@ -494,38 +510,65 @@ class _SegmentFitter:
             self.basis = bases[(step, drift)]
         self.pairs = _handle_table()[:2]
 
-    def fit(self, i, j):
+    def fit(self, i, j, bound=None):
         """(error, a, b, m0, m1): the best handles for the segment from key i to key j (sample
         indices; the keys hold the samples' values) over the samples between them (see
         :func:`_segment_candidates`); the handles are ``(t_i + a h, y_i + a h m0)`` and
-        ``(t_j - b h, y_j - b h m1)``, h = t_j - t_i."""
+        ``(t_j - b h, y_j - b h m1)``, h = t_j - t_i.  With ``bound``, an error above it may be
+        any value above it (see :meth:`candidates`); within it, all is as without."""
         t, y = self.t, self.y
         h = t[j] - t[i]
         if j - i < 2:  # nothing sampled in between: handles at thirds along the chord
             m = (y[j] - y[i]) / h
             return 0.0, 1.0 / 3.0, 1.0 / 3.0, m, m
-        err, m0, m1 = self.candidates(i, j)
+        err, m0, m1 = self.candidates(i, j, bound)
         k = int(np.argmin(err))
         a, b = self.pairs
         return float(err[k]), float(a[k]), float(b[k]), float(m0[k]), float(m1[k])
 
-    def candidates(self, i, j):
+    def candidates(self, i, j, bound=None):
         """(error, m0, m1), one per handle pair (:func:`_segment_candidates`), for a segment with
-        samples in between (j >= i + 2)."""
+        samples in between (j >= i + 2).  With ``bound`` (on the uniform grid's tables, with a
+        drift weight): a pair whose residual integrated twice already exceeds it on the screen's
+        rows (see :meth:`_UniformBasis.get`) gets that partial maximum, a lower bound of its
+        error and above ``bound`` too; the other pairs get their errors, the same bits as without
+        ``bound``.  So which pairs are within ``bound``, the best of them and its error are the
+        same; the drift bound is what most pairs miss (on the demo row's dense bake the screen
+        leaves a median of one pair of 127)."""
         t, y = self.t, self.y
         h = t[j] - t[i]
         entry = None if self.basis is None else self.basis.get(j - i)
         if entry is None:
             s = (t[i + 1:j] - t[i]) / h
             return _segment_candidates(s, y[i + 1:j], y[i], y[j], h, self.drift)[:3]
-        N, K, q = entry
+        N, K, q, screen = entry
         r = y[i + 1:j]
         x = np.array([r.sum(), r @ q, y[i], y[j]])
         rows = r if self.drift is None else np.concatenate(
             [r, np.cumsum(np.cumsum(r)) * (self.drift * self.basis.step_s ** 2)])
-        err = np.abs(np.einsum('k,kmp->mp', x, N) + rows[:, None]).max(0)
         m0, m1 = (K @ x) / h
+        if bound is None or screen is None:
+            return _max_residual(x, N, rows), m0, m1
+        err = _max_residual(x, screen[1], rows[screen[0]])
+        alive = np.flatnonzero(err <= bound)
+        if 2 * alive.size > err.size:   # (most pairs left: all at once)
+            return _max_residual(x, N, rows), m0, m1
+        if alive.size:
+            err[alive] = _max_residual(x, N[:, :, alive], rows)
         return err, m0, m1
+
+
+#: The screen's stride over the drift rows (:meth:`_SegmentFitter.candidates`): on the demo
+#: row's dense bake it leaves a median of 1 pair of 127 within the tolerance at stride 4 and 8
+#: (mean 21, 24), 6 at stride 16 (mean 41).
+SCREEN_STRIDE = 8
+
+
+def _max_residual(x, N, rows):
+    """max over the rows of |x @ N + rows| per handle pair, ``x`` (4,), ``N`` (4, m, pairs):
+    the sum taken in the order ``np.einsum('k,kmp->mp', x, N)`` takes it (measured: the same
+    bits as that einsum, on any slice of the rows or the pairs)."""
+    return np.abs(((x[0] * N[0] + x[1] * N[1]) + x[2] * N[2]) + x[3] * N[3] + rows[:, None]).max(0)
 
 
 def _longest_segment(fitter: _SegmentFitter, i, limit, tol, hint):
@@ -535,7 +578,7 @@ def _longest_segment(fitter: _SegmentFitter, i, limit, tol, hint):
     step = max(2, int(hint))
     while True:
         j = min(i + step, limit)
-        cand = fitter.fit(i, j)
+        cand = fitter.fit(i, j, tol)
         if cand[0] > tol:
             bad = j
             break
@@ -546,7 +589,7 @@ def _longest_segment(fitter: _SegmentFitter, i, limit, tol, hint):
     # a failing probe: bisect between the last good and it (first refine below the hint)
     while bad - good > 1:
         mid = (good + bad) // 2
-        cand = fitter.fit(i, mid)
+        cand = fitter.fit(i, mid, tol)
         if cand[0] <= tol:
             good, sol = mid, cand
         else:

@@ -209,6 +209,31 @@ def test_uniform_grid_path_matches_the_general_one(torque):
     assert cf._SegmentFitter(jittered, y, None, {}).basis is None, "an uneven grid must take the general path"
 
 
+def test_the_bounded_screen_keeps_every_pair_within_the_bound_to_the_bit(torque):
+    """``candidates(i, j, bound)`` (the search's probes): the pairs within ``bound`` get the
+    errors the full evaluation gives them, bit for bit; every other pair an error above it; so
+    ``fit`` finds the same best pair and handles whenever one is within it, and the screen does
+    cut pairs (segments long enough that the drift bound binds)."""
+    t, u = torque
+    y = u[:, 0]
+    tol = 0.5 * cf._SEARCH_MARGIN
+    fitter = cf._SegmentFitter(t, y, tol / cf.default_drift(0.5), {})
+    screened = 0
+    for i, j in ((100, 130), (0, 40), (333, 400), (500, 800), (1200, 1260), (1400, 1417)):
+        full, m0, m1 = fitter.candidates(i, j)
+        for bound in (0.5 * tol, tol, 2.0 * tol, float(np.median(full))):
+            got, g0, g1 = fitter.candidates(i, j, bound)
+            within = full <= bound
+            np.testing.assert_array_equal(got[within], full[within])
+            assert np.all(got[~within] > bound)
+            np.testing.assert_array_equal(g0, m0)
+            np.testing.assert_array_equal(g1, m1)
+            screened += int(np.sum(got != full))
+            if within.any():
+                assert fitter.fit(i, j, bound) == fitter.fit(i, j)
+    assert screened > 0
+
+
 def test_a_shared_cache_gives_the_same_keys(torque):
     """``fit_bezier(cache=...)``: curves (and pieces of one) on the same step grid share the
     per-length tables; sharing changes no bit of the keys, and the tables are reused (both
