@@ -14,6 +14,8 @@ row baked in at most 5 s).  No Blender: this is the physics side of the bake.
   bake's work); wall-clock medians are printed too.
 * **fit**: ``fit_torques(step_times, step_torques, 0.5)`` (the demo's torque tolerance), the
   ~250 keys per shoulder a bake writes, median of REPEATS.
+* **default row**: the demo row with its default continuous gait (about 6.8 s, 3,400 steps),
+  traverse and fit, against issue 10's 0.5 s for the mid-level bake in all.
 * **20 holders**: the continuous gait (demo/gait_spec.json's body, shoulder to 270 deg) across a
   row of 20 holders 0.9 m apart from a hang at rest, traverse + fit, against the 5 s target.
 
@@ -139,6 +141,8 @@ def main() -> None:
           f"median {statistics.median(f[0] for f in fits):.2f} s CPU, {statistics.median(f[1] for f in fits):.2f} s "
           f"wall; that is {statistics.median(f[0] for f in fits) / med(1):.2f}x the traverse's CPU time")
 
+    _default_row()
+
     g_params, _h, g_start, g_settings, g_mid, _d, g_dt, g_tol, g_settle = _spec("gait_spec.json")
     row = row_of_holders(20, 0.9, start_xz=_h.positions_m[0])
     c_r, w_r, (traj_r, stats_r) = _timed(lambda: run_traverse(
@@ -151,6 +155,28 @@ def main() -> None:
           f"{w_r:.2f} s wall ({c_r:.2f} s CPU) + fit {w_k:.2f} s wall ({c_k:.2f} s CPU, {len(keys_r[0])} + "
           f"{len(keys_r[1])} keys) = {total:.2f} s (target <= {ROW_TARGET_S:g} s: "
           f"{'met' if total <= ROW_TARGET_S else 'NOT met'}; physics only, no Blender)")
+
+
+BAKE_TARGET_S = 0.5
+
+
+def _default_row() -> None:
+    """The demo row as the default scene bakes it (the continuous gait): the traverse and the
+    torque-key fit, median CPU of REPEATS each, against issue 10's 0.5 s for the whole bake."""
+    params, holders, start, settings, mid, duration, sample_dt, tol, settle = _spec("demo_spec.json")
+    runs, fits = [], []
+    for _ in range(REPEATS):
+        c_t, _w, (traj, stats) = _timed(lambda: run_traverse(
+            params, holders, start, mid, settings, max_duration_s=duration, sample_dt_s=sample_dt,
+            settle_s=settle, record_torques=True))
+        c_f, _w, keys = _timed(lambda: fit_torques(stats["step_times_s"], stats["step_torques_nm"], tol))
+        runs.append(c_t)
+        fits.append(c_f)
+    c_t, c_f = statistics.median(runs), statistics.median(fits)
+    print(f"   demo row, default (continuous) gait: {len(stats['step_times_s'])} steps, {traj.time_s[-1]:.2f} s; "
+          f"traverse {c_t:.2f} s CPU + fit {c_f:.2f} s CPU ({len(keys[0])} + {len(keys[1])} keys; range "
+          f"{min(fits):.2f}-{max(fits):.2f}) = {c_t + c_f:.2f} s (issue 10: the bake in <= {BAKE_TARGET_S:g} s: "
+          f"{'met' if c_t + c_f <= BAKE_TARGET_S else 'NOT met'})")
 
 
 if __name__ == "__main__":
