@@ -532,7 +532,8 @@ class _SegmentFitter:
         drift weight): a pair whose residual integrated twice already exceeds it on the screen's
         rows (see :meth:`_UniformBasis.get`) gets that partial maximum, a lower bound of its
         error and above ``bound`` too; the other pairs get their errors, the same bits as without
-        ``bound``.  So which pairs are within ``bound``, the best of them and its error are the
+        ``bound`` (when no pair is within it, the slopes are not computed and the errors stand in
+        for them).  So which pairs are within ``bound``, the best of them and its error are the
         same; the drift bound is what most pairs miss (on the demo row's dense bake the screen
         leaves a median of one pair of 127)."""
         t, y = self.t, self.y
@@ -544,18 +545,19 @@ class _SegmentFitter:
         N, K, q, screen = entry
         r = y[i + 1:j]
         x = np.array([r.sum(), r @ q, y[i], y[j]])
-        rows = r if self.drift is None else np.concatenate(
-            [r, np.cumsum(np.cumsum(r)) * (self.drift * self.basis.step_s ** 2)])
+        drift = None if self.drift is None else np.cumsum(np.cumsum(r)) * (self.drift * self.basis.step_s ** 2)
+        if bound is not None and screen is not None:
+            err = _max_residual(x, screen[1], drift[screen[0] - r.size])
+            alive = np.flatnonzero(err <= bound)
+            if not alive.size:   # (no pair fits: the slopes are not asked for)
+                return err, err, err
+            if 2 * alive.size <= err.size:   # (else most pairs are left: all at once)
+                err[alive] = _max_residual(x, N[:, :, alive], np.concatenate([r, drift]))
+                m0, m1 = (K @ x) / h
+                return err, m0, m1
+        rows = r if drift is None else np.concatenate([r, drift])
         m0, m1 = (K @ x) / h
-        if bound is None or screen is None:
-            return _max_residual(x, N, rows), m0, m1
-        err = _max_residual(x, screen[1], rows[screen[0]])
-        alive = np.flatnonzero(err <= bound)
-        if 2 * alive.size > err.size:   # (most pairs left: all at once)
-            return _max_residual(x, N, rows), m0, m1
-        if alive.size:
-            err[alive] = _max_residual(x, N[:, :, alive], rows)
-        return err, m0, m1
+        return _max_residual(x, N, rows), m0, m1
 
 
 #: The screen's stride over the drift rows (:meth:`_SegmentFitter.candidates`): on the demo
@@ -565,10 +567,11 @@ SCREEN_STRIDE = 8
 
 
 def _max_residual(x, N, rows):
-    """max over the rows of |x @ N + rows| per handle pair, ``x`` (4,), ``N`` (4, m, pairs):
-    the sum taken in the order ``np.einsum('k,kmp->mp', x, N)`` takes it (measured: the same
-    bits as that einsum, on any slice of the rows or the pairs)."""
-    return np.abs(((x[0] * N[0] + x[1] * N[1]) + x[2] * N[2]) + x[3] * N[3] + rows[:, None]).max(0)
+    """max over the rows of |x @ N + rows| per handle pair, ``x`` (4,), ``N`` (4, m, pairs).
+    ``np.einsum`` takes each entry's sum in the order ((x0 N0 + x1 N1) + x2 N2) + x3 N3 (measured
+    on the tables: the same bits as that expression, for every shape), so an entry's bits do not
+    depend on which rows or pairs are evaluated with it."""
+    return np.abs(np.einsum('k,kmp->mp', x, N) + rows[:, None]).max(0)
 
 
 def _longest_segment(fitter: _SegmentFitter, i, limit, tol, hint):

@@ -226,10 +226,10 @@ def test_the_bounded_screen_keeps_every_pair_within_the_bound_to_the_bit(torque)
             within = full <= bound
             np.testing.assert_array_equal(got[within], full[within])
             assert np.all(got[~within] > bound)
-            np.testing.assert_array_equal(g0, m0)
-            np.testing.assert_array_equal(g1, m1)
             screened += int(np.sum(got != full))
             if within.any():
+                np.testing.assert_array_equal(g0, m0)
+                np.testing.assert_array_equal(g1, m1)
                 assert fitter.fit(i, j, bound) == fitter.fit(i, j)
     assert screened > 0
 
