@@ -28,7 +28,12 @@ any frame is the simulation's at that frame (like the rigid body world's point c
   it can change: the same resume key, the first step the animator's torques differ or the
   earlier hand-back; another resume key, the earlier one (the run restarts at its resume key's
   snapshot, so the frames from there up to the kept ones are simulated again and come out the
-  same: at most the previous edit's stretch and what was planned after it).
+  same: at most the previous edit's stretch and what was planned after it).  After an edit, with
+  the current frame in the animator's stretch, the depsgraph handler poses that frame at once
+  from the open-loop rollout of the animator's torques (``LiveHandback.preview_qpos``: the
+  run's frame to the bit, checked by bench/bench_live.py and tests/blender/test_live_handback.py)
+  and the run itself (the controller shadowing the stretch) fills the cache on the debounce
+  timer, or at the next frame change.
   A dense mid bake (no token) keeps the controller live, as the status line says
   (:func:`driven_by`, :data:`DRIVEN_BY_HANDBACK` for the hand-back's lines).
 * **Handlers.** ``frame_change_post`` poses every live rig of the scene from its cache, after
