@@ -35,8 +35,11 @@ the right shoulder is edited at 10 / 50 / 90 % of the traverse (the key nearest 
 current frame at that key; three edits per point, each from the bake's keys: the earlier points'
 edits are undone first, so that each point's resume key is its own) and measured: **edit ->
 pose** (``live.on_depsgraph_update``: read the edit, set up the hand-back from the bake's
-snapshot at the key before, simulate to the current frame, pose), median and 90th percentile
-over the nine, and the **rest of the clip** after it (``LiveHandback.ensure`` to the end: the
+snapshot at the key before, the open-loop preview of the animator's torques to the current
+frame, pose), median and 90th percentile over the nine; then the debounce timer's work (the run,
+the controller shadowing the stretch, to the current frame: the cache), with the check that the
+frame it caches is the preview's to the bit and the pose unchanged; and the **rest of the clip**
+after it (``LiveHandback.ensure`` to the end: the
 animator's stretch, then the controller re-planning its keys to the end of the traverse).  The
 last edit's cache is checked against *Re-simulate from First Edit*'s run
 (``bake.simulate_run(..., "handback", resume_frame=first_edited_frame)``), qpos to the bit.
