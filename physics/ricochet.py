@@ -23,7 +23,10 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    controller simulates *releasing now* on a shadow copy of the simulator (the same model, the
    state restored from ``sim.save_state()``) under the flight policy of step 3, once for each
    posture of the released arm in ``other_arm_deg``.  The first prediction that catches the
-   target with the palm at most ``catch_palm_speed_m_s`` lets go now with that posture.  The
+   target with the palm at most ``catch_palm_speed_m_s`` (and the impact leaving both shoulders
+   within ``catch_joint_speed_rad_s``, by default the mid level's joint-speed cap) lets go now
+   with that posture; the prediction records the state after the catch (energy relative to the
+   new holder, angular momentum about it, the faster shoulder's rate).  The
    flight policy is deterministic and the shadow steps the identical physics, so the real
    flight is the predicted one.  No release is ever made without a predicted catch, so the
    gait hangs on (and pumps on) rather than jumping blind; a forward swing budget ends in
@@ -45,7 +48,10 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    air); until the holding shoulder is back within ``unfold_done_deg`` of the extended posture
    (or the swing turns back) its speed cap is ``unfold_speed_rad_s`` and it may only brake (no positive work: an active
    unfold pumped some 30 J into the swing on a measured row and whirled the body over the
-   bar).  A flight that does not catch ends in the simulator's fall event (the run ends
+   bar), or, with ``unfold_max_work_j``, do at most that much positive work per unfold (off by
+   default: it chains flights from a swing on flat rows, not on the bench's rows; see there).
+   The energy just after each catch is kept (``catch_energy_j``, ``flight_log``'s
+   ``after_catch``).  A flight that does not catch ends in the simulator's fall event (the run ends
    there): it never hangs in the air.  ``release_theta_deg`` replaces the predicted release by
    a chosen one (let go at that holding-arm angle, caught or not).
 
@@ -65,6 +71,7 @@ from typing import Dict, Optional, Tuple
 import mujoco
 import numpy as np
 
+from . import body
 from . import gait as gait_mod
 from .midlevel import FLIGHT_GAITS, MidLevelController, MidLevelParams, _wrap
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
@@ -109,8 +116,22 @@ class FlightParams:
     other_arm_deg: Tuple[float, ...] = (180.0, 90.0, 0.0)  # released arm's shoulder angle in flight
     catch_palm_speed_m_s: float = 1.9  # a predicted catch faster than this is not taken
     catch_shoulder_min_deg: float = -60.0  # nor one with the catching shoulder below this
+    #: nor one whose impact leaves a shoulder turning faster than this (None: the mid level's
+    #: max_joint_speed_rad_s, 12 rad/s).  The plastic impact sets the joint rates at once; a
+    #: catch with the catching shoulder driven toward its stop at 15 rad/s whipped the free arm
+    #: to 19 rad/s (bench_flight --chain, 1.6 m at 320 deg/s, with unfold_max_work_j unbounded;
+    #: peak 13.1 rad/s with this check).  On the 4 bench rows (seed 12): 22/44 holders with it,
+    #: 16/44 without; palm speed per catch median 1.31 m/s (1.62 without), energy lost median
+    #: 1.79 J (3.49); the chaining probe the same (23/50)
+    catch_joint_speed_rad_s: Optional[float] = None
     unfold_speed_rad_s: float = 5.0   # after a catch: the joint-speed cap until the trunk hangs
     unfold_done_deg: float = 20.0     # ... within this of the extended posture
+    #: the positive work (J) the holding shoulder may do in the unfold after a catch (0: it only
+    #: brakes).  bench_flight --chain (10 flat rows of 6 holders 1.3-1.9 m from a swing, 20 s):
+    #: holders reached 23/50 at 0, 30/50 at 4 J, 40/50 at 10 J, 42/50 unbounded (releases within
+    #: 2 forward swings of a catch: 4 of 14 at 0, 19 of 30 at 10 J); the 4 bench rows from rest
+    #: (with the catch's joint-speed check): 22/44 at 0, 17/44 at 10 J.  Off by default.
+    unfold_max_work_j: float = 0.0
     max_flight_s: float = 1.0         # the prediction's horizon
     #: skip the shadow flight when the COM's parabola (fixed at the release) never comes within
     #: the catch's reach of the target (see RicochetController._out_of_reach): the same
@@ -128,7 +149,7 @@ class FlightParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None and f.name == "release_theta_deg":
+            if v is None and f.name in ("release_theta_deg", "catch_joint_speed_rad_s"):
                 continue
             vals = v if isinstance(v, tuple) else (v,)
             for x in vals:
@@ -328,6 +349,7 @@ class RicochetController(MidLevelController):
                                    swing_budget=max(self.mid.swing_budget, self.flight.swing_budget))
         self._mid_unfold = replace(self._mid_flight, max_joint_speed_rad_s=self.flight.unfold_speed_rad_s)
         self._unfold = False       # after a catch in flight, until the trunk hangs again
+        self._unfold_work_j = 0.0  # the holding shoulder's positive work in this unfold
         self._fly = False          # the current target is flown to
         self._policy: Optional[FlightPolicy] = None
         self._shadow: Optional[Simulator] = None
@@ -339,6 +361,8 @@ class RicochetController(MidLevelController):
         self._close = False
         self._swing_predictions = 0
         self.flight_log = []
+        #: per catch in flight: the energy just after it (E_K + E_P relative to the holder caught)
+        self.catch_energy_j = []
         self.predictions = 0
         self.predictions_screened = 0
         self.prediction_s = 0.0
@@ -443,7 +467,10 @@ class RicochetController(MidLevelController):
             # flipped catch pumped some 30 J into the swing and whirled the body over the bar)
             j = 0 if sim.holding_hand == "L" else 1
             qd = float(sim.data.qvel[3 + j])
-            if out[j] * qd > 0.0:
+            work = out[j] * qd * self.settings.timestep_s
+            if work > 0.0 and self._unfold_work_j + work <= self.flight.unfold_max_work_j:
+                self._unfold_work_j += work  # within the unfold's positive-work bound
+            elif work > 0.0:
                 out = list(out)
                 out[j] = 0.0
                 if self.record_torques:
@@ -551,16 +578,32 @@ class RicochetController(MidLevelController):
                 q_catch = math.degrees(float(sh.data.qpos[ic])) if pol.caught_q is None else pol.caught_q
                 pred = {"time_s": float(g.time_s), "palm_speed_m_s": float(g.palm_speed_m_s),
                         "kinetic_energy_lost_j": float(g.kinetic_energy_lost_j),
-                        "catch_shoulder_deg": q_catch}
+                        "catch_shoulder_deg": q_catch, **self._catch_state(sh, target)}
                 if self.debug is not None:
                     self.debug.append((float(sim.time_s), other, pred))
                 if (g.palm_speed_m_s <= self.flight.catch_palm_speed_m_s
-                        and q_catch >= self.flight.catch_shoulder_min_deg):
+                        and q_catch >= self.flight.catch_shoulder_min_deg
+                        and pred["joint_speed_rad_s"] <= self._catch_joint_speed()):
                     return other, pred
             return None
         finally:
             self._close = close
             self.prediction_s += time.perf_counter() - t0
+
+    def _catch_joint_speed(self) -> float:
+        cap = self.flight.catch_joint_speed_rad_s
+        return self._mid_contact.max_joint_speed_rad_s if cap is None else cap
+
+    def _catch_state(self, sim, holder: int) -> Dict[str, float]:
+        """The state just after a catch of ``holder`` (the impact applied): the energy relative
+        to it (E_K + E_P), the whole-body angular momentum about it (positive swinging on toward
+        +x; the grip's impulse passes it on unchanged) and the faster shoulder's rate."""
+        qp, qv = sim.data.qpos, sim.data.qvel
+        hxz = self.holder_xz[holder]
+        return {"energy_j": (body.kinetic_energy_j_scalar(qp, qv, self.params)
+                             + body.potential_energy_j_scalar(qp, self.params, hxz[1])),
+                "angular_momentum_kgm2_s": body.angular_momentum_scalar(qp, qv, self.params, hxz),
+                "joint_speed_rad_s": max(abs(float(qv[3])), abs(float(qv[4])))}
 
     def _out_of_reach(self, sim) -> bool:
         """Whether releasing now cannot catch the target (nor come within ``close_m`` of it)
@@ -636,7 +679,12 @@ class RicochetController(MidLevelController):
             self._policy.on_event(event, sim)
         if event.type == "grasp":
             if self._policy is not None:
+                after = self._catch_state(sim, event.holder)
+                self.catch_energy_j.append(after["energy_j"])
+                if self.flight_log:
+                    self.flight_log[-1]["after_catch"] = after
                 self._unfold = True
+                self._unfold_work_j = 0.0
             self._policy = None
             self._step_k = 0
         super().on_event(event, sim)
