@@ -59,6 +59,12 @@ def test_release_into_flight_then_catch(gap_m, rate_deg_s):
     assert pred["palm_speed_m_s"] == pytest.approx(grasp.palm_speed_m_s, rel=1e-9)
     assert pred["kinetic_energy_lost_j"] == pytest.approx(grasp.kinetic_energy_lost_j, rel=1e-9)
     assert grasp.palm_speed_m_s <= ctrl.flight.catch_palm_speed_m_s
+    # the state after the catch, as predicted and as it happened (the same physics)
+    after = log["after_catch"]
+    assert ctrl.catch_energy_j == [after["energy_j"]]
+    for key in ("energy_j", "angular_momentum_kgm2_s", "joint_speed_rad_s"):
+        assert pred[key] == pytest.approx(after[key], rel=1e-9, abs=1e-12), key
+    assert after["joint_speed_rad_s"] <= mid.max_joint_speed_rad_s
     (flight,) = traj.flights
     assert flight.catch_holder == 1 and flight.catch_time_s == grasp.time_s
     airborne = (traj.time_s > rel.time_s + 1e-9) & (traj.time_s < grasp.time_s - 1e-9)
@@ -72,6 +78,42 @@ def test_release_into_flight_then_catch(gap_m, rate_deg_s):
           f"catch at {grasp.time_s:.3f} s after {grasp.time_s - rel.time_s:.3f} s airborne, palm "
           f"{grasp.palm_speed_m_s:.2f} m/s, {grasp.kinetic_energy_lost_j:.2f} J lost; "
           f"{ctrl.predictions} predictions in {ctrl.prediction_s:.2f} s")
+
+
+class _UnfoldPower(RicochetController):
+    """Records the holding shoulder's power (torque x rate) on every step of an unfold."""
+
+    def __call__(self, t_s, sim):
+        u = super().__call__(t_s, sim)
+        hand = sim.holding_hand
+        if self._unfold and hand:
+            j = 0 if hand == "L" else 1
+            self.unfold_power.append(float(u[j]) * float(sim.data.qvel[3 + j]))
+        return u
+
+
+def _unfold_positive_work(max_work_j):
+    holders = _row(1.3, 1.3, 1.0)
+    ctrl = _UnfoldPower(PARAMS, holders, MidLevelParams(gait="ricochetal"),
+                        flight=FlightParams(unfold_max_work_j=max_work_j))
+    ctrl.unfold_power = []
+    sim = physics.Simulator(PARAMS, holders, start=swinging(290.0))
+    catches = lambda s: sum(e.type == "grasp" for e in s.events)  # noqa: E731
+    traj = sim.run(ctrl, 2.0, sample_dt_s=0.01, stop=lambda s: catches(s) >= 2)
+    assert traj.flights and traj.flights[0].catch_holder == 1
+    assert np.abs(traj.qvel[:, 3:5]).max() <= PARAMS.max_joint_speed_rad_s
+    dt = ctrl.settings.timestep_s
+    return sum(p for p in ctrl.unfold_power if p > 0.0) * dt
+
+
+def test_unfold_positive_work_is_bounded():
+    """After a catch in flight (1.3 m gap, from a swing) the holding shoulder does no positive
+    work by default, at most ``unfold_max_work_j`` with it set; unbounded it does more than that
+    bound in the same unfold (so the bound is what holds it)."""
+    assert _unfold_positive_work(0.0) == 0.0
+    bounded = _unfold_positive_work(1.0)
+    assert 0.0 < bounded <= 1.0 + 1e-9
+    assert _unfold_positive_work(1e9) > 1.0
 
 
 def test_missed_flight_falls_and_ends_the_run():
