@@ -16,7 +16,7 @@ many came within 1 and 2 forward swings of it (1: let go in the first forward sw
 
 The issue's acceptance is 36 of 40 rows; ``--rows`` takes fewer (the bench prints how many it
 ran).  Run: ``nice .venv/bin/python bench/bench_flight.py [--rows 40] [--seed 12]
-[--max-s 120] [--probe] [--chain] [--gait-rows]`` (or ``make bench``: 4 rows, to keep the
+[--max-s 120] [--probe] [--chain] [--gait-rows] [--flight NAME=VALUE]`` (or ``make bench``: 4 rows, to keep the
 suite's time bounded).  One process.  ``--probe`` first runs single flights from a swing over
 level gaps of 1.3-1.9 m; ``--chain`` flat rows of 6 holders 1.3-1.9 m apart from a swing
 (chaining without the pumping from rest, about 3 min); ``--gait-rows`` bench/bench_gait.py's
@@ -42,7 +42,7 @@ import physics  # noqa: E402
 from bench_gait import MAX_DURATION_S as GAIT_ROW_MAX_S, PATTERNS, TORQUE_LIMITS_NM, offsets  # noqa: E402
 from physics.canopy import MAX_STEP_DEG, SPACING_M, canopy_points  # noqa: E402
 from physics.midlevel import MidLevelParams  # noqa: E402
-from physics.ricochet import RicochetController  # noqa: E402
+from physics.ricochet import FlightParams, RicochetController  # noqa: E402
 from physics.traverse import row_of_holders, run_traverse  # noqa: E402
 
 HOLDERS = 12
@@ -72,10 +72,14 @@ def chain_figures(ctrl, traj):
             "energy_after_catch_j": list(ctrl.catch_energy_j)}
 
 
+#: FlightParams overrides for every run (``--flight NAME=VALUE``)
+FLIGHT_OVERRIDES = {}
+
+
 def run_row(holders, max_s: float, gait: str = "auto", params=None, start=None):
     params = params or physics.PrimateParams()
     mid = MidLevelParams(gait=gait)
-    ctrl = RicochetController(params, holders, mid)
+    ctrl = RicochetController(params, holders, mid, flight=FlightParams(**FLIGHT_OVERRIDES))
     t0 = time.perf_counter()
     traj, st = run_traverse(params, holders, start, mid, max_duration_s=max_s, controller=ctrl,
                             raise_on_unreachable=False, settle_s=0.2)
@@ -164,7 +168,8 @@ def probe():
     for gap in PROBE_GAPS_M:
         for rate in PROBE_RATES_DEG_S:
             holders = physics.HolderLayout(((0.0, 0.0), (gap, 0.0), (gap + 1.0, 0.0)))
-            ctrl = RicochetController(params, holders, MidLevelParams(gait="ricochetal"))
+            ctrl = RicochetController(params, holders, MidLevelParams(gait="ricochetal"),
+                                      flight=FlightParams(**FLIGHT_OVERRIDES))
             sim = physics.Simulator(params, holders, start=physics.StartState(
                 theta_h_deg=-30.0, shoulder_deg=(180.0, 90.0), theta_h_rate_deg_s=rate))
             t0 = time.perf_counter()
@@ -207,7 +212,14 @@ def main(argv=None):
     ap.add_argument("--probe", action="store_true", help="also the single-flight probe (about 1.5 min)")
     ap.add_argument("--chain", action="store_true", help="also the chaining probe (flat rows from a swing)")
     ap.add_argument("--gait-rows", action="store_true", help="also bench_gait's 1.2 m rows with flight")
+    ap.add_argument("--flight", action="append", default=[], metavar="NAME=VALUE",
+                    help="a FlightParams field for every run (repeatable)")
     args = ap.parse_args(argv if argv is not None else [])
+    for item in args.flight:
+        name, value = item.split("=", 1)
+        default = getattr(FlightParams(), name)
+        FLIGHT_OVERRIDES[name] = (value in ("1", "true", "True") if isinstance(default, bool)
+                                  else int(value) if isinstance(default, int) else float(value))
     if args.probe:
         probe()
     if args.chain:
