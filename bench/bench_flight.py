@@ -87,7 +87,7 @@ def run_row(holders, max_s: float, gait: str = "auto", params=None, start=None):
     grasps = traj.grasp_events()
     out = {"success": st["success"], "reached": len(st["holders_reached"]), "wall_s": wall,
            "predict_s": ctrl.prediction_s, "fall": st["fall"], "failure": st["failure"],
-           "later_s": list(np.diff([g.time_s for g in grasps])), **chain_figures(ctrl, traj),
+           "later_s": st["seconds_per_holder"], **chain_figures(ctrl, traj),
            "grasp_s": [g.time_s for g in grasps], "flights": len(traj.flights),
            "palm": [g.palm_speed_m_s for g in grasps], "loss": [g.kinetic_energy_lost_j for g in grasps],
            "peak_speed": float(np.abs(traj.qvel[:, 3:5]).max()),
@@ -95,9 +95,7 @@ def run_row(holders, max_s: float, gait: str = "auto", params=None, start=None):
            "sim_s": float(traj.time_s[-1])}
     if len(grasps) >= 2:
         t_a, t_b = grasps[0].time_s, grasps[-1].time_s
-        x_a = holders.positions_m[grasps[0].holder][0]
-        x_b = holders.positions_m[grasps[-1].holder][0]
-        out["speed"] = (x_b - x_a) / (t_b - t_a)
+        out["speed"] = st["forward_speed_m_s"]  # (physics.traverse.pace_stats)
         airborne = 0.0
         for f in traj.flights:
             a, b = max(f.release_time_s, t_a), min(f.end_time_s(traj.time_s[-1]), t_b)

@@ -22,9 +22,9 @@ costs when it has a core; the machine is shared) are both printed.  For scale, t
 times the bake's physics (``Simulator.run`` over the clip) and checks that the live cache
 after all the edits equals a fresh bake's trajectory.
 
-Mid level, on the demo row (demo/demo_spec.json with the pumping gait: six holders, frames
-1..529): filling the whole
-cache frame by frame against the bake's traverse (``MidLevelRun.run_bake``: the same physics
+Mid level, on the demo row (demo/demo_spec.json with the pumping gait: six holders; the clip's
+frames up to where the traverse stops, 472 of the spec's 529 in the 2026-12-17 run): filling
+the whole cache frame by frame against the bake's traverse (``MidLevelRun.run_bake``: the same physics
 plus the torque-key fit), the per-frame cost of filling, and an edit of a controller setting
 (which starts the closed-loop run over) with the current frame at 10 / 50 / 90 % of the traverse.
 

@@ -39,7 +39,7 @@ def run_row(spacing_m: float, pace_s: float, shoulder_max_deg: float) -> dict:
     traj, st = run_traverse(params, row_of_holders(HOLDERS, spacing_m), None, mid, P.SimSettings(),
                             max_duration_s=40.0, sample_dt_s=0.01, raise_on_unreachable=False)
     grasps = traj.grasp_events()
-    gaps = np.diff([e.time_s for e in grasps])[2:]
+    gaps = np.asarray(st["seconds_per_holder"][2:])  # (physics.traverse.pace_stats)
     return {"swings": [p["forward_swings"] for p in st["per_holder"]],
             "success": bool(st["success"]), "later": st["forward_swings_later"], "gaps": gaps,
             "palm_max": max((e.palm_speed_m_s for e in grasps), default=float("nan")),
