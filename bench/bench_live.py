@@ -45,7 +45,7 @@ last edit's cache is checked against *Re-simulate from First Edit*'s run
 (``bake.simulate_run(..., "handback", resume_frame=first_edited_frame)``), qpos to the bit.
 
 Run: ``make bench`` (all benches) or ``.venv/bin/python bench/bench_live.py`` (``handback`` as
-the argument: the hand-back figures only).
+the argument: the hand-back figures only; ``mid``: the mid level's only).
 """
 from __future__ import annotations
 
@@ -69,6 +69,7 @@ FRAMES = 241
 EDITS_PER_POINT = 5
 POINTS = (0.1, 0.5, 0.9)
 TARGET_EDIT_MS, TARGET_REST_MS, TARGET_FRAME_MS = 30.0, 100.0, 2.0
+TARGET_MID_REST_MS = 300.0
 
 
 def _m(name):
@@ -191,22 +192,25 @@ def main() -> None:
     print(f"   after the {n_edits} edits the live cache equals a fresh bake's trajectory: "
           f"largest |qpos| difference {diff:.1e}")
     bench_mid(bpy)
+    bench_mid(bpy, None)
 
 
-def _demo_rig(bpy, spec_mod):
-    """(scene, rig): demo/demo_spec.json's row, Mid level with the pumping gait (the long row the
-    figures were first measured on), in an empty file."""
+def _demo_rig(bpy, spec_mod, gait="pumping"):
+    """(scene, rig): demo/demo_spec.json's row, Mid level with ``gait`` (default the pumping gait,
+    the long row the figures were first measured on; None: the spec's own, i.e. the mid level's
+    default continuous gait), in an empty file."""
     with open(REPO_ROOT / "demo" / "demo_spec.json", encoding="utf-8") as handle:
         data = json.load(handle)
-    data["controller"]["gait"] = "pumping"
+    if gait is not None:
+        data["controller"]["gait"] = gait
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     scene = bpy.context.scene
     return scene, spec_mod.build_scene(scene, spec_mod.parse_spec(data, "mid"))
 
 
-def bench_mid(bpy) -> None:
+def bench_mid(bpy, gait="pumping") -> None:
     live, bake, spec_mod = _m("live"), _m("bake"), _m("spec")
-    scene, rig = _demo_rig(bpy, spec_mod)
+    scene, rig = _demo_rig(bpy, spec_mod, gait)
     t0, c0 = time.perf_counter(), time.thread_time()
     traj, problem, frames, _src = bake.simulate_run(scene, rig, "mid")
     bake_w, bake_c = time.perf_counter() - t0, time.thread_time() - c0
@@ -220,7 +224,7 @@ def bench_mid(bpy) -> None:
     n = min(run.valid, len(traj.qpos))
     diff = float(np.abs(run.qpos[:n] - traj.qpos[:n]).max())
     nframes = last - problem.frame_start + 1
-    edit_w, edit_c = [], []
+    edit_w, edit_c, rest_w, rest_c = [], [], [], []
     for point in POINTS:
         frame = int(round(problem.frame_start + point * (last - problem.frame_start)))
         scene.frame_set(frame)
@@ -230,10 +234,18 @@ def bench_mid(bpy) -> None:
         live._debounced_pose()                 # (the debounce timer: the bpy module runs none)
         edit_w.append(time.perf_counter() - t0)
         edit_c.append(time.thread_time() - c0)
+        # then the rest of the traverse after the current frame (the run goes on from there)
+        run = live.state_of(rig).run
+        t0, c0 = time.perf_counter(), time.thread_time()
+        run.ensure(last - problem.frame_start)
+        rest_w.append(time.perf_counter() - t0)
+        rest_c.append(time.thread_time() - c0)
     if bpy.app.timers.is_registered(live._debounced_pose):
         bpy.app.timers.unregister(live._debounced_pose)
     rig.brachiation.live = False
-    print(f"   live mid level, demo row ({nframes} frames, {traj.time_s[-1]:.1f} s simulated), wall / CPU:")
+    name = "the pumping gait" if gait == "pumping" else "the spec's own gait, the default continuous"
+    print(f"   live mid level, demo row with {name} ({nframes} frames, {traj.time_s[-1]:.1f} s simulated), "
+          f"wall / CPU:")
     print(f"   the bake's traverse (physics + key fit): {bake_w * 1e3:.0f} / {bake_c * 1e3:.0f} ms; Live "
           f"filling it frame by frame: {fill_w * 1e3:.0f} / {fill_c * 1e3:.0f} ms "
           f"({fill_w / nframes * 1e3:.2f} / {fill_c / nframes * 1e3:.2f} ms per frame); "
@@ -242,6 +254,12 @@ def bench_mid(bpy) -> None:
           + ", ".join(f"{w * 1e3:.0f} / {c * 1e3:.0f} ms" for w, c in zip(edit_w, edit_c))
           + f" (target <= {TARGET_EDIT_MS:.0f} ms: NOT met: a closed-loop run has no earlier "
           "state that an edit of the controller leaves valid)")
+    print("   then the rest of the traverse from there: "
+          + ", ".join(f"{w * 1e3:.0f} / {c * 1e3:.0f} ms" for w, c in zip(rest_w, rest_c))
+          + f"; whole re-simulation (to the frame, then to the end) median "
+          f"{_ms([a + b for a, b in zip(edit_w, rest_w)]):.0f} / {_ms([a + b for a, b in zip(edit_c, rest_c)]):.0f} ms "
+          f"(target <= {TARGET_MID_REST_MS:.0f} ms: wall "
+          f"{_verdict(_ms([a + b for a, b in zip(edit_w, rest_w)]), TARGET_MID_REST_MS)})")
 
 
 HANDBACK_EDITS_PER_POINT = 3
@@ -344,6 +362,10 @@ def bench_handback(bpy) -> None:
 if __name__ == "__main__":
     if sys.argv[1:] == ["handback"]:
         bench_handback(_enable_extension())
+    elif sys.argv[1:] == ["mid"]:
+        _bpy = _enable_extension()
+        bench_mid(_bpy)
+        bench_mid(_bpy, None)
     else:
         main()
         bench_handback(_enable_extension())

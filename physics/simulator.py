@@ -491,7 +491,8 @@ class Simulator:
             sample_dt_s: Optional[float] = None,
             stop: Optional[Callable[["Simulator"], bool]] = None,
             sample_phase_s: float = 0.0, release: Optional[tuple] = None,
-            clock: Optional[Tuple[float, int]] = None) -> Trajectory:
+            clock: Optional[Tuple[float, int]] = None,
+            sample_at: Optional[np.ndarray] = None) -> Trajectory:
         """Simulate ``duration_s`` from the current state and return the recorded Trajectory.
 
         ``torque``: None (zero), ``f(t_s, sim) -> (tau_L, tau_R)`` called every step, a
@@ -510,6 +511,9 @@ class Simulator:
         time to the last bit (a run paused at a sample and resumed, physics/live.py; resuming
         from ``sim.time_s`` instead sums the pieces' durations and parts in the last bits).
         Per-step path only (a callable torque source).
+        ``sample_at``: the steps to sample, given (ascending step indices from this run's start,
+        the first 0, none beyond the run), instead of ``sample_dt_s``'s grid (a run over several
+        frames of a clip whose frame steps are known, physics/live.py).
 
         Open-loop sources (None, SampledTorque, arrays) without ``stop`` run through MuJoCo's
         native ``rollout`` in chunks, with the grasp test vectorised over each chunk; callables
@@ -527,7 +531,12 @@ class Simulator:
             if not (isinstance(release, tuple) and len(release) == 2 and release[1] in HANDS
                     and isinstance(release[0], (int, float)) and math.isfinite(release[0])):
                 raise ValueError(f"release must be (time_s, 'L' or 'R'), got {release!r}")
-        if sample_dt_s is None:
+        if sample_at is not None:
+            sample_steps = np.asarray(sample_at, dtype=int)
+            if not (sample_steps.ndim == 1 and sample_steps.size and sample_steps[0] == 0
+                    and sample_steps[-1] <= nsteps and np.all(np.diff(sample_steps) > 0)):
+                raise ValueError("sample_at must be ascending steps from 0 within the run")
+        elif sample_dt_s is None:
             sample_steps = np.arange(nsteps + 1)
         else:
             if not (isinstance(sample_dt_s, (int, float)) and math.isfinite(sample_dt_s) and sample_dt_s > 0):

@@ -8,7 +8,7 @@ import physics
 from physics.live import LiveClosedLoop, LiveRun, frame_steps
 from physics.midlevel import MidLevelController, MidLevelParams
 from physics.simulator import ROLLOUT_CHUNK
-from physics.traverse import run_traverse
+from physics.traverse import run_traverse, settle_stop
 
 PARAMS = physics.PrimateParams()
 START = physics.StartState(theta_h_deg=-40.0)
@@ -172,3 +172,27 @@ def test_the_closed_loop_cache_is_the_mid_level_traverse():
     _close(live.qpos[:n], ref.qpos)
     assert live.state[:n] == list(ref.state)
     assert live.holding_hand[:n] == list(ref.holding_hand)
+
+
+@pytest.mark.parametrize("asks", [None, (40, 41, 95, 10, 24 * 8)], ids=["frame-by-frame", "jumps"])
+def test_the_closed_loop_cache_is_the_same_however_it_is_filled(asks):
+    """Played frame by frame (a run per frame) or jumped ahead (the missing frames in one run):
+    the same states, bit for bit, those of the continuous traverse, ending at its stop frame;
+    a jump is one run."""
+    holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)))
+    n_frames, settle = 24 * 8, 1.0
+    ref, _stats = run_traverse(PARAMS, holders, START, MidLevelParams(), SETTINGS,
+                               max_duration_s=n_frames / FPS, sample_dt_s=1 / FPS, settle_s=settle)
+    ctrl = MidLevelController(PARAMS, holders, MidLevelParams(), SETTINGS)
+    stop_test = settle_stop(ctrl, settle)
+    live = LiveClosedLoop(PARAMS, holders, SETTINGS, START, n_frames, FPS, ctrl,
+                          lambda sim, _t: stop_test(sim))
+    for f in (range(n_frames + 1) if asks is None else asks):
+        live.ensure(f)
+        assert live.valid > min(f, len(ref.time_s) - 1)
+    if asks is not None:
+        assert live.chunks_run == 4      # 0 -> 40, 41, 95 and the rest (10: from the cache)
+    n = len(ref.time_s)
+    assert live.ended and live.valid == n
+    assert np.array_equal(live.qpos[:n], ref.qpos) and np.array_equal(live.qvel[:n], ref.qvel)
+    assert live.state[:n] == list(ref.state)
