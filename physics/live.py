@@ -541,8 +541,8 @@ class LiveHandback(_ForwardCache):
 
     def _advance(self, frame: int = 0) -> None:
         """One piece of the setup's run: from the resume key to the first frame step (and that
-        frame), then one frame further per call (``frame``, the frame asked for, is not used:
-        the planning's cost per frame is many times a call's)."""
+        frame), then on toward ``frame`` (at least one frame further) in one ``Simulator.run``
+        sampled at the frames' steps (a jump ahead: the missing frames in one call)."""
         s, sim, dt = self.setup, self.setup.sim, self.dt
         self._retired = None
         try:
@@ -566,10 +566,13 @@ class LiveHandback(_ForwardCache):
             if i + 1 >= ss.size:
                 self.ended = True
                 return
-            a, b = int(ss[i]), int(ss[i + 1])
-            seg = (b - a) * dt
+            # the samples up to the one that is frame ``frame`` (_record's mapping), at least one
+            frames = np.rint((self._t0 + ss * dt) * self.fps)
+            last = max(i + 1, min(int(np.searchsorted(frames, frame, side="right")) - 1, ss.size - 1))
+            a, b = int(ss[i]), int(ss[last])
             first = self._first
-            tr = sim.run(self._replay, seg, sample_dt_s=seg, stop=s.stop, clock=(self._t0, a))
+            tr = sim.run(self._replay, (b - a) * dt, stop=s.stop, clock=(self._t0, a),
+                         sample_at=ss[i:last + 1] - a)
         except (SimulationDiverged, ValueError) as err:
             self.error = str(err)
             self.error_frame = self.valid
@@ -579,12 +582,15 @@ class LiveHandback(_ForwardCache):
         self.chunks_run += 1
         if first:
             self._record(tr, 0, s.k_f + a)
-        if tr.time_s.size < 2:      # the stop test ended the run at the frame before
+        n = tr.time_s.size - 1      # samples after the first (fewer: the stop test ended the run)
+        for m in range(1, n + 1):
+            self._record(tr, m, s.k_f + int(ss[i + m]))
+        if n < last - i:
             self.ended = True
-            return
-        self._record(tr, 1, s.k_f + b)
-        self._pos = i + 1
-        self._at_step = s.k_f + b
+            if n == 0:
+                return
+        self._pos = i + n
+        self._at_step = s.k_f + int(ss[i + n])
 
 
 def _first_difference(old, new) -> Optional[int]:

@@ -152,3 +152,23 @@ def test_the_preview_of_a_frame_in_the_animators_stretch_is_the_runs_frame(bake)
     for j, q in list(previews.items()) + list(later.items()):
         np.testing.assert_array_equal(q, live.qpos[j])
     assert np.abs(previews[stretch[-1]] - bake.trajectory.qpos[stretch[-1]]).max() > 1e-4
+
+
+def test_played_frame_by_frame_or_in_jumps_the_handback_is_the_same(bake):
+    """A run per frame (playing forward) and the missing frames in one run (jumps): the same
+    cache, bit for bit, that of the hand-back re-simulation."""
+    k = _key_after_first_grasp(bake)
+    edited = _edited(bake.curves, k, 1.0, 1)
+    res = _resim(bake, edited)
+    played, jumped = _live(bake), _live(bake)
+    played.set_edit(edited)
+    jumped.set_edit(edited)
+    for f in range(N_FRAMES + 1):
+        played.ensure(f)
+    for f in (30, 31, 75, N_FRAMES):
+        jumped.ensure(f)
+    assert jumped.chunks_run < 10 < played.chunks_run
+    for live in (played, jumped):
+        _assert_is(live, bake, res)
+    assert played.valid == jumped.valid
+    assert np.array_equal(played.qpos[:played.valid], jumped.qpos[:jumped.valid])
