@@ -50,8 +50,10 @@ and are scored with vectorised numpy.  The swing phase of every candidate comes 
 retried over the whole up-swing, then the swing continues SBD -> SBU -> SFD ... (at most
 ``max_forward_swings`` per holder).  The end state of one state is the start of the next.  Each
 grasp is verified with the real :class:`physics.Simulator` (its grasp rule must fire), which also
-supplies the post-grasp state for the next holder.  The final curves are re-simulated from the
-start for the returned trajectory.
+supplies the post-grasp state for the next holder.  After the last grasp the released arm is
+brought under control, not left limp: a few keys (``hang_key_times_s``) track the mid-level
+controller's hang (:mod:`.hang`).  The final curves are re-simulated from the start for the
+returned trajectory.
 
 Entry point: :func:`optimise`.  The package, by concept:
 
@@ -60,6 +62,7 @@ Entry point: :func:`optimise`.  The package, by concept:
 * :mod:`.cmaes`: :class:`CMAES`;
 * :mod:`.results`: :class:`StateRecord`, :class:`OptimiseResult`;
 * :mod:`.constraints`: :func:`constraint_report` on a simulated trajectory;
+* :mod:`.hang`: the ending after the last grasp, :func:`hang_keys`, and :func:`hang_report`;
 * :mod:`.problem`: the per-run context ``_Problem`` (rollouts, violations, the per-state objectives);
 * :mod:`.search`: :func:`optimise`, the per-swing search, warm starts, :func:`midlevel_curve`;
 * :mod:`.scenes`: the experiment scene, :func:`single_swing_setup`.
@@ -68,6 +71,7 @@ from .cmaes import CMAES
 from .config import OptimisationCancelled, OptimiserConfig, ProgressFn
 from .constraints import _constraint_failures as _constraint_failures  # (tests reach these two)
 from .constraints import constraint_report
+from .hang import hang_keys, hang_report
 from .keys import TorqueKeys, eval_keys
 from .problem import GRP
 from .problem import _Problem as _Problem
@@ -77,4 +81,4 @@ from .search import WarmStart, clone_simulator, midlevel_curve, optimise
 
 __all__ = ["clone_simulator", "midlevel_curve", "SingleSwingSetup", "single_swing_setup", "constraint_report",
            "OptimiserConfig", "OptimiseResult", "StateRecord", "TorqueKeys", "CMAES", "eval_keys", "optimise",
-           "OptimisationCancelled", "ProgressFn", "WarmStart", "GRP"]
+           "OptimisationCancelled", "ProgressFn", "WarmStart", "GRP", "hang_keys", "hang_report"]

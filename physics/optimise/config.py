@@ -3,7 +3,7 @@ and the exception a cancelled run raises."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Tuple
 
 ProgressFn = Callable[[str, int, float], None]
 
@@ -59,7 +59,17 @@ class OptimiserConfig:
     max_forward_swings: int = 3           # per holder
     max_state_s: float = 1.6              # longest state interval considered
     horizon_factor: float = 1.5           # rollout horizon / estimated state duration
-    hang_s: float = 0.6                   # simulated after the last grasp (torques ramp to 0)
+    # simulated after the last committed key (the last grasp).  The released arm is brought under
+    # control, not left limp: the torques there are keys at hang_key_times_s after that key
+    # tracking the mid-level controller's HANG behaviour (it brakes the swing; the free arm's PD
+    # holds the arm off its stops), planned from the open-loop state at each key (hang.py)
+    hang_s: float = 0.6
+    # (0.05 s apart through the catch's transient, then 0.1 s; sparser keys measured worse: with
+    # 0.15-0.2 s gaps late the holding shoulder drifted to 2-3 deg of its stop in hang_s)
+    hang_key_times_s: Tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6)  # those up to hang_s
+    # False: the old limp ending, torques eased to zero over 0.3 s (the free arm flails into its
+    # stops: measured 0.9 J in 0.6 s after the single swing's grasp, 15.5 rad/s)
+    hang_control: bool = True
     time_budget_s: float = 300.0          # whole optimisation; exceeded -> stops, success False
     # when a swing fails, retry it warm-started from the mid-level controller's curve from there
     midlevel_fallback: bool = False
@@ -78,6 +88,9 @@ class OptimiserConfig:
         for name in ("min_key_gap_s", "sigma0", "max_state_s", "horizon_factor", "time_budget_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        ht = tuple(float(t) for t in self.hang_key_times_s)
+        if any(t <= 0 for t in ht) or any(b <= a for a, b in zip(ht, ht[1:])):
+            raise ValueError(f"hang_key_times_s must be positive and increasing, got {self.hang_key_times_s!r}")
         for name in ("swing_retries", "max_backtracks"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must not be negative, got {getattr(self, name)!r}")

@@ -46,7 +46,9 @@ class OptimiseResult:
     records with the objective history), ``success`` (every requested holder grasped, verified),
     ``evaluations`` (candidate rollouts), ``wall_time_s``, ``first_grasp_wall_time_s`` (wall time
     when the first verified grasp was found), ``seed``, ``nthread``, ``message``, ``constraints`` (:func:`constraint_report` of the
-    verifying trajectory up to the last grasp; ``success`` requires ``feasible``).
+    verifying trajectory up to the last grasp; ``success`` requires ``feasible``), ``hang``
+    (:func:`physics.optimise.hang.hang_report` of it after the last grasp: the released arm's
+    peak speed, the energy the shoulder stops took, ...).
     """
 
     success: bool
@@ -63,6 +65,7 @@ class OptimiseResult:
     message: str = ""
     constraints: Dict[str, object] = field(default_factory=dict)
     backtracks: int = 0   # swings redone because the swing after them found no feasible curve
+    hang: Dict[str, object] = field(default_factory=dict)  # hang_report after the last grasp
 
     def objective_history(self) -> List[Dict[str, object]]:
         """Per-state objective history for REPORT.json."""
@@ -77,6 +80,6 @@ class OptimiseResult:
         return {"controller": "high", "success": self.success, "seed": self.seed, "nthread": self.nthread,
                 "wall_time_s": self.wall_time_s, "first_grasp_wall_time_s": self.first_grasp_wall_time_s,
                 "evaluations": self.evaluations, "message": self.message, "constraints": self.constraints,
-                "backtracks": self.backtracks,
+                "backtracks": self.backtracks, "hang": self.hang,
                 "grasps": [e.as_dict() for e in self.grasps],
                 "objective_history": self.objective_history(), "keys": self.keys.as_dict()}

@@ -18,6 +18,7 @@ from ..torque import SampledTorque
 from ..trajectory import Event
 from .config import OptimiserConfig, ProgressFn
 from .constraints import _constraint_failures, constraint_report
+from .hang import HANG, hang_keys, hang_report
 from .keys import TorqueKeys
 from .problem import GRP, _Problem
 from .results import OptimiseResult
@@ -143,9 +144,10 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
             prev_swing = (committed, swing_start.time_s, swing_start.holding_hand)
         evaluations = prob.evaluations
         records = prob.records
-    # final curve: ramp to zero after the end, then verify from the start
-    t_last = committed.times_s[-1]
-    final = committed.extended([t_last + 0.3], np.zeros((1, 2)), "HANG")
+    # final curve: the ending after the last key (the released arm under control, hang.py),
+    # then verify from the start: the verification applies exactly the keys returned
+    t_last = float(committed.times_s[-1])
+    final = _ending(params, holders, settings, start, committed, cfg)
     duration = t_last + cfg.hang_s
     torque = final.sampled(0.0, duration, settings.timestep_s)
     vsim = Simulator(params, holders, settings, start)
@@ -161,7 +163,26 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
     return OptimiseResult(success=success, torque=torque, keys=final, trajectory=traj, grasps=vgrasps,
                           states=records, evaluations=evaluations, wall_time_s=time.perf_counter() - t_wall0,
                           first_grasp_wall_time_s=first_grasp_wall, seed=seed, nthread=nthread, message=message,
-                          constraints=constraints, backtracks=backtracks)
+                          constraints=constraints, backtracks=backtracks,
+                          hang=hang_report(traj, cfg.joint_limit_margin_deg))
+
+
+def _ending(params, holders, settings, start, committed: TorqueKeys, cfg: OptimiserConfig) -> TorqueKeys:
+    """``committed`` and the keys after its last one: with ``cfg.hang_control``, the mid-level
+    controller's hang turned into keys at ``cfg.hang_key_times_s`` (those within ``hang_s``,
+    :func:`hang_keys`, from the state ``committed`` reaches at its last key, simulated from
+    the start as the verification does); without it, the torques ease to zero over 0.3 s."""
+    t_last = float(committed.times_s[-1])
+    if not cfg.hang_control:
+        return committed.extended([t_last + 0.3], np.zeros((1, 2)), HANG)
+    times = [t for t in cfg.hang_key_times_s if t <= cfg.hang_s + 1e-9]
+    if not times:
+        return committed
+    sim = Simulator(params, holders, settings, start)
+    if t_last > 0.0:
+        sim.run(committed.sampled(0.0, t_last, settings.timestep_s), t_last)
+    tail = hang_keys(sim, t_last, committed.values_nm[-1], times)
+    return committed.extended(tail.times_s, tail.values_nm, HANG)
 
 
 def clone_simulator(sim: Simulator) -> Simulator:
