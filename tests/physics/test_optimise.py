@@ -46,6 +46,23 @@ def test_small_budget_single_swing_grasps(solved):
     assert all(len(h["history"]) == h["generations"] for h in hist)
 
 
+
+def test_the_ending_holds_the_released_arm(solved):
+    """After the grasp the keys go on (8 HANG keys, tests/physics/test_optimise_hang.py): the
+    verification from the start applies them and the released arm stays under the speed cap and
+    off its stops (the old ending, torques eased to zero, took 0.9 J at the stops in 0.6 s here
+    at 15.5 rad/s, bench/bench_hang.py)."""
+    r = solved
+    n = len(op.OptimiserConfig().hang_key_times_s)
+    assert r.keys.states[-n:] == ["HANG"] * n and r.keys.states[-n - 1] == "GRP"
+    assert r.keys.times_s[-n - 1] >= r.grasps[-1].time_s
+    h = r.hang
+    assert h["from_s"] == r.grasps[-1].time_s and h["until_s"] == pytest.approx(r.keys.times_s[-1])
+    assert h["peak_joint_speed_rad_s"] <= PARAMS.max_joint_speed_rad_s
+    assert h["stop_energy_j"] < 0.01 and h["time_at_joint_limits_s"] == 0.0
+    assert h["max_abs_torque_nm"] <= PARAMS.torque_limit_nm + 1e-9
+    assert r.report()["hang"] == h
+
 def test_deterministic_across_threads(monkeypatch):
     """The seed alone fixes the search: every candidate CMA-ES asks for, and the result, are the same
     with 1 and 2 threads; another seed asks for other candidates.  (Comparing candidates, not only
