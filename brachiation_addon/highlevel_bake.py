@@ -12,7 +12,10 @@ timeline marker per state (SFD, SFU, SBD, SBU, GRP, HANG).
 
 State labels come from the optimiser's committed keys: each key belongs to one state (it ends
 that state's interval or lies inside it), so the stretch between two keys carries the later
-key's state; after the last key it is HANG.
+key's state; after the last key it is HANG.  After the last grasp the optimiser's keys go on in
+state HANG (``OptimiserConfig.hang_key_times_s``: the released arm brought under control by
+keys tracking the mid-level controller's hang, physics/optimise/hang.py), so the stretch from
+the grasp to the end is HANG and its keys are baked like the others.
 
 Warm starts (``rig.brachiation.high.warm_start``): ``DEFAULT`` (zero torque, the optimiser's
 default), ``PREVIOUS`` (each swing from the previous swing's curve, mirrored), ``MIDLEVEL``
