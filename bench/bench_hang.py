@@ -2,11 +2,12 @@
 0.3 s) against the controlled one (keys tracking the mid-level controller's hang,
 physics/optimise/hang.py), on the same committed keys.
 
-    PYTHONPATH=. python bench/bench_hang.py [--scene single|row3] [--save keys.npz | --load keys.npz]
+    PYTHONPATH=. python bench/bench_hang.py [--scene single|row3|demo] [--save keys.npz | --load keys.npz]
         [--extra-s 2.0]
 
 Solves the scene once (``single``: the paper's single swing, the test suite's solve settings;
-``row3``: two holders ahead, warm start "previous") unless ``--load`` gives saved committed keys;
+``row3``: two holders ahead, warm start "previous"; ``demo``: bench_optimise's demo row, six
+holders 0.9 m apart) unless ``--load`` gives saved committed keys;
 then, for each ending, verifies from the start as :func:`physics.optimise.optimise` does and prints
 :func:`physics.optimise.hang_report` after the last grasp (the released arm's peak speed, the
 energy the shoulder stops took, the time near a stop, the peak torque) over ``hang_s`` and, with
@@ -16,17 +17,20 @@ Measured (2026-12-17, seed 0; over hang_s = 0.6 s after the last grasp; the keys
 after it; ``--load`` of the saved committed keys, a second each):
 
 =======  ==========  ===============  ===============  ================  =========
-scene    ending      free arm peak    stop energy      near a stop (3°)  peak torque
+scene    ending      free arm peak    stop energy      near stop (3 deg)  peak torque
 =======  ==========  ===============  ===============  ================  =========
 single   limp (old)  15.53 rad/s      0.90 J           0.164 s           2.3 N m
 single   controlled  12.40 rad/s      0.00 J           0                 25.5 N m
 row3     limp (old)  19.50 rad/s      12.56 J          0.072 s           7.4 N m
 row3     controlled  12.53 rad/s      0.00 J           0                 40.0 N m
+demo     limp (old)  15.95 rad/s      2.61 J           0.252 s           4.9 N m
+demo     controlled  12.04 rad/s      0.00 J           0                 27.6 N m
 =======  ==========  ===============  ===============  ================  =========
 
 (cap 15 rad/s, limit 40 N m; the controlled ending adds 8 keys per shoulder).  Beyond hang_s
 the curve holds its last key: 2 s further, single 0.84 J at the stops (limp 5.7 J), row3
-0.07 J (limp 14.4 J).
+0.07 J (limp 14.4 J), demo 0.00 J (limp 7.9 J).  (demo: all five holders, solved in 455 s at
+load 3-4.)
 """
 from __future__ import annotations
 
@@ -45,6 +49,9 @@ def scene(name: str):
     s = op.single_swing_setup()
     if name == "single":
         return s.params, s.holders, s.start, op.OptimiserConfig(max_forward_swings=1, time_budget_s=80.0), None
+    if name == "demo":  # bench_optimise's demo row
+        holders = physics.HolderLayout(tuple((0.9 * i, 0.0) for i in range(6)))
+        return s.params, holders, s.start, op.OptimiserConfig(time_budget_s=1500.0), "previous"
     holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)), start_hand="L")
     return s.params, holders, s.start, op.OptimiserConfig(time_budget_s=400.0), "previous"
 
@@ -59,7 +66,7 @@ def committed_of(keys: op.TorqueKeys) -> op.TorqueKeys:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", choices=("single", "row3"), default="single")
+    ap.add_argument("--scene", choices=("single", "row3", "demo"), default="single")
     ap.add_argument("--save")
     ap.add_argument("--load")
     ap.add_argument("--extra-s", type=float, default=0.0)

@@ -32,13 +32,6 @@ from .keys import TorqueKeys
 HANG = "HANG"
 
 
-def _clone(sim: Simulator) -> Simulator:
-    c = Simulator(sim.params, sim.holders, sim.settings)
-    c.restore_state(sim.save_state())
-    c.events = []
-    return c
-
-
 def hang_keys(sim: Simulator, t0_s: float, u0_nm, key_times_s: Sequence[float],
               mid: Optional[MidLevelParams] = None) -> TorqueKeys:
     """Keys (state ``HANG``) at ``t0_s + key_times_s`` continuing a curve whose last key is
@@ -46,6 +39,8 @@ def hang_keys(sim: Simulator, t0_s: float, u0_nm, key_times_s: Sequence[float],
     (``sim`` is untouched).  The values track the mid-level controller hanging from the hand
     that holds (no target: it brakes the swing and the free arm); see the module docstring.
     Values are clipped to the torque limit, so the smoothstep curve stays within it."""
+    from .search import clone_simulator as _clone  # (search imports this module)
+
     dt = sim.settings.timestep_s
     lim = sim.params.torque_limit_nm
     t0 = float(t0_s)
