@@ -185,6 +185,14 @@ class Simulator:
                 list(self.flights), self.airborne, self.fallen, self.fall_level_m,
                 d.qacc_warmstart.copy(), dict(self._seats), self.grip_work_j)
 
+    def clone(self) -> "Simulator":
+        """An independent Simulator in the same state as this one (grips, target, time); its
+        events empty."""
+        c = Simulator(self.params, self.holders, self.settings)
+        c.restore_state(self.save_state())
+        c.events = []
+        return c
+
     def restore_state(self, saved: tuple) -> None:
         """Back to a :meth:`save_state` (of this simulator or one with the same model)."""
         (qp, qv, eq, mp, t_data, holding, target, t, events, ph, lh, latch, loss,

@@ -39,8 +39,6 @@ def hang_keys(sim: Simulator, t0_s: float, u0_nm, key_times_s: Sequence[float],
     (``sim`` is untouched).  The values track the mid-level controller hanging from the hand
     that holds (no target: it brakes the swing and the free arm); see the module docstring.
     Values are clipped to the torque limit, so the smoothstep curve stays within it."""
-    from .search import clone_simulator as _clone  # (search imports this module)
-
     dt = sim.settings.timestep_s
     lim = sim.params.torque_limit_nm
     t0 = float(t0_s)
@@ -49,14 +47,14 @@ def hang_keys(sim: Simulator, t0_s: float, u0_nm, key_times_s: Sequence[float],
         return TorqueKeys(np.zeros(0), np.zeros((0, 2)), [])
     if np.any(np.diff(np.append(t0, times)) < dt - 1e-12):
         raise ValueError(f"hang key times must increase by at least a step ({dt:g} s), got {list(key_times_s)}")
-    cur = _clone(sim)
+    cur = sim.clone()
     cur.target = None  # hang here: no grasp in the ending, the controller brakes
     t_prev, v_prev = t0, np.asarray(u0_nm, dtype=float).reshape(2)
     keys = TorqueKeys.single(t0, v_prev, HANG)
     values = []
     for t_k in times:
         n = int(round((t_k - cur.time_s) / dt))
-        probe = _clone(cur)
+        probe = cur.clone()
         ctrl = MidLevelController(sim.params, sim.holders, mid=mid, settings=sim.settings)
         tr = probe.run(ctrl, n * dt)
         t, u = tr.time_s[1:], tr.torque_nm[1:]

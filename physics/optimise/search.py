@@ -186,11 +186,9 @@ def _ending(params, holders, settings, start, committed: TorqueKeys, cfg: Optimi
 
 
 def clone_simulator(sim: Simulator) -> Simulator:
-    """An independent Simulator in the same state as ``sim`` (grips, target, time); events empty."""
-    c = Simulator(sim.params, sim.holders, sim.settings)
-    c.restore_state(sim.save_state())
-    c.events = []
-    return c
+    """An independent Simulator in the same state as ``sim`` (grips, target, time); events empty
+    (``Simulator.clone``)."""
+    return sim.clone()
 
 
 def midlevel_curve(sim: Simulator, max_s: float = 8.0) -> SampledTorque:
