@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import numpy as np
@@ -64,13 +65,14 @@ def committed_of(keys: op.TorqueKeys) -> op.TorqueKeys:
     return op.TorqueKeys(keys.times_s[:n].copy(), keys.values_nm[:n].copy(), list(keys.states[:n]))
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    """``argv``: the options (None, as ``make bench``'s bench/run.py calls it: the defaults)."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", choices=("single", "row3", "demo"), default="single")
     ap.add_argument("--save")
     ap.add_argument("--load")
     ap.add_argument("--extra-s", type=float, default=0.0)
-    a = ap.parse_args()
+    a = ap.parse_args(argv if argv is not None else [])
     params, holders, start, cfg, warm = scene(a.scene)
     settings = physics.SimSettings()
     if a.load:
@@ -98,4 +100,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
