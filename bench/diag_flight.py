@@ -16,7 +16,8 @@ per forward swing on it:
 * ``theta`` the highest holding-arm angle of the swing;
 * ``pred`` the predictions of the swing: simulated, screened (the parabola screen: out of
   reach), and of the simulated ones the refusals by reason: ``miss`` (no catch; the closest
-  palm distance of the best), ``palm`` (caught faster than ``catch_palm_speed_m_s``),
+  palm distance of the best; of them, how many passed within the grasp tolerance faster than
+  the grip's ``grasp_max_speed_m_s``, i.e. too fast to grip), ``palm`` (caught faster than ``catch_palm_speed_m_s``),
   ``shoulder`` (catching shoulder below ``catch_shoulder_min_deg``), ``joint`` (the impact
   leaves a shoulder faster than the catch's joint-speed cap); ``ok`` the accepted one.
   A refused catch may fail more than one rule: each is counted.
@@ -102,10 +103,13 @@ class DiagController(RicochetController):
         return out
 
 
-def classify(pred, flight: FlightParams, joint_cap: float):
+def classify(pred, flight: FlightParams, joint_cap: float, tol_m: float = 0.03):
     """The reasons a prediction was refused (empty: accepted)."""
     if "miss_m" in pred:
-        return ["screened"] if math.isinf(pred["miss_m"]) else ["miss"]
+        if math.isinf(pred["miss_m"]):
+            return ["screened"]
+        # a palm that came within the grasp tolerance without a grasp passed too fast to grip
+        return ["fastpass"] if pred["miss_m"] <= tol_m else ["miss"]
     why = []
     if pred["palm_speed_m_s"] > flight.catch_palm_speed_m_s:
         why.append("palm")
@@ -116,12 +120,12 @@ def classify(pred, flight: FlightParams, joint_cap: float):
     return why
 
 
-def swing_line(k, sw, flight, joint_cap):
+def swing_line(k, sw, flight, joint_cap, tol_m):
     c = Counter()
     best_miss = math.inf
     catches = []
     for _t, other, pred in sw["preds"]:
-        why = classify(pred, flight, joint_cap)
+        why = classify(pred, flight, joint_cap, tol_m)
         for w in why or ["ok"]:
             c[w] += 1
         if "miss_m" in pred and math.isfinite(pred["miss_m"]):
@@ -135,7 +139,8 @@ def swing_line(k, sw, flight, joint_cap):
          f"{' BRAKE' if sw['brake'] else '      '} theta_max {sw['theta_max']:5.0f} deg; "
          f"pred {sim_n} simulated, {c['screened']} screened")
     if sim_n:
-        s += (f"; miss {c['miss']} (closest {best_miss:.3f} m), palm {c['palm']}, shoulder "
+        s += (f"; miss {c['miss'] + c['fastpass']} (closest {best_miss:.3f} m; {c['fastpass']} passed "
+              f"within the grasp tolerance too fast to grip), palm {c['palm']}, shoulder "
               f"{c['shoulder']}, joint {c['joint']}, ok {c['ok']}")
     if catches:
         # the refused catches' figures: palm speed, catching shoulder, impact joint speed
@@ -199,14 +204,15 @@ def main(argv=None):
         tot_sim = 0
         in_window = 0
         for k, sw in enumerate(sws):
-            line, c, n = swing_line(k, sw, flight, joint_cap)
+            line, c, n = swing_line(k, sw, flight, joint_cap, ctrl.settings.grasp_tolerance_m)
             tot += c
             tot_sim += n
             in_window += bool(sw["preds"])
             print(line)
         print(f" holder {h} totals: forward swings {len(sws)}, with predictions {in_window}, braked "
               f"{sum(sw['brake'] for sw in sws)}; predictions simulated {tot_sim}, screened "
-              f"{tot['screened']}; refused: miss {tot['miss']}, palm {tot['palm']}, shoulder "
+              f"{tot['screened']}; refused: miss {tot['miss'] + tot['fastpass']} ({tot['fastpass']} too fast to "
+              f"grip), palm {tot['palm']}, shoulder "
               f"{tot['shoulder']}, joint {tot['joint']}; accepted {tot['ok']}", flush=True)
     return ctrl, traj, st
 

@@ -76,7 +76,7 @@ from . import gait as gait_mod
 from .midlevel import FLIGHT_GAITS, MidLevelController, MidLevelParams, _wrap
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
 from .simulator import Simulator
-from .swing_states import SBD, SFU
+from .swing_states import SBD, SFD, SFU
 
 RICOCHETAL, AUTO = FLIGHT_GAITS
 #: Every mid-level gait: the contact gaits of physics/gait.py and the two with flight.
@@ -104,6 +104,13 @@ class FlightParams:
     #: the brake is never reached).  Off by default: on the 4-row bench it took 32 of 44 holders
     #: (16 without) but a joint reached 21 rad/s, over the model's 15 rad/s cap
     target_below_brake: bool = False
+    #: the target adapts to what the swing and the predictions show: a forward swing that the
+    #: over-the-top brake cut caps the target at the energy the release window read in it (the
+    #: pump's ceiling on this holder, measured afresh by each such swing), and a tried swing
+    #: in which a prediction caught too fast (palm or impact joint speed) or passed the palm
+    #: within the grasp tolerance too fast to grip lowers the target by ``energy_step_j``
+    #: instead of raising it
+    adapt_to_ceiling: bool = True
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
     swing_budget: int = 60            # ... and its swing budget (from rest the pumping alone
     # takes about 25 forward swings to the release energy of a 1.9 m gap)
@@ -132,6 +139,11 @@ class FlightParams:
     #: 2 forward swings of a catch: 4 of 14 at 0, 19 of 30 at 10 J); the 4 bench rows from rest
     #: (with the catch's joint-speed check): 22/44 at 0, 17/44 at 10 J.  Off by default.
     unfold_max_work_j: float = 0.0
+    #: an unfold that ends with the swing turning back while the trunk is still folded (more
+    #: than ``unfold_done_deg`` off the extended posture) hands over to a neutral posture (no
+    #: pump, no energy brake; the over-the-top brake still acts) until the trunk is extended or
+    #: the next forward swing starts
+    settle_after_unfold: bool = True
     max_flight_s: float = 1.0         # the prediction's horizon
     #: skip the shadow flight when the COM's parabola (fixed at the release) never comes within
     #: the catch's reach of the target (see RicochetController._out_of_reach): the same
@@ -350,6 +362,7 @@ class RicochetController(MidLevelController):
         self._mid_unfold = replace(self._mid_flight, max_joint_speed_rad_s=self.flight.unfold_speed_rad_s)
         self._unfold = False       # after a catch in flight, until the trunk hangs again
         self._unfold_work_j = 0.0  # the holding shoulder's positive work in this unfold
+        self._settle = False       # after an unfold that ended folded: neutral until extended
         self._fly = False          # the current target is flown to
         self._policy: Optional[FlightPolicy] = None
         self._shadow: Optional[Simulator] = None
@@ -357,6 +370,10 @@ class RicochetController(MidLevelController):
         self._flight_raise_j = 0.0
         self._flight_base_j = 0.0
         self._swing_tried = False
+        self._swing_fast_catch = False  # a catch refused as too fast in this forward swing
+        self._swing_over_top = False    # the over-the-top brake fired in this forward swing
+        self._swing_e_win = -math.inf   # the highest energy the release window read in it
+        self._ceiling_j = math.inf      # the pump's measured ceiling on this holder
         self._last_other = None
         self._close = False
         self._swing_predictions = 0
@@ -403,6 +420,10 @@ class RicochetController(MidLevelController):
         self._swing_min_d = math.inf
         self._swing_fast = False
         self._flight_raise_j = 0.0
+        self._ceiling_j = math.inf
+        self._swing_over_top = False
+        self._swing_e_win = -math.inf
+        self._swing_fast_catch = False
         self._grasp_theta = 0.0
         self._flow_theta0 = 0.0
         if dist > reach:
@@ -412,10 +433,22 @@ class RicochetController(MidLevelController):
         self._grasp_pe = self._flight_base_j - self.mid.energy_margin_j - self._raise_j
         self._set_flight_target()
 
+    def _target_cap_j(self) -> float:
+        """The highest release target: ``max_release_energy_j``, with ``target_below_brake`` the
+        over-the-top brake less the energy slack, with ``adapt_to_ceiling`` the energy the
+        release window read in the last forward swing that the over-the-top brake cut."""
+        f = self.flight
+        cap = f.max_release_energy_j
+        if f.target_below_brake:
+            cap = min(cap, f.over_top_energy_j - f.energy_slack_j)
+        if f.adapt_to_ceiling:
+            cap = min(cap, self._ceiling_j)
+        return cap
+
     def _set_flight_target(self) -> None:
-        cap = self.flight.max_release_energy_j
-        if self.flight.target_below_brake:
-            cap = min(cap, self.flight.over_top_energy_j - self.flight.energy_slack_j)
+        cap = self._target_cap_j()
+        # the raise never takes the target past the cap (so a lowering acts at once)
+        self._flight_raise_j = min(self._flight_raise_j, cap - self._flight_base_j)
         self.energy_target_j = min(self._flight_base_j + self._flight_raise_j, cap)
         self._cur["energy_target_j"] = self.energy_target_j
 
@@ -425,10 +458,32 @@ class RicochetController(MidLevelController):
         extended, the free arm aimed at the target): the release posture the predictions
         start from."""
         super()._decide_mode(s)
+        if self._settle:
+            if (abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
+                    < math.radians(self.flight.unfold_done_deg) or s.state == SFD or s.hanging):
+                self._settle = False
+            elif self.mode != "brake" or not self._over_top(s):
+                # the trunk swings back to the extended posture without the energy regulation
+                # (a pump toward the target then a brake against the trunk's own rotation
+                # took some 40 J out of the swing on a measured row)
+                self.mode = "neutral"
+                self.lean_rad = 0.0
+        if self._fly and not s.hanging and s.direction > 0:
+            if self._over_top(s):
+                self._swing_over_top = True  # (the mid level's over-the-top brake fired)
+            if (s.thetad > 0.0 and math.radians(self.flight.release_min_theta_deg) <= s.theta
+                    <= math.radians(self.flight.release_max_theta_deg)
+                    and self.energy_j > self._swing_e_win):
+                self._swing_e_win = self.energy_j
         if (self._fly and not s.hanging and s.direction > 0 and self.mode != "brake"
                 and self.energy_j >= self.energy_target_j - self.flight.energy_slack_j):
             self.mode = "neutral"
             self.lean_rad = 0.0
+
+    def _over_top(self, s) -> bool:
+        """The mid level's over-the-top brake condition (swing angle or energy)."""
+        th_max = math.radians(self.mid.over_top_theta_deg)
+        return s.theta > th_max or s.theta < -th_max or self.energy_j > self.mid.over_top_energy_j
 
     def _book_swing(self, sim, s) -> None:
         prev = self._prev_state
@@ -437,15 +492,31 @@ class RicochetController(MidLevelController):
                              < math.radians(self.flight.unfold_done_deg) or s.direction < 0):
             # back near the extended posture, or the swing turned back (the passive unfold may
             # stop short of it: the pumping takes over then)
+            if (self.flight.settle_after_unfold and s.direction < 0
+                    and abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
+                    >= math.radians(self.flight.unfold_done_deg)):
+                self._settle = True  # the trunk is still folded: settle it (see _decide_mode)
             self._unfold = False
             self.mid = self._mid_flight if self._fly else self._mid_contact
         if self._fly and self.failure is None:
+            f = self.flight
             if prev == SFU and s.state == SBD and self._swing_tried:
                 # a forward swing that reached the release window ended without a release:
-                # a higher release energy
-                self._flight_raise_j += self.flight.energy_step_j
+                # a higher release energy, or a lower one if a predicted catch was refused as
+                # too fast (palm or impact joint speed)
+                if f.adapt_to_ceiling and self._swing_fast_catch:
+                    self._flight_raise_j -= f.energy_step_j
+                else:
+                    self._flight_raise_j += f.energy_step_j
             if prev == SFU and s.state == SBD:
+                if f.adapt_to_ceiling and self._swing_over_top and math.isfinite(self._swing_e_win):
+                    # the over-the-top brake cut this swing: the pump can bring no more than
+                    # the energy the release window read in it
+                    self._ceiling_j = self._swing_e_win
                 self._swing_tried = False
+                self._swing_fast_catch = False
+                self._swing_over_top = False
+                self._swing_e_win = -math.inf
                 self._swing_predictions = 0
             self._set_flight_target()
 
@@ -571,6 +642,9 @@ class RicochetController(MidLevelController):
                         self.debug.append((float(sim.time_s), other, {"miss_m": pol.dmin, "energy": self.energy_j}))
                     if pol.dmin < self.flight.close_m:
                         close = True
+                    if pol.dmin <= self.settings.grasp_tolerance_m:
+                        # the palm passed within the grip's tolerance, too fast to close it
+                        self._swing_fast_catch = True
                     continue
                 g = grasps[0]
                 close = True
@@ -581,10 +655,12 @@ class RicochetController(MidLevelController):
                         "catch_shoulder_deg": q_catch, **self._catch_state(sh, target)}
                 if self.debug is not None:
                     self.debug.append((float(sim.time_s), other, pred))
-                if (g.palm_speed_m_s <= self.flight.catch_palm_speed_m_s
-                        and q_catch >= self.flight.catch_shoulder_min_deg
-                        and pred["joint_speed_rad_s"] <= self._catch_joint_speed()):
+                fast = (g.palm_speed_m_s > self.flight.catch_palm_speed_m_s
+                        or pred["joint_speed_rad_s"] > self._catch_joint_speed())
+                if not fast and q_catch >= self.flight.catch_shoulder_min_deg:
                     return other, pred
+                if fast:
+                    self._swing_fast_catch = True
             return None
         finally:
             self._close = close
@@ -685,6 +761,7 @@ class RicochetController(MidLevelController):
                     self.flight_log[-1]["after_catch"] = after
                 self._unfold = True
                 self._unfold_work_j = 0.0
+                self._settle = False
             self._policy = None
             self._step_k = 0
         super().on_event(event, sim)
