@@ -198,3 +198,41 @@ def test_release_target_stays_below_the_over_the_top_brake():
     assert raw > flight.over_top_energy_j
     assert ctrl.failure is None and ctrl._fly
     assert ctrl.energy_target_j == pytest.approx(flight.over_top_energy_j - flight.energy_slack_j)
+
+
+def _rising_step(adapt):
+    """A 1.78 m gap rising 9 degrees (bench_flight's row 2, holder 2, where the row timed out):
+    the linear release target (about 29 J) is above what the pump brings under the over-the-top
+    brake (about 22 J in the release window)."""
+    a = math.radians(9.0)
+    tx, tz = 1.78 * math.cos(a), 1.78 * math.sin(a)
+    holders = physics.HolderLayout(((0.0, 0.0), (tx, tz), (tx + 1.0, tz)))
+    flight = FlightParams(adapt_to_ceiling=adapt, settle_after_unfold=adapt)
+    ctrl = RicochetController(PARAMS, holders, MidLevelParams(gait="ricochetal"), flight=flight)
+    sim = physics.Simulator(PARAMS, holders, start=swinging(290.0))
+    traj = sim.run(ctrl, 20.0, sample_dt_s=0.01,
+                   stop=lambda s: any(e.type in ("grasp", "fall") for e in s.events))
+    return ctrl, traj, flight.release_energy_j(PARAMS, (0.0, 0.0), (tx, tz))
+
+
+def test_release_target_adapts_to_the_pumps_ceiling():
+    """On a rising step whose linear release target the pump cannot reach (the over-the-top
+    brake cuts every swing below it), the fixed target never opens the release window: no
+    prediction, no release in 20 s.  With ``adapt_to_ceiling`` (the default) the swings the
+    brake cut cap the target at the energy the window read, the predictions run and the body
+    flies and catches the holder within the catch's limits (palm speed, impact joint speed),
+    the joint speeds under the model's cap and the shoulders in range."""
+    ctrl, traj, linear = _rising_step(False)
+    assert ctrl.predictions == 0 and not traj.flights and not traj.grasp_events()
+    assert ctrl.energy_target_j >= linear - 1e-9
+    ctrl, traj, linear = _rising_step(True)
+    (log,) = ctrl.flight_log
+    assert log["energy_target_j"] < linear - 1.0  # capped at the measured ceiling
+    (grasp,) = traj.grasp_events()
+    assert grasp.holder == 1 and log["predicted"]["time_s"] == pytest.approx(grasp.time_s, abs=1e-9)
+    assert grasp.palm_speed_m_s <= ctrl.flight.catch_palm_speed_m_s
+    assert log["after_catch"]["joint_speed_rad_s"] <= ctrl._catch_joint_speed()
+    assert np.abs(traj.qvel[:, 3:5]).max() <= PARAMS.max_joint_speed_rad_s
+    lo, hi = PARAMS.shoulder_range_rad
+    q = traj.qpos[:, 3:5]
+    assert q.min() >= lo - math.radians(1.0) and q.max() <= hi + math.radians(1.0)
