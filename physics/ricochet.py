@@ -144,6 +144,7 @@ class FlightParams:
     #: pump, no energy brake; the over-the-top brake still acts) until the trunk is extended or
     #: the next forward swing starts
     settle_after_unfold: bool = True
+    settle_free_arm_still: bool = True  # ... with the free arm held where it is
     max_flight_s: float = 1.0         # the prediction's horizon
     #: skip the shadow flight when the COM's parabola (fixed at the release) never comes within
     #: the catch's reach of the target (see RicochetController._out_of_reach): the same
@@ -479,6 +480,15 @@ class RicochetController(MidLevelController):
                 and self.energy_j >= self.energy_target_j - self.flight.energy_slack_j):
             self.mode = "neutral"
             self.lean_rad = 0.0
+
+    def _posture_targets(self, s):
+        out = super()._posture_targets(s)
+        if self._settle and self.mode == "neutral" and self.flight.settle_free_arm_still:
+            # the free arm held where it is while the trunk settles (its swing toward the
+            # target whipped the holding shoulder past the model's joint-speed cap at 20 N m)
+            qh_t, ff_h, _qf, _ff, ratio_f, kd_f = out
+            return qh_t, ff_h, s.q_f, 0.0, ratio_f, kd_f
+        return out
 
     def _over_top(self, s) -> bool:
         """The mid level's over-the-top brake condition (swing angle or energy)."""
