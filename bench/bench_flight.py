@@ -21,6 +21,19 @@ suite's time bounded).  One process.  ``--probe`` first runs single flights from
 level gaps of 1.3-1.9 m; ``--chain`` flat rows of 6 holders 1.3-1.9 m apart from a swing
 (chaining without the pumping from rest, about 3 min); ``--gait-rows`` bench/bench_gait.py's
 eight 1.2 m rows with ``gait="auto"`` and ``"ricochetal"`` (``--rows 0`` skips the random rows).
+
+Why a row stops where it does: ``bench/diag_flight.py --row N`` runs the same row and prints,
+per forward swing on each flight holder, the energy against the release target, the
+over-the-top brake and the predictions made with the reason each was refused.
+
+Measured (seed 12, ``--rows 4``, the ``make bench`` figure): with the fixed release target
+22/44 holders, no row crossed, every row timed out (three of them on a rising holder whose
+target the pump could not reach under the over-the-top brake, without a prediction); with
+the target adapted to the pump's ceiling and the settle after an unfold (FlightParams
+``adapt_to_ceiling``, ``settle_after_unfold``) 32/44, no row crossed, peak joint speed
+13.0 rad/s; the rows still time out, now on the pumping: from rest about 20-25 forward swings
+(40-47 s of the 120 s) to the first release, and 10+ swings after a catch that arrives with
+the trunk folded.
 """
 from __future__ import annotations
 

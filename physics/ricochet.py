@@ -10,8 +10,18 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    :meth:`FlightParams.release_energy_j` (a linear function of the gap and the height step) and
    is raised by ``energy_step_j`` after every forward swing that reached the release window
    without letting go (never above ``max_release_energy_j``; with ``target_below_brake`` nor
-   above the over-the-top brake less ``energy_slack_j``, which the pump cannot get past);
-   on flight holders the mid level's brake band, over-the-top brake and
+   above the over-the-top brake less ``energy_slack_j``, which the pump cannot get past).
+   With ``adapt_to_ceiling`` (the default) the target follows what the swings and the
+   predictions show: a forward swing that the over-the-top brake cut (the swing past
+   ``over_top_theta_deg`` or the energy above ``over_top_energy_j``) caps the target at the
+   highest energy the release window read in it (the pump's ceiling on this holder, measured
+   afresh by every such swing), and a tried swing in which a prediction caught too fast (palm
+   or impact joint speed) or passed the palm within the grasp tolerance too fast to grip lowers
+   the target by ``energy_step_j`` instead of raising it.  Measured (bench/diag_flight.py, the
+   4 bench rows, seed 12): with the fixed target rows 0, 1 and 2 stopped on a rising holder
+   (+0.39, +0.27, +0.28 m) whose linear target (27-35 J) sat above the ceiling (about 22 J in
+   the window, the swing braked at 120 degrees): 31, 5 (the run's clock) and 30 forward swings
+   there without a single prediction.  On flight holders the mid level's brake band, over-the-top brake and
    swing budget are ``brake_band_j``, ``over_top_energy_j`` / ``over_top_theta_deg`` and
    ``swing_budget``.  A forward swing within ``energy_slack_j`` of the target is held in the
    neutral posture (body extended, free arm aimed at the target).
@@ -50,6 +60,11 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    unfold pumped some 30 J into the swing on a measured row and whirled the body over the
    bar), or, with ``unfold_max_work_j``, do at most that much positive work per unfold (off by
    default: it chains flights from a swing on flat rows, not on the bench's rows; see there).
+   An unfold that ends with the swing turning back while the trunk is still folded hands over
+   (``settle_after_unfold``) to the neutral posture with the free arm held still until the
+   trunk is extended or the next forward swing starts: the energy regulation there pumped the
+   trunk round toward the extended posture and then braked it, taking 25-38 J out of the swing
+   in one back swing (bench row 0, seed 12; 10-14 forward swings of pumping to get it back).
    The energy just after each catch is kept (``catch_energy_j``, ``flight_log``'s
    ``after_catch``).  A flight that does not catch ends in the simulator's fall event (the run ends
    there): it never hangs in the air.  ``release_theta_deg`` replaces the predicted release by
@@ -89,7 +104,13 @@ PASSED_MARGIN_M = 0.25
 
 @dataclass(frozen=True)
 class FlightParams:
-    """Settings of the flight phase (units in the names)."""
+    """Settings of the flight phase (units in the names).
+
+    With the defaults, bench/bench_flight.py's 4 rows (seed 12, 12 holders 1.2-2.0 m apart,
+    +-15 deg, from rest, 120 s each) take 32 of 44 holders (the fixed release target of before,
+    ``adapt_to_ceiling=False, settle_after_unfold=False``: 22), no row crossed; the catches
+    within the palm-speed, impact joint-speed and shoulder limits, the peak joint speed
+    13.0 rad/s.  bench/diag_flight.py gives the per-swing reasons."""
 
     #: release energy target (E_K + E_P relative to the held holder):
     #: energy_base_j + energy_per_m_j * (gap - 1.6 m) + m g (target height - held height)
@@ -102,14 +123,17 @@ class FlightParams:
     over_top_theta_deg: float = 120.0
     #: cap the release target at the over-the-top brake less the energy slack (a target above
     #: the brake is never reached).  Off by default: on the 4-row bench it took 32 of 44 holders
-    #: (16 without) but a joint reached 21 rad/s, over the model's 15 rad/s cap
+    #: (16 without) but a joint reached 21 rad/s, over the model's 15 rad/s cap; that was before
+    #: the catch's joint-speed check: with it, 32/44 and 1/4 rows, peak 13.2 rad/s (the fixed
+    #: target 22/44).  adapt_to_ceiling measures the cap instead of guessing it
     target_below_brake: bool = False
     #: the target adapts to what the swing and the predictions show: a forward swing that the
     #: over-the-top brake cut caps the target at the energy the release window read in it (the
     #: pump's ceiling on this holder, measured afresh by each such swing), and a tried swing
     #: in which a prediction caught too fast (palm or impact joint speed) or passed the palm
     #: within the grasp tolerance too fast to grip lowers the target by ``energy_step_j``
-    #: instead of raising it
+    #: instead of raising it.  bench_flight --rows 4 (seed 12): 31/44 holders, 1/4 rows with it
+    #: alone (22/44, 0/4 without); with settle_after_unfold as well, see there
     adapt_to_ceiling: bool = True
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
     swing_budget: int = 60            # ... and its swing budget (from rest the pumping alone
@@ -142,9 +166,13 @@ class FlightParams:
     #: an unfold that ends with the swing turning back while the trunk is still folded (more
     #: than ``unfold_done_deg`` off the extended posture) hands over to a neutral posture (no
     #: pump, no energy brake; the over-the-top brake still acts) until the trunk is extended or
-    #: the next forward swing starts
+    #: the next forward swing starts.  bench_flight --rows 4 (seed 12) with adapt_to_ceiling:
+    #: 32/44 holders (31 without the settle), peak joint speed 13.0 rad/s
     settle_after_unfold: bool = True
-    settle_free_arm_still: bool = True  # ... with the free arm held where it is
+    #: ... with the free arm held where it is: aimed at the target (the neutral posture's arm)
+    #: it took 33/44 holders and 2/4 rows on the bench but whipped the holding shoulder to
+    #: 17.4 rad/s on two of bench_gait's 20 N m rows with flight (13.3 / 13.0 held still)
+    settle_free_arm_still: bool = True
     max_flight_s: float = 1.0         # the prediction's horizon
     #: skip the shadow flight when the COM's parabola (fixed at the release) never comes within
     #: the catch's reach of the target (see RicochetController._out_of_reach): the same
