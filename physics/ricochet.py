@@ -10,8 +10,18 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    :meth:`FlightParams.release_energy_j` (a linear function of the gap and the height step) and
    is raised by ``energy_step_j`` after every forward swing that reached the release window
    without letting go (never above ``max_release_energy_j``; with ``target_below_brake`` nor
-   above the over-the-top brake less ``energy_slack_j``, which the pump cannot get past);
-   on flight holders the mid level's brake band, over-the-top brake and
+   above the over-the-top brake less ``energy_slack_j``, which the pump cannot get past).
+   With ``adapt_to_ceiling`` (the default) the target follows what the swings and the
+   predictions show: a forward swing that the over-the-top brake cut (the swing past
+   ``over_top_theta_deg`` or the energy above ``over_top_energy_j``) caps the target at the
+   highest energy the release window read in it (the pump's ceiling on this holder, measured
+   afresh by every such swing), and a tried swing in which a prediction caught too fast (palm
+   or impact joint speed) or passed the palm within the grasp tolerance too fast to grip lowers
+   the target by ``energy_step_j`` instead of raising it.  Measured (bench/diag_flight.py, the
+   4 bench rows, seed 12): with the fixed target rows 0, 1 and 2 stopped on a rising holder
+   (+0.39, +0.27, +0.28 m) whose linear target (27-35 J) sat above the ceiling (about 22 J in
+   the window, the swing braked at 120 degrees): 31, 5 (the run's clock) and 30 forward swings
+   there without a single prediction.  On flight holders the mid level's brake band, over-the-top brake and
    swing budget are ``brake_band_j``, ``over_top_energy_j`` / ``over_top_theta_deg`` and
    ``swing_budget``.  A forward swing within ``energy_slack_j`` of the target is held in the
    neutral posture (body extended, free arm aimed at the target).
@@ -50,6 +60,11 @@ it reuses while a hand holds) with a flight phase for the holders it flies to:
    unfold pumped some 30 J into the swing on a measured row and whirled the body over the
    bar), or, with ``unfold_max_work_j``, do at most that much positive work per unfold (off by
    default: it chains flights from a swing on flat rows, not on the bench's rows; see there).
+   An unfold that ends with the swing turning back while the trunk is still folded hands over
+   (``settle_after_unfold``) to the neutral posture with the free arm held still until the
+   trunk is extended or the next forward swing starts: the energy regulation there pumped the
+   trunk round toward the extended posture and then braked it, taking 25-38 J out of the swing
+   in one back swing (bench row 0, seed 12; 10-14 forward swings of pumping to get it back).
    The energy just after each catch is kept (``catch_energy_j``, ``flight_log``'s
    ``after_catch``).  A flight that does not catch ends in the simulator's fall event (the run ends
    there): it never hangs in the air.  ``release_theta_deg`` replaces the predicted release by
@@ -76,7 +91,7 @@ from . import gait as gait_mod
 from .midlevel import FLIGHT_GAITS, MidLevelController, MidLevelParams, _wrap
 from .params import GRAVITY_M_S2, HolderLayout, PrimateParams, SimSettings
 from .simulator import Simulator
-from .swing_states import SBD, SFU
+from .swing_states import SBD, SFD, SFU
 
 RICOCHETAL, AUTO = FLIGHT_GAITS
 #: Every mid-level gait: the contact gaits of physics/gait.py and the two with flight.
@@ -89,7 +104,13 @@ PASSED_MARGIN_M = 0.25
 
 @dataclass(frozen=True)
 class FlightParams:
-    """Settings of the flight phase (units in the names)."""
+    """Settings of the flight phase (units in the names).
+
+    With the defaults, bench/bench_flight.py's 4 rows (seed 12, 12 holders 1.2-2.0 m apart,
+    +-15 deg, from rest, 120 s each) take 32 of 44 holders (the fixed release target of before,
+    ``adapt_to_ceiling=False, settle_after_unfold=False``: 22), no row crossed; the catches
+    within the palm-speed, impact joint-speed and shoulder limits, the peak joint speed
+    13.0 rad/s.  bench/diag_flight.py gives the per-swing reasons."""
 
     #: release energy target (E_K + E_P relative to the held holder):
     #: energy_base_j + energy_per_m_j * (gap - 1.6 m) + m g (target height - held height)
@@ -102,8 +123,18 @@ class FlightParams:
     over_top_theta_deg: float = 120.0
     #: cap the release target at the over-the-top brake less the energy slack (a target above
     #: the brake is never reached).  Off by default: on the 4-row bench it took 32 of 44 holders
-    #: (16 without) but a joint reached 21 rad/s, over the model's 15 rad/s cap
+    #: (16 without) but a joint reached 21 rad/s, over the model's 15 rad/s cap; that was before
+    #: the catch's joint-speed check: with it, 32/44 and 1/4 rows, peak 13.2 rad/s (the fixed
+    #: target 22/44).  adapt_to_ceiling measures the cap instead of guessing it
     target_below_brake: bool = False
+    #: the target adapts to what the swing and the predictions show: a forward swing that the
+    #: over-the-top brake cut caps the target at the energy the release window read in it (the
+    #: pump's ceiling on this holder, measured afresh by each such swing), and a tried swing
+    #: in which a prediction caught too fast (palm or impact joint speed) or passed the palm
+    #: within the grasp tolerance too fast to grip lowers the target by ``energy_step_j``
+    #: instead of raising it.  bench_flight --rows 4 (seed 12): 31/44 holders, 1/4 rows with it
+    #: alone (22/44, 0/4 without); with settle_after_unfold as well, see there
+    adapt_to_ceiling: bool = True
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
     swing_budget: int = 60            # ... and its swing budget (from rest the pumping alone
     # takes about 25 forward swings to the release energy of a 1.9 m gap)
@@ -132,6 +163,16 @@ class FlightParams:
     #: 2 forward swings of a catch: 4 of 14 at 0, 19 of 30 at 10 J); the 4 bench rows from rest
     #: (with the catch's joint-speed check): 22/44 at 0, 17/44 at 10 J.  Off by default.
     unfold_max_work_j: float = 0.0
+    #: an unfold that ends with the swing turning back while the trunk is still folded (more
+    #: than ``unfold_done_deg`` off the extended posture) hands over to a neutral posture (no
+    #: pump, no energy brake; the over-the-top brake still acts) until the trunk is extended or
+    #: the next forward swing starts.  bench_flight --rows 4 (seed 12) with adapt_to_ceiling:
+    #: 32/44 holders (31 without the settle), peak joint speed 13.0 rad/s
+    settle_after_unfold: bool = True
+    #: ... with the free arm held where it is: aimed at the target (the neutral posture's arm)
+    #: it took 33/44 holders and 2/4 rows on the bench but whipped the holding shoulder to
+    #: 17.4 rad/s on two of bench_gait's 20 N m rows with flight (13.3 / 13.0 held still)
+    settle_free_arm_still: bool = True
     max_flight_s: float = 1.0         # the prediction's horizon
     #: skip the shadow flight when the COM's parabola (fixed at the release) never comes within
     #: the catch's reach of the target (see RicochetController._out_of_reach): the same
@@ -350,6 +391,7 @@ class RicochetController(MidLevelController):
         self._mid_unfold = replace(self._mid_flight, max_joint_speed_rad_s=self.flight.unfold_speed_rad_s)
         self._unfold = False       # after a catch in flight, until the trunk hangs again
         self._unfold_work_j = 0.0  # the holding shoulder's positive work in this unfold
+        self._settle = False       # after an unfold that ended folded: neutral until extended
         self._fly = False          # the current target is flown to
         self._policy: Optional[FlightPolicy] = None
         self._shadow: Optional[Simulator] = None
@@ -357,6 +399,10 @@ class RicochetController(MidLevelController):
         self._flight_raise_j = 0.0
         self._flight_base_j = 0.0
         self._swing_tried = False
+        self._swing_fast_catch = False  # a catch refused as too fast in this forward swing
+        self._swing_over_top = False    # the over-the-top brake fired in this forward swing
+        self._swing_e_win = -math.inf   # the highest energy the release window read in it
+        self._ceiling_j = math.inf      # the pump's measured ceiling on this holder
         self._last_other = None
         self._close = False
         self._swing_predictions = 0
@@ -403,6 +449,10 @@ class RicochetController(MidLevelController):
         self._swing_min_d = math.inf
         self._swing_fast = False
         self._flight_raise_j = 0.0
+        self._ceiling_j = math.inf
+        self._swing_over_top = False
+        self._swing_e_win = -math.inf
+        self._swing_fast_catch = False
         self._grasp_theta = 0.0
         self._flow_theta0 = 0.0
         if dist > reach:
@@ -412,10 +462,22 @@ class RicochetController(MidLevelController):
         self._grasp_pe = self._flight_base_j - self.mid.energy_margin_j - self._raise_j
         self._set_flight_target()
 
+    def _target_cap_j(self) -> float:
+        """The highest release target: ``max_release_energy_j``, with ``target_below_brake`` the
+        over-the-top brake less the energy slack, with ``adapt_to_ceiling`` the energy the
+        release window read in the last forward swing that the over-the-top brake cut."""
+        f = self.flight
+        cap = f.max_release_energy_j
+        if f.target_below_brake:
+            cap = min(cap, f.over_top_energy_j - f.energy_slack_j)
+        if f.adapt_to_ceiling:
+            cap = min(cap, self._ceiling_j)
+        return cap
+
     def _set_flight_target(self) -> None:
-        cap = self.flight.max_release_energy_j
-        if self.flight.target_below_brake:
-            cap = min(cap, self.flight.over_top_energy_j - self.flight.energy_slack_j)
+        cap = self._target_cap_j()
+        # the raise never takes the target past the cap (so a lowering acts at once)
+        self._flight_raise_j = min(self._flight_raise_j, cap - self._flight_base_j)
         self.energy_target_j = min(self._flight_base_j + self._flight_raise_j, cap)
         self._cur["energy_target_j"] = self.energy_target_j
 
@@ -425,10 +487,41 @@ class RicochetController(MidLevelController):
         extended, the free arm aimed at the target): the release posture the predictions
         start from."""
         super()._decide_mode(s)
+        if self._settle:
+            if (abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
+                    < math.radians(self.flight.unfold_done_deg) or s.state == SFD or s.hanging):
+                self._settle = False
+            elif self.mode != "brake" or not self._over_top(s):
+                # the trunk swings back to the extended posture without the energy regulation
+                # (a pump toward the target then a brake against the trunk's own rotation
+                # took some 40 J out of the swing on a measured row)
+                self.mode = "neutral"
+                self.lean_rad = 0.0
+        if self._fly and not s.hanging and s.direction > 0:
+            if self._over_top(s):
+                self._swing_over_top = True  # (the mid level's over-the-top brake fired)
+            if (s.thetad > 0.0 and math.radians(self.flight.release_min_theta_deg) <= s.theta
+                    <= math.radians(self.flight.release_max_theta_deg)
+                    and self.energy_j > self._swing_e_win):
+                self._swing_e_win = self.energy_j
         if (self._fly and not s.hanging and s.direction > 0 and self.mode != "brake"
                 and self.energy_j >= self.energy_target_j - self.flight.energy_slack_j):
             self.mode = "neutral"
             self.lean_rad = 0.0
+
+    def _posture_targets(self, s):
+        out = super()._posture_targets(s)
+        if self._settle and self.mode == "neutral" and self.flight.settle_free_arm_still:
+            # the free arm held where it is while the trunk settles (its swing toward the
+            # target whipped the holding shoulder past the model's joint-speed cap at 20 N m)
+            qh_t, ff_h, _qf, _ff, ratio_f, kd_f = out
+            return qh_t, ff_h, s.q_f, 0.0, ratio_f, kd_f
+        return out
+
+    def _over_top(self, s) -> bool:
+        """The mid level's over-the-top brake condition (swing angle or energy)."""
+        th_max = math.radians(self.mid.over_top_theta_deg)
+        return s.theta > th_max or s.theta < -th_max or self.energy_j > self.mid.over_top_energy_j
 
     def _book_swing(self, sim, s) -> None:
         prev = self._prev_state
@@ -437,15 +530,31 @@ class RicochetController(MidLevelController):
                              < math.radians(self.flight.unfold_done_deg) or s.direction < 0):
             # back near the extended posture, or the swing turned back (the passive unfold may
             # stop short of it: the pumping takes over then)
+            if (self.flight.settle_after_unfold and s.direction < 0
+                    and abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
+                    >= math.radians(self.flight.unfold_done_deg)):
+                self._settle = True  # the trunk is still folded: settle it (see _decide_mode)
             self._unfold = False
             self.mid = self._mid_flight if self._fly else self._mid_contact
         if self._fly and self.failure is None:
+            f = self.flight
             if prev == SFU and s.state == SBD and self._swing_tried:
                 # a forward swing that reached the release window ended without a release:
-                # a higher release energy
-                self._flight_raise_j += self.flight.energy_step_j
+                # a higher release energy, or a lower one if a predicted catch was refused as
+                # too fast (palm or impact joint speed)
+                if f.adapt_to_ceiling and self._swing_fast_catch:
+                    self._flight_raise_j -= f.energy_step_j
+                else:
+                    self._flight_raise_j += f.energy_step_j
             if prev == SFU and s.state == SBD:
+                if f.adapt_to_ceiling and self._swing_over_top and math.isfinite(self._swing_e_win):
+                    # the over-the-top brake cut this swing: the pump can bring no more than
+                    # the energy the release window read in it
+                    self._ceiling_j = self._swing_e_win
                 self._swing_tried = False
+                self._swing_fast_catch = False
+                self._swing_over_top = False
+                self._swing_e_win = -math.inf
                 self._swing_predictions = 0
             self._set_flight_target()
 
@@ -571,6 +680,9 @@ class RicochetController(MidLevelController):
                         self.debug.append((float(sim.time_s), other, {"miss_m": pol.dmin, "energy": self.energy_j}))
                     if pol.dmin < self.flight.close_m:
                         close = True
+                    if pol.dmin <= self.settings.grasp_tolerance_m:
+                        # the palm passed within the grip's tolerance, too fast to close it
+                        self._swing_fast_catch = True
                     continue
                 g = grasps[0]
                 close = True
@@ -581,10 +693,12 @@ class RicochetController(MidLevelController):
                         "catch_shoulder_deg": q_catch, **self._catch_state(sh, target)}
                 if self.debug is not None:
                     self.debug.append((float(sim.time_s), other, pred))
-                if (g.palm_speed_m_s <= self.flight.catch_palm_speed_m_s
-                        and q_catch >= self.flight.catch_shoulder_min_deg
-                        and pred["joint_speed_rad_s"] <= self._catch_joint_speed()):
+                fast = (g.palm_speed_m_s > self.flight.catch_palm_speed_m_s
+                        or pred["joint_speed_rad_s"] > self._catch_joint_speed())
+                if not fast and q_catch >= self.flight.catch_shoulder_min_deg:
                     return other, pred
+                if fast:
+                    self._swing_fast_catch = True
             return None
         finally:
             self._close = close
@@ -685,6 +799,7 @@ class RicochetController(MidLevelController):
                     self.flight_log[-1]["after_catch"] = after
                 self._unfold = True
                 self._unfold_work_j = 0.0
+                self._settle = False
             self._policy = None
             self._step_k = 0
         super().on_event(event, sim)
