@@ -32,9 +32,9 @@ target the pump could not reach under the over-the-top brake, without a predicti
 the target adapted to the pump's ceiling and the settle after an unfold (FlightParams
 ``adapt_to_ceiling``, ``settle_after_unfold``) 32/44, no row crossed, peak joint speed
 13.0 rad/s (``--rows 10``: 71/110 holders and 2/10 rows crossed, against 45/110 and 0/10;
-peak 13.4 rad/s, palm at the catch median 1.24, max 1.89 m/s); the rows still time out, now on the pumping: from rest about 20-25 forward swings
-(40-47 s of the 120 s) to the first release, and 10+ swings after a catch that arrives with
-the trunk folded.
+peak 13.4 rad/s, palm at the catch median 1.24, max 1.89 m/s); the rows still time out,
+now on the pumping: from rest about 20-25 forward swings (40-47 s of the 120 s) to the first
+release, and 10+ swings after a catch that arrives with the trunk folded.
 """
 from __future__ import annotations
 
