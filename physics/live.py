@@ -51,17 +51,6 @@ def frame_steps(n_frames: int, fps: float, dt: float) -> Tuple[int, np.ndarray]:
     return nsteps, steps
 
 
-def cache_simulator(params: PrimateParams, holders: HolderLayout, settings: SimSettings,
-                    start: Optional[StartState] = None) -> Simulator:
-    """The simulator of a live cache: MuJoCo's energy off.  A cache keeps the frames' qpos,
-    qvel, grips and controller states, never the energies (*Bake Live to Keys* bakes with the
-    full simulator), and the energy's computation does not feed back, so the frames keep the
-    bake's bits (the tests compare them to the bit) at about a tenth less per step."""
-    sim = Simulator(params, holders, settings, start)
-    sim.model.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_ENERGY)
-    return sim
-
-
 class _FrameCache:
     """What both caches hold and how they are read: the simulator, the clip's frame steps and,
     per frame, ``qpos``, ``qvel`` (5,), ``time_s``, ``holding_hand`` ("L", "R", ""),
@@ -71,7 +60,7 @@ class _FrameCache:
 
     def __init__(self, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
                  start: StartState, n_frames: int, fps: float):
-        self.sim = cache_simulator(params, holders, settings, start)
+        self.sim = Simulator(params, holders, settings, start)
         self.dt = self.sim.settings.timestep_s
         self.nsteps, self.steps = frame_steps(int(n_frames), float(fps), self.dt)
         n = self.steps.size
@@ -425,7 +414,7 @@ class LiveHandback(_ForwardCache):
             pair = next((p for p in self._pairs if p[0] is not busy), None)
             if pair is None:
                 pair = (self.sim if not self._pairs else
-                        cache_simulator(self.params, self.holders, self.settings),
+                        Simulator(self.params, self.holders, self.settings),
                         preview_simulator(self.params, self.holders, self.settings))
                 self._pairs.append(pair)
             new = handback_setup(self.bake, edited, self.params, self.holders, self.settings,
