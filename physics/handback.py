@@ -433,8 +433,9 @@ class _KeyedSource:
 
 def preview_simulator(params, holders, settings, start=None) -> Simulator:
     """The simulator of the previews and the shooting's rollouts: MuJoCo's energy off (nothing
-    samples it there; its computation does not feed back, so qpos and qvel keep their bits, and
-    a step is about a tenth cheaper)."""
+    samples it there; its computation does not feed back, so qpos and qvel keep their bits).
+    (Measured 2026-12-17 with mujoco 4.0.1: an RK4 step of this model costs the same with the
+    energy on and off, 52.2 against 52.3 us, so this saves nothing measurable.)"""
     psim = Simulator(params, holders, settings, start)
     psim.model.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_ENERGY)
     return psim
