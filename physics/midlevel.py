@@ -240,6 +240,10 @@ class MidLevelParams:
     # energy regulation: pumping lean of the trunk toward the swing direction
     pump_gain_rad_per_j: float = 0.15
     pump_lean_max_deg: float = 30.0
+    #: 0: the pump leans toward the swing in every quarter swing (up to pump_lean_max_deg);
+    #: above 0: against the swing in the up-swings (SFU, SBU) up to this many degrees and not
+    #: at all in the down-swings
+    pump_up_lean_deg: float = 0.0
     brake_lean_max_deg: float = 30.0
     # limits
     torque_filter_s: float = 0.01        # time constant of a low-pass on the output torques
@@ -278,6 +282,8 @@ class MidLevelParams:
                 f"flow_pace_s_per_holder must be 0 (the continuous gait's own pace) or within the "
                 f"band this body's continuous gait was measured to do, {lo:.2f}-{hi:.2f} s per holder "
                 f"(flat rows of 0.8-1.0 m at a 270 deg shoulder range), got {pace!r}")
+        if self.pump_up_lean_deg > 90.0:
+            raise ValueError(f"pump_up_lean_deg must be within 0..90 degrees, got {self.pump_up_lean_deg!r}")
         if not isinstance(self.swing_budget, int) or self.swing_budget < 1:
             raise ValueError(f"swing_budget must be a positive integer, got {self.swing_budget!r}")
 
@@ -847,8 +853,7 @@ class MidLevelController:
             band = mid.energy_band_j if s.hanging else mid.brake_band_j
             if err > mid.energy_band_j:
                 self.mode = PUMP
-                self.lean_rad = min(mid.pump_gain_rad_per_j * (err - mid.energy_band_j),
-                                    self._fig.pump_lean_max_rad)
+                self.lean_rad = self._pump_lean(state, err - mid.energy_band_j)
             elif err < -band:
                 self.mode = BRAKE
                 self.lean_rad = -min(max(mid.pump_gain_rad_per_j * (-err - band), _BRAKE_LEAN_MIN_RAD),
@@ -866,6 +871,20 @@ class MidLevelController:
         if th > th_max or th < -th_max or self.energy_j > mid.over_top_energy_j:  # (abs(theta) > max)
             self.mode = BRAKE
             self.lean_rad = -self._fig.brake_lean_max_rad
+
+    def _pump_up_lean_deg(self) -> float:
+        """The pump's lean against the swing in the up-swings (degrees; 0: toward the swing
+        in every quarter swing); a subclass may set it per holder."""
+        return self.mid.pump_up_lean_deg
+
+    def _pump_lean(self, state: str, short_j: float) -> float:
+        """The pump's lean for a quarter swing in ``state`` ``short_j`` joules short of the
+        target (set at the swing state's change, latched for the quarter swing)."""
+        gain = self.mid.pump_gain_rad_per_j * short_j
+        up_deg = self._pump_up_lean_deg()
+        if up_deg > 0.0:
+            return -min(gain, math.radians(up_deg)) if state in (SFU, SBU) else 0.0
+        return min(gain, self._fig.pump_lean_max_rad)
 
     def _grasp_alarm(self, s: "_Step") -> None:
         """GRP's alarms (4.2.2): D_gt and theta_h at their thresholds while swinging forward."""

@@ -136,6 +136,17 @@ class FlightParams:
     #: alone (22/44, 0/4 without); with settle_after_unfold as well, see there
     adapt_to_ceiling: bool = True
     brake_band_j: float = 12.0        # the mid level's brake band, on flight holders
+    #: the pump's lean on flight holders (degrees; None: the mid level's, its
+    #: ``pump_up_lean_deg``): in the
+    #: up-swings (SFU, SBU) the trunk leans *against* the swing direction by the mid level's
+    #: ``pump_gain_rad_per_j x (target - E - energy_band_j)`` clipped to this, in the
+    #: down-swings not at all (the mid level leans toward the swing by up to
+    #: ``pump_lean_max_deg`` in all four).  Measured (bench/probe_pump.py, from rest, the
+    #: forward swings to the release window's energy gate): a 1.9 m flat gap 23 with the mid
+    #: level's lean, 15 with no lean, 11 / 9 / 8 / 7 with 30 / 45 / 60 / 90 degrees against the
+    #: swing in the up-swings only; the mid level's lean toward the swing at 45 or 60 degrees
+    #: never reached it in 60 s
+    pump_up_lean_deg: Optional[float] = 60.0
     swing_budget: int = 60            # ... and its swing budget (from rest the pumping alone
     # takes about 25 forward swings to the release energy of a 1.9 m gap)
     release_min_theta_deg: float = 10.0  # predictions only with the holding arm past this
@@ -190,7 +201,7 @@ class FlightParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None and f.name in ("release_theta_deg", "catch_joint_speed_rad_s"):
+            if v is None and f.name in ("release_theta_deg", "catch_joint_speed_rad_s", "pump_up_lean_deg"):
                 continue
             vals = v if isinstance(v, tuple) else (v,)
             for x in vals:
@@ -200,6 +211,9 @@ class FlightParams:
             raise ValueError("other_arm_deg needs at least one posture")
         if not isinstance(self.plan_every_steps, int) or self.plan_every_steps < 1:
             raise ValueError(f"plan_every_steps must be a positive integer, got {self.plan_every_steps!r}")
+        if self.pump_up_lean_deg is not None and not 0.0 < self.pump_up_lean_deg <= 90.0:
+            raise ValueError(f"pump_up_lean_deg must be None (the mid level's lean) or within "
+                             f"(0, 90] degrees, got {self.pump_up_lean_deg!r}")
         for name in ("max_flight_s", "catch_palm_speed_m_s", "aim_kd_1_s", "other_kd_1_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
@@ -508,6 +522,14 @@ class RicochetController(MidLevelController):
                 and self.energy_j >= self.energy_target_j - self.flight.energy_slack_j):
             self.mode = "neutral"
             self.lean_rad = 0.0
+
+    def _pump_up_lean_deg(self) -> float:
+        """On a flight holder the pump leans against the swing in the up-swings by up to
+        ``FlightParams.pump_up_lean_deg`` (None: the mid level's setting)."""
+        up_deg = self.flight.pump_up_lean_deg
+        if self._fly and up_deg is not None:
+            return up_deg
+        return super()._pump_up_lean_deg()
 
     def _posture_targets(self, s):
         out = super()._posture_targets(s)

@@ -203,11 +203,13 @@ def test_release_target_stays_below_the_over_the_top_brake():
 def _rising_step(adapt):
     """A 1.78 m gap rising 9 degrees (bench_flight's row 2, holder 2, where the row timed out):
     the linear release target (about 29 J) is above what the pump brings under the over-the-top
-    brake (about 22 J in the release window)."""
+    brake (about 22 J in the release window) with the mid level's pump (``pump_up_lean_deg=None``;
+    with the flight's pump against the up-swings the window opens there: 3 predictions, no
+    catch, in the 20 s with the fixed target)."""
     a = math.radians(9.0)
     tx, tz = 1.78 * math.cos(a), 1.78 * math.sin(a)
     holders = physics.HolderLayout(((0.0, 0.0), (tx, tz), (tx + 1.0, tz)))
-    flight = FlightParams(adapt_to_ceiling=adapt, settle_after_unfold=adapt)
+    flight = FlightParams(adapt_to_ceiling=adapt, settle_after_unfold=adapt, pump_up_lean_deg=None)
     ctrl = RicochetController(PARAMS, holders, MidLevelParams(gait="ricochetal"), flight=flight)
     sim = physics.Simulator(PARAMS, holders, start=swinging(290.0))
     traj = sim.run(ctrl, 20.0, sample_dt_s=0.01,
@@ -236,3 +238,46 @@ def test_release_target_adapts_to_the_pumps_ceiling():
     lo, hi = PARAMS.shoulder_range_rad
     q = traj.qpos[:, 3:5]
     assert q.min() >= lo - math.radians(1.0) and q.max() <= hi + math.radians(1.0)
+
+
+def _pumped_from_rest(up_lean_deg, seconds=15.0):
+    """From hanging at rest under holder 0 of a 1.9 m flat gap, the ricochetal gait pumps for
+    ``seconds`` with the predictions off (release window beyond reach): (controller, trajectory,
+    the highest energy reached)."""
+    holders = physics.HolderLayout(((0.0, 0.0), (1.9, 0.0), (2.9, 0.0)))
+    flight = FlightParams(release_min_theta_deg=170.0, release_max_theta_deg=171.0,
+                          pump_up_lean_deg=up_lean_deg)
+    ctrl = RicochetController(PARAMS, holders, MidLevelParams(gait="ricochetal"), flight=flight)
+    top = [-math.inf]
+
+    def track(_sim):
+        top[0] = max(top[0], ctrl.energy_j)
+        return False
+
+    traj = physics.Simulator(PARAMS, holders).run(ctrl, seconds, sample_dt_s=0.01, stop=track)
+    return ctrl, traj, top[0]
+
+
+def test_the_flight_pump_leans_against_the_up_swings():
+    """On a flight holder the pump leans the trunk against the swing in the up-swings only
+    (``FlightParams.pump_up_lean_deg``, 60 deg by default): from rest it reaches the release
+    window's energy gate (target less the slack) within 15 s, where the mid level's lean toward
+    the swing in every quarter swing is still more than 20 J short (it takes about 44 s); the
+    joint speeds stay under the cap and the shoulders within a degree of their range."""
+    ctrl, traj, top = _pumped_from_rest(60.0)
+    gate = ctrl.energy_target_j - ctrl.flight.energy_slack_j
+    assert top >= gate
+    assert np.abs(traj.qvel[:, 3:5]).max() <= PARAMS.max_joint_speed_rad_s
+    lo, hi = PARAMS.shoulder_range_rad
+    q = traj.qpos[:, 3:5]
+    assert q.min() >= lo - math.radians(1.0) and q.max() <= hi + math.radians(1.0)
+    old, _, old_top = _pumped_from_rest(None)
+    assert old.energy_target_j == pytest.approx(ctrl.energy_target_j)
+    assert old_top < gate - 20.0
+
+
+def test_the_pump_lean_setting_is_checked():
+    with pytest.raises(ValueError, match="pump_up_lean_deg"):
+        FlightParams(pump_up_lean_deg=0.0)
+    with pytest.raises(ValueError, match="pump_up_lean_deg"):
+        MidLevelParams(pump_up_lean_deg=120.0)
