@@ -242,7 +242,11 @@ class MidLevelParams:
     pump_lean_max_deg: float = 30.0
     #: 0: the pump leans toward the swing in every quarter swing (up to pump_lean_max_deg);
     #: above 0: against the swing in the up-swings (SFU, SBU) up to this many degrees and not
-    #: at all in the down-swings
+    #: at all in the down-swings.  The flight gaits' default on flight holders
+    #: (FlightParams.pump_up_lean_deg), off for contact: bench/bench_gait.py --spacing 0.9
+    #: --spacing 1.2 with 60 deg crossed 9 of 16 rows (8 with 0; the 1.2 m rows 3 against 0,
+    #: the 0.9 m rows 6 against 8), later holders in one swing 16 of 104 (29 of 79), and every
+    #: row drove a shoulder into its stop (up to 47 J; none with 0)
     pump_up_lean_deg: float = 0.0
     brake_lean_max_deg: float = 30.0
     # limits
