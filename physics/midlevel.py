@@ -54,7 +54,12 @@ body, the figures here are from this model)
    extended and leaning against the swing, the arm schedule reversed), and at once whenever
    the swing passes ``over_top_theta_deg`` or the energy ``over_top_energy_j`` (keeping the
    trunk upright through a high, fast swing otherwise pumps tens of joules into a whirl over
-   the top; the upright target also stops at ``upright_max_theta_deg``).  The target's offset is
+   the top; the upright target also stops at ``upright_max_theta_deg``).  A swing that goes on
+   past ``whirl_theta_deg`` is a whirl over the holder: the swing state then stays latched (the
+   direction never turns), so the brake's fixed posture would take nothing out (measured: it
+   pumped a whirl from 84 to 97 J in 10 s); until the swing turns back the brake reverses
+   Table 1's pump by the swing's geometry (trunk upright on the way down, extended on the way
+   up).  The target's offset is
    raised by ``miss_energy_step_j`` after a forward swing that ended short at its target
    energy, lowered after a grasp faster than ``grasp_palm_speed_goal_m_s`` or a pass too fast
    to grasp, and carried from holder to holder.
@@ -233,6 +238,11 @@ class MidLevelParams:
     brake_band_j: float = 2.0            # brake above target + band; neutral in between
     over_top_theta_deg: float = 110.0    # brake at once beyond this swing angle
     over_top_energy_j: float = 15.0      # or above this energy (relative to the held holder)
+    #: a swing past this angle is a whirl over the top (the swing state stays latched: the
+    #: brake's fixed posture takes nothing out); until the swing turns back the brake
+    #: reverses the pump's Table 1 postures by the swing's geometry: trunk upright on the way
+    #: down, extended on the way up (0: off, the fixed brake posture)
+    whirl_theta_deg: float = 170.0
     miss_energy_step_j: float = 0.5
     max_energy_raise_j: float = 8.0
     grasp_palm_speed_goal_m_s: float = 1.2  # a faster grasp lowers the next energy targets
@@ -286,6 +296,9 @@ class MidLevelParams:
                 f"flow_pace_s_per_holder must be 0 (the continuous gait's own pace) or within the "
                 f"band this body's continuous gait was measured to do, {lo:.2f}-{hi:.2f} s per holder "
                 f"(flat rows of 0.8-1.0 m at a 270 deg shoulder range), got {pace!r}")
+        if self.whirl_theta_deg != 0.0 and not 90.0 < self.whirl_theta_deg <= 180.0:
+            raise ValueError(f"whirl_theta_deg must be 0 (off) or within (90, 180] degrees, "
+                             f"got {self.whirl_theta_deg!r}")
         if self.pump_up_lean_deg > 90.0:
             raise ValueError(f"pump_up_lean_deg must be within 0..90 degrees, got {self.pump_up_lean_deg!r}")
         if not isinstance(self.swing_budget, int) or self.swing_budget < 1:
@@ -494,6 +507,7 @@ class MidLevelController:
         self._flow_goal_j = None
         self._flow_lean_rad = 0.0
         self._resume_lean = 0.0
+        self._whirl_dir = 0        # the swing's direction in a whirl over the top, 0 if none
         self.pace_energy_j = 0.0  # the pace's extra energy goal, carried from holder to holder
         self._last_catch_s = None
         self._after_catch = False
@@ -609,6 +623,7 @@ class MidLevelController:
             self._pending_new_target = True
             self._after_catch = True
             self._catch_theta = None
+            self._whirl_dir = 0
         elif event.type == "miss":
             self._swing_fast = True
 
@@ -875,6 +890,16 @@ class MidLevelController:
         if th > th_max or th < -th_max or self.energy_j > mid.over_top_energy_j:  # (abs(theta) > max)
             self.mode = BRAKE
             self.lean_rad = -self._fig.brake_lean_max_rad
+        self._track_whirl(s)
+
+    def _track_whirl(self, s: "_Step") -> None:
+        """A whirl starts when the swing passes ``whirl_theta_deg`` and ends when the swing
+        turns back (or a new hand holds, :meth:`on_event`)."""
+        if self._whirl_dir and s.direction != self._whirl_dir:
+            self._whirl_dir = 0
+        w = self.mid.whirl_theta_deg
+        if w > 0.0 and abs(s.theta) > math.radians(w):
+            self._whirl_dir = s.direction
 
     def _pump_up_lean_deg(self) -> float:
         """The pump's lean against the swing in the up-swings (degrees; 0: toward the swing
@@ -952,6 +977,10 @@ class MidLevelController:
             else:
                 # brake: body extended, leaning against the swing; the arm's schedule reversed
                 qh_t, ff_h = ext - lean * d, 0.0
+                if self._whirl_dir:
+                    # a whirl over the top: Table 1's pump reversed, by the swing's geometry
+                    # (upright on the way down, extended on the way up)
+                    qh_t, ff_h = self._upright(s) if s.theta * s.thetad < 0.0 else (ext, 0.0)
                 if forward or (s.hanging and abs(s.L) < mid.hang_arm_brake_min_kgm2_s):
                     qf_t, ff_f = down, 0.0
                 else:

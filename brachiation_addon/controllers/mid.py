@@ -53,6 +53,8 @@ DESCRIPTIONS = {
     "brake_band_j": "Brake while the energy is above target plus this band; neutral in between",
     "over_top_theta_deg": "Brake at once beyond this swing angle",
     "over_top_energy_j": "Brake at once above this energy (relative to the held holder)",
+    "whirl_theta_deg": "A swing past this angle whirls over the holder: the brake then reverses "
+                       "the pump's postures until the swing turns back (0 = off)",
     "miss_energy_step_j": "Energy-target step after a forward swing short of the target",
     "max_energy_raise_j": "Largest total raise of the energy target",
     "grasp_palm_speed_goal_m_s": "A grasp faster than this lowers the next energy targets",
@@ -61,6 +63,9 @@ DESCRIPTIONS = {
                        "fewer keys; 0 = off)",
     "pump_gain_rad_per_j": "Pumping lean of the trunk per joule of energy deficit",
     "pump_lean_max_deg": "Largest pumping lean",
+    "pump_up_lean_deg": "0: the pump leans toward the swing in every quarter swing; above 0: "
+                        "against the swing in the up-swings only, up to this (the flight gaits' "
+                        "pump on flight holders; worse for contact)",
     "brake_lean_max_deg": "Largest braking lean",
     "max_joint_speed_rad_s": "Commanded joint-speed cap (at most the primate's Max Joint Speed)",
     "joint_margin_deg": "Posture targets stay this far inside the shoulder range",

@@ -226,3 +226,33 @@ def test_per_step_torque_log_when_sampling_per_frame():
     replay = physics.Simulator(PARAMS, holders, SETTINGS, SWINGING).run(
         keys_to_sampled_torque(curves, t), traj.time_s[-1], sample_dt_s=1 / 24)
     assert _palm_error(traj, replay).max() < 0.01
+
+
+def _whirl(whirl_theta_deg, seconds=12.0):
+    """The pumping gait started whirling backward over the top of holder 0 (trunk and arms in
+    line, 500 deg/s at the bottom: about 84 J)."""
+    holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0)))
+    ctrl = MidLevelController(PARAMS, holders, MidLevelParams(gait="pumping", whirl_theta_deg=whirl_theta_deg))
+    start = physics.StartState(theta_h_deg=0.0, shoulder_deg=(180.0, 180.0), theta_h_rate_deg_s=-500.0)
+    return physics.Simulator(PARAMS, holders, start=start).run(ctrl, seconds, sample_dt_s=0.01)
+
+
+def test_a_whirl_over_the_top_is_braked():
+    """In a whirl the swing state stays latched (the direction never turns), so the brake's
+    fixed posture took nothing out: measured, it pumped the whirl from 84 to 97 J in 10 s.  With
+    the whirl brake (Table 1's pump reversed by the swing's geometry while the swing is past
+    ``whirl_theta_deg``) the shoulders take the energy out (the actuators' work books it) and
+    the whirl stops: no full turn of the trunk in the last 4 s."""
+    def turns(traj, after_s):
+        phi = traj.qpos[traj.time_s >= after_s, 2]
+        return (phi.max() - phi.min()) / (2.0 * math.pi)
+
+    braked = _whirl(170.0)
+    e = braked.total_energy_j
+    assert e[-1] < e[0] - 40.0
+    assert braked.actuator_work_j[-1] == pytest.approx(e[-1] - e[0] - braked.damping_work_j[-1], abs=0.5)
+    assert turns(braked, 8.0) < 1.0
+    assert np.abs(braked.qvel[:, 3:5]).max() <= PARAMS.max_joint_speed_rad_s
+    plain = _whirl(0.0)
+    assert plain.total_energy_j[-1] > plain.total_energy_j[0]
+    assert turns(plain, 8.0) > 2.0
