@@ -34,7 +34,10 @@ the target adapted to the pump's ceiling and the settle after an unfold (FlightP
 13.0 rad/s (``--rows 10``: 71/110 holders and 2/10 rows crossed, against 45/110 and 0/10;
 peak 13.4 rad/s, palm at the catch median 1.24, max 1.89 m/s); the rows still time out,
 now on the pumping: from rest about 20-25 forward swings (40-47 s of the 120 s) to the first
-release, and 10+ swings after a catch that arrives with the trunk folded.
+release, and 10+ swings after a catch that arrives with the trunk folded.  With the flight
+pump's lean against the up-swings (``FlightParams.pump_up_lean_deg``, 60 deg): 36/44 holders,
+2/4 rows crossed, peak 13.0 rad/s; ``--rows 10``: 102/110 holders, 8/10 rows, palm median 1.27,
+max 1.89 m/s, 0.38 m/s forward.
 """
 from __future__ import annotations
 
