@@ -37,7 +37,9 @@ now on the pumping: from rest about 20-25 forward swings (40-47 s of the 120 s) 
 release, and 10+ swings after a catch that arrives with the trunk folded.  With the flight
 pump's lean against the up-swings (``FlightParams.pump_up_lean_deg``, 60 deg): 36/44 holders,
 2/4 rows crossed, peak 13.0 rad/s; ``--rows 10``: 102/110 holders, 8/10 rows, palm median 1.27,
-max 1.89 m/s, 0.38 m/s forward.
+max 1.89 m/s, 0.38 m/s forward.  With the whirl brake as well (``MidLevelParams.whirl_theta_deg``;
+row 3 had whirled over holder 4 for 90 s): 43/44 holders, 3/4 rows; ``--rows 10``: 109/110,
+9/10 rows, palm median 1.31, max 1.89 m/s, 0.35 m/s forward, 3.1 s of wall time per holder.
 """
 from __future__ import annotations
 

@@ -107,10 +107,12 @@ class FlightParams:
     """Settings of the flight phase (units in the names).
 
     With the defaults, bench/bench_flight.py's 4 rows (seed 12, 12 holders 1.2-2.0 m apart,
-    +-15 deg, from rest, 120 s each) take 32 of 44 holders (the fixed release target of before,
-    ``adapt_to_ceiling=False, settle_after_unfold=False``: 22), no row crossed; the catches
-    within the palm-speed, impact joint-speed and shoulder limits, the peak joint speed
-    13.0 rad/s.  bench/diag_flight.py gives the per-swing reasons."""
+    +-15 deg, from rest, 120 s each) take 43 of 44 holders and cross 3 rows (without the mid
+    level's whirl brake 36 and 2; with the mid level's pump as well, ``pump_up_lean_deg=None``,
+    32 and none; the fixed release target of before too, ``adapt_to_ceiling=False,
+    settle_after_unfold=False``: 22); the catches within the palm-speed, impact joint-speed and
+    shoulder limits, the peak joint speed 13.0 rad/s.  bench/diag_flight.py gives the per-swing
+    reasons."""
 
     #: release energy target (E_K + E_P relative to the held holder):
     #: energy_base_j + energy_per_m_j * (gap - 1.6 m) + m g (target height - held height)
