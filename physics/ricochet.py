@@ -256,11 +256,18 @@ def flies_to(gait: str, params: PrimateParams, mid: MidLevelParams, held_xz, tar
 def _solve(A, b):
     """Solve the small dense system ``A x = b`` (lists) by Gaussian elimination with partial
     pivoting.  Plain Python: for 3x3 and 4x4 systems it is much faster than
-    numpy.linalg.solve's call overhead (and needs no BLAS threads)."""
+    numpy.linalg.solve's call overhead (and needs no BLAS threads).  (It runs at every step of
+    every predicted flight, so its loops are written out: the pivot is the first row with the
+    largest magnitude, as ``max`` with a key picks it; the eliminated column itself is not
+    updated, as nothing reads it.)"""
     n = len(A)
-    a = [list(map(float, row)) + [float(b[i])] for i, row in enumerate(A)]
+    a = [[float(v) for v in row] + [float(b[i])] for i, row in enumerate(A)]
     for c in range(n):
-        p = max(range(c, n), key=lambda r: abs(a[r][c]))
+        p, best = c, abs(a[c][c])
+        for r in range(c + 1, n):
+            v = abs(a[r][c])
+            if v > best:
+                p, best = r, v
         if p != c:
             a[c], a[p] = a[p], a[c]
         row_c = a[c]
@@ -269,12 +276,12 @@ def _solve(A, b):
             row_r = a[r]
             f = row_r[c] / piv
             if f:
-                for k in range(c, n + 1):
+                for k in range(c + 1, n + 1):
                     row_r[k] -= f * row_c[k]
     x = [0.0] * n
     for r in range(n - 1, -1, -1):
         row = a[r]
-        x[r] = (row[n] - sum(row[k] * x[k] for k in range(r + 1, n))) / row[r]
+        x[r] = (row[n] - sum([row[k] * x[k] for k in range(r + 1, n)])) / row[r]
     return x
 
 
@@ -353,7 +360,9 @@ class FlightPolicy:
         d = self.scratch
         d.qpos[:] = qp
         d.qvel[:] = qv
-        mujoco.mj_forward(self.model, d)
+        # the mass matrix and the bias forces only (mj_forward's position and velocity stages)
+        mujoco.mj_fwdPosition(self.model, d)
+        mujoco.mj_fwdVelocity(self.model, d)
         mujoco.mj_fullM(self.model, d, self.M)
         h = d.qfrc_bias
         M = self.M.tolist()
@@ -365,8 +374,8 @@ class FlightPolicy:
         Mpp = [row[:3] for row in M[:3]]
         rhs = [-(M[i][3] * acc[0] + M[i][4] * acc[1] + h[i]) for i in range(3)]
         a_p = _solve(Mpp, rhs)
-        tau = [sum(M[j][i] * a_p[i] for i in range(3)) + M[j][3] * acc[0] + M[j][4] * acc[1] + h[j]
-               for j in (3, 4)]
+        tau = [sum([M[j][0] * a_p[0], M[j][1] * a_p[1], M[j][2] * a_p[2]])
+               + M[j][3] * acc[0] + M[j][4] * acc[1] + h[j] for j in (3, 4)]
         lim = self.params.torque_limit_nm
         if abs(tau[0]) > lim or abs(tau[1]) > lim:
             # the catching arm first: clip the other arm's torque and solve for the catching
@@ -376,7 +385,8 @@ class FlightPolicy:
             A = [M[i][:3] + [M[i][io]] for i in range(3)] + [M[io][:3] + [M[io][io]]]
             b = [-h[i] - M[i][ic] * acc_c for i in range(3)] + [t_o - h[io] - M[io][ic] * acc_c]
             sol = _solve(A, b)
-            t_c = sum(M[ic][i] * sol[i] for i in range(3)) + M[ic][io] * sol[3] + M[ic][ic] * acc_c + h[ic]
+            t_c = (sum([M[ic][0] * sol[0], M[ic][1] * sol[1], M[ic][2] * sol[2]])
+                   + M[ic][io] * sol[3] + M[ic][ic] * acc_c + h[ic])
             tau = [0.0, 0.0]
             tau[io - 3], tau[ic - 3] = t_o, min(max(t_c, -lim), lim)
         return float(tau[0]), float(tau[1])
