@@ -76,7 +76,8 @@ class _FrameCache:
         self._put(0, d.qpos, d.qvel, sim.holding_hand,
                   sim.holding[sim.holding_hand] if sim.holding_hand else -1, "")
         self.valid = 1
-        #: chunks (frames, for the closed loop) simulated since construction: the work done
+        #: runs (a chunk of the low level; one frame or a jump ahead for the closed loop and the
+        #: hand-back) simulated since construction: the work done
         self.chunks_run = 0
 
     def _put(self, j, qpos, qvel, hand, holder, state) -> None:
@@ -261,20 +262,45 @@ class _Replay:
             hook(event, sim)
 
 
+class _Samples:
+    """The samples of a run as the caches read them: ``n`` of them, ``qpos``, ``qvel``,
+    ``hand`` (the holding hand), ``holder``, ``state``; from a Trajectory, or from the
+    StepRecord a failed run leaves on its exception (the samples before the failure)."""
+
+    __slots__ = ("n", "qpos", "qvel", "hand", "holder", "state")
+
+    def __init__(self, n, qpos, qvel, hand, holder, state):
+        self.n, self.qpos, self.qvel, self.hand, self.holder, self.state = n, qpos, qvel, hand, holder, state
+
+    @classmethod
+    def of(cls, tr) -> "_Samples":
+        return cls(tr.time_s.size, tr.qpos, tr.qvel, tr.holding_hand, tr.holding_holder, tr.state)
+
+
+def _samples(err: Exception) -> _Samples:
+    """The samples a failed ``Simulator.run`` recorded before it failed (none if it failed
+    before its loop)."""
+    rec = getattr(err, "samples", None)
+    if rec is None:
+        return _Samples(0, None, None, None, None, None)
+    return _Samples(rec.i, rec.qpos, rec.qvel, rec.hold, rec.holder, rec.state)
+
+
 class LiveClosedLoop(_ForwardCache):
     """The per-frame cache of a closed-loop run (the mid-level controller running live), filled
     forward only: the controller object is stateful and nothing but a change of its settings or
     the setup (which rebuilds the cache) invalidates it, so no earlier state is ever needed.
 
-    ``Simulator.run`` with the controller over one frame at a time, the pause on a frame's step
-    (its sample) and the :class:`_Replay` of the controller's torque there make the run the same
-    step for step as one continuous ``Simulator.run(controller, ..., sample_dt_s=1/fps, stop)``:
-    the samples are the same states (tests/physics/test_live.py).  ``stop(sim, time_s)`` ends
-    the run (checked at every frame, as the continuous run checks it at every sample); the frames
-    after it hold its last state (:attr:`ended`).  ``time_s`` is the continuous run's time of the
-    step (``k * dt``: the paused runs' own clock, ``sim.time_s``, sums the frames' durations and
-    differs from it in the last bits, enough to move a threshold test such as a settle time by a
-    frame).  Same reading interface as :class:`LiveRun`."""
+    ``Simulator.run`` with the controller from the last frame to the one asked (one frame when
+    playing forward, the missing frames in one run for a jump ahead), sampled at the frames'
+    steps on the continuous run's clock (``clock``), the pause on a frame's step and the
+    :class:`_Replay` of the controller's torque there make the run the same step for step as one
+    continuous ``Simulator.run(controller, ..., sample_dt_s=1/fps, stop)``: the samples are the
+    same states (tests/physics/test_live.py).  ``stop(sim, time_s)`` ends the run (checked at
+    every frame, as the continuous run checks it at every sample); the frames after it hold its
+    last state (:attr:`ended`); ``time_s`` is the step's time ``k * dt``.  A run that fails keeps
+    the frames it reached before the failure (``error_frame`` is the first it could not reach).
+    Same reading interface as :class:`LiveRun`."""
 
     def __init__(self, params: PrimateParams, holders: HolderLayout, settings: SimSettings,
                  start: StartState, n_frames: int, fps: float, controller, stop=None):
@@ -305,24 +331,32 @@ class LiveClosedLoop(_ForwardCache):
             tr = self.sim.run(self._source, (b - a) * self.dt, stop=self._stop, clock=(0.0, a),
                               sample_at=self.steps[j - 1:last + 1] - a)
         except (SimulationDiverged, ValueError) as err:
+            # the frames the run reached before it failed stay (a jump ahead as frame by frame)
+            self._keep(j, _samples(err))
             self.error = str(err)
-            self.error_frame = j
+            self.error_frame = self.valid
             return
         self._source.resume = True
         self.chunks_run += 1
-        if j == 1:
-            self.state[0] = tr.state[0]
-        n = tr.time_s.size - 1      # frames j .. j + n - 1 (the first sample is frame j - 1)
-        for i in range(1, n + 1):
-            f = j - 1 + i
-            self.qpos[f] = tr.qpos[i]
-            self.qvel[f] = tr.qvel[i]
-            self.holding_hand[f] = tr.holding_hand[i]
-            self.holding_holder[f] = int(tr.holding_holder[i])
-            self.state[f] = tr.state[i]
-        self.valid = j + n
+        n = self._keep(j, _Samples.of(tr))
         if n < last - j + 1:        # the stop test ended the run at a frame
             self.ended = True
+
+    def _keep(self, j: int, smp: "_Samples") -> int:
+        """Frames ``j ..`` from the samples of a run that started at frame ``j - 1``; returns
+        how many."""
+        if smp.n and j == 1:
+            self.state[0] = smp.state[0]
+        n = max(smp.n - 1, 0)       # frames j .. j + n - 1 (the first sample is frame j - 1)
+        for i in range(1, n + 1):
+            f = j - 1 + i
+            self.qpos[f] = smp.qpos[i]
+            self.qvel[f] = smp.qvel[i]
+            self.holding_hand[f] = smp.hand[i]
+            self.holding_holder[f] = int(smp.holder[i])
+            self.state[f] = smp.state[i]
+        self.valid = j + n
+        return n
 
 
 class LiveHandback(_ForwardCache):
@@ -334,8 +368,10 @@ class LiveHandback(_ForwardCache):
     bake's trajectory (its samples are the frames; after its settle stop the frames hold its
     last state, :attr:`ended`): the keys ARE that motion, nothing to simulate.  Edited, the run
     is :func:`physics.handback.handback_setup`'s, the same setup as ``resimulate``'s: the frames
-    up to the resume key are the bake's, and from there the setup's run is stepped one frame at
-    a time through ``Simulator.run`` with the continuous run's clock (``clock``), the two-part
+    up to the resume key are the bake's, and from there the setup's run is stepped toward the
+    frame asked (a frame when playing forward, the missing ones in one run for a jump ahead;
+    a failed run keeps the frames before its failure) through ``Simulator.run`` with the
+    continuous run's clock (``clock``), the two-part
     call pattern of ``resimulate`` (to the first frame step, then the sampled run) and the
     :class:`_Replay` of the torque source at a paused frame's step: the samples are
     ``resimulate``'s, bit for bit (tests/physics/test_live_handback.py).  The controller's
@@ -526,11 +562,11 @@ class LiveHandback(_ForwardCache):
         return int(self._at_step)
 
 
-    def _record(self, tr, i: int, step: int) -> None:
+    def _record(self, smp: "_Samples", i: int, step: int) -> None:
         j = int(np.rint((self._t0 + (step - self.setup.k_f) * self.dt) * self.fps))
         if j >= self.steps.size:
             return
-        vals = (tr.qpos[i], tr.qvel[i], tr.holding_hand[i], int(tr.holding_holder[i]), tr.state[i])
+        vals = (smp.qpos[i], smp.qvel[i], smp.hand[i], int(smp.holder[i]), smp.state[i])
         if j < self.valid:
             same = (np.array_equal(self.qpos[j], vals[0]) and np.array_equal(self.qvel[j], vals[1])
                     and self.holding_hand[j] == vals[2] and self.holding_holder[j] == vals[3])
@@ -538,6 +574,17 @@ class LiveHandback(_ForwardCache):
         self._put(j, *vals)
         if j >= self.valid:
             self.valid = j + 1
+
+    def _keep(self, smp: "_Samples", i: int, first: bool) -> int:
+        """The frames of a run from sample ``i`` of the setup's (its first sample too when
+        ``first``); returns the samples after the first."""
+        ss, k_f = self.setup.sample_steps, self.setup.k_f
+        if first and smp.n:
+            self._record(smp, 0, k_f + int(ss[i]))
+        n = max(smp.n - 1, 0)
+        for m in range(1, n + 1):
+            self._record(smp, m, k_f + int(ss[i + m]))
+        return n
 
     def _advance(self, frame: int = 0) -> None:
         """One piece of the setup's run: from the resume key to the first frame step (and that
@@ -574,17 +621,16 @@ class LiveHandback(_ForwardCache):
             tr = sim.run(self._replay, (b - a) * dt, stop=s.stop, clock=(self._t0, a),
                          sample_at=ss[i:last + 1] - a)
         except (SimulationDiverged, ValueError) as err:
+            if self._pos != "start":
+                # the frames the run reached before it failed stay
+                self._keep(_samples(err), self._pos, self._first)
             self.error = str(err)
             self.error_frame = self.valid
             return
         self._replay.resume = True
         self._first = False
         self.chunks_run += 1
-        if first:
-            self._record(tr, 0, s.k_f + a)
-        n = tr.time_s.size - 1      # samples after the first (fewer: the stop test ended the run)
-        for m in range(1, n + 1):
-            self._record(tr, m, s.k_f + int(ss[i + m]))
+        n = self._keep(_Samples.of(tr), i, first)
         if n < last - i:
             self.ended = True
             if n == 0:

@@ -562,8 +562,12 @@ class Simulator:
         if plan is not None and stop is None and not self.airborne and release is None:
             k_end = self._run_rollout(plan, nsteps, t0, rec)
         else:
-            k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop, release,
-                                   k0)
+            try:
+                k_end = self._run_loop(torque if plan is None else None, plan, nsteps, t0, rec, stop,
+                                       release, k0)
+            except (SimulationDiverged, ValueError) as err:
+                err.samples = rec  # (the samples recorded before the failure: rec.i of them)
+                raise
         self._check_finite()
         return rec.trajectory(t0, k_end, self.events, self.flights, k0)
 

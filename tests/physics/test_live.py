@@ -1,6 +1,7 @@
 """physics.live.LiveRun: the per-frame cache is the bake's run, bit for bit, however it is filled
 (frame by frame, by jumps, after edits), keeps what an edit cannot affect, and survives a
 failed step."""
+import math
 import numpy as np
 import pytest
 
@@ -196,3 +197,46 @@ def test_the_closed_loop_cache_is_the_same_however_it_is_filled(asks):
     assert live.ended and live.valid == n
     assert np.array_equal(live.qpos[:n], ref.qpos) and np.array_equal(live.qvel[:n], ref.qvel)
     assert live.state[:n] == list(ref.state)
+
+
+class _FailsAt:
+    """The mid level, whose torque turns NaN from ``t_fail`` on (a diverging controller)."""
+
+    def __init__(self, ctrl, t_fail):
+        self.ctrl, self.t_fail = ctrl, t_fail
+
+    def __call__(self, t_s, sim):
+        u = self.ctrl(t_s, sim)
+        return (math.nan, math.nan) if t_s >= self.t_fail else u
+
+    @property
+    def state(self):
+        return self.ctrl.state
+
+    def on_event(self, event, sim):
+        self.ctrl.on_event(event, sim)
+
+
+@pytest.mark.parametrize("asks", [None, (59,), (10, 59)], ids=["frame-by-frame", "one-jump", "two-jumps"])
+def test_a_failure_inside_a_jump_keeps_the_frames_before_it(asks):
+    """A run that fails inside a jump ahead keeps the frames before the failure and names the
+    frame that failed, as playing forward frame by frame does (a jump used to keep none of them
+    and name its first frame)."""
+    holders = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)))
+    n_frames = 60
+
+    def filled(asks):
+        ctrl = _FailsAt(MidLevelController(PARAMS, holders, MidLevelParams(), SETTINGS), 1.0)
+        live = LiveClosedLoop(PARAMS, holders, SETTINGS, START, n_frames, FPS, ctrl)
+        for f in asks:
+            live.ensure(f)
+        return live
+
+    ref = filled(range(n_frames))
+    # frames 0 .. 23 are before 1 s; frame 24's step is the first NaN torque
+    assert ref.error is not None and ref.valid == ref.error_frame == round(1.0 * FPS)
+    live = filled(range(n_frames) if asks is None else asks)
+    assert live.error is not None
+    assert (live.valid, live.error_frame) == (ref.valid, ref.error_frame)
+    n = ref.valid
+    assert np.array_equal(live.qpos[:n], ref.qpos[:n]) and np.array_equal(live.qvel[:n], ref.qvel[:n])

@@ -2,6 +2,8 @@
 hand-back re-simulation (physics.handback.resimulate) of the edit, bit for bit, however it is
 filled; unedited it is the bake; a further edit keeps the frames up to the first step it can
 change."""
+import math
+
 import numpy as np
 import pytest
 
@@ -172,3 +174,40 @@ def test_played_frame_by_frame_or_in_jumps_the_handback_is_the_same(bake):
         _assert_is(live, bake, res)
     assert played.valid == jumped.valid
     assert np.array_equal(played.qpos[:played.valid], jumped.qpos[:jumped.valid])
+
+
+class _FailsAt:
+    """A torque source whose torque turns NaN from ``t_fail`` on (a diverging run)."""
+
+    def __init__(self, src, t_fail):
+        self.src, self.t_fail = src, t_fail
+
+    def __call__(self, t_s, sim):
+        u = self.src(t_s, sim)
+        return (math.nan, math.nan) if t_s >= self.t_fail else u
+
+    def __getattr__(self, name):
+        return getattr(self.src, name)
+
+
+def test_a_failure_inside_a_jump_keeps_the_handbacks_frames_before_it(bake):
+    """A hand-back run that fails inside a jump ahead keeps the frames before the failure and
+    names the frame that failed, as playing forward frame by frame does."""
+    k = _key_after_first_grasp(bake)
+    edited = _edited(bake.curves, k, 1.0, 1)
+    t_fail = float(bake.curves[0].times_s[k]) + 0.5
+
+    def filled(asks):
+        live = _live(bake)
+        first = live.set_edit(edited)
+        live._replay.controller = _FailsAt(live._replay.controller, t_fail)
+        for f in asks:
+            live.ensure(f)
+        return live, first
+
+    ref, first = filled(range(N_FRAMES + 1))
+    assert ref.error is not None and ref.error_frame == ref.valid
+    assert first < ref.valid < N_FRAMES and abs(ref.valid / FPS - t_fail) <= 1.0 / FPS + 1e-9
+    live, _ = filled((N_FRAMES,))
+    assert live.error is not None and (live.valid, live.error_frame) == (ref.valid, ref.error_frame)
+    assert np.array_equal(live.qpos[:ref.valid], ref.qpos[:ref.valid])
