@@ -296,8 +296,9 @@ class MidLevelParams:
                 f"flow_pace_s_per_holder must be 0 (the continuous gait's own pace) or within the "
                 f"band this body's continuous gait was measured to do, {lo:.2f}-{hi:.2f} s per holder "
                 f"(flat rows of 0.8-1.0 m at a 270 deg shoulder range), got {pace!r}")
-        if self.whirl_theta_deg != 0.0 and not 90.0 < self.whirl_theta_deg <= 180.0:
-            raise ValueError(f"whirl_theta_deg must be 0 (off) or within (90, 180] degrees, "
+        if self.whirl_theta_deg != 0.0 and not 90.0 < self.whirl_theta_deg < 180.0:
+            # (the swing angle is wrapped to +-180 degrees: 180 would never be passed)
+            raise ValueError(f"whirl_theta_deg must be 0 (off) or within (90, 180) degrees, "
                              f"got {self.whirl_theta_deg!r}")
         if self.pump_up_lean_deg > 90.0:
             raise ValueError(f"pump_up_lean_deg must be within 0..90 degrees, got {self.pump_up_lean_deg!r}")
@@ -849,6 +850,7 @@ class MidLevelController:
         self._flow = True
         self._flow_theta_max = s.theta
         self.flow_swings += 1
+        self._whirl_dir = 0
         self._flow_lean_rad = self._flow_lean_amplitude(s) if lean is None else lean
         self.mode = FLOW
         self.lean_rad = 0.0

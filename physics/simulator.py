@@ -540,7 +540,11 @@ class Simulator:
                     and isinstance(release[0], (int, float)) and math.isfinite(release[0])):
                 raise ValueError(f"release must be (time_s, 'L' or 'R'), got {release!r}")
         if sample_at is not None:
-            sample_steps = np.asarray(sample_at, dtype=int)
+            raw = np.asarray(sample_at)
+            if not np.issubdtype(raw.dtype, np.integer) or sample_dt_s is not None or sample_phase_s:
+                raise ValueError("sample_at must be integer steps, and not given with sample_dt_s "
+                                 "or sample_phase_s")
+            sample_steps = raw.astype(int)
             if not (sample_steps.ndim == 1 and sample_steps.size and sample_steps[0] == 0
                     and sample_steps[-1] <= nsteps and np.all(np.diff(sample_steps) > 0)):
                 raise ValueError("sample_at must be ascending steps from 0 within the run")

@@ -85,6 +85,10 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
         raise ValueError(f"grip seating (grip_seat_s {settings.grip_seat_s:g} s) is not modelled by the "
                          f"optimiser's rollouts; set grip_seat_s to 0 for the high level")
     cfg = config or OptimiserConfig()
+    gaps = np.diff(np.concatenate([[0.0], np.asarray(cfg.hang_key_times_s, dtype=float)]))
+    if cfg.hang_control and gaps.size and gaps.min() < settings.timestep_s - 1e-12:
+        raise ValueError(f"hang_key_times_s must be at least a physics step "
+                         f"({settings.timestep_s:g} s) apart, got {cfg.hang_key_times_s!r}")
     t_wall0 = time.perf_counter()
     sim = Simulator(params, holders, settings, start)
     rng = np.random.default_rng(seed)
@@ -171,13 +175,12 @@ def _ending(params, holders, settings, start, committed: TorqueKeys, cfg: Optimi
     """``committed`` and the keys after its last one: with ``cfg.hang_control``, the mid-level
     controller's hang turned into keys at ``cfg.hang_key_times_s`` (those within ``hang_s``,
     :func:`hang_keys`, from the state ``committed`` reaches at its last key, simulated from
-    the start as the verification does); without it, the torques ease to zero over 0.3 s."""
+    the start as the verification does); without it, or with no key time within ``hang_s``
+    (the last committed torque would be held open loop), the torques ease to zero over 0.3 s."""
     t_last = float(committed.times_s[-1])
-    if not cfg.hang_control:
-        return committed.extended([t_last + 0.3], np.zeros((1, 2)), HANG)
     times = [t for t in cfg.hang_key_times_s if t <= cfg.hang_s + 1e-9]
-    if not times:
-        return committed
+    if not cfg.hang_control or not times:
+        return committed.extended([t_last + 0.3], np.zeros((1, 2)), HANG)
     sim = Simulator(params, holders, settings, start)
     if t_last > 0.0:
         sim.run(committed.sampled(0.0, t_last, settings.timestep_s), t_last)

@@ -256,3 +256,11 @@ def test_a_whirl_over_the_top_is_braked():
     plain = _whirl(0.0)
     assert plain.total_energy_j[-1] > plain.total_energy_j[0]
     assert turns(plain, 8.0) > 2.0
+
+
+def test_the_whirl_angle_is_checked():
+    """The swing angle is wrapped to +-180 degrees, so a whirl angle of 180 could never fire."""
+    for bad in (180.0, 90.0, -10.0):
+        with pytest.raises(ValueError, match="whirl_theta_deg"):
+            MidLevelParams(whirl_theta_deg=bad)
+    assert MidLevelParams(whirl_theta_deg=0.0).whirl_theta_deg == 0.0

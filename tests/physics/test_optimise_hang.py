@@ -10,6 +10,7 @@ import pytest
 
 import physics
 from physics import optimise as op
+from physics.optimise.search import _ending
 
 PARAMS = physics.PrimateParams()
 HOLDERS = physics.HolderLayout(((0.0, 0.0), (0.9, 0.0), (1.8, 0.0)), start_hand="L")
@@ -63,3 +64,21 @@ def test_hang_key_times_are_checked():
     with pytest.raises(ValueError, match="hang_key_times_s"):
         op.OptimiserConfig(hang_key_times_s=(0.0, 0.2))
     assert op.OptimiserConfig(hang_key_times_s=()).hang_key_times_s == ()
+
+
+def test_an_ending_with_no_key_time_within_hang_s_eases_to_zero():
+    """With no ending key within ``hang_s`` (none given, or all later) the torques ease to zero
+    over 0.3 s, as without hang_control: the last committed torque is never held open loop."""
+    committed = op.TorqueKeys.single(T0, U0, "GRP")
+    for cfg in (op.OptimiserConfig(hang_key_times_s=()), op.OptimiserConfig(hang_s=0.03)):
+        out = _ending(PARAMS, HOLDERS, physics.SimSettings(), None, committed, cfg)
+        assert list(out.times_s) == [T0, T0 + 0.3] and out.states[-1] == "HANG"
+        assert np.array_equal(out.values_nm[-1], [0.0, 0.0])
+
+
+def test_hang_keys_closer_than_a_step_are_refused_before_the_search():
+    """Keys closer than a physics step are refused when the solve starts, naming the field, not
+    after the whole search (where hang_keys used to raise)."""
+    cfg = op.OptimiserConfig(hang_key_times_s=(0.05, 0.0505))
+    with pytest.raises(ValueError, match="hang_key_times_s must be at least a physics step"):
+        op.optimise(PARAMS, HOLDERS, physics.SimSettings(), config=cfg)

@@ -35,3 +35,15 @@ def test_clock_is_refused_for_an_open_loop_source():
     sim = physics.Simulator(PARAMS, HOLDERS, start=START)
     with pytest.raises(ValueError, match="clock"):
         sim.run(np.zeros((101, 2)), 0.2, clock=(0.0, 10))
+
+
+def test_sample_at_takes_integer_steps_alone():
+    """``sample_at``: the states at those steps exactly; non-integer steps (which would be
+    truncated) and a sample_dt_s beside it (which would be ignored) are refused."""
+    sim = physics.Simulator(PARAMS, HOLDERS, start=START)
+    whole = physics.Simulator(PARAMS, HOLDERS, start=START).run(_pd, 0.1)
+    tr = sim.run(_pd, 0.1, sample_at=np.array([0, 7, 30, 50]))
+    assert np.array_equal(tr.qpos, whole.qpos[[0, 7, 30, 50]])
+    for kwargs in ({"sample_at": [0, 1.9]}, {"sample_at": [0, 2], "sample_dt_s": 0.01}):
+        with pytest.raises(ValueError, match="sample_at must be integer steps"):
+            physics.Simulator(PARAMS, HOLDERS, start=START).run(_pd, 0.1, **kwargs)
