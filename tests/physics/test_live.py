@@ -1,11 +1,11 @@
 """physics.live.LiveRun: the per-frame cache is the bake's run, bit for bit, however it is filled
 (frame by frame, by jumps, after edits), keeps what an edit cannot affect, and survives a
 failed step."""
-import math
 import numpy as np
 import pytest
 
 import physics
+from failing import FailsAt
 from physics.live import LiveClosedLoop, LiveRun, frame_steps
 from physics.midlevel import MidLevelController, MidLevelParams
 from physics.simulator import ROLLOUT_CHUNK
@@ -199,24 +199,6 @@ def test_the_closed_loop_cache_is_the_same_however_it_is_filled(asks):
     assert live.state[:n] == list(ref.state)
 
 
-class _FailsAt:
-    """The mid level, whose torque turns NaN from ``t_fail`` on (a diverging controller)."""
-
-    def __init__(self, ctrl, t_fail):
-        self.ctrl, self.t_fail = ctrl, t_fail
-
-    def __call__(self, t_s, sim):
-        u = self.ctrl(t_s, sim)
-        return (math.nan, math.nan) if t_s >= self.t_fail else u
-
-    @property
-    def state(self):
-        return self.ctrl.state
-
-    def on_event(self, event, sim):
-        self.ctrl.on_event(event, sim)
-
-
 @pytest.mark.parametrize("asks", [None, (59,), (10, 59)], ids=["frame-by-frame", "one-jump", "two-jumps"])
 def test_a_failure_inside_a_jump_keeps_the_frames_before_it(asks):
     """A run that fails inside a jump ahead keeps the frames before the failure and names the
@@ -226,7 +208,7 @@ def test_a_failure_inside_a_jump_keeps_the_frames_before_it(asks):
     n_frames = 60
 
     def filled(asks):
-        ctrl = _FailsAt(MidLevelController(PARAMS, holders, MidLevelParams(), SETTINGS), 1.0)
+        ctrl = FailsAt(MidLevelController(PARAMS, holders, MidLevelParams(), SETTINGS), 1.0)
         live = LiveClosedLoop(PARAMS, holders, SETTINGS, START, n_frames, FPS, ctrl)
         for f in asks:
             live.ensure(f)

@@ -2,12 +2,12 @@
 hand-back re-simulation (physics.handback.resimulate) of the edit, bit for bit, however it is
 filled; unedited it is the bake; a further edit keeps the frames up to the first step it can
 change."""
-import math
 
 import numpy as np
 import pytest
 
 import physics
+from failing import FailsAt
 from physics.handback import resimulate, run_keyed
 from physics.live import LiveHandback
 from physics.traverse import row_of_holders
@@ -176,20 +176,6 @@ def test_played_frame_by_frame_or_in_jumps_the_handback_is_the_same(bake):
     assert np.array_equal(played.qpos[:played.valid], jumped.qpos[:jumped.valid])
 
 
-class _FailsAt:
-    """A torque source whose torque turns NaN from ``t_fail`` on (a diverging run)."""
-
-    def __init__(self, src, t_fail):
-        self.src, self.t_fail = src, t_fail
-
-    def __call__(self, t_s, sim):
-        u = self.src(t_s, sim)
-        return (math.nan, math.nan) if t_s >= self.t_fail else u
-
-    def __getattr__(self, name):
-        return getattr(self.src, name)
-
-
 def test_a_failure_inside_a_jump_keeps_the_handbacks_frames_before_it(bake):
     """A hand-back run that fails inside a jump ahead keeps the frames before the failure and
     names the frame that failed, as playing forward frame by frame does."""
@@ -200,7 +186,7 @@ def test_a_failure_inside_a_jump_keeps_the_handbacks_frames_before_it(bake):
     def filled(asks):
         live = _live(bake)
         first = live.set_edit(edited)
-        live._replay.controller = _FailsAt(live._replay.controller, t_fail)
+        live._replay.controller = FailsAt(live._replay.controller, t_fail)
         for f in asks:
             live.ensure(f)
         return live, first
