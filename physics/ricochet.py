@@ -833,7 +833,7 @@ class RicochetController(MidLevelController):
                     self.flight_log[-1]["after_catch"] = after
                 self._unfold = True
                 self._unfold_work_j = 0.0
-                self._settle = False
+            self._settle = False   # (a contact grasp while settling too: the new arm holds)
             self._policy = None
             self._step_k = 0
         super().on_event(event, sim)

@@ -14,6 +14,7 @@ import physics
 from physics.midlevel import MidLevelParams, UnreachableHolder
 from physics.ricochet import (FlightParams, RicochetController, ballistic_reach_m, flies_to,
                               make_controller)
+from physics.trajectory import Event
 from physics.traverse import run_traverse
 
 PARAMS = physics.PrimateParams()
@@ -281,3 +282,17 @@ def test_the_pump_lean_setting_is_checked():
         FlightParams(pump_up_lean_deg=0.0)
     with pytest.raises(ValueError, match="pump_up_lean_deg"):
         MidLevelParams(pump_up_lean_deg=120.0)
+
+
+def test_a_contact_grasp_ends_the_settle():
+    """The settle after an unfold (the trunk brought back to the extended posture, the energy
+    regulation and the free arm's aim held off) belongs to the arm that caught in flight: a
+    contact grasp while it lasts (the *Auto* gait's next holder within reach) ends it, so the
+    new holding arm is regulated as usual."""
+    holders = _row(1.6, 1.0)
+    ctrl = RicochetController(PARAMS, holders, MidLevelParams(gait="auto"))
+    sim = physics.Simulator(PARAMS, holders, start=swinging(290.0))
+    ctrl._settle = True
+    assert ctrl._policy is None      # (no flight under way: a contact grasp)
+    ctrl.on_event(Event(1.0, "grasp", "R", 1, palm_speed_m_s=0.5), sim)
+    assert ctrl._settle is False
