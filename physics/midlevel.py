@@ -429,6 +429,7 @@ class _Figures:
     free_arm_ratio: float
     grp_ratio: float
     filter_weight: float  # dt / (torque_filter_s + dt): the low-pass's weight of the new torque
+    whirl_theta_rad: float  # 0: the whirl brake off
 
     @staticmethod
     def of(mid: MidLevelParams, dt: float) -> "_Figures":
@@ -437,7 +438,8 @@ class _Figures:
                         r(mid.grp_theta_h_deg), r(mid.upright_max_theta_deg), r(mid.extended_shoulder_deg),
                         r(mid.free_arm_down_deg), r(mid.free_arm_up_deg), r(mid.flow_turn_back_deg),
                         mid.trunk_kp_1_s2 / mid.trunk_kd_1_s, mid.free_arm_kp_1_s2 / mid.free_arm_kd_1_s,
-                        mid.grp_kp_1_s2 / mid.grp_kd_1_s, dt / (mid.torque_filter_s + dt))
+                        mid.grp_kp_1_s2 / mid.grp_kd_1_s, dt / (mid.torque_filter_s + dt),
+                        r(mid.whirl_theta_deg))
 
 
 #: the brake's smallest lean
@@ -888,19 +890,24 @@ class MidLevelController:
             # next phase change, so the palm does not arrive with the surplus
             self.mode = NEUTRAL
             self.lean_rad = 0.0
-        th, th_max = s.theta, self._fig.over_top_theta_rad
-        if th > th_max or th < -th_max or self.energy_j > mid.over_top_energy_j:  # (abs(theta) > max)
+        if self._over_top(s):
             self.mode = BRAKE
             self.lean_rad = -self._fig.brake_lean_max_rad
         self._track_whirl(s)
+
+    def _over_top(self, s: "_Step") -> bool:
+        """The over-the-top brake's condition: the swing past ``over_top_theta_deg`` or the
+        energy above ``over_top_energy_j``."""
+        th, th_max = s.theta, self._fig.over_top_theta_rad
+        return th > th_max or th < -th_max or self.energy_j > self.mid.over_top_energy_j
 
     def _track_whirl(self, s: "_Step") -> None:
         """A whirl starts when the swing passes ``whirl_theta_deg`` and ends when the swing
         turns back (or a new hand holds, :meth:`on_event`)."""
         if self._whirl_dir and s.direction != self._whirl_dir:
             self._whirl_dir = 0
-        w = self.mid.whirl_theta_deg
-        if w > 0.0 and abs(s.theta) > math.radians(w):
+        w = self._fig.whirl_theta_rad
+        if w > 0.0 and abs(s.theta) > w:
             self._whirl_dir = s.direction
 
     def _pump_up_lean_deg(self) -> float:

@@ -409,6 +409,9 @@ class RicochetController(MidLevelController):
         self.gait = gait or mid.gait
         super().__init__(params, holders, mid, settings, record_torques=record_torques)
         self.flight = flight or FlightParams()
+        f = self.flight
+        self._unfold_done_rad = math.radians(f.unfold_done_deg)
+        self._release_window_rad = (math.radians(f.release_min_theta_deg), math.radians(f.release_max_theta_deg))
         self._mid_contact = self.mid
         self._mid_flight = replace(self.mid, over_top_energy_j=self.flight.over_top_energy_j,
                                    over_top_theta_deg=self.flight.over_top_theta_deg,
@@ -514,8 +517,7 @@ class RicochetController(MidLevelController):
         start from."""
         super()._decide_mode(s)
         if self._settle:
-            if (abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
-                    < math.radians(self.flight.unfold_done_deg) or s.state == SFD or s.hanging):
+            if self._extended(s) or s.state == SFD or s.hanging:
                 self._settle = False
             elif self.mode != "brake" or not self._over_top(s):
                 # the trunk swings back to the extended posture without the energy regulation
@@ -526,8 +528,8 @@ class RicochetController(MidLevelController):
         if self._fly and not s.hanging and s.direction > 0:
             if self._over_top(s):
                 self._swing_over_top = True  # (the mid level's over-the-top brake fired)
-            if (s.thetad > 0.0 and math.radians(self.flight.release_min_theta_deg) <= s.theta
-                    <= math.radians(self.flight.release_max_theta_deg)
+            lo, hi = self._release_window_rad
+            if (s.thetad > 0.0 and lo <= s.theta <= hi
                     and self.energy_j > self._swing_e_win):
                 self._swing_e_win = self.energy_j
         if (self._fly and not s.hanging and s.direction > 0 and self.mode != "brake"
@@ -552,21 +554,18 @@ class RicochetController(MidLevelController):
             return qh_t, ff_h, s.q_f, 0.0, ratio_f, kd_f
         return out
 
-    def _over_top(self, s) -> bool:
-        """The mid level's over-the-top brake condition (swing angle or energy)."""
-        th_max = math.radians(self.mid.over_top_theta_deg)
-        return s.theta > th_max or s.theta < -th_max or self.energy_j > self.mid.over_top_energy_j
+    def _extended(self, s) -> bool:
+        """The holding shoulder within ``unfold_done_deg`` of the extended posture (of the
+        parameters in force now: ``_book_swing`` runs before the step's figures are renewed)."""
+        return abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg))) < self._unfold_done_rad
 
     def _book_swing(self, sim, s) -> None:
         prev = self._prev_state
         super()._book_swing(sim, s)
-        if self._unfold and (abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
-                             < math.radians(self.flight.unfold_done_deg) or s.direction < 0):
+        if self._unfold and (self._extended(s) or s.direction < 0):
             # back near the extended posture, or the swing turned back (the passive unfold may
             # stop short of it: the pumping takes over then)
-            if (self.flight.settle_after_unfold and s.direction < 0
-                    and abs(_wrap(s.q_h - math.radians(self.mid.extended_shoulder_deg)))
-                    >= math.radians(self.flight.unfold_done_deg)):
+            if self.flight.settle_after_unfold and s.direction < 0 and not self._extended(s):
                 self._settle = True  # the trunk is still folded: settle it (see _decide_mode)
             self._unfold = False
             self.mid = self._mid_flight if self._fly else self._mid_contact

@@ -77,8 +77,8 @@ from .problem import GRP
 from .problem import _Problem as _Problem
 from .results import OptimiseResult, StateRecord
 from .scenes import SingleSwingSetup, single_swing_setup
-from .search import WarmStart, clone_simulator, midlevel_curve, optimise
+from .search import WarmStart, midlevel_curve, optimise
 
-__all__ = ["clone_simulator", "midlevel_curve", "SingleSwingSetup", "single_swing_setup", "constraint_report",
+__all__ = ["midlevel_curve", "SingleSwingSetup", "single_swing_setup", "constraint_report",
            "OptimiserConfig", "OptimiseResult", "StateRecord", "TorqueKeys", "CMAES", "eval_keys", "optimise",
            "OptimisationCancelled", "ProgressFn", "WarmStart", "GRP", "hang_keys", "hang_report"]

@@ -188,16 +188,10 @@ def _ending(params, holders, settings, start, committed: TorqueKeys, cfg: Optimi
     return committed.extended(tail.times_s, tail.values_nm, HANG)
 
 
-def clone_simulator(sim: Simulator) -> Simulator:
-    """An independent Simulator in the same state as ``sim`` (grips, target, time); events empty
-    (``Simulator.clone``)."""
-    return sim.clone()
-
-
 def midlevel_curve(sim: Simulator, max_s: float = 8.0) -> SampledTorque:
     """The mid-level controller's torque curve from ``sim``'s current state until its next grasp
     (or ``max_s``), over absolute time: a warm start for the optimiser (``sim`` is untouched)."""
-    c = clone_simulator(sim)
+    c = sim.clone()
     ctrl = MidLevelController(sim.params, sim.holders, settings=sim.settings)
 
     def stop(s):
