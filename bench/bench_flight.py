@@ -95,6 +95,20 @@ def chain_figures(ctrl, traj):
 FLIGHT_OVERRIDES = {}
 
 
+def overrides(items, defaults) -> dict:
+    """``NAME=VALUE`` items (``--flight``, ``--mid``) as the fields of the dataclass instance
+    ``defaults`` they override: a bool from 1 / true, an int or a float by the default's type,
+    ``None`` as None."""
+    out = {}
+    for item in items:
+        name, value = item.split("=", 1)
+        default = getattr(defaults, name)
+        out[name] = (None if value in ("None", "none") else value in ("1", "true", "True")
+                     if isinstance(default, bool) else int(value) if isinstance(default, int)
+                     else float(value))
+    return out
+
+
 def run_row(holders, max_s: float, gait: str = "auto", params=None, start=None):
     params = params or physics.PrimateParams()
     mid = MidLevelParams(gait=gait)
@@ -232,11 +246,7 @@ def main(argv=None):
     ap.add_argument("--flight", action="append", default=[], metavar="NAME=VALUE",
                     help="a FlightParams field for every run (repeatable)")
     args = ap.parse_args(argv if argv is not None else [])
-    for item in args.flight:
-        name, value = item.split("=", 1)
-        default = getattr(FlightParams(), name)
-        FLIGHT_OVERRIDES[name] = (value in ("1", "true", "True") if isinstance(default, bool)
-                                  else int(value) if isinstance(default, int) else float(value))
+    FLIGHT_OVERRIDES.update(overrides(args.flight, FlightParams()))
     if args.probe:
         probe()
     if args.chain:

@@ -41,7 +41,7 @@ for p in (str(HERE.parent), str(HERE)):
         sys.path.insert(0, p)
 
 import physics  # noqa: E402
-from bench_flight import HOLDERS, SEED, random_row  # noqa: E402
+from bench_flight import HOLDERS, SEED, overrides, random_row  # noqa: E402
 from physics.midlevel import MidLevelParams  # noqa: E402
 from physics.ricochet import FlightParams, RicochetController  # noqa: E402
 from physics.swing_states import SBD, SFD, SFU  # noqa: E402
@@ -163,12 +163,7 @@ def main(argv=None):
     ap.add_argument("--max-s", type=float, default=120.0)
     ap.add_argument("--flight", action="append", default=[], metavar="NAME=VALUE")
     args = ap.parse_args(argv)
-    over = {}
-    for item in args.flight:
-        name, value = item.split("=", 1)
-        default = getattr(FlightParams(), name)
-        over[name] = (value in ("1", "true", "True") if isinstance(default, bool)
-                      else int(value) if isinstance(default, int) else float(value))
+    over = overrides(args.flight, FlightParams())
     rng = np.random.default_rng(args.seed)
     for _ in range(args.row + 1):
         holders, spacing, angles = random_row(rng, HOLDERS)

@@ -28,20 +28,9 @@ if str(HERE.parent) not in sys.path:
     sys.path.insert(0, str(HERE.parent))
 
 import physics  # noqa: E402
+from bench_flight import overrides  # noqa: E402
 from physics.midlevel import MidLevelParams  # noqa: E402
 from physics.ricochet import FlightParams, RicochetController  # noqa: E402
-
-
-def _value(default, value):
-    if value in ("None", "none"):
-        return None
-    if isinstance(default, bool):
-        return value in ("1", "true", "True")
-    return int(value) if isinstance(default, int) else float(value)
-
-
-class _Done(Exception):
-    pass
 
 
 def probe(gap_m=1.8, rise_m=0.3, max_s=60.0, flight_over=None, mid_over=None, verbose=False):
@@ -89,8 +78,8 @@ def main(argv=None):
     ap.add_argument("--flight", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--mid", action="append", default=[], metavar="NAME=VALUE")
     args = ap.parse_args(argv)
-    fo = {k: _value(getattr(FlightParams(), k), v) for k, v in (i.split("=", 1) for i in args.flight)}
-    mo = {k: _value(getattr(MidLevelParams(), k), v) for k, v in (i.split("=", 1) for i in args.mid)}
+    fo = overrides(args.flight, FlightParams())
+    mo = overrides(args.mid, MidLevelParams())
     n, t, peaks, target, peak_qd = probe(args.gap, args.rise, args.max_s, fo, mo, verbose=True)
     gains = np.diff(peaks) if len(peaks) > 1 else np.array([math.nan])
     print(f"gap {args.gap} m rise {args.rise:+.2f} m {fo} {mo}: "
