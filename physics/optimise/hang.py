@@ -32,6 +32,14 @@ from .keys import TorqueKeys
 HANG = "HANG"
 
 
+def check_key_times(key_times_s: Sequence[float], dt: float) -> None:
+    """The ending's key times (after the last committed key) at least a physics step apart."""
+    gaps = np.diff(np.concatenate([[0.0], np.asarray(key_times_s, dtype=float)]))
+    if gaps.size and gaps.min() < dt - 1e-12:
+        raise ValueError(f"hang_key_times_s must be at least a physics step ({dt:g} s) apart, "
+                         f"got {tuple(key_times_s)!r}")
+
+
 def hang_keys(sim: Simulator, t0_s: float, u0_nm, key_times_s: Sequence[float],
               mid: Optional[MidLevelParams] = None) -> TorqueKeys:
     """Keys (state ``HANG``) at ``t0_s + key_times_s`` continuing a curve whose last key is
@@ -45,8 +53,7 @@ def hang_keys(sim: Simulator, t0_s: float, u0_nm, key_times_s: Sequence[float],
     times = np.array([t0 + float(o) for o in key_times_s])
     if times.size == 0:
         return TorqueKeys(np.zeros(0), np.zeros((0, 2)), [])
-    if np.any(np.diff(np.append(t0, times)) < dt - 1e-12):
-        raise ValueError(f"hang key times must increase by at least a step ({dt:g} s), got {list(key_times_s)}")
+    check_key_times(key_times_s, dt)
     cur = sim.clone()
     cur.target = None  # hang here: no grasp in the ending, the controller brakes
     t_prev, v_prev = t0, np.asarray(u0_nm, dtype=float).reshape(2)

@@ -18,7 +18,7 @@ from ..torque import SampledTorque
 from ..trajectory import Event
 from .config import OptimiserConfig, ProgressFn
 from .constraints import _constraint_failures, constraint_report
-from .hang import HANG, hang_keys, hang_report
+from .hang import HANG, check_key_times, hang_keys, hang_report
 from .keys import TorqueKeys
 from .problem import GRP, _Problem
 from .results import OptimiseResult
@@ -85,10 +85,8 @@ def optimise(params: PrimateParams, holders: HolderLayout, settings: Optional[Si
         raise ValueError(f"grip seating (grip_seat_s {settings.grip_seat_s:g} s) is not modelled by the "
                          f"optimiser's rollouts; set grip_seat_s to 0 for the high level")
     cfg = config or OptimiserConfig()
-    gaps = np.diff(np.concatenate([[0.0], np.asarray(cfg.hang_key_times_s, dtype=float)]))
-    if cfg.hang_control and gaps.size and gaps.min() < settings.timestep_s - 1e-12:
-        raise ValueError(f"hang_key_times_s must be at least a physics step "
-                         f"({settings.timestep_s:g} s) apart, got {cfg.hang_key_times_s!r}")
+    if cfg.hang_control:
+        check_key_times(cfg.hang_key_times_s, settings.timestep_s)  # (before the search, not after)
     t_wall0 = time.perf_counter()
     sim = Simulator(params, holders, settings, start)
     rng = np.random.default_rng(seed)
